@@ -1,0 +1,130 @@
+"""The one control loop: any controller against any Rig for a duration.
+
+Per control period: read the rig, estimate the state, ask the controller for volts, write them,
+log a row, tell the observers, then let the period pass (the twin steps its physics; a pacer, if
+given, waits for the wall-clock deadline). The loop does not know whether the rig is simulated.
+
+On any exception or KeyboardInterrupt the loop commands 0 V, flushes the log to disk, and raises
+:class:`RunAborted`, whose message says when and why the run stopped and where the log is.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from typing import Protocol
+
+from controller.estimator import Estimator, Observation
+from controller.params import Params
+from controller.rig import Rig
+from controller.runlog import RunLog
+
+
+class Controller(Protocol):
+    """Anything that turns an observation into volts. Pure: no I/O."""
+
+    def reset(self) -> None:
+        """Forget internal state before a run."""
+
+    def __call__(self, obs: Observation) -> tuple[float, str]:
+        """Return (volts V, mode name) for this observation."""
+
+
+class Pacer(Protocol):
+    """Waits for wall-clock deadlines (hardware, or a viewer watching the twin)."""
+
+    def start(self) -> None:
+        """Mark the start of the run (period 0 is due now)."""
+
+    def wait(self) -> None:
+        """Block until the next period's deadline."""
+
+
+#: Called after each period with the row just logged (viewers, disturbances, progress).
+Observer = Callable[[tuple, RunLog], None]
+
+
+class RunAborted(RuntimeError):
+    """The run stopped early; the motor was commanded to 0 V and the log was flushed."""
+
+    def __init__(self, message: str, log: RunLog, cause: BaseException) -> None:
+        super().__init__(message)
+        self.log = log
+        self.cause = cause
+
+    @property
+    def interrupted(self) -> bool:
+        """True if the user pressed Ctrl-C."""
+        return isinstance(self.cause, KeyboardInterrupt)
+
+
+def run(rig: Rig, controller: Controller, duration: float, params: Params,
+        log: RunLog | None = None, pacer: Pacer | None = None,
+        observers: Sequence[Observer] = ()) -> RunLog:
+    """Run ``controller`` on a connected ``rig`` for ``duration`` seconds; return the log.
+
+    Args:
+        rig: a connected Rig (SimRig or SerialRig).
+        controller: maps observations to volts.
+        duration: run length, s; the loop runs round(duration * control_rate) periods.
+        params: the run's parameters (control rate, encoder resolutions).
+        log: where rows go; a new in-memory RunLog by default.
+        pacer: wall-clock pacing; None runs as fast as the rig allows.
+        observers: called with each logged row.
+    Raises:
+        RunAborted: on any exception or Ctrl-C, after commanding 0 V and flushing the log.
+    """
+    if not (duration > 0 and math.isfinite(duration)):
+        raise ValueError(f"duration = {duration!r} s must be a positive finite number")
+    log = log if log is not None else RunLog()
+    estimator = Estimator(params)
+    controller.reset()
+    n_periods = round(duration * params.control_rate)
+    k = 0
+    try:
+        if pacer is not None:
+            pacer.start()
+        for k in range(n_periods):
+            row = _one_period(rig, estimator, controller)
+            log.append(row)
+            for observer in observers:
+                observer(row, log)
+            rig.advance()
+            if pacer is not None:
+                pacer.wait()
+    except BaseException as exc:  # noqa: BLE001 - every exit path must stop the motor
+        _safe_zero(rig)
+        log.flush()
+        raise RunAborted(_abort_message(exc, k, params, log), log, exc) from exc
+    log.flush()
+    return log
+
+
+def _one_period(rig: Rig, estimator: Estimator, controller: Controller) -> tuple:
+    reading = rig.read()
+    obs = estimator.update(reading)
+    u_cmd, mode = controller(obs)
+    if not math.isfinite(u_cmd):
+        raise FloatingPointError(
+            f"controller returned {u_cmd!r} V at t = {obs.t:.3f} s from the state "
+            f"x={obs.x:.4f} m, theta={obs.theta:.4f} rad; check its parameters")
+    u = rig.write(u_cmd)
+    truth = reading.truth or (math.nan, math.nan, math.nan, math.nan)
+    return (obs.t, *truth, obs.x, obs.theta, obs.x_dot, obs.theta_dot,
+            u_cmd, u, mode, reading.x_counts, reading.theta_counts, reading.t_us, reading.flags,
+            *reading.extra.values())
+
+
+def _safe_zero(rig: Rig) -> None:
+    try:
+        rig.write(0.0)
+    except Exception:  # noqa: BLE001 - the port may be gone; close() tries again
+        pass
+
+
+def _abort_message(exc: BaseException, k: int, params: Params, log: RunLog) -> str:
+    why = "interrupted by Ctrl-C" if isinstance(exc, KeyboardInterrupt) else \
+        f"{type(exc).__name__}: {exc}"
+    where = f"; log flushed to {log.path}" if log.path else ""
+    return (f"run stopped at t = {k * params.control_period:.2f} s (period {k}) - {why}. "
+            f"The motor was commanded to 0 V{where}.")

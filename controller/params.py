@@ -1,0 +1,285 @@
+"""The one home of every number: the rig's physics, its sensing and timing, and the controllers.
+
+Each field of :class:`Params` carries its unit, its source (``paper`` with the section or
+equation, ``assumption``, or ``calibrated`` with how it was found) and its allowed range.
+Everything else (the MJCF builder, the SimRig, the estimator, the controllers, the emulator)
+reads its numbers from a :class:`Params`.
+
+Overrides come from a TOML file (``--params FILE``) and from ``--set key=value`` arguments;
+:func:`load_params` applies them in that order and validates the result. A bad key or value
+raises :class:`ParamError`, whose message names the key, the value and what is allowed.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import tomllib
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+
+class ParamError(ValueError):
+    """A parameter override or combination is invalid; the message says which and why."""
+
+
+def _p(default: Any, unit: str, source: str, lo: float | None = None, hi: float | None = None,
+       choices: tuple[str, ...] | None = None, lo_open: bool = False) -> Any:
+    """A dataclass field with its unit, source and allowed range as metadata."""
+    meta = {"unit": unit, "source": source, "lo": lo, "hi": hi, "choices": choices,
+            "lo_open": lo_open}
+    return field(default=default, metadata=meta)
+
+
+POSITIVE = {"lo": 0.0, "lo_open": True}
+
+
+@dataclass(frozen=True)
+class Params:
+    """Every parameter of a run. Units are SI; see each field's metadata for its source."""
+
+    # --- mechanics (paper sections 2 and 3.1) -------------------------------------------
+    cart_mass: float = _p(1.1, "kg", "paper, section 3.1", **POSITIVE)
+    rod_mass: float = _p(0.06, "kg", "paper, section 3.1", **POSITIVE)
+    rod_length: float = _p(0.6, "m", "paper, section 3.1", **POSITIVE)
+    gravity: float = _p(9.81, "m/s^2", "paper: its gains are reproduced with 9.81", **POSITIVE)
+    rail_length: float = _p(0.972, "m", "paper, section 3.1: the toothed rack", **POSITIVE)
+    cart_length: float = _p(
+        0.0, "m", "assumption: the end stops act on the pinion, so the pinion's centre travels "
+        "the whole rack; give the cart a length to shorten the travel to rail_length - "
+        "cart_length", 0.0, 0.5)
+    pinion_radius: float = _p(0.01, "m", "assumption: visual only (the pinion angle is -x/r)",
+                              **POSITIVE)
+    endstop_timeconst: float = _p(
+        0.004, "s", "assumption: stiff, critically damped end stops (MuJoCo solreflimit)",
+        **POSITIVE)
+
+    # --- motor and drive (paper section 4, eq. 9) ----------------------------------------
+    motor_gain: float = _p(0.625, "N/V", "paper, eq. (9): C1", **POSITIVE)
+    motor_damping: float = _p(2.812, "N*s/m", "paper, eq. (9): C2 (includes the rack's "
+                              "viscous friction)", 0.0)
+    cart_friction: float = _p(
+        1.3, "N", "calibrated: dry (Coulomb) friction between pinion and rack, chosen so that "
+        "the default `hold` scenario hunts about 10 cm as in the paper's Fig. 7 "
+        "(see scripts/calibrate_friction.py and models/README.md)", 0.0, 50.0)
+    voltage_limit: float = _p(24.0, "V", "assumption: 24 V supply to the VNH3SP30", **POSITIVE)
+    pwm_levels: int = _p(255, "count", "assumption: 8-bit PWM duty, +/-255 steps", 1, 65535)
+
+    # --- sensing and timing (paper section 3.2) ------------------------------------------
+    x_resolution: float = _p(0.1091e-3, "m/count", "paper, section 3.2: motor encoder",
+                             **POSITIVE)
+    theta_resolution: float = _p(math.radians(0.1), "rad/count",
+                                 "paper, section 3.2: SM23-1800-50/5, 0.1 deg a count",
+                                 **POSITIVE)
+    control_rate: float = _p(50.0, "Hz", "paper, section 3.2: the PC polls 50 times a second",
+                             **POSITIVE)
+    latency: float = _p(0.004, "s", "assumption: request, reply and command at 115200 baud "
+                        "take about 4 ms, so a command acts 4 ms after its sample", 0.0, 1.0)
+    x_noise: float = _p(0.0, "m", "assumption: std of noise added to x before quantisation",
+                        0.0, 0.1)
+    theta_noise: float = _p(0.0, "rad", "assumption: std of noise added to theta before "
+                            "quantisation", 0.0, 0.1)
+
+    # --- simulation ----------------------------------------------------------------------
+    physics_timestep: float = _p(0.001, "s", "assumption: 20 MuJoCo steps a control period",
+                                 **POSITIVE)
+    noslip_iterations: int = _p(20, "count", "assumption: MuJoCo noslip sweeps that make "
+                                "dry friction hold without creep", 0, 1000)
+
+    # --- LQR (paper section 4.1, eq. 10-12) ----------------------------------------------
+    lqr_design: str = _p("analytic", "-", "analytic: eq. (7)+(9) linearised (the paper's); "
+                         "mujoco: the MJCF linearised by finite differences; discrete: "
+                         "control.dlqr at control_rate", choices=("analytic", "mujoco",
+                                                                  "discrete"))
+    bryson_x: float = _p(0.1, "m", "paper, section 4.1: Bryson's rule, Q11 = 1/0.1^2",
+                         **POSITIVE)
+    bryson_x_dot: float = _p(1.5, "m/s", "paper: Q22 = 1/1.5^2", **POSITIVE)
+    bryson_theta: float = _p(0.7, "rad", "paper: Q33 = 1/0.7^2", **POSITIVE)
+    bryson_theta_dot: float = _p(2.0, "rad/s", "paper: Q44 = 1/2^2", **POSITIVE)
+    bryson_u: float = _p(1.0, "V", "paper: R = 1", **POSITIVE)
+
+    # --- stiction compensation, eq. (13) -------------------------------------------------
+    dither_amplitude: float = _p(1.5, "V", "paper, eq. (13); 0 turns it off", 0.0, 24.0)
+    dither_width: float = _p(20.0, "s^2/m^2", "paper, eq. (13)", 0.0, 1e6)
+
+    # --- swing-up, eq. (14) --------------------------------------------------------------
+    swingup_law: str = _p("paper", "-", "paper: eq. (14) unchanged; centred: eq. (14) plus a "
+                          "cart-centring term", choices=("paper", "centred"))
+    swingup_gain: float = _p(9.0, "V/J", "paper, eq. (14): K' found by trial", 0.0, 1000.0)
+    swingup_damping: float = _p(4.5, "V*s/m", "paper, eq. (14): about C2/C1, cancels the "
+                                "back-EMF", -100.0, 100.0)
+    centre_gain: float = _p(0.0, "V/m", "this project: centring term -kx*x of the `centred` "
+                            "law", 0.0, 1000.0)
+    centre_damping: float = _p(0.0, "V*s/m", "this project: centring term -kv*xdot of the "
+                               "`centred` law", 0.0, 1000.0)
+    swingup_voltage: float = _p(24.0, "V", "this project: the swing-up's output is clipped to "
+                                "+/-swingup_voltage (the paper's law: the supply limit)",
+                                **POSITIVE)
+    switch_angle: float = _p(0.4, "rad", "paper, section 5: LQR when |theta| < 0.4",
+                             **POSITIVE)
+
+    # --- rail-end protection (paper section 5) -------------------------------------------
+    brake_zone: float = _p(0.1, "m", "assumption: the last 0.1 m of travel at each end",
+                           0.0, 0.486)
+    brake_gain: float = _p(30.0, "V*s/m", "paper, section 5: u = -30 Xdot", 0.0, 1000.0)
+
+    def __post_init__(self) -> None:
+        for f in dataclasses.fields(self):
+            _check_field(f, getattr(self, f.name))
+        self._check_combinations()
+
+    def _check_combinations(self) -> None:
+        ratio = 1.0 / (self.control_rate * self.physics_timestep)
+        if abs(ratio - round(ratio)) > 1e-9 * ratio or round(ratio) < 1:
+            raise ParamError(
+                f"control period 1/control_rate = {1.0 / self.control_rate:g} s is not a whole "
+                f"number of physics steps of physics_timestep = {self.physics_timestep:g} s "
+                f"(ratio {ratio:g}); choose values whose ratio is an integer")
+        lat_steps = self.latency / self.physics_timestep
+        if abs(lat_steps - round(lat_steps)) > 1e-6:
+            raise ParamError(
+                f"latency = {self.latency:g} s is not a whole number of physics steps of "
+                f"{self.physics_timestep:g} s; use a multiple of physics_timestep")
+        if round(lat_steps) > round(ratio):
+            raise ParamError(
+                f"latency = {self.latency:g} s exceeds one control period "
+                f"({1.0 / self.control_rate:g} s); allowed range is 0 .. one period")
+        if self.cart_length >= self.rail_length:
+            raise ParamError(f"cart_length = {self.cart_length:g} m must be shorter than "
+                             f"rail_length = {self.rail_length:g} m")
+        if 2 * self.brake_zone >= self.travel:
+            raise ParamError(f"brake_zone = {self.brake_zone:g} m leaves no free travel in "
+                             f"{self.travel:g} m; allowed range is 0 .. {self.travel / 2:g}")
+
+    # --- derived quantities (never stored twice) -------------------------------------------
+    @property
+    def travel(self) -> float:
+        """Travel of the cart's centre along the rack, m."""
+        return self.rail_length - self.cart_length
+
+    @property
+    def x_limit(self) -> float:
+        """Half the travel: the end stops sit at x = +/-x_limit, m."""
+        return self.travel / 2.0
+
+    @property
+    def control_period(self) -> float:
+        """Control period, s."""
+        return 1.0 / self.control_rate
+
+    @property
+    def steps_per_period(self) -> int:
+        """Physics steps in one control period."""
+        return round(1.0 / (self.control_rate * self.physics_timestep))
+
+    @property
+    def latency_steps(self) -> int:
+        """Physics steps between a sample and the moment its command takes effect."""
+        return round(self.latency / self.physics_timestep)
+
+    def replace(self, **changes: Any) -> Params:
+        """A copy with some fields changed, validated again."""
+        return dataclasses.replace(self, **changes)
+
+
+def _range_text(meta: Mapping[str, Any]) -> str:
+    if meta["choices"]:
+        return "one of " + ", ".join(meta["choices"])
+    lo, hi = meta["lo"], meta["hi"]
+    left = "(" if meta["lo_open"] else "["
+    return f"{left}{'-inf' if lo is None else lo}, {'inf' if hi is None else hi}]"
+
+
+def _check_field(f: dataclasses.Field, value: Any) -> None:
+    meta = f.metadata
+    if meta["choices"]:
+        if value not in meta["choices"]:
+            raise ParamError(f"{f.name} = {value!r} is not allowed; allowed: {_range_text(meta)}")
+        return
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or math.isnan(value):
+        raise ParamError(f"{f.name} = {value!r} is not a number; allowed range "
+                         f"{_range_text(meta)} {meta['unit']}")
+    lo, hi = meta["lo"], meta["hi"]
+    bad_lo = lo is not None and (value <= lo if meta["lo_open"] else value < lo)
+    bad_hi = hi is not None and value > hi
+    if bad_lo or bad_hi or math.isinf(value):
+        raise ParamError(f"{f.name} = {value!r} {meta['unit']} is out of range; allowed range "
+                         f"{_range_text(meta)} {meta['unit']}")
+
+
+def param_fields() -> dict[str, dataclasses.Field]:
+    """The fields of :class:`Params` by name (for help texts and documentation)."""
+    return {f.name: f for f in dataclasses.fields(Params)}
+
+
+def _convert(f: dataclasses.Field, value: Any) -> Any:
+    """Convert a TOML or command-line value to the field's type, or raise ParamError."""
+    if f.metadata["choices"]:
+        return str(value)
+    if isinstance(value, str):
+        try:
+            value = float(value)
+        except ValueError:
+            raise ParamError(f"{f.name} = {value!r} is not a number; allowed range "
+                             f"{_range_text(f.metadata)} {f.metadata['unit']}") from None
+    if f.type in ("int", int) and isinstance(value, float):
+        if not value.is_integer():
+            raise ParamError(f"{f.name} = {value!r} must be a whole number; allowed range "
+                             f"{_range_text(f.metadata)}")
+        value = int(value)
+    return value
+
+
+def with_overrides(base: Params, overrides: Mapping[str, Any]) -> Params:
+    """A copy of ``base`` with ``overrides`` applied; unknown keys and bad values raise."""
+    fields = param_fields()
+    changes = {}
+    for key, value in overrides.items():
+        if key not in fields:
+            close = [n for n in fields if key.split("_")[0] in n][:5]
+            hint = f" (did you mean {', '.join(close)}?)" if close else ""
+            raise ParamError(f"unknown parameter {key!r}{hint}; see README.md for the list")
+        changes[key] = _convert(fields[key], value)
+    return dataclasses.replace(base, **changes)
+
+
+def parse_set_args(items: Iterable[str]) -> dict[str, str]:
+    """Parse ``key=value`` strings from ``--set`` into a dict, raising on a malformed item."""
+    out = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep or not key.strip():
+            raise ParamError(f"--set {item!r} is not of the form key=value, "
+                             "e.g. --set cart_friction=0.4")
+        out[key.strip()] = value.strip()
+    return out
+
+
+def read_params_file(path: str | Path) -> dict[str, Any]:
+    """Read a TOML parameter file (flat ``key = value`` pairs; tables are flattened)."""
+    path = Path(path)
+    try:
+        with path.open("rb") as fh:
+            data = tomllib.load(fh)
+    except FileNotFoundError:
+        raise ParamError(f"parameter file {str(path)!r} does not exist") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ParamError(f"parameter file {str(path)!r} is not valid TOML: {exc}") from None
+    flat: dict[str, Any] = {}
+    for key, value in data.items():
+        if isinstance(value, dict):
+            flat.update(value)
+        else:
+            flat[key] = value
+    return flat
+
+
+def load_params(params_file: str | Path | None = None, sets: Iterable[str] = (),
+                base: Params | None = None) -> Params:
+    """Defaults, then the TOML file, then ``--set`` items; validated. Raises ParamError."""
+    params = base or Params()
+    if params_file is not None:
+        params = with_overrides(params, read_params_file(params_file))
+    return with_overrides(params, parse_set_args(sets))

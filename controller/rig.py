@@ -1,0 +1,79 @@
+"""The thin interface every rig implements: the MuJoCo twin (twin.SimRig) and the real rig over
+RS-232 (hardware.SerialRig). The control loop talks to nothing else.
+
+A read returns what the microcontroller returns: encoder counts and its timestamp. A write takes
+volts and returns the volts actually applied after clipping and PWM quantisation. Closing, and
+leaving the context manager by any path, commands 0 V.
+"""
+
+from __future__ import annotations
+
+import abc
+import math
+from dataclasses import dataclass, field
+
+
+@dataclass(frozen=True)
+class Reading:
+    """One sample from the rig, as the microcontroller reports it.
+
+    Attributes:
+        x_counts: cart encoder count (0 at the middle of the rack, + toward +X).
+        theta_counts: pendulum encoder count, 0 with the rod hanging at rest, counting up as
+            theta increases.
+        t_us: the microcontroller's time of the sample, microseconds.
+        flags: status and fault flags (see hardware/PROTOCOL.md); 0 on the twin.
+        truth: the true state (x m, x_dot m/s, theta rad, theta_dot rad/s) where the rig knows
+            it (the twin), else None.
+        extra: rig-specific values that go into the log (e.g. the round-trip time).
+    """
+
+    x_counts: int
+    theta_counts: int
+    t_us: int
+    flags: int = 0
+    truth: tuple[float, float, float, float] | None = None
+    extra: dict[str, float] = field(default_factory=dict)
+
+
+def quantise_volts(u: float, voltage_limit: float, pwm_levels: int) -> tuple[float, int]:
+    """Clip ``u`` (V) to +/-voltage_limit and round to the PWM grid.
+
+    Returns the applied volts and the signed duty in [-pwm_levels, pwm_levels]. A NaN or
+    infinite request raises ValueError: it would otherwise become an arbitrary duty.
+    """
+    if not math.isfinite(u):
+        raise ValueError(f"commanded voltage is {u!r}; a controller produced a non-finite value")
+    duty = round(max(-1.0, min(1.0, u / voltage_limit)) * pwm_levels)
+    return duty * voltage_limit / pwm_levels, duty
+
+
+class Rig(abc.ABC):
+    """A cart-pendulum rig the control loop can drive: simulated or real."""
+
+    @abc.abstractmethod
+    def connect(self) -> None:
+        """Open the rig and prepare it (motor at 0 V)."""
+
+    @abc.abstractmethod
+    def read(self) -> Reading:
+        """Sample the encoders now; return the counts and the microcontroller's time."""
+
+    @abc.abstractmethod
+    def write(self, volts: float) -> float:
+        """Command ``volts`` (V) until the next write; return the volts actually applied."""
+
+    @abc.abstractmethod
+    def close(self) -> None:
+        """Command 0 V and release the rig. Safe to call more than once."""
+
+    def advance(self) -> None:
+        """Let one control period pass. The twin steps its physics here; a real rig does
+        nothing because the wall clock (the loop's pacer) moves time forward."""
+
+    def __enter__(self) -> Rig:
+        self.connect()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()

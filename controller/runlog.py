@@ -1,0 +1,98 @@
+"""The run log: one row per control period, kept in memory and optionally streamed to CSV.
+
+Columns (SI units):
+    t, x, x_dot, theta, theta_dot   the true state at the sample time, where the rig knows it
+                                    (the twin); NaN on the real rig
+    x_meas, theta_meas              what the PC computed from the counts (m, rad)
+    x_dot_est, theta_dot_est        the PC's finite-difference velocities (m/s, rad/s)
+    u_cmd                           what the controller asked for (V)
+    u                               the volts actually applied after clipping and PWM
+                                    quantisation; they take effect ``latency`` after t and hold
+                                    for one control period
+    mode                            the controller's active mode (lqr, swingup, brake, ...)
+    x_counts, theta_counts, mcu_time_us, flags
+                                    the raw reading
+followed by any rig-specific columns (the serial rig adds rtt_ms, period_ms, ...).
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+from collections.abc import Sequence
+from pathlib import Path
+from typing import IO
+
+import numpy as np
+
+BASE_COLUMNS = (
+    "t", "x", "x_dot", "theta", "theta_dot",
+    "x_meas", "theta_meas", "x_dot_est", "theta_dot_est",
+    "u_cmd", "u", "mode", "x_counts", "theta_counts", "mcu_time_us", "flags",
+)
+NAN = math.nan
+
+
+class RunLog:
+    """Rows of a run; ``path`` (optional) receives them as CSV as they arrive."""
+
+    def __init__(self, path: str | Path | None = None, extra_columns: Sequence[str] = ()) -> None:
+        self.path = Path(path) if path is not None else None
+        self.columns = BASE_COLUMNS + tuple(extra_columns)
+        self.rows: list[tuple] = []
+        self._fh: IO[str] | None = None
+        self._writer = None
+        if self.path is not None:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            self._fh = self.path.open("w", newline="")
+            self._writer = csv.writer(self._fh)
+            self._writer.writerow(self.columns)
+
+    def append(self, row: tuple) -> None:
+        """Add one row (values in :attr:`columns` order)."""
+        self.rows.append(row)
+        if self._writer is not None:
+            self._writer.writerow(row)
+
+    def flush(self) -> None:
+        """Push everything written so far to disk."""
+        if self._fh is not None and not self._fh.closed:
+            self._fh.flush()
+
+    def close(self) -> None:
+        """Flush and close the CSV file (the rows stay in memory)."""
+        if self._fh is not None and not self._fh.closed:
+            self._fh.flush()
+            self._fh.close()
+
+    def __len__(self) -> int:
+        return len(self.rows)
+
+    def column(self, name: str) -> np.ndarray:
+        """One column as an array (float, or str for ``mode``)."""
+        i = self.columns.index(name)
+        values = [r[i] for r in self.rows]
+        return np.array(values, dtype=object if name == "mode" else float)
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        """All columns as arrays, keyed by name."""
+        return {name: self.column(name) for name in self.columns}
+
+
+def read_log(path: str | Path) -> dict[str, np.ndarray]:
+    """Read a CSV log written by :class:`RunLog` into arrays keyed by column name."""
+    with Path(path).open(newline="") as fh:
+        reader = csv.reader(fh)
+        try:
+            header = next(reader)
+        except StopIteration:
+            raise ValueError(f"log {str(path)!r} is empty; expected a CSV header") from None
+        rows = list(reader)
+    if "t" not in header or "mode" not in header:
+        raise ValueError(f"log {str(path)!r} has no 't'/'mode' columns; is it a run log?")
+    out: dict[str, np.ndarray] = {}
+    for i, name in enumerate(header):
+        values = [r[i] if i < len(r) else "nan" for r in rows]
+        out[name] = np.array(values, dtype=object) if name == "mode" else \
+            np.array([float(v) if v != "" else NAN for v in values])
+    return out

@@ -1,0 +1,69 @@
+"""The supervisor of the paper's section 5: LQR near upright, energy swing-up elsewhere, and
+braking near the rail ends; saturated at the voltage limit. Pure: observation in, volts out.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+
+from controller import laws
+from controller.estimator import Observation
+from controller.lqr import design_gains
+from controller.params import Params
+
+LQR, SWINGUP, BRAKE = "lqr", "swingup", "brake"
+MODES = (LQR, SWINGUP, BRAKE)
+
+
+class Supervisor:
+    """Switches between the paper's laws.
+
+    * ``brake`` when the cart is in the last ``brake_zone`` m of travel and moving toward that
+      end: u = -brake_gain x_dot. (Braking while it moves back toward the middle would only
+      hold it in the zone, so the zone brakes outward motion only.)
+    * ``lqr`` when |theta| < switch_angle: u = -K x + dither (eq. 13).
+    * ``swingup`` otherwise: eq. (14), or eq. (14) plus a centring term with
+      ``swingup_law = centred``.
+
+    Args:
+        params: the run's parameters (gains, limits, rod constants).
+        K: LQR gains; designed from ``params`` by default.
+        linearisation: (A, B) of the MuJoCo model, for ``lqr_design = mujoco``.
+    """
+
+    def __init__(self, params: Params, K: Sequence[float] | None = None,
+                 linearisation: tuple[np.ndarray, np.ndarray] | None = None) -> None:
+        self.params = params
+        gains = design_gains(params, linearisation) if K is None else np.asarray(K, float)
+        self.K = tuple(float(k) for k in gains)
+        self._brake_from = params.x_limit - params.brake_zone
+        self._centred = params.swingup_law == "centred"
+
+    def reset(self) -> None:
+        """The supervisor keeps no state between periods."""
+
+    def mode(self, obs: Observation) -> str:
+        """Which law acts on this observation."""
+        if abs(obs.x) > self._brake_from and obs.x * obs.x_dot > 0.0:
+            return BRAKE
+        return LQR if abs(obs.theta) < self.params.switch_angle else SWINGUP
+
+    def __call__(self, obs: Observation) -> tuple[float, str]:
+        """Volts (saturated at +/-voltage_limit) and the active mode for ``obs``."""
+        p = self.params
+        mode = self.mode(obs)
+        if mode == BRAKE:
+            u = laws.brake(obs.x_dot, p.brake_gain)
+        elif mode == LQR:
+            u = laws.lqr(self.K, obs.x, obs.x_dot, obs.theta, obs.theta_dot)
+            u += laws.dither(obs.x_dot, p.dither_amplitude, p.dither_width)
+        else:
+            u = laws.swingup(obs.theta, obs.theta_dot, obs.x_dot, p.swingup_gain,
+                             p.swingup_damping, p.rod_mass, p.rod_length, p.gravity)
+            if self._centred:
+                u -= p.centre_gain * obs.x + p.centre_damping * obs.x_dot
+            u = max(-p.swingup_voltage, min(p.swingup_voltage, u))
+        limit = p.voltage_limit
+        return max(-limit, min(limit, u)), mode

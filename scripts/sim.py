@@ -1,0 +1,64 @@
+"""Run a scenario on the MuJoCo twin, headless by default, and print its metrics.
+
+    python scripts/sim.py                       # swingup, metrics table, plot under runs/
+    python scripts/sim.py --scenario hold --json --log runs/hold.csv
+    python scripts/sim.py --scenario free --init 0,0,2.6,0 --set cart_friction=0
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from controller.cli import add_param_args, fail, format_table, params_from_args, parse_state, \
+    print_json
+from controller.loop import RunAborted, run
+from controller.metrics import compute_metrics
+from controller.runlog import RunLog
+from twin.scenarios import DEFAULT_SCENARIO, SCENARIOS, build_controller, \
+    disturbance_observer, get_scenario, make_rig
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--scenario", default=DEFAULT_SCENARIO, choices=list(SCENARIOS))
+    parser.add_argument("--duration", type=float, help="run length, s (scenario default)")
+    parser.add_argument("--init", help="initial true state X,XDOT,THETA,THETADOT (SI)")
+    parser.add_argument("--seed", type=int, default=0, help="seed of noise and perturbation")
+    parser.add_argument("--log", metavar="PATH.csv", help="write the run log as CSV")
+    parser.add_argument("--plot", metavar="PATH.png", help="plot x, theta, u, mode vs t")
+    parser.add_argument("--json", action="store_true", help="last line: metrics as JSON")
+    add_param_args(parser)
+    args = parser.parse_args(argv)
+
+    params = params_from_args(args)
+    scenario = get_scenario(args.scenario)
+    duration = args.duration if args.duration is not None else scenario.duration
+    if not duration > 0:
+        fail(f"--duration {duration} s must be positive", code=2)
+    init = parse_state(args.init) if args.init else None
+    rig = make_rig(scenario, params, args.seed, init)
+    controller = build_controller(scenario, params, args.seed, duration)
+    log = RunLog(args.log)
+    try:
+        with rig:
+            run(rig, controller, duration, params, log,
+                observers=disturbance_observer(scenario, rig))
+    except RunAborted as exc:
+        log.close()
+        fail(str(exc), code=130 if exc.interrupted else 1)
+    finally:
+        log.close()
+    metrics = compute_metrics(log.arrays(), params, getattr(controller, "K", None))
+    metrics = {"scenario": scenario.name, "seed": args.seed, **metrics}
+    print(f"scenario {scenario.name}: {scenario.description}")
+    print(format_table(metrics))
+    if args.log:
+        print(f"log: {args.log}")
+    if args.json:
+        print_json(metrics)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

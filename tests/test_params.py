@@ -1,0 +1,62 @@
+"""Parameters: one home, validated overrides from TOML and --set, clear errors."""
+
+from __future__ import annotations
+
+import pytest
+
+from controller.params import ParamError, Params, load_params, parse_set_args
+
+
+def test_defaults_are_the_papers_numbers():
+    p = Params()
+    assert (p.cart_mass, p.rod_mass, p.rod_length) == (1.1, 0.06, 0.6)
+    assert (p.motor_gain, p.motor_damping, p.rail_length) == (0.625, 2.812, 0.972)
+    assert p.control_rate == 50 and p.steps_per_period == 20
+    assert p.x_resolution == 0.1091e-3
+    assert p.theta_resolution == pytest.approx(3.14159265358979 / 1800)
+
+
+def test_set_and_toml_overrides(tmp_path):
+    f = tmp_path / "rig.toml"
+    f.write_text("cart_friction = 0.4\n[motor]\nmotor_gain = 0.7\npwm_levels = 1023\n")
+    p = load_params(f, ["cart_friction=0.9", "lqr_design=discrete"])
+    assert p.cart_friction == 0.9          # --set wins over the file
+    assert p.motor_gain == 0.7 and p.pwm_levels == 1023
+    assert p.lqr_design == "discrete"
+
+
+@pytest.mark.parametrize("item, words", [
+    ("cart_fricton=0.4", ["unknown parameter", "cart_fricton", "cart_friction"]),
+    ("cart_mass=heavy", ["cart_mass", "'heavy'", "not a number", "(0.0, inf]"]),
+    ("cart_mass=-1", ["cart_mass", "-1", "out of range", "(0.0, inf]"]),
+    ("rod_length=nan", ["rod_length", "not a number"]),
+    ("pwm_levels=10.5", ["pwm_levels", "whole number"]),
+    ("lqr_design=magic", ["lqr_design", "magic", "analytic"]),
+    ("control_rate=30", ["not a whole number of physics steps", "0.0333"]),
+    ("latency=0.0035", ["latency", "multiple of physics_timestep"]),
+    ("latency=0.05", ["latency", "exceeds one control period"]),
+])
+def test_bad_overrides_name_key_value_and_range(item, words):
+    with pytest.raises(ParamError) as err:
+        load_params(None, [item])
+    for word in words:
+        assert word in str(err.value), str(err.value)
+
+
+def test_malformed_set_item():
+    with pytest.raises(ParamError, match="key=value"):
+        parse_set_args(["cart_friction"])
+
+
+def test_missing_and_broken_params_file(tmp_path):
+    with pytest.raises(ParamError, match="does not exist"):
+        load_params(tmp_path / "nope.toml")
+    bad = tmp_path / "bad.toml"
+    bad.write_text("cart_friction = = 2")
+    with pytest.raises(ParamError, match="not valid TOML"):
+        load_params(bad)
+
+
+def test_params_are_frozen():
+    with pytest.raises(AttributeError):
+        Params().cart_mass = 2.0  # type: ignore[misc]

@@ -1,0 +1,1 @@
+"""The MuJoCo twin of the rig: model builder, SimRig, scenarios, viewer."""
