@@ -61,9 +61,12 @@ class Params:
     motor_damping: float = _p(2.812, "N*s/m", "paper, eq. (9): C2 (includes the rack's "
                               "viscous friction)", 0.0)
     cart_friction: float = _p(
-        1.3, "N", "calibrated: dry (Coulomb) friction between pinion and rack, chosen so that "
-        "the default `hold` scenario hunts about 10 cm as in the paper's Fig. 7 "
-        "(see scripts/calibrate_friction.py and models/README.md)", 0.0, 50.0)
+        1.22, "N", "calibrated: dry (Coulomb) friction between pinion and rack. Found with "
+        "scripts/calibrate_friction.py, a scan of `hold` (all other parameters default, seeds "
+        "0-4): hunting_amplitude rises with friction (1.20 N: 0.067 m, 1.22 N: 0.076 m, "
+        "1.25 N: 0.085 m, 1.30 N: 0.102 m). The paper's ~10 cm hunting (Fig. 7) needs at "
+        "least 1.20 N for 0.07 m; the paper's settled release (Fig. 8, |theta| < 0.035 rad in "
+        "the last 5 s) allows at most ~1.25 N; 1.22 N sits inside both", 0.0, 50.0)
     voltage_limit: float = _p(24.0, "V", "assumption: 24 V supply to the VNH3SP30", **POSITIVE)
     pwm_levels: int = _p(255, "count", "assumption: 8-bit PWM duty, +/-255 steps", 1, 65535)
 
@@ -105,18 +108,25 @@ class Params:
     dither_width: float = _p(20.0, "s^2/m^2", "paper, eq. (13)", 0.0, 1e6)
 
     # --- swing-up, eq. (14) --------------------------------------------------------------
-    swingup_law: str = _p("paper", "-", "paper: eq. (14) unchanged; centred: eq. (14) plus a "
-                          "cart-centring term", choices=("paper", "centred"))
+    swingup_law: str = _p("centred", "-", "paper: eq. (14) unchanged (K' = swingup_gain, no "
+                          "extra terms); centred: eq. (14)'s form with K' = centred_gain plus "
+                          "friction feed-forward, a centring term and a voltage cap, because "
+                          "the paper's law does not swing up the calibrated twin (docs/swingup.md)",
+                          choices=("paper", "centred"))
     swingup_gain: float = _p(9.0, "V/J", "paper, eq. (14): K' found by trial", 0.0, 1000.0)
     swingup_damping: float = _p(4.5, "V*s/m", "paper, eq. (14): about C2/C1, cancels the "
-                                "back-EMF", -100.0, 100.0)
-    centre_gain: float = _p(0.0, "V/m", "this project: centring term -kx*x of the `centred` "
-                            "law", 0.0, 1000.0)
-    centre_damping: float = _p(0.0, "V*s/m", "this project: centring term -kv*xdot of the "
-                               "`centred` law", 0.0, 1000.0)
-    swingup_voltage: float = _p(24.0, "V", "this project: the swing-up's output is clipped to "
-                                "+/-swingup_voltage (the paper's law: the supply limit)",
-                                **POSITIVE)
+                                "back-EMF (both laws)", -100.0, 100.0)
+    centred_gain: float = _p(20.0, "V/J", "this project: K' of the `centred` law, chosen by a "
+                             "sweep in the calibrated twin (docs/swingup.md)", 0.0, 1000.0)
+    centred_friction_ff: float = _p(3.2, "V", "this project, same sweep: the `centred` law adds "
+                                    "this in the direction of its energy term, to overcome the "
+                                    "rack's dry friction", 0.0, 24.0)
+    centred_x_gain: float = _p(5.0, "V/m", "this project, same sweep: the `centred` law's "
+                               "centring term -k x", 0.0, 1000.0)
+    centred_x_damping: float = _p(0.0, "V*s/m", "this project: the `centred` law's centring "
+                                  "term -k x_dot", 0.0, 1000.0)
+    centred_voltage: float = _p(8.0, "V", "this project, same sweep: the `centred` law's "
+                                "output is clipped to +/-centred_voltage", **POSITIVE)
     switch_angle: float = _p(0.4, "rad", "paper, section 5: LQR when |theta| < 0.4",
                              **POSITIVE)
 

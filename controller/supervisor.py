@@ -24,8 +24,11 @@ class Supervisor:
       end: u = -brake_gain x_dot. (Braking while it moves back toward the middle would only
       hold it in the zone, so the zone brakes outward motion only.)
     * ``lqr`` when |theta| < switch_angle: u = -K x + dither (eq. 13).
-    * ``swingup`` otherwise: eq. (14), or eq. (14) plus a centring term with
-      ``swingup_law = centred``.
+    * ``swingup`` otherwise: eq. (14) as published (``swingup_law = paper``), or by default
+      the ``centred`` law: eq. (14)'s energy term with K' = centred_gain, plus
+      centred_friction_ff volts in its direction (the rack's dry friction would otherwise eat
+      the small pushes near the top), plus the back-EMF term, minus a centring term
+      centred_x_gain x + centred_x_damping x_dot, clipped to +/-centred_voltage.
 
     Args:
         params: the run's parameters (gains, limits, rod constants).
@@ -44,26 +47,29 @@ class Supervisor:
     def reset(self) -> None:
         """The supervisor keeps no state between periods."""
 
-    def mode(self, obs: Observation) -> str:
-        """Which law acts on this observation."""
-        if abs(obs.x) > self._brake_from and obs.x * obs.x_dot > 0.0:
-            return BRAKE
-        return LQR if abs(obs.theta) < self.params.switch_angle else SWINGUP
-
     def __call__(self, obs: Observation) -> tuple[float, str]:
         """Volts (saturated at +/-voltage_limit) and the active mode for ``obs``."""
         p = self.params
-        mode = self.mode(obs)
-        if mode == BRAKE:
-            u = laws.brake(obs.x_dot, p.brake_gain)
-        elif mode == LQR:
+        if abs(obs.theta) < p.switch_angle:
+            mode = LQR
             u = laws.lqr(self.K, obs.x, obs.x_dot, obs.theta, obs.theta_dot)
             u += laws.dither(obs.x_dot, p.dither_amplitude, p.dither_width)
         else:
-            u = laws.swingup(obs.theta, obs.theta_dot, obs.x_dot, p.swingup_gain,
-                             p.swingup_damping, p.rod_mass, p.rod_length, p.gravity)
-            if self._centred:
-                u -= p.centre_gain * obs.x + p.centre_damping * obs.x_dot
-            u = max(-p.swingup_voltage, min(p.swingup_voltage, u))
+            mode = SWINGUP
+            u = self._swingup(obs)
+        if abs(obs.x) > self._brake_from and (obs.x * obs.x_dot > 0.0 or obs.x * u > 0.0):
+            mode = BRAKE
+            u = laws.brake(obs.x_dot, p.brake_gain)
         limit = p.voltage_limit
         return max(-limit, min(limit, u)), mode
+
+    def _swingup(self, obs: Observation) -> float:
+        p = self.params
+        if not self._centred:
+            return laws.swingup(obs.theta, obs.theta_dot, obs.x_dot, p.swingup_gain,
+                                p.swingup_damping, p.rod_mass, p.rod_length, p.gravity)
+        energy = laws.swingup(obs.theta, obs.theta_dot, 0.0, p.centred_gain, 0.0, p.rod_mass,
+                              p.rod_length, p.gravity)
+        u = energy + p.centred_friction_ff * laws.sgn(energy) + p.swingup_damping * obs.x_dot
+        u -= p.centred_x_gain * obs.x + p.centred_x_damping * obs.x_dot
+        return max(-p.centred_voltage, min(p.centred_voltage, u))

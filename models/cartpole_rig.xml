@@ -47,7 +47,7 @@
       <body name="cart" childclass="rig">
         <!-- range = +/-(rail_length - cart_length)/2; the stops act on the pinion, cart_length = 0. -->
         <joint name="cart_slide" type="slide" axis="1 0 0" range="-0.486 0.486"
-               solreflimit="0.004 1" frictionloss="1.3"/>
+               solreflimit="0.004 1" frictionloss="1.22"/>
         <inertial pos="0 0 0" mass="1.1" diaginertia="0.002 0.002 0.002"/>
         <geom name="cart_body" class="cart" type="box" size="0.06 0.04 0.025"/>
         <geom name="motor_can" class="steel" type="cylinder" size="0.018 0.03" pos="0 0.07 -0.005"

@@ -15,6 +15,7 @@ from controller.cli import add_param_args, fail, format_table, params_from_args,
 from controller.loop import RunAborted, run
 from controller.metrics import compute_metrics
 from controller.runlog import RunLog
+from twin.plots import plot_run
 from twin.scenarios import DEFAULT_SCENARIO, SCENARIOS, build_controller, \
     disturbance_observer, get_scenario, make_rig
 
@@ -26,7 +27,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--init", help="initial true state X,XDOT,THETA,THETADOT (SI)")
     parser.add_argument("--seed", type=int, default=0, help="seed of noise and perturbation")
     parser.add_argument("--log", metavar="PATH.csv", help="write the run log as CSV")
-    parser.add_argument("--plot", metavar="PATH.png", help="plot x, theta, u, mode vs t")
+    parser.add_argument("--plot", metavar="PATH.png",
+                        help="plot x, theta, u, mode vs t (default runs/SCENARIO.png)")
+    parser.add_argument("--no-plot", action="store_true", help="do not write a plot")
     parser.add_argument("--json", action="store_true", help="last line: metrics as JSON")
     add_param_args(parser)
     args = parser.parse_args(argv)
@@ -55,6 +58,10 @@ def main(argv: list[str] | None = None) -> int:
     print(format_table(metrics))
     if args.log:
         print(f"log: {args.log}")
+    if not args.no_plot:
+        plot = plot_run(log.arrays(), params, args.plot or f"runs/{scenario.name}.png",
+                        f"{scenario.name}: {scenario.description}")
+        print(f"plot: {plot}")
     if args.json:
         print_json(metrics)
     return 0

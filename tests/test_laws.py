@@ -1,0 +1,95 @@
+"""The paper's laws and the supervisor, against closed forms and the independent eq. (7)."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from controller import laws
+from controller.estimator import Observation
+from controller.params import Params
+from controller.supervisor import BRAKE, LQR, SWINGUP, Supervisor
+from tests.reference_model import eq7_rhs
+
+P = Params()
+ENERGY = dict(rod_mass=P.rod_mass, rod_length=P.rod_length, gravity=P.gravity)
+
+
+def obs(x=0.0, x_dot=0.0, theta=0.0, theta_dot=0.0):
+    return Observation(0.0, x, x_dot, theta, theta_dot)
+
+
+def test_dither_is_eq13():
+    assert laws.dither(0.1, 1.5, 20.0) == pytest.approx(1.5 * math.exp(-0.2))
+    assert laws.dither(-0.1, 1.5, 20.0) == pytest.approx(-1.5 * math.exp(-0.2))
+    assert laws.dither(0.0, 1.5, 20.0) == 0.0             # sgn(0) = 0
+    assert laws.dither(0.3, 0.0, 20.0) == 0.0             # amplitude 0 turns it off
+    assert laws.dither(1e-6, 1.5, 20.0) == pytest.approx(1.5)
+
+
+def test_energy_error_closed_forms():
+    m, l, g = P.rod_mass, P.rod_length, P.gravity
+    assert laws.rod_energy_error(0.0, 0.0, **ENERGY) == pytest.approx(0.0, abs=1e-15)
+    assert laws.rod_energy_error(math.pi, 0.0, **ENERGY) == pytest.approx(-g * l * m)
+    # Hanging and moving just fast enough to reach the top: (1/6) l^2 m w^2 = g l m.
+    w = math.sqrt(6 * g / l)
+    assert laws.rod_energy_error(math.pi, w, **ENERGY) == pytest.approx(0.0, abs=1e-12)
+
+
+@pytest.mark.parametrize("theta, theta_dot", [(2.5, 1.0), (-2.0, 3.0), (1.5, -2.0),
+                                              (-0.8, -1.0), (3.0, 0.5)])
+def test_swingup_pumps_energy_in_eq7(theta, theta_dot):
+    """Below the upright energy, the commanded force makes dE/dt > 0 in the independent
+    model of eq. (7)."""
+    u = laws.swingup(theta, theta_dot, 0.0, 9.0, 4.5, **ENERGY)
+    s = [0.0, 0.0, theta, theta_dot]
+    _, xdd, _, thdd = eq7_rhs(P, u)(0.0, s)
+    m, l, g = P.rod_mass, P.rod_length, P.gravity
+    de_dt = l * l * m * theta_dot * thdd / 3 - 0.5 * l * m * g * math.sin(theta) * theta_dot
+    assert laws.rod_energy_error(theta, theta_dot, **ENERGY) < 0
+    assert de_dt > 0
+
+
+def test_swingup_pushes_from_rest_at_the_bottom():
+    u = laws.swingup(math.pi, 0.0, 0.0, 9.0, 4.5, **ENERGY)
+    assert u == pytest.approx(-9.0 * P.gravity * P.rod_length * P.rod_mass)
+
+
+def test_swingup_cancels_back_emf():
+    assert laws.swingup(2.0, 1.0, 0.5, 9.0, 4.5, **ENERGY) - \
+        laws.swingup(2.0, 1.0, 0.0, 9.0, 4.5, **ENERGY) == pytest.approx(2.25)
+
+
+def test_supervisor_modes_and_saturation():
+    sup = Supervisor(Params(swingup_law="paper"))
+    u, mode = sup(obs(theta=0.1))
+    assert mode == LQR and u == pytest.approx(-sup.K[2] * 0.1)
+    assert sup(obs(theta=0.39))[1] == LQR
+    assert sup(obs(theta=-0.4))[1] == SWINGUP
+    u, mode = sup(obs(x=0.1, x_dot=0.2, theta=0.05))
+    expected = laws.lqr(sup.K, 0.1, 0.2, 0.05, 0.0) + 1.5 * math.exp(-20 * 0.04)
+    assert u == pytest.approx(expected)
+    assert sup(obs(theta=0.39, theta_dot=3))[0] == 24.0    # saturated
+    assert sup(obs(theta=-0.39, theta_dot=-3))[0] == -24.0
+
+
+def test_supervisor_brakes_near_the_ends():
+    sup = Supervisor(Params())
+    u, mode = sup(obs(x=0.40, x_dot=0.5, theta=3.0))     # in the zone, moving out
+    assert mode == BRAKE and u == pytest.approx(-15.0)
+    u, mode = sup(obs(x=-0.40, x_dot=-1.0, theta=0.0))
+    assert mode == BRAKE and u == 24.0                    # -30 * -1 saturates at 24
+    # In the zone, stopped, a law that would push further out is replaced by the brake (0 V).
+    u, mode = sup(obs(x=0.45, x_dot=0.0, theta=0.2))
+    assert mode == BRAKE and u == 0.0
+    # Moving back toward the middle: the law acts.
+    assert sup(obs(x=0.45, x_dot=-0.3, theta=-0.05))[1] == LQR
+    assert sup(obs(x=0.30, x_dot=1.0, theta=0.0))[1] == LQR   # outside the zone
+
+
+def test_paper_law_is_eq14_unchanged():
+    sup = Supervisor(Params(swingup_law="paper"))
+    u, mode = sup(obs(x=0.1, x_dot=0.2, theta=2.0, theta_dot=1.0))
+    assert mode == SWINGUP
+    assert u == pytest.approx(laws.swingup(2.0, 1.0, 0.2, 9.0, 4.5, **ENERGY))

@@ -1,0 +1,55 @@
+"""Figures of a run in the style of the paper's Figs 6-9: x, theta, u and mode against t."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from controller.metrics import state_columns  # noqa: E402
+from controller.params import Params  # noqa: E402
+
+MODE_LEVELS = ("off", "chirp", "swingup", "brake", "lqr")
+
+
+def plot_run(log: dict[str, np.ndarray], params: Params, path: str | Path, title: str) -> Path:
+    """Write a PNG of the run (x m, theta rad, u V, mode) against t (s); return its path."""
+    t = log["t"]
+    x, theta = state_columns(log)
+    fig, axes = plt.subplots(4, 1, figsize=(9, 8.5), sharex=True,
+                             gridspec_kw={"height_ratios": [3, 3, 3, 1.3]})
+    ax_x, ax_th, ax_u, ax_m = axes
+    ax_x.plot(t, x, color="tab:blue", lw=1.2, label="x (true)")
+    ax_x.plot(t, log["x_meas"], color="tab:cyan", lw=0.8, ls="--", label="x (measured)")
+    for s in (-1, 1):
+        ax_x.axhline(s * params.x_limit, color="tab:red", lw=1.0)
+        ax_x.axhline(s * (params.x_limit - params.brake_zone), color="tab:red", lw=0.6, ls=":")
+    ax_x.set_ylabel("x [m]")
+    ax_x.set_ylim(-1.1 * params.x_limit, 1.1 * params.x_limit)
+    ax_x.legend(loc="upper right", fontsize=8)
+    ax_th.plot(t, theta, color="tab:green", lw=1.2)
+    for s in (-1, 1):
+        ax_th.axhline(s * params.switch_angle, color="gray", lw=0.6, ls=":")
+    ax_th.set_ylabel("θ [rad]")
+    ax_u.plot(t, log["u"], color="tab:orange", lw=1.0, drawstyle="steps-post")
+    ax_u.set_ylabel("u [V]")
+    modes = list(log["mode"])
+    levels = [MODE_LEVELS.index(m) if m in MODE_LEVELS else -1 for m in modes]
+    ax_m.plot(t, levels, color="black", lw=1.2, drawstyle="steps-post")
+    ax_m.set_yticks(range(len(MODE_LEVELS)), MODE_LEVELS, fontsize=8)
+    ax_m.set_ylim(-0.5, len(MODE_LEVELS) - 0.5)
+    ax_m.set_ylabel("mode")
+    ax_m.set_xlabel("t [s]")
+    for ax in axes:
+        ax.grid(alpha=0.3)
+    fig.suptitle(title)
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+    return path
