@@ -15,7 +15,7 @@ from controller.params import Params
 
 #: A sample within this distance (m) of an end stop counts as touching it.
 ENDSTOP_MARGIN = 0.5e-3
-#: |theta| (rad) beyond which the rod has fallen.
+#: The rod has fallen if |theta| (rad) reached this in the last 2 s of the run.
 FALLEN_ANGLE = 0.4
 
 
@@ -66,7 +66,7 @@ def compute_metrics(log: dict[str, np.ndarray], params: Params,
     return {
         "duration": float(t[-1] + params.control_period),
         "caught_at": caught_at(log, params),
-        "fell": bool(abs(theta[-1]) >= FALLEN_ANGLE),
+        "fell": bool(np.abs(theta[t >= t[-1] - 2.0 + 1e-9]).max() >= FALLEN_ANGLE),
         "hunting_amplitude": float((second_half.max() - second_half.min()) / 2.0),
         "theta_pp": float(theta[len(theta) // 2:].max() - theta[len(theta) // 2:].min()),
         "max_abs_x": float(np.abs(x).max()),

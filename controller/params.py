@@ -125,7 +125,7 @@ class Params:
                                "centring term -k x", 0.0, 1000.0)
     centred_x_damping: float = _p(0.0, "V*s/m", "this project: the `centred` law's centring "
                                   "term -k x_dot", 0.0, 1000.0)
-    centred_voltage: float = _p(8.0, "V", "this project, same sweep: the `centred` law's "
+    centred_voltage: float = _p(10.0, "V", "this project, same sweep: the `centred` law's "
                                 "output is clipped to +/-centred_voltage", **POSITIVE)
     switch_angle: float = _p(0.4, "rad", "paper, section 5: LQR when |theta| < 0.4",
                              **POSITIVE)
@@ -133,6 +133,10 @@ class Params:
     # --- rail-end protection (paper section 5) -------------------------------------------
     brake_zone: float = _p(0.1, "m", "assumption: the last 0.1 m of travel at each end",
                            0.0, 0.486)
+    brake_decel: float = _p(8.0, "m/s^2", "this project: the brake zone grows to the stopping "
+                            "distance v^2 / (2 brake_decel) + v / control_rate when the cart "
+                            "runs out fast (24 V brakes at about 13 m/s^2); 1e6 gives the "
+                            "paper's fixed zone", **POSITIVE)
     brake_gain: float = _p(30.0, "V*s/m", "paper, section 5: u = -30 Xdot", 0.0, 1000.0)
 
     def __post_init__(self) -> None:

@@ -20,9 +20,10 @@ MODES = (LQR, SWINGUP, BRAKE)
 class Supervisor:
     """Switches between the paper's laws.
 
-    * ``brake`` when the cart is in the last ``brake_zone`` m of travel and moving toward that
-      end: u = -brake_gain x_dot. (Braking while it moves back toward the middle would only
-      hold it in the zone, so the zone brakes outward motion only.)
+    * ``brake`` when the cart is in the last ``brake_zone`` m of travel (or closer to the stop
+      than its stopping distance at ``brake_decel``) and moving toward that end, or when the
+      active law would push it further out: u = -brake_gain x_dot. (Braking while it moves
+      back toward the middle would only hold it in the zone, so inward motion is left alone.)
     * ``lqr`` when |theta| < switch_angle: u = -K x + dither (eq. 13).
     * ``swingup`` otherwise: eq. (14) as published (``swingup_law = paper``), or by default
       the ``centred`` law: eq. (14)'s energy term with K' = centred_gain, plus
@@ -41,7 +42,6 @@ class Supervisor:
         self.params = params
         gains = design_gains(params, linearisation) if K is None else np.asarray(K, float)
         self.K = tuple(float(k) for k in gains)
-        self._brake_from = params.x_limit - params.brake_zone
         self._centred = params.swingup_law == "centred"
 
     def reset(self) -> None:
@@ -57,11 +57,21 @@ class Supervisor:
         else:
             mode = SWINGUP
             u = self._swingup(obs)
-        if abs(obs.x) > self._brake_from and (obs.x * obs.x_dot > 0.0 or obs.x * u > 0.0):
+        if self._in_brake_zone(obs) and (obs.x * obs.x_dot > 0.0 or obs.x * u > 0.0):
             mode = BRAKE
             u = laws.brake(obs.x_dot, p.brake_gain)
         limit = p.voltage_limit
         return max(-limit, min(limit, u)), mode
+
+    def _in_brake_zone(self, obs: Observation) -> bool:
+        """In the last brake_zone m of travel, or closer to the stop than the stopping
+        distance of the outward speed."""
+        p = self.params
+        out = obs.x_dot if obs.x > 0.0 else -obs.x_dot
+        zone = p.brake_zone
+        if out > 0.0:
+            zone = max(zone, out * out / (2.0 * p.brake_decel) + out * p.control_period)
+        return abs(obs.x) > p.x_limit - zone
 
     def _swingup(self, obs: Observation) -> float:
         p = self.params

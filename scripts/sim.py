@@ -8,16 +8,13 @@
 from __future__ import annotations
 
 import argparse
-from pathlib import Path
 
 from controller.cli import add_param_args, fail, format_table, params_from_args, parse_state, \
     print_json
-from controller.loop import RunAborted, run
-from controller.metrics import compute_metrics
+from controller.loop import RunAborted
 from controller.runlog import RunLog
 from twin.plots import plot_run
-from twin.scenarios import DEFAULT_SCENARIO, SCENARIOS, build_controller, \
-    disturbance_observer, get_scenario, make_rig
+from twin.scenarios import DEFAULT_SCENARIO, SCENARIOS, get_scenario, run_scenario
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -40,20 +37,13 @@ def main(argv: list[str] | None = None) -> int:
     if not duration > 0:
         fail(f"--duration {duration} s must be positive", code=2)
     init = parse_state(args.init) if args.init else None
-    rig = make_rig(scenario, params, args.seed, init)
-    controller = build_controller(scenario, params, args.seed, duration)
     log = RunLog(args.log)
     try:
-        with rig:
-            run(rig, controller, duration, params, log,
-                observers=disturbance_observer(scenario, rig))
+        metrics, _ = run_scenario(scenario.name, params, args.seed, duration, init, log)
     except RunAborted as exc:
-        log.close()
         fail(str(exc), code=130 if exc.interrupted else 1)
     finally:
         log.close()
-    metrics = compute_metrics(log.arrays(), params, getattr(controller, "K", None))
-    metrics = {"scenario": scenario.name, "seed": args.seed, **metrics}
     print(f"scenario {scenario.name}: {scenario.description}")
     print(format_table(metrics))
     if args.log:

@@ -86,6 +86,11 @@ def test_supervisor_brakes_near_the_ends():
     # Moving back toward the middle: the law acts.
     assert sup(obs(x=0.45, x_dot=-0.3, theta=-0.05))[1] == LQR
     assert sup(obs(x=0.30, x_dot=1.0, theta=0.0))[1] == LQR   # outside the zone
+    # Running out at 2 m/s, the zone grows to the stopping distance at brake_decel (8 m/s^2):
+    # 2^2 / 16 + 2 * 0.02 = 0.29 m.
+    assert sup(obs(x=0.20, x_dot=2.0, theta=0.0))[1] == BRAKE
+    assert sup(obs(x=0.19, x_dot=2.0, theta=0.0))[1] == LQR
+    assert Supervisor(Params(brake_decel=1e6))(obs(x=0.20, x_dot=2.0))[1] == LQR   # paper
 
 
 def test_paper_law_is_eq14_unchanged():

@@ -8,7 +8,7 @@ the state exactly) and the sensor noise, so different seeds give different, repr
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -112,4 +112,25 @@ def make_rig(scenario: Scenario, params: Params, seed: int = 0,
     return SimRig(params, init=initial_state(scenario, seed, init), seed=seed)
 
 
-ObserverFactory = Callable[[SimRig], list[Observer]]
+
+def run_scenario(name: str, params: Params, seed: int = 0, duration: float | None = None,
+                 init: Sequence[float] | None = None, log=None,
+                 observers: Sequence[Observer] = (), pacer=None):
+    """Run scenario ``name`` on a fresh twin; return (metrics dict, RunLog).
+
+    ``duration`` (s) and ``init`` (SI state) override the scenario's; ``log`` receives rows.
+    """
+    from controller.loop import run
+    from controller.metrics import compute_metrics
+    from controller.runlog import RunLog
+
+    scenario = get_scenario(name)
+    duration = scenario.duration if duration is None else duration
+    rig = make_rig(scenario, params, seed, init)
+    controller = build_controller(scenario, params, seed, duration)
+    log = log if log is not None else RunLog()
+    with rig:
+        run(rig, controller, duration, params, log, pacer=pacer,
+            observers=[*disturbance_observer(scenario, rig), *observers])
+    metrics = compute_metrics(log.arrays(), params, getattr(controller, "K", None))
+    return {"scenario": name, "seed": seed, **metrics}, log
