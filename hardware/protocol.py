@@ -1,0 +1,207 @@
+"""Wire protocol v1 between the PC and the rig's microcontroller (see hardware/PROTOCOL.md).
+
+Pure functions and a streaming decoder; no I/O. A frame on the wire is
+
+    COBS( version | type | seq | payload ... | crc16_lo | crc16_hi ) 0x00
+
+with CRC-16/CCITT-FALSE (poly 0x1021, init 0xFFFF) over version..payload. Decoding arbitrary
+bytes raises nothing but :class:`ProtocolError` (and the streaming decoder raises nothing at
+all: it counts bad frames and drops them).
+"""
+
+from __future__ import annotations
+
+import binascii
+import struct
+from dataclasses import dataclass
+from enum import IntEnum, IntFlag
+
+from cobs import cobs
+
+VERSION = 1
+#: Longest decoded frame (version + type + seq + payload + CRC), bytes.
+MAX_FRAME = 32
+#: Longest encoded frame without its 0x00 delimiter (COBS adds 1 byte per 254).
+MAX_ENCODED = MAX_FRAME + 1
+DELIMITER = b"\x00"
+
+
+class ProtocolError(ValueError):
+    """A frame that cannot be decoded: bad COBS, CRC, version, type, length or payload."""
+
+
+class MsgType(IntEnum):
+    """Message types; replies have the top bit set."""
+
+    STATE_REQUEST = 0x01
+    MOTOR_COMMAND = 0x02
+    ARM = 0x03
+    DISARM = 0x04
+    STATE_REPLY = 0x81
+    ACK = 0x82
+
+
+class Status(IntFlag):
+    """Status flags in every reply."""
+
+    ARMED = 0x01
+    MOTOR_ON = 0x02
+    FAULT = 0x04
+
+
+class Fault(IntFlag):
+    """Latched faults; they stay set until an ARM clears them."""
+
+    WATCHDOG = 0x01        # no valid MOTOR_COMMAND for 100 ms while armed
+    END_OF_TRAVEL = 0x02   # cart count beyond the rail
+    FRAMING_STORM = 0x04   # more than 10 bad frames within 1 s
+
+
+#: Payload layouts (little-endian) and their exact lengths.
+PAYLOAD = {
+    MsgType.STATE_REQUEST: struct.Struct("<"),
+    MsgType.MOTOR_COMMAND: struct.Struct("<h"),          # signed duty
+    MsgType.ARM: struct.Struct("<"),
+    MsgType.DISARM: struct.Struct("<"),
+    MsgType.STATE_REPLY: struct.Struct("<iiIBB"),        # x, theta, t_us, status, faults
+    MsgType.ACK: struct.Struct("<BBh"),                  # status, faults, applied duty
+}
+
+
+@dataclass(frozen=True)
+class Frame:
+    """A decoded message: its type, sequence number (0-255) and raw payload."""
+
+    type: MsgType
+    seq: int
+    payload: bytes = b""
+
+    def fields(self) -> tuple:
+        """The payload unpacked by its type's layout."""
+        return PAYLOAD[self.type].unpack(self.payload)
+
+
+def crc16(data: bytes) -> int:
+    """CRC-16/CCITT-FALSE of ``data``."""
+    return binascii.crc_hqx(data, 0xFFFF)
+
+
+def encode_frame(msg_type: MsgType, seq: int, payload: bytes = b"") -> bytes:
+    """The bytes to send for one message, COBS-encoded and 0x00-terminated."""
+    if not 0 <= seq <= 255:
+        raise ProtocolError(f"sequence number {seq} is outside 0..255")
+    body = bytes((VERSION, int(msg_type), seq)) + payload
+    if len(body) + 2 > MAX_FRAME:
+        raise ProtocolError(f"frame of {len(body) + 2} bytes exceeds {MAX_FRAME}")
+    return cobs.encode(body + struct.pack("<H", crc16(body))) + DELIMITER
+
+
+def decode_frame(encoded: bytes) -> Frame:
+    """Decode one frame (without its delimiter); raise ProtocolError if it is not valid."""
+    if len(encoded) > MAX_ENCODED:
+        raise ProtocolError(f"frame of {len(encoded)} encoded bytes exceeds {MAX_ENCODED}")
+    try:
+        raw = cobs.decode(encoded)
+    except cobs.DecodeError as exc:
+        raise ProtocolError(f"bad COBS: {exc}") from None
+    if len(raw) < 5:
+        raise ProtocolError(f"frame of {len(raw)} bytes is shorter than 5")
+    body, (crc,) = raw[:-2], struct.unpack("<H", raw[-2:])
+    if crc16(body) != crc:
+        raise ProtocolError("CRC mismatch")
+    if body[0] != VERSION:
+        raise ProtocolError(f"protocol version {body[0]}, expected {VERSION}")
+    try:
+        msg_type = MsgType(body[1])
+    except ValueError:
+        raise ProtocolError(f"unknown message type 0x{body[1]:02x}") from None
+    payload = body[3:]
+    if len(payload) != PAYLOAD[msg_type].size:
+        raise ProtocolError(f"{msg_type.name} payload of {len(payload)} bytes, expected "
+                            f"{PAYLOAD[msg_type].size}")
+    return Frame(msg_type, body[2], payload)
+
+
+class StreamDecoder:
+    """Split a byte stream into frames. Never raises; bad frames are counted and dropped.
+
+    The buffer never holds more than MAX_ENCODED bytes: a longer run without a delimiter is
+    discarded up to the next 0x00 (it cannot be a valid frame).
+    """
+
+    def __init__(self) -> None:
+        self._buf = bytearray()
+        self._overflow = False
+        self.bad_frames = 0
+
+    def feed(self, data: bytes) -> list[Frame]:
+        """Add received bytes; return the complete valid frames among them, in order."""
+        frames = []
+        for piece, ends_frame in _split_points(data):
+            if not self._overflow:
+                self._buf += piece
+                if len(self._buf) > MAX_ENCODED:
+                    self._overflow = True
+                    self._buf.clear()
+            if ends_frame:
+                if self._overflow:
+                    self.bad_frames += 1
+                elif self._buf:
+                    try:
+                        frames.append(decode_frame(bytes(self._buf)))
+                    except ProtocolError:
+                        self.bad_frames += 1
+                self._buf.clear()
+                self._overflow = False
+        return frames
+
+    @property
+    def buffered(self) -> int:
+        """Bytes waiting for a delimiter."""
+        return len(self._buf)
+
+
+def _split_points(data: bytes):
+    start = 0
+    while True:
+        end = data.find(DELIMITER, start)
+        if end < 0:
+            if start < len(data):
+                yield data[start:], False
+            return
+        yield data[start:end], True
+        start = end + 1
+
+
+# --- message builders and readers ---------------------------------------------------------
+def state_request(seq: int) -> bytes:
+    """PC -> MCU: ask for the encoder counts now."""
+    return encode_frame(MsgType.STATE_REQUEST, seq)
+
+
+def motor_command(seq: int, duty: int) -> bytes:
+    """PC -> MCU: signed PWM duty (-levels..levels) until the next command."""
+    return encode_frame(MsgType.MOTOR_COMMAND, seq, PAYLOAD[MsgType.MOTOR_COMMAND].pack(duty))
+
+
+def arm(seq: int) -> bytes:
+    """PC -> MCU: clear latched faults and allow the motor to be driven."""
+    return encode_frame(MsgType.ARM, seq)
+
+
+def disarm(seq: int) -> bytes:
+    """PC -> MCU: motor off, commands ignored until the next ARM."""
+    return encode_frame(MsgType.DISARM, seq)
+
+
+def state_reply(seq: int, x_counts: int, theta_counts: int, t_us: int, status: int,
+                faults: int) -> bytes:
+    """MCU -> PC: the counts (signed 32-bit), the MCU time (us, wraps at 2^32), flags."""
+    return encode_frame(MsgType.STATE_REPLY, seq, PAYLOAD[MsgType.STATE_REPLY].pack(
+        x_counts, theta_counts, t_us & 0xFFFFFFFF, status, faults))
+
+
+def ack(seq: int, status: int, faults: int, duty: int) -> bytes:
+    """MCU -> PC: a command was handled; ``duty`` is the one now applied."""
+    return encode_frame(MsgType.ACK, seq, PAYLOAD[MsgType.ACK].pack(status, faults, duty))
+

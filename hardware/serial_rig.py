@@ -1,0 +1,200 @@
+"""SerialRig: the real rig (or its emulator) over RS-232 with protocol v1, behind the Rig
+interface. Each control period costs two transactions: STATE_REQUEST -> STATE_REPLY in read(),
+MOTOR_COMMAND -> ACK in write().
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import time
+import warnings
+from pathlib import Path
+
+import serial
+
+from controller.params import Params
+from controller.rig import Reading, Rig, quantise_volts
+from hardware import protocol as P
+from hardware.protocol import Fault, MsgType, Status
+
+LIST_PORTS_HINT = "list the ports with: python -m serial.tools.list_ports"
+
+
+class RigFault(RuntimeError):
+    """The rig is unreachable, unanswering or faulted; the motor was commanded to 0 V."""
+
+
+class LatencyTimerWarning(UserWarning):
+    """A USB-serial adapter buffers replies for more than 1 ms."""
+
+
+def usb_latency_timer(port: str, sysfs: Path = Path("/sys/bus/usb-serial/devices")) -> int | None:
+    """The latency_timer (ms) of a USB-serial adapter behind ``port``, or None if not one."""
+    name = os.path.basename(os.path.realpath(port)) if port.startswith("/") else port
+    if not re.fullmatch(r"ttyUSB\d+", name):
+        return None
+    try:
+        return int((sysfs / name / "latency_timer").read_text().strip())
+    except (OSError, ValueError):
+        return None
+
+
+def latency_warning(port: str, sysfs: Path = Path("/sys/bus/usb-serial/devices")) -> str | None:
+    """A warning text if the adapter's latency_timer is above 1 ms, else None."""
+    timer = usb_latency_timer(port, sysfs)
+    if timer is None or timer <= 1:
+        return None
+    name = os.path.basename(os.path.realpath(port))
+    return (f"{port}: USB-serial latency_timer is {timer} ms, which delays every reply; set it "
+            f"to 1 ms: echo 1 | sudo tee /sys/bus/usb-serial/devices/{name}/latency_timer")
+
+
+class SerialRig(Rig):
+    """The rig over a serial port.
+
+    Args:
+        port: a device path (``/dev/ttyUSB0``) or a pyserial URL (``socket://127.0.0.1:5555``).
+        params: the run's parameters (voltage limit, PWM levels).
+        baud: the line rate (protocol default 115200 8N1).
+        reply_timeout: how long (s) to wait for each reply.
+        max_misses: consecutive missed or corrupt replies that trigger the safe stop.
+    """
+
+    def __init__(self, port: str, params: Params, baud: int = 115200,
+                 reply_timeout: float = 0.006, max_misses: int = 3) -> None:
+        self.port_name = port
+        self.params = params
+        self.baud = baud
+        self.reply_timeout = reply_timeout
+        self.max_misses = max_misses
+        self.ser: serial.SerialBase | None = None
+        self.decoder = P.StreamDecoder()
+        self._seq = 0
+        self.misses = 0
+        self.last_status = Status(0)
+        self.last_faults = Fault(0)
+        self._last_read_t: float | None = None
+
+    # --- Rig interface ----------------------------------------------------------------------
+    def connect(self) -> None:
+        """Open the port exclusively, flush it, and arm the motor driver."""
+        try:
+            self.ser = serial.serial_for_url(self.port_name, baudrate=self.baud, timeout=0.001,
+                                             write_timeout=0.05, exclusive=True)
+        except (serial.SerialException, ValueError, OSError) as exc:
+            raise RigFault(f"cannot open serial port {self.port_name!r}: {exc}; "
+                           f"{LIST_PORTS_HINT}") from None
+        text = latency_warning(self.port_name)
+        if text:
+            warnings.warn(text, LatencyTimerWarning, stacklevel=2)
+        self.ser.reset_input_buffer()
+        self._transact(P.disarm, MsgType.ACK)
+        ack = self._transact(P.arm, MsgType.ACK)
+        status, faults, _ = ack.fields()
+        if not status & Status.ARMED:
+            self._safe_stop()
+            raise RigFault(f"the rig refused to arm (faults: {Fault(faults)!r}); "
+                           "check the cart is within the rail and try again")
+
+    def read(self) -> Reading:
+        """Ask for the counts; returns them with the MCU time and the round-trip time."""
+        t0 = time.perf_counter()
+        reply = self._transact(P.state_request, MsgType.STATE_REPLY)
+        rtt = time.perf_counter() - t0
+        x, theta, t_us, status, faults = reply.fields()
+        self._check_faults(status, faults)
+        period = 0.0 if self._last_read_t is None else t0 - self._last_read_t
+        self._last_read_t = t0
+        return Reading(x, theta, t_us, flags=status | (faults << 8),
+                       extra={"rtt_ms": rtt * 1e3, "period_ms": period * 1e3})
+
+    def write(self, volts: float) -> float:
+        """Send the PWM duty for ``volts``; return the volts the MCU reports it applied."""
+        p = self.params
+        _, duty = quantise_volts(volts, p.voltage_limit, p.pwm_levels)
+        ack = self._transact(lambda seq: P.motor_command(seq, duty), MsgType.ACK)
+        status, faults, applied = ack.fields()
+        self._check_faults(status, faults)
+        return applied * p.voltage_limit / p.pwm_levels
+
+    def close(self) -> None:
+        """Motor to 0 V and disarm (best effort: the port may be gone), then close the port."""
+        if self.ser is None:
+            return
+        self._safe_stop()
+        try:
+            self.ser.close()
+        except (serial.SerialException, OSError):
+            pass
+        self.ser = None
+
+    # --- transactions -----------------------------------------------------------------------
+    def _next_seq(self) -> int:
+        self._seq = (self._seq + 1) & 0xFF
+        return self._seq
+
+    def _transact(self, build, expected: MsgType) -> P.Frame:
+        """Send a request; return the reply with its sequence number, retrying up to
+        ``max_misses`` consecutive misses, then safe-stop and raise RigFault."""
+        while True:
+            seq = self._next_seq()
+            self._send(build(seq))
+            reply = self._await(seq, expected)
+            if reply is not None:
+                self.misses = 0
+                return reply
+            self.misses += 1
+            if self.misses >= self.max_misses:
+                self._safe_stop()
+                raise RigFault(
+                    f"no valid reply from {self.port_name!r} to {self.misses} consecutive "
+                    f"requests (last: {expected.name} seq {seq}); safe stop: 0 V commanded and "
+                    "disarmed. Check the cable, the baud rate and that the firmware speaks "
+                    "protocol v1 (hardware/PROTOCOL.md)")
+
+    def _send(self, data: bytes) -> None:
+        try:
+            self.ser.write(data)
+        except (serial.SerialException, OSError) as exc:
+            raise RigFault(f"serial port {self.port_name!r} vanished while writing ({exc}); "
+                           "check the USB cable and the rig's power") from None
+
+    def _await(self, seq: int, expected: MsgType) -> P.Frame | None:
+        deadline = time.perf_counter() + self.reply_timeout
+        while time.perf_counter() < deadline:
+            try:
+                data = self.ser.read(max(1, self.ser.in_waiting))
+            except (serial.SerialException, OSError) as exc:
+                raise RigFault(f"serial port {self.port_name!r} vanished while reading "
+                               f"({exc}); check the USB cable and the rig's power") from None
+            for frame in self.decoder.feed(data):
+                if frame.seq == seq and frame.type == expected:
+                    return frame            # anything else (stale, duplicate) is discarded
+        return None
+
+    def _check_faults(self, status: int, faults: int) -> None:
+        self.last_status, self.last_faults = Status(status), Fault(faults)
+        if faults:
+            self._safe_stop()
+            raise RigFault(f"the rig reports fault {Fault(faults)!r} (status "
+                           f"{Status(status)!r}); the motor is off and disarmed. "
+                           f"{_FAULT_HINTS.get(Fault(faults), 'Check the rig')}, then re-run "
+                           "to re-arm")
+
+    def _safe_stop(self) -> None:
+        """0 V and DISARM without waiting for replies (they may never come)."""
+        for frame in (P.motor_command(self._next_seq(), 0), P.disarm(self._next_seq())):
+            try:
+                self.ser.write(frame)
+                self.ser.flush()
+            except (serial.SerialException, OSError, AttributeError):
+                return
+
+
+_FAULT_HINTS = {
+    Fault.WATCHDOG: "The PC was silent for over 100 ms: check the machine's load and the link",
+    Fault.END_OF_TRAVEL: "The cart count went beyond the rail: re-centre the cart by hand and "
+                         "restart the MCU to zero the encoder",
+    Fault.FRAMING_STORM: "Many corrupt frames arrived: check the cable, ground and baud rate",
+}

@@ -1,0 +1,57 @@
+"""Emulate the rig's microcontroller, backed by the MuJoCo twin in real time.
+
+    python scripts/emulate_rig.py                      # a pty; prints PORT /dev/pts/N
+    python scripts/emulate_rig.py --tcp 5555           # PORT socket://127.0.0.1:5555
+    python scripts/emulate_rig.py --faults drop=0.01,delay=0.03 --init 0,0,0.05,0
+
+Then run `python scripts/hardware.py --port <the printed port>`. --faults takes
+drop=RATE, flip=RATE, delay=S, dup, mute=T, close=T, latch=T (see hardware/emulator.py).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+# This file is called hardware.py like the package it uses: put the repository, not scripts/,
+# first on the path so that `import hardware` finds the package.
+sys.path[0] = str(Path(__file__).resolve().parent.parent)
+import signal
+
+from controller.cli import add_param_args, fail, params_from_args, parse_state
+from hardware.emulator import Emulator, parse_faults
+from twin.simrig import HANGING_AT_REST
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--tcp", type=int, metavar="PORT",
+                        help="serve on socket://127.0.0.1:PORT instead of a pty (0: any)")
+    parser.add_argument("--init", help="initial true state X,XDOT,THETA,THETADOT "
+                                       "(default: hanging at rest)")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--faults", help="faults to inject, e.g. drop=0.01,flip=0.01")
+    parser.add_argument("--duration", type=float, help="stop after this many seconds")
+    parser.add_argument("--trace", action="store_true",
+                        help="print an EVENT line for every motor command")
+    add_param_args(parser)
+    args = parser.parse_args(argv)
+    params = params_from_args(args)
+    try:
+        faults = parse_faults(args.faults)
+    except ValueError as exc:
+        fail(str(exc), code=2)
+    init = parse_state(args.init) if args.init else HANGING_AT_REST
+    emulator = Emulator(params, init, args.seed, faults, args.tcp, trace=args.trace)
+    signal.signal(signal.SIGTERM, lambda *_: sys.exit(0))
+    print(f"PORT {emulator.open()}", flush=True)
+    try:
+        emulator.serve(args.duration)
+    except KeyboardInterrupt:
+        pass
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,119 @@
+"""Run the controller on the real rig (or its emulator) over RS-232.
+
+    python scripts/hardware.py --port /dev/ttyUSB0                 # hold: lift the rod first
+    python scripts/hardware.py --port /dev/ttyUSB0 --scenario swingup --log runs/rig.csv
+    python scripts/emulate_rig.py &  python scripts/hardware.py --port /dev/pts/N
+
+The supervisor, the controllers, the estimator and the loop are the ones sim.py uses. The loop
+runs at control_rate on absolute deadlines. Every exit (the end, Ctrl-C, a controller error, a
+vanished port, a rig fault) commands 0 V, disarms, flushes the log and closes the port.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+# This file is called hardware.py like the package it uses: put the repository, not scripts/,
+# first on the path so that `import hardware` finds the package.
+sys.path[0] = str(Path(__file__).resolve().parent.parent)
+
+import numpy as np
+
+from controller.cli import add_param_args, fail, format_table, params_from_args, print_json
+from controller.loop import RunAborted, run
+from controller.metrics import compute_metrics
+from controller.pacing import RealTimePacer
+from controller.runlog import RunLog
+from controller.supervisor import Supervisor
+from hardware.serial_rig import RigFault, SerialRig
+
+DURATIONS = {"hold": 60.0, "swingup": 30.0}
+CHECKS = {
+    KeyboardInterrupt: "stopped by Ctrl-C",
+    RigFault: "check the message above",
+}
+
+
+class DrillFault:
+    """Wraps a controller and raises at ``at`` s: a drill of the controller-error exit path."""
+
+    def __init__(self, controller, at: float) -> None:
+        self.controller, self.at = controller, at
+        self.K = getattr(controller, "K", None)
+
+    def reset(self) -> None:
+        self.controller.reset()
+
+    def __call__(self, obs):
+        if obs.t >= self.at:
+            raise RuntimeError(f"drill: controller error injected at t = {self.at} s")
+        return self.controller(obs)
+
+
+def timing_metrics(log: dict, pacer: RealTimePacer, period: float) -> dict:
+    """Loop timing: period error and round-trip percentiles (ms), overruns."""
+    periods = np.asarray(pacer.periods) * 1e3
+    err = np.abs(periods - period * 1e3)
+    rtt = log["rtt_ms"]
+    pct = lambda a, q: float(np.percentile(a, q)) if len(a) else None  # noqa: E731
+    return {"period_ms_p50": pct(periods, 50), "period_err_ms_p50": pct(err, 50),
+            "period_err_ms_p99": pct(err, 99), "period_err_ms_max":
+            float(err.max()) if len(err) else None,
+            "rtt_ms_p50": pct(rtt, 50), "rtt_ms_p99": pct(rtt, 99),
+            "overruns": pacer.overruns}
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--port", required=True,
+                        help="serial device or pyserial URL, e.g. /dev/ttyUSB0, "
+                             "socket://127.0.0.1:5555")
+    parser.add_argument("--baud", type=int, default=115200)
+    parser.add_argument("--scenario", choices=list(DURATIONS), default="hold")
+    parser.add_argument("--duration", type=float, help="s (hold 60, swingup 30)")
+    parser.add_argument("--log", metavar="PATH.csv", help="write the run log as CSV")
+    parser.add_argument("--json", action="store_true", help="last line: metrics as JSON")
+    parser.add_argument("--drill-fault-at", type=float, metavar="S",
+                        help="raise an error in the controller at S s (safety drill)")
+    add_param_args(parser)
+    args = parser.parse_args(argv)
+    params = params_from_args(args)
+    duration = args.duration or DURATIONS[args.scenario]
+    controller = Supervisor(params)
+    if args.drill_fault_at is not None:
+        controller = DrillFault(controller, args.drill_fault_at)
+    pacer = RealTimePacer(params.control_period)
+    rig = SerialRig(args.port, params, baud=args.baud)
+    log = RunLog(args.log, extra_columns=("rtt_ms", "period_ms"))
+    try:
+        with rig:
+            run(rig, controller, duration, params, log, pacer=pacer)
+    except RigFault as exc:
+        log.close()
+        fail(str(exc))
+    except RunAborted as exc:
+        log.close()
+        cause = exc.cause
+        what = str(cause) if isinstance(cause, RigFault) else str(exc)
+        fail(f"{what}\n{_summary(log, args)}", code=130 if exc.interrupted else 1)
+    finally:
+        log.close()
+    metrics = compute_metrics(log.arrays(), params, controller.K)
+    metrics = {"scenario": args.scenario, "port": args.port, **metrics,
+               **timing_metrics(log.arrays(), pacer, params.control_period)}
+    print(format_table(metrics))
+    print(_summary(log, args))
+    if args.json:
+        print_json(metrics)
+    return 0
+
+
+def _summary(log: RunLog, args) -> str:
+    where = f"; log: {args.log}" if args.log else ""
+    return f"{len(log)} periods logged, motor at 0 V, disarmed, port closed{where}"
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
