@@ -7,6 +7,9 @@ re-anchors to now instead of firing the missed periods back to back (no catch-up
 from __future__ import annotations
 
 import time
+from collections.abc import Sequence
+
+import numpy as np
 
 
 class RealTimePacer:
@@ -43,3 +46,19 @@ class RealTimePacer:
         self.periods.append(now - self._last)
         self._last = now
         self._next += self.period
+
+
+def timing_stats(periods_s: Sequence[float], rtt_ms: Sequence[float], period: float) -> dict:
+    """Loop timing in ms: the period p50, the period error |T_k - T| p50/p99/max, and the
+    round-trip time p50/p99."""
+    periods = np.asarray(periods_s, float) * 1e3
+    err = np.abs(periods - period * 1e3)
+    rtt = np.asarray(rtt_ms, float)
+    rtt = rtt[np.isfinite(rtt)]
+
+    def pct(a: np.ndarray, q: float) -> float | None:
+        return float(np.percentile(a, q)) if len(a) else None
+
+    return {"period_ms_p50": pct(periods, 50), "period_err_ms_p50": pct(err, 50),
+            "period_err_ms_p99": pct(err, 99), "period_err_ms_max": pct(err, 100),
+            "rtt_ms_p50": pct(rtt, 50), "rtt_ms_p99": pct(rtt, 99)}

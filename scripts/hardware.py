@@ -19,21 +19,15 @@ from pathlib import Path
 # first on the path so that `import hardware` finds the package.
 sys.path[0] = str(Path(__file__).resolve().parent.parent)
 
-import numpy as np
-
 from controller.cli import add_param_args, fail, format_table, params_from_args, print_json
 from controller.loop import RunAborted, run
 from controller.metrics import compute_metrics
-from controller.pacing import RealTimePacer
+from controller.pacing import RealTimePacer, timing_stats
 from controller.runlog import RunLog
 from controller.supervisor import Supervisor
 from hardware.serial_rig import RigFault, SerialRig
 
 DURATIONS = {"hold": 60.0, "swingup": 30.0}
-CHECKS = {
-    KeyboardInterrupt: "stopped by Ctrl-C",
-    RigFault: "check the message above",
-}
 
 
 class DrillFault:
@@ -50,19 +44,6 @@ class DrillFault:
         if obs.t >= self.at:
             raise RuntimeError(f"drill: controller error injected at t = {self.at} s")
         return self.controller(obs)
-
-
-def timing_metrics(log: dict, pacer: RealTimePacer, period: float) -> dict:
-    """Loop timing: period error and round-trip percentiles (ms), overruns."""
-    periods = np.asarray(pacer.periods) * 1e3
-    err = np.abs(periods - period * 1e3)
-    rtt = log["rtt_ms"]
-    pct = lambda a, q: float(np.percentile(a, q)) if len(a) else None  # noqa: E731
-    return {"period_ms_p50": pct(periods, 50), "period_err_ms_p50": pct(err, 50),
-            "period_err_ms_p99": pct(err, 99), "period_err_ms_max":
-            float(err.max()) if len(err) else None,
-            "rtt_ms_p50": pct(rtt, 50), "rtt_ms_p99": pct(rtt, 99),
-            "overruns": pacer.overruns}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -102,7 +83,8 @@ def main(argv: list[str] | None = None) -> int:
         log.close()
     metrics = compute_metrics(log.arrays(), params, controller.K)
     metrics = {"scenario": args.scenario, "port": args.port, **metrics,
-               **timing_metrics(log.arrays(), pacer, params.control_period)}
+               **timing_stats(pacer.periods, log.column("rtt_ms"), params.control_period),
+               "overruns": pacer.overruns}
     print(format_table(metrics))
     print(_summary(log, args))
     if args.json:
