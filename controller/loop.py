@@ -85,8 +85,7 @@ def run(rig: Rig, controller: Controller, duration: float, params: Params,
         if pacer is not None:
             pacer.start()
         for k in range(n_periods):
-            row = _one_period(rig, estimator, controller)
-            log.append(row)
+            row = _one_period(rig, estimator, controller, log)
             for observer in observers:
                 observer(row, log)
             rig.advance()
@@ -100,7 +99,9 @@ def run(rig: Rig, controller: Controller, duration: float, params: Params,
     return log
 
 
-def _one_period(rig: Rig, estimator: Estimator, controller: Controller) -> tuple:
+def _one_period(rig: Rig, estimator: Estimator, controller: Controller, log: RunLog) -> tuple:
+    """Read, estimate, decide, write; log the row, also when the write fails (u = NaN), so the
+    log shows every command that was sent."""
     reading = rig.read()
     obs = estimator.update(reading)
     u_cmd, mode = controller(obs)
@@ -108,11 +109,16 @@ def _one_period(rig: Rig, estimator: Estimator, controller: Controller) -> tuple
         raise FloatingPointError(
             f"controller returned {u_cmd!r} V at t = {obs.t:.3f} s from the state "
             f"x={obs.x:.4f} m, theta={obs.theta:.4f} rad; check its parameters")
-    u = rig.write(u_cmd)
-    truth = reading.truth or (math.nan, math.nan, math.nan, math.nan)
-    return (obs.t, *truth, obs.x, obs.theta, obs.x_dot, obs.theta_dot,
-            u_cmd, u, mode, reading.x_counts, reading.theta_counts, reading.t_us, reading.flags,
-            *reading.extra.values())
+    u = math.nan
+    try:
+        u = rig.write(u_cmd)
+    finally:
+        truth = reading.truth or (math.nan, math.nan, math.nan, math.nan)
+        row = (obs.t, *truth, obs.x, obs.theta, obs.x_dot, obs.theta_dot,
+               u_cmd, u, mode, reading.x_counts, reading.theta_counts, reading.t_us,
+               reading.flags, *reading.extra.values())
+        log.append(row)
+    return row
 
 
 def _safe_zero(rig: Rig) -> None:
