@@ -46,16 +46,31 @@ def measure(params, seconds: float, observers=()) -> dict:
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seconds", type=float, default=20.0)
+    parser.add_argument("--viewer", action="store_true",
+                        help="also measure with the meshcat viewer and shadow twin attached")
     add_param_args(parser)
     args = parser.parse_args(argv)
     params = params_from_args(args)
-    stats = measure(params, args.seconds)
-    print(f"emulator over a pty, {stats['periods']} periods of "
-          f"{params.control_period * 1e3:.0f} ms:")
-    for key, value in stats.items():
-        print(f"  {key:18s} {value:.4g}" if isinstance(value, float) else
-              f"  {key:18s} {value}")
+    runs = {"no viewer": measure(params, args.seconds)}
+    if args.viewer:
+        runs["meshcat viewer + shadow"] = measure(params, args.seconds, viewer_observers(params))
+    print(f"emulator over a pty, {args.seconds:g} s of {params.control_period * 1e3:.0f} ms "
+          "periods (ms unless stated):")
+    names = list(runs)
+    print(f"  {'':18s} " + " ".join(f"{n:>24s}" for n in names))
+    for key in runs[names[0]]:
+        print(f"  {key:18s} " + " ".join(f"{runs[n][key]:24.4g}" for n in names))
     return 0
+
+
+def viewer_observers(params) -> list:
+    """The same observers hardware.py --viewer meshcat --shadow adds to the loop."""
+    from twin.shadow import ShadowTwin
+    from twin.viewer import RigScene, ViewerThread, open_visualizer
+
+    shadow = ShadowTwin(params)
+    viewer = ViewerThread(RigScene(open_visualizer(), params, shadow=True), shadow_rig=shadow)
+    return [shadow, viewer.start()]
 
 
 if __name__ == "__main__":

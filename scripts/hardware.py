@@ -3,6 +3,7 @@
     python scripts/hardware.py --port /dev/ttyUSB0                 # hold: lift the rod first
     python scripts/hardware.py --port /dev/ttyUSB0 --scenario swingup --log runs/rig.csv
     python scripts/emulate_rig.py &  python scripts/hardware.py --port /dev/pts/N
+    python scripts/hardware.py --port /dev/ttyUSB0 --viewer meshcat --shadow
 
 The supervisor, the controllers, the estimator and the loop are the ones sim.py uses. The loop
 runs at control_rate on absolute deadlines. Every exit (the end, Ctrl-C, a controller error, a
@@ -58,6 +59,11 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--json", action="store_true", help="last line: metrics as JSON")
     parser.add_argument("--drill-fault-at", type=float, metavar="S",
                         help="raise an error in the controller at S s (safety drill)")
+    parser.add_argument("--viewer", choices=["none", "meshcat"], default="none",
+                        help="meshcat: show the measured state live in a browser")
+    parser.add_argument("--zmq-url", help="connect to a running meshcat server instead")
+    parser.add_argument("--shadow", action="store_true",
+                        help="with --viewer: add a translucent twin run from the same commands")
     add_param_args(parser)
     args = parser.parse_args(argv)
     params = params_from_args(args)
@@ -68,9 +74,10 @@ def main(argv: list[str] | None = None) -> int:
     pacer = RealTimePacer(params.control_period)
     rig = SerialRig(args.port, params, baud=args.baud)
     log = RunLog(args.log, extra_columns=("rtt_ms", "period_ms"))
+    observers = start_viewer(args, params) if args.viewer == "meshcat" else []
     try:
         with rig:
-            run(rig, controller, duration, params, log, pacer=pacer)
+            run(rig, controller, duration, params, log, pacer=pacer, observers=observers)
     except RigFault as exc:
         log.close()
         fail(str(exc))
@@ -81,6 +88,8 @@ def main(argv: list[str] | None = None) -> int:
         fail(f"{what}\n{_summary(log, args)}", code=130 if exc.interrupted else 1)
     finally:
         log.close()
+        for observer in observers:
+            getattr(observer, "stop", lambda: None)()
     metrics = compute_metrics(log.arrays(), params, controller.K)
     metrics = {"scenario": args.scenario, "port": args.port, **metrics,
                **timing_stats(pacer.periods, log.column("rtt_ms"), params.control_period),
@@ -90,6 +99,19 @@ def main(argv: list[str] | None = None) -> int:
     if args.json:
         print_json(metrics)
     return 0
+
+
+def start_viewer(args, params) -> list:
+    """The loop's observers for the viewer: (the shadow twin, then) the drawing thread. The
+    drawing happens in the thread, off the 50 Hz path; the shadow steps the twin (~0.1 ms)."""
+    from twin.shadow import ShadowTwin
+    from twin.viewer import RigScene, ViewerThread, open_visualizer
+
+    vis = open_visualizer(args.zmq_url)
+    print(f"viewer: {vis.url()}", flush=True)
+    shadow = ShadowTwin(params) if args.shadow else None
+    viewer = ViewerThread(RigScene(vis, params, shadow=args.shadow), shadow_rig=shadow).start()
+    return [shadow, viewer] if shadow else [viewer]
 
 
 def _summary(log: RunLog, args) -> str:

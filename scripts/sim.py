@@ -3,18 +3,29 @@
     python scripts/sim.py                       # swingup, metrics table, plot under runs/
     python scripts/sim.py --scenario hold --json --log runs/hold.csv
     python scripts/sim.py --scenario free --init 0,0,2.6,0 --set cart_friction=0
+    python scripts/sim.py --viewer meshcat --scenario kick --speed 0.5
+    python scripts/sim.py --scenario swingup --record runs/swingup.html
 """
 
 from __future__ import annotations
 
 import argparse
+import sys
 
 from controller.cli import add_param_args, fail, format_table, params_from_args, parse_state, \
     print_json
 from controller.loop import RunAborted
+from controller.pacing import RealTimePacer
 from controller.runlog import RunLog
 from twin.plots import plot_run
 from twin.scenarios import DEFAULT_SCENARIO, SCENARIOS, get_scenario, run_scenario
+
+
+def export_html(log, params, path, vis):
+    """The self-contained HTML animation (see twin.viewer.export_html)."""
+    from twin.viewer import export_html as export
+
+    return export(log, params, path, vis)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -28,6 +39,13 @@ def main(argv: list[str] | None = None) -> int:
                         help="plot x, theta, u, mode vs t (default runs/SCENARIO.png)")
     parser.add_argument("--no-plot", action="store_true", help="do not write a plot")
     parser.add_argument("--json", action="store_true", help="last line: metrics as JSON")
+    parser.add_argument("--viewer", choices=["none", "meshcat"], default="none",
+                        help="meshcat: watch the run in a browser, paced to real time")
+    parser.add_argument("--zmq-url", help="connect to a running meshcat server instead")
+    parser.add_argument("--speed", type=float, default=1.0,
+                        help="with a viewer: F times faster (or slower) than real time")
+    parser.add_argument("--record", metavar="PATH.html",
+                        help="write a self-contained HTML animation of the run")
     add_param_args(parser)
     args = parser.parse_args(argv)
 
@@ -36,14 +54,21 @@ def main(argv: list[str] | None = None) -> int:
     duration = args.duration if args.duration is not None else scenario.duration
     if not duration > 0:
         fail(f"--duration {duration} s must be positive", code=2)
+    if not args.speed > 0:
+        fail(f"--speed {args.speed} must be positive", code=2)
     init = parse_state(args.init) if args.init else None
     log = RunLog(args.log)
+    viewer = start_viewer(args, params) if args.viewer == "meshcat" else None
+    pacer = RealTimePacer(params.control_period, args.speed) if viewer else None
     try:
-        metrics, _ = run_scenario(scenario.name, params, args.seed, duration, init, log)
+        metrics, _ = run_scenario(scenario.name, params, args.seed, duration, init, log,
+                                  observers=[viewer] if viewer else [], pacer=pacer)
     except RunAborted as exc:
         fail(str(exc), code=130 if exc.interrupted else 1)
     finally:
         log.close()
+        if viewer:
+            viewer.stop()
     print(f"scenario {scenario.name}: {scenario.description}")
     print(format_table(metrics))
     if args.log:
@@ -52,9 +77,24 @@ def main(argv: list[str] | None = None) -> int:
         plot = plot_run(log.arrays(), params, args.plot or f"runs/{scenario.name}.png",
                         f"{scenario.name}: {scenario.description}")
         print(f"plot: {plot}")
+    if args.record:
+        path = export_html(log.arrays(), params, args.record,
+                           viewer.scene.vis if viewer else None)
+        print(f"recording: {path}")
     if args.json:
         print_json(metrics)
+    if viewer and sys.stdin.isatty():
+        input("run finished; press Enter to close the viewer ")
     return 0
+
+
+def start_viewer(args, params):
+    """A meshcat server (or --zmq-url), the rig scene, and the thread that draws it."""
+    from twin.viewer import RigScene, ViewerThread, open_visualizer
+
+    vis = open_visualizer(args.zmq_url)
+    print(f"viewer: {vis.url()}", flush=True)
+    return ViewerThread(RigScene(vis, params)).start()
 
 
 if __name__ == "__main__":

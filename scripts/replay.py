@@ -1,0 +1,61 @@
+"""Replay a run log from sim.py or hardware.py in the meshcat viewer, or export it as HTML.
+
+    python scripts/replay.py runs/hold.csv --viewer meshcat [--speed 2]
+    python scripts/replay.py runs/rig.csv --record runs/rig.html
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+sys.path[0] = str(Path(__file__).resolve().parent.parent)   # the packages, not scripts/
+
+from controller.cli import add_param_args, fail, params_from_args  # noqa: E402
+from controller.runlog import read_log  # noqa: E402
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("log", help="a CSV run log")
+    parser.add_argument("--viewer", choices=["none", "meshcat"], default="meshcat")
+    parser.add_argument("--zmq-url", help="connect to a running meshcat server instead")
+    parser.add_argument("--speed", type=float, default=1.0, help="F times real time")
+    parser.add_argument("--record", metavar="PATH.html", help="write an HTML animation")
+    add_param_args(parser)
+    args = parser.parse_args(argv)
+    params = params_from_args(args)
+    if not args.speed > 0:
+        fail(f"--speed {args.speed} must be positive", code=2)
+    try:
+        log = read_log(args.log)
+    except (OSError, ValueError) as exc:
+        fail(f"cannot replay {args.log!r}: {exc}", code=2)
+    from twin.viewer import RigScene, export_html, log_states, open_visualizer
+
+    vis = open_visualizer(args.zmq_url)
+    if args.record:
+        print(f"recording: {export_html(log, params, args.record, vis)}")
+        return 0
+    if args.viewer == "none":
+        return 0
+    print(f"viewer: {vis.url()}", flush=True)
+    scene = RigScene(vis, params)
+    t_wall0 = time.perf_counter()
+    t_log0 = float(log["t"][0])
+    try:
+        for t, x, theta, u, mode in log_states(log):
+            delay = t_wall0 + (t - t_log0) / args.speed - time.perf_counter()
+            if delay > 0:
+                time.sleep(delay)
+            scene.draw(x, theta, u, str(mode))
+    except KeyboardInterrupt:
+        return 130
+    print(f"replayed {len(log['t'])} rows of {args.log}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,107 @@
+"""The meshcat viewer in a real browser: the live page shows the rig and animates, and the
+exported HTML renders offline."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import numpy as np
+
+from controller.params import Params
+from tests.browser import foreground_pixels, require_browser, screenshots
+from tests.test_scripts import ROOT
+from twin.viewer import RigScene
+
+MIN_RIG_PIXELS = 1500
+
+
+def test_scene_poses_follow_the_state():
+    """The rod follows theta, the arrow follows u, and one lamp is lit."""
+
+    class Nothing:
+        def __getitem__(self, key):
+            return self
+
+        def __getattr__(self, name):
+            return lambda *a, **k: None
+
+    scene = RigScene(Nothing(), Params())
+    poses = scene.poses(0.1, 0.3, -12.0, "brake")
+    rod = poses["cart/rod"][0]
+    tip = rod @ np.array([0, 0, 0.6, 1.0])
+    assert np.allclose(tip[[0, 2]], [0.6 * np.sin(0.3), 0.6 * np.cos(0.3)])
+    arrow, scale = poses["cart/arrow"]
+    assert scale[0] == 0.12 and arrow[0, 3] < 0          # 12 V toward -X
+    lit = [k for k, (m, _) in poses.items() if "lamp" in k and m[2, 3] > 0]
+    assert lit == ["cart/lamp/brake"]
+
+
+def test_pinion_turns_by_minus_x_over_r():
+    scene = RigScene.__new__(RigScene)
+    scene.params = Params()
+    for x in (0.0, 0.005, -0.012):
+        m = scene.poses(x, 0.0, 0.0, "lqr")["cart/pinion"][0]
+        angle = np.arctan2(m[0, 2], m[0, 0])
+        assert np.isclose(angle, -x / 0.01, atol=1e-9)
+
+
+def test_live_viewer_shows_the_rig_and_animates(tmp_path):
+    require_browser()
+    proc = subprocess.Popen([sys.executable, "scripts/sim.py", "--viewer", "meshcat",
+                             "--scenario", "swingup", "--duration", "25", "--no-plot"],
+                            cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        url = None
+        for line in proc.stdout:
+            if line.startswith("viewer: "):
+                url = line.split(" ", 1)[1].strip()
+                break
+        assert url and url.startswith("http://127.0.0.1:")
+        a, b = screenshots(url, [4.0, 5.0], tmp_path / "live")
+    finally:
+        proc.terminate()
+        proc.wait(timeout=10)
+    assert foreground_pixels(a) > MIN_RIG_PIXELS, "the viewer page shows no rig"
+    assert np.abs(a - b).sum(axis=2).astype(bool).sum() > 200, "the run does not animate"
+
+
+def test_exported_html_renders_offline(tmp_path):
+    require_browser()
+    html = tmp_path / "run.html"
+    r = subprocess.run([sys.executable, "scripts/sim.py", "--scenario", "kick", "--duration",
+                        "3", "--no-plot", "--record", str(html)], cwd=ROOT,
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    text = html.read_text()
+    assert "http://" not in text.split("<script>", 1)[0]          # nothing fetched to start
+    assert "MeshCat.Viewer" in text
+    (shot,) = screenshots(html.as_uri(), [2.0], tmp_path / "html")
+    assert foreground_pixels(shot) > MIN_RIG_PIXELS
+
+
+def test_replay_exports_a_log_and_rejects_a_bad_one(tmp_path):
+    log = tmp_path / "hold.csv"
+    subprocess.run([sys.executable, "scripts/sim.py", "--scenario", "hold", "--duration", "2",
+                    "--no-plot", "--log", str(log)], cwd=ROOT, check=True, capture_output=True)
+    html = tmp_path / "hold.html"
+    r = subprocess.run([sys.executable, "scripts/replay.py", str(log), "--record", str(html)],
+                       cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    assert html.stat().st_size > 100_000 and "set_animation" in html.read_text()
+    bad = tmp_path / "bad.csv"
+    bad.write_text("a,b\n1,2\n")
+    r = subprocess.run([sys.executable, "scripts/replay.py", str(bad)], cwd=ROOT,
+                       capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2 and "is it a run log" in r.stderr and "Traceback" not in r.stderr
+
+
+def test_hardware_viewer_with_shadow_runs_against_the_emulator(tmp_path):
+    from tests.emulator_process import EmulatorProcess
+
+    with EmulatorProcess("--init", "0,0,0.02,0") as emu:
+        r = subprocess.run([sys.executable, "scripts/hardware.py", "--port", emu.port,
+                            "--duration", "2", "--viewer", "meshcat", "--shadow", "--json"],
+                           cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    assert "viewer: http://127.0.0.1:" in r.stdout
