@@ -7,7 +7,7 @@ import math
 
 def sgn(value: float) -> float:
     """Sign with sgn(0) = 0, as MATLAB's sign() that the paper's eq. (13) was written with."""
-    return (value > 0.0) - (value < 0.0)
+    return 1.0 if value > 0.0 else (-1.0 if value < 0.0 else 0.0)
 
 
 def lqr(K: tuple[float, float, float, float], x: float, x_dot: float, theta: float,
@@ -24,6 +24,15 @@ def dither(x_dot: float, amplitude: float, width: float) -> float:
     paper's form, and part of why its cart hunts.
     """
     return amplitude * math.exp(-width * x_dot * x_dot) * sgn(x_dot)
+
+
+def feedforward(x_dot: float, u_lqr: float, amplitude: float, width: float) -> float:
+    """Friction feed-forward: amplitude * exp(-width x_dot^2) * sgn(u_lqr), V.
+
+    The shape of eq. (13), but the sign comes from the force the LQR asks for, so it also
+    acts while the cart sticks (x_dot = 0), when eq. (13) gives nothing.
+    """
+    return amplitude * math.exp(-width * x_dot * x_dot) * sgn(u_lqr)
 
 
 def rod_energy_error(theta: float, theta_dot: float, rod_mass: float, rod_length: float,

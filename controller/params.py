@@ -106,6 +106,10 @@ class Params:
     # --- stiction compensation, eq. (13) -------------------------------------------------
     dither_amplitude: float = _p(1.5, "V", "paper, eq. (13); 0 turns it off", 0.0, 24.0)
     dither_width: float = _p(20.0, "s^2/m^2", "paper, eq. (13)", 0.0, 1e6)
+    compensation: str = _p("dither", "-", "dither: eq. (13), sign of the measured velocity; "
+                           "feedforward: the same shape with the sign of the LQR command, so "
+                           "it also pushes while the cart sticks (this project, issue #6)",
+                           choices=("dither", "feedforward"))
 
     # --- swing-up, eq. (14) --------------------------------------------------------------
     swingup_law: str = _p("centred", "-", "paper: eq. (14) unchanged (K' = swingup_gain, no "

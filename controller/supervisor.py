@@ -24,7 +24,8 @@ class Supervisor:
       than its stopping distance at ``brake_decel``) and moving toward that end, or when the
       active law would push it further out: u = -brake_gain x_dot. (Braking while it moves
       back toward the middle would only hold it in the zone, so inward motion is left alone.)
-    * ``lqr`` when |theta| < switch_angle: u = -K x + dither (eq. 13).
+    * ``lqr`` when |theta| < switch_angle: u = -K x + dither (eq. 13), or with
+      ``compensation = feedforward`` the same term signed by the LQR command.
     * ``swingup`` otherwise: eq. (14) as published (``swingup_law = paper``), or by default
       the ``centred`` law: eq. (14)'s energy term with K' = centred_gain, plus
       centred_friction_ff volts in its direction (the rack's dry friction would otherwise eat
@@ -43,6 +44,7 @@ class Supervisor:
         gains = design_gains(params, linearisation) if K is None else np.asarray(K, float)
         self.K = tuple(float(k) for k in gains)
         self._centred = params.swingup_law == "centred"
+        self._feedforward = params.compensation == "feedforward"
 
     def reset(self) -> None:
         """The supervisor keeps no state between periods."""
@@ -53,7 +55,10 @@ class Supervisor:
         if abs(obs.theta) < p.switch_angle:
             mode = LQR
             u = laws.lqr(self.K, obs.x, obs.x_dot, obs.theta, obs.theta_dot)
-            u += laws.dither(obs.x_dot, p.dither_amplitude, p.dither_width)
+            if self._feedforward:
+                u += laws.feedforward(obs.x_dot, u, p.dither_amplitude, p.dither_width)
+            else:
+                u += laws.dither(obs.x_dot, p.dither_amplitude, p.dither_width)
         else:
             mode = SWINGUP
             u = self._swingup(obs)

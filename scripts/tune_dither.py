@@ -1,0 +1,140 @@
+"""Tune the stiction compensation in the calibrated twin: a batched, robust sweep.
+
+    python scripts/tune_dither.py                           # 10x10 grid of the paper's law
+    python scripts/tune_dither.py --set compensation=feedforward
+    python scripts/tune_dither.py --grid 6x6 --amplitude 1 4 --width 1 100 --optimise 40
+
+Every candidate runs `hold` (60 s) over 3 seeds x 4 friction levels (+-30 % of the calibrated
+value) and `kick` at the 4 friction levels, with sensor noise and latency on. The paper's
+(1.5 V, 20) is always scored too. Writes a CSV of every candidate x case and a heatmap PNG,
+and prints the recommendation as --set arguments for sim.py or hardware.py.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from controller.cli import add_param_args, fail, params_from_args
+from twin import tuning
+
+
+def parse_grid(text: str) -> tuple[int, int]:
+    try:
+        a, w = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        fail(f"--grid {text!r} must be AxW, e.g. 10x10", code=2)
+    if a < 1 or w < 1:
+        fail(f"--grid {text!r} needs at least 1x1", code=2)
+    return a, w
+
+
+def optimise(params, cases, trials: int, seed: int, amp_range, width_range, threads, bar):
+    """Optuna (TPE) over the same objective, asked in batches of 10 candidates."""
+    try:
+        import optuna
+    except ImportError:
+        fail("--optimise needs optuna: pip install -e '.[tune]'", code=2)
+    optuna.logging.set_verbosity(optuna.logging.WARNING)
+    study = optuna.create_study(sampler=optuna.samplers.TPESampler(seed=seed))
+    found = []
+    for start in range(0, trials, 10):
+        batch = [study.ask() for _ in range(min(10, trials - start))]
+        amps = [t.suggest_float("amplitude", *amp_range) for t in batch]
+        widths = [t.suggest_float("width", *width_range, log=True) for t in batch]
+        s = tuning.score(params, amps, widths, cases, threads, bar.update)
+        for i, trial in enumerate(batch):
+            study.tell(trial, 1.0 if s.rejected[i] else float(s.worst_hunting[i]))
+        found.append(s)
+    return found
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--grid", default="10x10", help="amplitudes x widths (default 10x10)")
+    parser.add_argument("--amplitude", type=float, nargs=2, default=[0.0, 5.0],
+                        metavar=("LO", "HI"), help="V, linear (default 0 5)")
+    parser.add_argument("--width", type=float, nargs=2, default=[1.0, 300.0],
+                        metavar=("LO", "HI"), help="s^2/m^2, logarithmic (default 1 300)")
+    parser.add_argument("--spread", type=float, default=0.3, help="friction +-fraction")
+    parser.add_argument("--levels", type=int, default=4, help="friction levels")
+    parser.add_argument("--seeds", type=int, default=3, help="hold seeds a friction level")
+    parser.add_argument("--no-kick", action="store_true", help="score hold only")
+    parser.add_argument("--duration", type=float, default=60.0, help="hold length, s")
+    parser.add_argument("--optimise", type=int, default=0, metavar="N",
+                        help="after the grid, N optuna trials (batched)")
+    parser.add_argument("--seed", type=int, default=0, help="seeds the cases and optuna")
+    parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--out", default="runs/tune", help="folder for the CSV and PNG")
+    add_param_args(parser)
+    args = parser.parse_args(argv)
+    params = tuning.scoring_params(params_from_args(args))
+    n_amp, n_width = parse_grid(args.grid)
+    amps, widths = tuning.grid(tuple(args.amplitude), tuple(args.width), n_amp, n_width)
+    amps = np.append(amps, tuning.PAPER[0])
+    widths = np.append(widths, tuning.PAPER[1])
+    cases = [tuning.Case(c.scenario, c.friction, c.seed + args.seed) for c in
+             tuning.make_cases(params, args.spread, args.levels, args.seeds, not args.no_kick)]
+
+    periods = sum(round((args.duration if c == "hold" else 20.0) * params.control_rate)
+                  for c in dict.fromkeys(k.scenario for k in cases))
+    total = periods * (1 + -(-args.optimise // 10))
+    hold_cases = sum(c.scenario == "hold" for c in cases)
+    print(f"compensation: {params.compensation}; {len(amps)} candidates x {len(cases)} cases "
+          f"({hold_cases} hold x {args.duration:g} s, {len(cases) - hold_cases} kick x 20 s); "
+          f"x_noise {params.x_noise:.3g} m, theta_noise {params.theta_noise:.3g} rad, "
+          f"latency {params.latency * 1e3:g} ms; frictions "
+          f"{sorted({round(c.friction, 3) for c in cases})} N")
+    print(f"objective: {tuning.OBJECTIVE}")
+    t0 = time.perf_counter()
+    with tqdm(total=total, desc="control periods (all candidates at once)") as bar:
+        scores = tuning.score(params, amps, widths, cases, args.threads, bar.update,
+                              args.duration)
+        extra = optimise(params, cases, args.optimise, args.seed, tuple(args.amplitude),
+                         tuple(args.width), args.threads, bar) if args.optimise else []
+    wall = time.perf_counter() - t0
+    out = Path(args.out)
+    scores.write_csv(out / f"{params.compensation}.csv", params.compensation)
+    png = tuning.heatmap(scores, n_amp, n_width, out / f"{params.compensation}_heatmap.png",
+                         f"{params.compensation}: worst-case hold hunting over "
+                         f"{hold_cases} cases")
+    candidates = [(scores, i) for i in range(len(amps))] + \
+        [(s, i) for s in extra for i in range(len(s.amplitude))]
+    admissible = [(s, i) for s, i in candidates if not s.rejected[i]]
+    sim_s = sum(len(s.amplitude) for s, _ in [(scores, 0), *[(s, 0) for s in extra]]) * \
+        sum((args.duration if c.scenario == "hold" else 20.0) for c in cases)
+    print(f"scored {len(candidates)} candidates in {wall:.1f} s wall "
+          f"({sim_s / wall:.0f} simulated s per wall s); CSV {out}/{params.compensation}.csv; "
+          f"heatmap {png}")
+    paper = scores.summary(len(amps) - 1)
+    _print_summary("paper (1.5 V, 20)", paper)
+    if not admissible:
+        print("no candidate survived every case (all fell or hit a stop)")
+        return 1
+    best_s, best_i = min(admissible, key=lambda si: (si[0].worst_hunting[si[1]],
+                                                     si[0].mean_hunting[si[1]]))
+    best = best_s.summary(best_i)
+    _print_summary("best", best)
+    ratio = best["hunting_amplitude_worst"] / paper["hunting_amplitude_worst"]
+    print(f"worst-case hunting: best / paper = {ratio:.3f}")
+    print(f"recommendation: --set compensation={params.compensation} "
+          f"--set dither_amplitude={best['amplitude']:.3g} "
+          f"--set dither_width={best['width']:.3g}")
+    return 0
+
+
+def _print_summary(label: str, s: dict) -> None:
+    state = "REJECTED" if s["rejected"] else "ok"
+    print(f"{label:18s} amplitude {s['amplitude']:.3g} V width {s['width']:.3g}: "
+          f"hunting worst {s['hunting_amplitude_worst'] * 100:.2f} cm mean "
+          f"{s['hunting_amplitude_mean'] * 100:.2f} cm; theta_pp worst "
+          f"{s['theta_pp_worst']:.4f} rad; u_rms worst {s['u_rms_worst']:.2f} V; "
+          f"falls {s['falls']}; endstop hits {s['endstop_hits']} [{state}]")
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

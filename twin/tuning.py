@@ -1,0 +1,174 @@
+"""Robust scoring of stiction-compensation candidates in the calibrated twin (issue #6).
+
+Every candidate (amplitude V, width s^2/m^2) runs `hold` over seeds x friction levels and
+`kick` over the friction levels, with sensor noise and latency on. A candidate that falls or
+touches an end stop in any case is rejected. The objective is the worst-case hunting amplitude
+over the hold cases (lower is better), ties broken by the mean.
+"""
+
+from __future__ import annotations
+
+import csv
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from controller.params import Params
+from twin.batch import BatchResult, Case, run_batch
+
+PAPER = (1.5, 20.0)
+OBJECTIVE = ("minimise the worst-case hold hunting_amplitude (half peak-to-peak of x over the "
+             "last half of each hold run) over all friction levels and seeds; reject any "
+             "candidate that falls or touches an end stop in any hold or kick case; ties by the "
+             "mean hunting")
+
+
+def scoring_params(params: Params) -> Params:
+    """The run's parameters with sensor noise on (half a count, unless set) and latency kept."""
+    changes = {}
+    if params.x_noise == 0.0:
+        changes["x_noise"] = 0.5 * params.x_resolution
+    if params.theta_noise == 0.0:
+        changes["theta_noise"] = 0.5 * params.theta_resolution
+    return params.replace(**changes)
+
+
+def make_cases(params: Params, spread: float = 0.3, levels: int = 4, seeds: int = 3,
+               kick: bool = True) -> list[Case]:
+    """Hold cases (levels x seeds) and kick cases (levels, seed 0) around the calibrated
+    friction, from (1 - spread) to (1 + spread) times it."""
+    frictions = params.cart_friction * np.linspace(1 - spread, 1 + spread, levels)
+    cases = [Case("hold", float(f), s) for f in frictions for s in range(seeds)]
+    if kick:
+        cases += [Case("kick", float(f), 0) for f in frictions]
+    return cases
+
+
+@dataclass
+class Scores:
+    """Per-candidate summary and the per-case table."""
+
+    amplitude: np.ndarray
+    width: np.ndarray
+    cases: list[Case]
+    results: dict[str, BatchResult]          # by scenario
+    case_index: dict[str, list[int]]
+
+    def hold(self, metric: str) -> np.ndarray:
+        return getattr(self.results["hold"], metric)
+
+    @property
+    def worst_hunting(self) -> np.ndarray:
+        return self.hold("hunting_amplitude").max(axis=1)
+
+    @property
+    def mean_hunting(self) -> np.ndarray:
+        return self.hold("hunting_amplitude").mean(axis=1)
+
+    @property
+    def rejected(self) -> np.ndarray:
+        bad = np.zeros(len(self.amplitude), bool)
+        for r in self.results.values():
+            bad |= r.fell.any(axis=1) | (r.endstop_hits > 0).any(axis=1)
+        return bad
+
+    def best(self) -> int:
+        """Index of the best admissible candidate (ValueError if none is)."""
+        order = np.lexsort((self.mean_hunting, self.worst_hunting))
+        for i in order:
+            if not self.rejected[i]:
+                return int(i)
+        raise ValueError("every candidate fell or hit an end stop in some case")
+
+    def summary(self, i: int) -> dict:
+        """Worst and mean of each metric for candidate ``i``."""
+        out = {"amplitude": float(self.amplitude[i]), "width": float(self.width[i]),
+               "rejected": bool(self.rejected[i])}
+        for metric in ("hunting_amplitude", "theta_pp", "u_rms"):
+            values = np.concatenate([getattr(r, metric)[i] for r in self.results.values()]) \
+                if metric != "hunting_amplitude" else self.hold(metric)[i]
+            out[f"{metric}_worst"] = float(values.max())
+            out[f"{metric}_mean"] = float(values.mean())
+        out["falls"] = int(sum(r.fell[i].sum() for r in self.results.values()))
+        out["endstop_hits"] = int(sum(r.endstop_hits[i].sum() for r in self.results.values()))
+        return out
+
+    def write_csv(self, path: Path, compensation: str) -> None:
+        """One row per candidate x case."""
+        path.parent.mkdir(parents=True, exist_ok=True)
+        with path.open("w", newline="") as fh:
+            w = csv.writer(fh)
+            w.writerow(["compensation", "amplitude_V", "width_s2_m2", "scenario", "friction_N",
+                        "seed", "hunting_amplitude_m", "theta_pp_rad", "u_rms_V", "fell",
+                        "endstop_hits"])
+            for name, idx in self.case_index.items():
+                r = self.results[name]
+                for i in range(len(self.amplitude)):
+                    for j, c in enumerate(idx):
+                        case = self.cases[c]
+                        w.writerow([compensation, self.amplitude[i], self.width[i], name,
+                                    f"{case.friction:.4f}", case.seed,
+                                    f"{r.hunting_amplitude[i, j]:.6f}",
+                                    f"{r.theta_pp[i, j]:.6f}", f"{r.u_rms[i, j]:.4f}",
+                                    int(r.fell[i, j]), int(r.endstop_hits[i, j])])
+
+
+def score(params: Params, amplitude: Sequence[float], width: Sequence[float],
+          cases: Sequence[Case], nthread: int = 2,
+          progress: Callable[[int], None] | None = None,
+          hold_duration: float = 60.0) -> Scores:
+    """Run every candidate in every case (batched) and collect the scores."""
+    results, index = {}, {}
+    for name in dict.fromkeys(c.scenario for c in cases):
+        idx = [k for k, c in enumerate(cases) if c.scenario == name]
+        duration = hold_duration if name == "hold" else None
+        results[name] = run_batch(params, amplitude, width, [cases[k] for k in idx],
+                                  duration, nthread, progress)
+        index[name] = idx
+    return Scores(np.asarray(amplitude, float), np.asarray(width, float), list(cases),
+                  results, index)
+
+
+def grid(amp_range: tuple[float, float], width_range: tuple[float, float], n_amp: int,
+         n_width: int) -> tuple[np.ndarray, np.ndarray]:
+    """Amplitudes linear, widths logarithmic; flattened (amplitude, width) pairs."""
+    amps = np.linspace(*amp_range, n_amp)
+    widths = np.geomspace(*width_range, n_width)
+    a, w = np.meshgrid(amps, widths, indexing="ij")
+    return a.ravel(), w.ravel()
+
+
+def heatmap(scores: Scores, n_amp: int, n_width: int, path: Path, title: str) -> Path:
+    """PNG of worst-case hunting over amplitude x width; rejected candidates hatched."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    worst = scores.worst_hunting[: n_amp * n_width].reshape(n_amp, n_width) * 100
+    rejected = scores.rejected[: n_amp * n_width].reshape(n_amp, n_width)
+    amps = scores.amplitude[: n_amp * n_width].reshape(n_amp, n_width)[:, 0]
+    widths = scores.width[: n_amp * n_width].reshape(n_amp, n_width)[0]
+    fig, ax = plt.subplots(figsize=(8, 6))
+    im = ax.imshow(np.where(rejected, np.nan, worst), origin="lower", aspect="auto",
+                   cmap="viridis_r", extent=[-0.5, n_width - 0.5, -0.5, n_amp - 0.5])
+    for i, j in zip(*np.nonzero(rejected)):
+        ax.text(j, i, "×", ha="center", va="center", color="red", fontsize=12)
+    for i in range(n_amp):
+        for j in range(n_width):
+            if not rejected[i, j]:
+                ax.text(j, i, f"{worst[i, j]:.1f}", ha="center", va="center", fontsize=7,
+                        color="white" if worst[i, j] > np.nanmedian(worst) else "black")
+    ax.set_xticks(range(n_width), [f"{w:.3g}" for w in widths], rotation=45)
+    ax.set_yticks(range(n_amp), [f"{a:.2f}" for a in amps])
+    ax.set_xlabel("width [s²/m²]")
+    ax.set_ylabel("amplitude [V]")
+    ax.set_title(title, fontsize=10)
+    fig.colorbar(im, label="worst-case hunting amplitude [cm] (× = fell or hit a stop)")
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+    return path
