@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import signal
 import sys
 from collections.abc import Sequence
 
@@ -77,3 +78,12 @@ def format_table(metrics: dict, keys: Sequence[str] | None = None) -> str:
 def print_json(metrics: dict) -> None:
     """Print the metrics as one JSON line (the last line of stdout)."""
     print(json.dumps(metrics), flush=True)
+
+
+def exit_cleanly_on_sigterm() -> None:
+    """Turn SIGTERM into SystemExit, so that the loop's safe stop, the log flush and atexit
+    clean-ups (e.g. the meshcat server) also run when the process is terminated."""
+    def handler(signum, frame):
+        raise SystemExit(143)
+
+    signal.signal(signal.SIGTERM, handler)

@@ -20,7 +20,8 @@ from pathlib import Path
 # first on the path so that `import hardware` finds the package.
 sys.path[0] = str(Path(__file__).resolve().parent.parent)
 
-from controller.cli import add_param_args, fail, format_table, params_from_args, print_json
+from controller.cli import add_param_args, exit_cleanly_on_sigterm, fail, format_table, \
+    params_from_args, print_json
 from controller.loop import RunAborted, run
 from controller.metrics import compute_metrics
 from controller.pacing import RealTimePacer, timing_stats
@@ -66,6 +67,7 @@ def main(argv: list[str] | None = None) -> int:
                         help="with --viewer: add a translucent twin run from the same commands")
     add_param_args(parser)
     args = parser.parse_args(argv)
+    exit_cleanly_on_sigterm()
     params = params_from_args(args)
     duration = args.duration or DURATIONS[args.scenario]
     controller = Supervisor(params)

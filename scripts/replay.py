@@ -13,7 +13,7 @@ from pathlib import Path
 
 sys.path[0] = str(Path(__file__).resolve().parent.parent)   # the packages, not scripts/
 
-from controller.cli import add_param_args, fail, params_from_args  # noqa: E402
+from controller.cli import add_param_args, exit_cleanly_on_sigterm, fail, params_from_args  # noqa: E402,E501
 from controller.runlog import read_log  # noqa: E402
 
 
@@ -26,6 +26,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--record", metavar="PATH.html", help="write an HTML animation")
     add_param_args(parser)
     args = parser.parse_args(argv)
+    exit_cleanly_on_sigterm()
     params = params_from_args(args)
     if not args.speed > 0:
         fail(f"--speed {args.speed} must be positive", code=2)

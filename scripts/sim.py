@@ -12,8 +12,8 @@ from __future__ import annotations
 import argparse
 import sys
 
-from controller.cli import add_param_args, fail, format_table, params_from_args, parse_state, \
-    print_json
+from controller.cli import add_param_args, exit_cleanly_on_sigterm, fail, format_table, \
+    params_from_args, parse_state, print_json
 from controller.loop import RunAborted
 from controller.pacing import RealTimePacer
 from controller.runlog import RunLog
@@ -48,6 +48,7 @@ def main(argv: list[str] | None = None) -> int:
                         help="write a self-contained HTML animation of the run")
     add_param_args(parser)
     args = parser.parse_args(argv)
+    exit_cleanly_on_sigterm()
 
     params = params_from_args(args)
     scenario = get_scenario(args.scenario)

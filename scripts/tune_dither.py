@@ -6,7 +6,7 @@
 
 Every candidate runs `hold` (60 s) over 3 seeds x 4 friction levels (+-30 % of the calibrated
 value) and `kick` at the 4 friction levels, with sensor noise and latency on. The paper's
-(1.5 V, 20) is always scored too. Writes a CSV of every candidate x case and a heatmap PNG,
+eq. (13) at (1.5 V, 20) is always scored too, as the baseline. Writes a CSV of every candidate x case and a heatmap PNG,
 and prints the recommendation as --set arguments for sim.py or hardware.py.
 """
 
@@ -75,14 +75,16 @@ def main(argv: list[str] | None = None) -> int:
     params = tuning.scoring_params(params_from_args(args))
     n_amp, n_width = parse_grid(args.grid)
     amps, widths = tuning.grid(tuple(args.amplitude), tuple(args.width), n_amp, n_width)
-    amps = np.append(amps, tuning.PAPER[0])
-    widths = np.append(widths, tuning.PAPER[1])
+    paper_in_batch = params.compensation == "dither"
+    if paper_in_batch:                   # the paper's eq. (13) setting, scored alongside
+        amps = np.append(amps, tuning.PAPER[0])
+        widths = np.append(widths, tuning.PAPER[1])
     cases = [tuning.Case(c.scenario, c.friction, c.seed + args.seed) for c in
              tuning.make_cases(params, args.spread, args.levels, args.seeds, not args.no_kick)]
 
     periods = sum(round((args.duration if c == "hold" else 20.0) * params.control_rate)
                   for c in dict.fromkeys(k.scenario for k in cases))
-    total = periods * (1 + -(-args.optimise // 10))
+    total = periods * (1 + -(-args.optimise // 10) + (not paper_in_batch))
     hold_cases = sum(c.scenario == "hold" for c in cases)
     print(f"compensation: {params.compensation}; {len(amps)} candidates x {len(cases)} cases "
           f"({hold_cases} hold x {args.duration:g} s, {len(cases) - hold_cases} kick x 20 s); "
@@ -96,6 +98,9 @@ def main(argv: list[str] | None = None) -> int:
                               args.duration)
         extra = optimise(params, cases, args.optimise, args.seed, tuple(args.amplitude),
                          tuple(args.width), args.threads, bar) if args.optimise else []
+        paper_scores = scores if paper_in_batch else tuning.score(
+            params.replace(compensation="dither"), [tuning.PAPER[0]], [tuning.PAPER[1]],
+            cases, args.threads, bar.update, args.duration)
     wall = time.perf_counter() - t0
     out = Path(args.out)
     scores.write_csv(out / f"{params.compensation}.csv", params.compensation)
@@ -110,8 +115,8 @@ def main(argv: list[str] | None = None) -> int:
     print(f"scored {len(candidates)} candidates in {wall:.1f} s wall "
           f"({sim_s / wall:.0f} simulated s per wall s); CSV {out}/{params.compensation}.csv; "
           f"heatmap {png}")
-    paper = scores.summary(len(amps) - 1)
-    _print_summary("paper (1.5 V, 20)", paper)
+    paper = paper_scores.summary(len(paper_scores.amplitude) - 1)
+    _print_summary("paper eq. (13)", paper)
     if not admissible:
         print("no candidate survived every case (all fell or hit a stop)")
         return 1

@@ -4,15 +4,18 @@ speed comparison with the project's own loop (scripts/bench.py)."""
 from __future__ import annotations
 
 import collections
+import os
 
-import numpy as np
-from dm_control import mujoco as dm_mujoco
-from dm_control.rl import control
+os.environ.setdefault("MUJOCO_GL", "egl")    # headless: dm_control must not look for X11
 
-from controller.estimator import Estimator
-from controller.params import Params
-from controller.rig import Reading, quantise_volts
-from twin.model import CART, ROD, build_spec
+import numpy as np  # noqa: E402
+from dm_control import mujoco as dm_mujoco  # noqa: E402
+from dm_control.rl import control  # noqa: E402
+
+from controller.estimator import Estimator  # noqa: E402
+from controller.params import Params  # noqa: E402
+from controller.rig import Reading, quantise_volts  # noqa: E402
+from twin.model import CART, ROD, build_spec  # noqa: E402
 
 
 class CountsTask(control.Task):
