@@ -291,4 +291,4 @@ class Emulator:
             pass
 
     def _event(self, now: float, text: str) -> None:
-        print(f"EVENT t={now:.3f} {text}", file=self.out, flush=True)
+        print(f"EVENT t={now:.4f} {text}", file=self.out, flush=True)

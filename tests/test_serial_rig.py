@@ -57,7 +57,7 @@ def test_the_watchdog_stops_the_motor_within_100_ms_of_silence():
         rig.close()
         (t_cmd, _), = emu.events(r"^command .* applied=32$")
         (t_off, _), = emu.events(r"fault WATCHDOG")
-        assert 0.1 <= t_off - t_cmd <= 0.105
+        assert 0.1 - 2e-4 <= t_off - t_cmd <= 0.105      # events are printed to 0.1 ms
 
 
 def test_wrong_port_is_one_clear_line():
