@@ -9,6 +9,7 @@ import math
 
 import numpy as np
 
+from controller.estimator import wrap_angles
 from controller.lqr import design_gains
 from controller.params import Params
 
@@ -35,15 +36,8 @@ class BatchEstimator:
             x_dot = (x_counts - self._prev[0]) * self.x_res / self.period
             theta_dot = (theta_counts - self._prev[1]) * self.theta_res / self.period
         self._prev = (x_counts, theta_counts)
-        theta = wrap(theta_counts * self.theta_res + math.pi)
+        theta = wrap_angles(theta_counts * self.theta_res + math.pi)
         return x_counts * self.x_res, x_dot, theta, theta_dot
-
-
-def wrap(theta: np.ndarray) -> np.ndarray:
-    """Wrap angles (rad) to (-pi, pi] like controller.estimator.wrap_angle."""
-    wrapped = np.fmod(theta + math.pi, 2.0 * math.pi)
-    wrapped = np.where(wrapped <= 0.0, wrapped + 2.0 * math.pi, wrapped)
-    return wrapped - math.pi
 
 
 class BatchSupervisor:

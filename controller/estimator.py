@@ -9,6 +9,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import numpy as np
+
 from controller.params import Params
 from controller.rig import Reading
 
@@ -21,6 +23,13 @@ def wrap_angle(theta: float) -> float:
     wrapped = math.fmod(theta + math.pi, 2.0 * math.pi)
     if wrapped <= 0.0:
         wrapped += 2.0 * math.pi
+    return wrapped - math.pi
+
+
+def wrap_angles(theta: np.ndarray) -> np.ndarray:
+    """Wrap an array of angles (rad) to (-pi, pi], as wrap_angle does one."""
+    wrapped = np.fmod(np.asarray(theta, float) + math.pi, 2.0 * math.pi)
+    wrapped = np.where(wrapped <= 0.0, wrapped + 2.0 * math.pi, wrapped)
     return wrapped - math.pi
 
 

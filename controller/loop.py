@@ -117,7 +117,7 @@ def _one_period(rig: Rig, estimator: Estimator, controller: Controller, log: Run
         row = (obs.t, *truth, obs.x, obs.theta, obs.x_dot, obs.theta_dot,
                u_cmd, u, mode, reading.x_counts, reading.theta_counts, reading.t_us,
                reading.flags, *reading.extra.values())
-        log.append(row)
+        log.append(row, tuple(reading.extra))
     return row
 
 

@@ -10,7 +10,7 @@ import math
 
 import numpy as np
 
-from controller.estimator import wrap_angle
+from controller.estimator import wrap_angles
 from controller.params import Params
 
 #: A sample within this distance (m) of an end stop counts as touching it.
@@ -24,7 +24,7 @@ def state_columns(log: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
     x, theta = log["x"], log["theta"]
     if len(x) and np.isnan(x).all():
         x, theta = log["x_meas"], log["theta_meas"]
-    return x, np.vectorize(wrap_angle, otypes=[float])(theta) if len(theta) else theta
+    return x, wrap_angles(theta)
 
 
 def caught_at(log: dict[str, np.ndarray], params: Params, hold: float = 2.0) -> float | None:

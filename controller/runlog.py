@@ -34,11 +34,15 @@ NAN = math.nan
 
 
 class RunLog:
-    """Rows of a run; ``path`` (optional) receives them as CSV as they arrive."""
+    """Rows of a run; ``path`` (optional) receives them as CSV as they arrive.
 
-    def __init__(self, path: str | Path | None = None, extra_columns: Sequence[str] = ()) -> None:
+    The rig-specific columns are the keys of the first reading's ``extra`` (the loop passes
+    them with the first row); the CSV header is written with that row.
+    """
+
+    def __init__(self, path: str | Path | None = None) -> None:
         self.path = Path(path) if path is not None else None
-        self.columns = BASE_COLUMNS + tuple(extra_columns)
+        self.columns = BASE_COLUMNS
         self.rows: list[tuple] = []
         self._fh: IO[str] | None = None
         self._writer = None
@@ -46,10 +50,13 @@ class RunLog:
             self.path.parent.mkdir(parents=True, exist_ok=True)
             self._fh = self.path.open("w", newline="")
             self._writer = csv.writer(self._fh)
-            self._writer.writerow(self.columns)
 
-    def append(self, row: tuple) -> None:
-        """Add one row (values in :attr:`columns` order)."""
+    def append(self, row: tuple, extra_columns: Sequence[str] = ()) -> None:
+        """Add one row (values in :attr:`columns` order, then the extra columns')."""
+        if not self.rows:
+            self.columns = BASE_COLUMNS + tuple(extra_columns)
+            if self._writer is not None:
+                self._writer.writerow(self.columns)
         self.rows.append(row)
         if self._writer is not None:
             self._writer.writerow(row)
@@ -61,6 +68,8 @@ class RunLog:
 
     def close(self) -> None:
         """Flush and close the CSV file (the rows stay in memory)."""
+        if self._writer is not None and not self.rows and not self._fh.closed:
+            self._writer.writerow(self.columns)          # an empty run still has a header
         if self._fh is not None and not self._fh.closed:
             self._fh.flush()
             self._fh.close()

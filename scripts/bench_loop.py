@@ -32,7 +32,7 @@ def measure(params, seconds: float, observers=()) -> dict:
     try:
         port = emu.stdout.readline().split()[1]
         pacer = RealTimePacer(params.control_period)
-        log = RunLog(extra_columns=("rtt_ms", "period_ms"))
+        log = RunLog()
         with SerialRig(port, params) as rig:
             run(rig, Supervisor(params), seconds, params, log, pacer=pacer,
                 observers=observers)

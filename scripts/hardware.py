@@ -75,7 +75,7 @@ def main(argv: list[str] | None = None) -> int:
         controller = DrillFault(controller, args.drill_fault_at)
     pacer = RealTimePacer(params.control_period)
     rig = SerialRig(args.port, params, baud=args.baud)
-    log = RunLog(args.log, extra_columns=("rtt_ms", "period_ms"))
+    log = RunLog(args.log)
     observers = start_viewer(args, params) if args.viewer == "meshcat" else []
     try:
         with rig:

@@ -2,7 +2,8 @@
 
     python scripts/tune_dither.py                           # 10x10 grid of the paper's law
     python scripts/tune_dither.py --set compensation=feedforward
-    python scripts/tune_dither.py --grid 6x6 --amplitude 1 4 --width 1 100 --optimise 40
+    python scripts/tune_dither.py --grid 6x6 --amplitude 1 4 --width 1 100 \
+        --optimise 40
 
 Every candidate runs `hold` (60 s) over 3 seeds x 4 friction levels (+-30 % of the calibrated
 value) and `kick` at the 4 friction levels, with sensor noise and latency on. The paper's

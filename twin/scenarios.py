@@ -13,9 +13,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from controller.loop import Controller, Observer
+from controller.loop import Controller, Observer, run
+from controller.metrics import compute_metrics
 from controller.openloop import Chirp, ZeroVolts
 from controller.params import Params
+from controller.runlog import RunLog
 from controller.supervisor import Supervisor
 from twin.simrig import SimRig
 
@@ -120,10 +122,6 @@ def run_scenario(name: str, params: Params, seed: int = 0, duration: float | Non
 
     ``duration`` (s) and ``init`` (SI state) override the scenario's; ``log`` receives rows.
     """
-    from controller.loop import run
-    from controller.metrics import compute_metrics
-    from controller.runlog import RunLog
-
     scenario = get_scenario(name)
     duration = scenario.duration if duration is None else duration
     rig = make_rig(scenario, params, seed, init)
