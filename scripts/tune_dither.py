@@ -7,8 +7,9 @@
 
 Every candidate runs `hold` (60 s) over 3 seeds x 4 friction levels (+-30 % of the calibrated
 value) and `kick` at the 4 friction levels, with sensor noise and latency on. The paper's
-eq. (13) at (1.5 V, 20) is always scored too, as the baseline. Writes a CSV of every candidate x case and a heatmap PNG,
-and prints the recommendation as --set arguments for sim.py or hardware.py.
+eq. (13) at (1.5 V, 20) is always scored too, as the baseline. Writes a CSV of every
+candidate x case and a heatmap PNG, and prints the recommendation as --set arguments for
+sim.py or hardware.py.
 """
 
 from __future__ import annotations

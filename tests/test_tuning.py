@@ -20,8 +20,9 @@ def _tune(out, *extra):
 
 
 def test_same_seed_same_sweep(tmp_path):
-    a, b = _tune(tmp_path / "a"), _tune(tmp_path / "b")
+    a = _tune(tmp_path / "a")
     assert a.returncode == 0, a.stderr
+    assert _tune(tmp_path / "b").returncode == 0
     csv_a = (tmp_path / "a" / "dither.csv").read_text()
     assert csv_a == (tmp_path / "b" / "dither.csv").read_text()
     assert len(csv_a.splitlines()) == 1 + 5 * 2              # (2x2 + paper) x 2 cases
