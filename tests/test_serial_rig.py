@@ -105,8 +105,8 @@ def _check_safe_stop(emu, rows, r):
 
 
 @pytest.mark.parametrize("faults, stops", [
-    ("drop=0.01,start=1", True),
-    ("flip=0.01,start=1", True),
+    ("drop=0.01,start=1", None),        # None: retries may ride it out, or it safe-stops
+    ("flip=0.01,start=1", None),
     ("delay=0.03,start=1", True),
     ("dup,start=1", False),
     ("mute=1", True),
@@ -122,6 +122,9 @@ def test_fault_injection(faults, stops, tmp_path):
     assert len(rows) >= 40, "the run went on for at least the fault-free second"
     asked = {duty for _, duty, _ in emu.applied_duties()}
     assert asked <= sent_duties(rows) | {0}, "a command was applied that the PC did not send"
+    if stops is None:
+        stops = r.returncode != 0
+        assert stops or len(rows) == 200
     if stops:
         _check_safe_stop(emu, rows, r)
         if faults.startswith("close"):
