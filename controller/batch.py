@@ -13,7 +13,7 @@ from controller.estimator import wrap_angles
 from controller.lqr import design_gains
 from controller.params import Params
 
-MODE_CODES = {"lqr": 0, "swingup": 1, "brake": 2}
+MODE_CODES = {"lqr": 0, "swingup": 1, "brake": 2, "off": 3}
 
 
 class BatchEstimator:
@@ -63,14 +63,15 @@ class BatchSupervisor:
         u_lqr = u_lqr + self.amplitude * np.exp(-self.width * x_dot * x_dot) * np.sign(
             sign_source)
         lqr = np.abs(theta) < p.switch_angle
-        u = np.where(lqr, u_lqr, self._swingup(x, x_dot, theta, theta_dot))
+        off = p.fallback == "off"
+        u = np.where(lqr, u_lqr, 0.0 if off else self._swingup(x, x_dot, theta, theta_dot))
         out = np.where(x > 0.0, x_dot, -x_dot)
         zone = np.where(out > 0.0, np.maximum(p.brake_zone, out * out / (2.0 * p.brake_decel)
                                               + out * p.control_period), p.brake_zone)
         brake = (np.abs(x) > p.x_limit - zone) & ((x * x_dot > 0.0) | (x * u > 0.0))
         u = np.where(brake, -p.brake_gain * x_dot, u)
-        mode = np.where(brake, MODE_CODES["brake"], np.where(lqr, MODE_CODES["lqr"],
-                                                             MODE_CODES["swingup"]))
+        other = MODE_CODES["off" if off else "swingup"]
+        mode = np.where(brake, MODE_CODES["brake"], np.where(lqr, MODE_CODES["lqr"], other))
         return np.clip(u, -p.voltage_limit, p.voltage_limit), mode
 
     def _swingup(self, x, x_dot, theta, theta_dot) -> np.ndarray:

@@ -131,6 +131,9 @@ class Params:
                                   "term -k x_dot", 0.0, 1000.0)
     centred_voltage: float = _p(10.0, "V", "this project, same sweep: the `centred` law's "
                                 "output is clipped to +/-centred_voltage", **POSITIVE)
+    fallback: str = _p("swingup", "-", "what acts when |theta| >= switch_angle: the swing-up, or "
+                       "off (0 V, e.g. hardware.py hold: lift the rod by hand into the LQR "
+                       "region)", choices=("swingup", "off"))
     switch_angle: float = _p(0.4, "rad", "paper, section 5: LQR when |theta| < 0.4",
                              **POSITIVE)
 

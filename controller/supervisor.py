@@ -13,8 +13,8 @@ from controller.estimator import Observation
 from controller.lqr import design_gains
 from controller.params import Params
 
-LQR, SWINGUP, BRAKE = "lqr", "swingup", "brake"
-MODES = (LQR, SWINGUP, BRAKE)
+LQR, SWINGUP, BRAKE, OFF = "lqr", "swingup", "brake", "off"
+MODES = (LQR, SWINGUP, BRAKE, OFF)
 
 
 class Supervisor:
@@ -26,6 +26,7 @@ class Supervisor:
       back toward the middle would only hold it in the zone, so inward motion is left alone.)
     * ``lqr`` when |theta| < switch_angle: u = -K x + dither (eq. 13), or with
       ``compensation = feedforward`` the same term signed by the LQR command.
+    * ``off`` (0 V) otherwise if ``fallback = off``; else
     * ``swingup`` otherwise: eq. (14) as published (``swingup_law = paper``), or by default
       the ``centred`` law: eq. (14)'s energy term with K' = centred_gain, plus
       centred_friction_ff volts in its direction (the rack's dry friction would otherwise eat
@@ -59,6 +60,8 @@ class Supervisor:
                 u += laws.feedforward(obs.x_dot, u, p.dither_amplitude, p.dither_width)
             else:
                 u += laws.dither(obs.x_dot, p.dither_amplitude, p.dither_width)
+        elif p.fallback == "off":
+            mode, u = OFF, 0.0
         else:
             mode = SWINGUP
             u = self._swingup(obs)

@@ -69,6 +69,8 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     exit_cleanly_on_sigterm()
     params = params_from_args(args)
+    if args.scenario == "hold" and not any(s.startswith("fallback=") for s in args.set):
+        params = params.replace(fallback="off")     # hold: no swing-up, lift the rod by hand
     duration = args.duration or DURATIONS[args.scenario]
     controller = Supervisor(params)
     if args.drill_fault_at is not None:

@@ -19,7 +19,7 @@ from twin.scenarios import run_scenario
 
 @pytest.mark.parametrize("overrides", [
     {}, {"compensation": "feedforward"}, {"swingup_law": "paper"},
-    {"brake_decel": 1e6, "dither_amplitude": 0.0},
+    {"brake_decel": 1e6, "dither_amplitude": 0.0}, {"fallback": "off"},
 ])
 def test_batched_controller_gives_the_scalar_volts(overrides):
     p = Params(**overrides)
@@ -37,7 +37,7 @@ def test_batched_controller_gives_the_scalar_volts(overrides):
         u, mode = sup(Observation(0.0, x[i], x_dot[i], theta[i], theta_dot[i]))
         assert u_batch[i] == pytest.approx(u, rel=1e-12, abs=1e-12), (i, mode)
         assert modes[i] == MODE_CODES[mode]
-    assert set(modes) == {0, 1, 2}
+    assert set(modes) == ({0, 2, 3} if p.fallback == "off" else {0, 1, 2})
 
 
 def test_batched_estimator_matches_the_scalar_one():

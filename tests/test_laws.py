@@ -98,3 +98,9 @@ def test_paper_law_is_eq14_unchanged():
     u, mode = sup(obs(x=0.1, x_dot=0.2, theta=2.0, theta_dot=1.0))
     assert mode == SWINGUP
     assert u == pytest.approx(laws.swingup(2.0, 1.0, 0.2, 9.0, 4.5, **ENERGY))
+
+
+def test_fallback_off_leaves_the_motor_off_outside_the_lqr_region():
+    sup = Supervisor(Params(fallback="off"))
+    assert sup(obs(theta=3.0, theta_dot=1.0)) == (0.0, "off")
+    assert sup(obs(theta=0.1))[1] == LQR

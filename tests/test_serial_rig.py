@@ -164,3 +164,13 @@ def test_a_controller_error_stops_safely(tmp_path):
     rows = read_csv(log)
     assert 45 <= len(rows) <= 52 and float(rows[-1]["t"]) < 1.0     # every cycle before it
     assert emu.applied_duties()[-1][2] == 0
+
+
+def test_hardware_hold_waits_for_the_rod_instead_of_swinging_up(tmp_path):
+    log = tmp_path / "run.csv"
+    with EmulatorProcess() as emu:                       # the rod hangs at rest
+        r = hardware(emu.port, "--duration", "2", "--log", str(log))
+    assert r.returncode == 0, r.stderr
+    rows = read_csv(log)
+    assert {row["mode"] for row in rows} == {"off"}
+    assert all(float(row["u"]) == 0.0 for row in rows)
