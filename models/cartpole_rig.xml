@@ -12,8 +12,11 @@
 <mujoco model="cartpole_rig">
   <compiler angle="radian" autolimits="true"/>
 
-  <!-- noslip makes the slide's dry friction (frictionloss) hold exactly instead of creeping. -->
-  <option timestep="0.001" gravity="0 0 -9.81" noslip_iterations="20" integrator="Euler"/>
+  <!-- noslip makes the slide's dry friction (frictionloss) hold exactly instead of creeping.
+       Nothing in the rig collides (the stops are joint limits), so collision is switched off. -->
+  <option timestep="0.001" gravity="0 0 -9.81" noslip_iterations="20" integrator="Euler">
+    <flag contact="disable"/>
+  </option>
 
   <default>
     <default class="rig">
