@@ -10,6 +10,7 @@ On any exception or KeyboardInterrupt the loop commands 0 V, flushes the log to 
 
 from __future__ import annotations
 
+import gc
 import math
 from collections.abc import Callable, Sequence
 from typing import Protocol
@@ -81,11 +82,15 @@ def run(rig: Rig, controller: Controller, duration: float, params: Params,
     controller.reset()
     n_periods = round(duration * params.control_rate)
     k = 0
+    paused_gc = pacer is not None and gc.isenabled()
+    if paused_gc:              # a wall-clock run: no garbage-collector pauses in the loop
+        gc.collect()
+        gc.disable()
     try:
         if pacer is not None:
             pacer.start()
         for k in range(n_periods):
-            row = _one_period(rig, estimator, controller, log)
+            row = _one_period(rig, estimator, controller, log, k)
             for observer in observers:
                 observer(row, log)
             rig.advance()
@@ -95,11 +100,15 @@ def run(rig: Rig, controller: Controller, duration: float, params: Params,
         _safe_zero(rig)
         log.flush()
         raise RunAborted(_abort_message(exc, k, params, log), log, exc) from exc
+    finally:
+        if paused_gc:
+            gc.enable()
     log.flush()
     return log
 
 
-def _one_period(rig: Rig, estimator: Estimator, controller: Controller, log: RunLog) -> tuple:
+def _one_period(rig: Rig, estimator: Estimator, controller: Controller, log: RunLog,
+                k: int) -> tuple:
     """Read, estimate, decide, write; log the row, also when the write fails (u = NaN), so the
     log shows every command that was sent."""
     reading = rig.read()
@@ -116,7 +125,7 @@ def _one_period(rig: Rig, estimator: Estimator, controller: Controller, log: Run
         truth = reading.truth or (math.nan, math.nan, math.nan, math.nan)
         row = (obs.t, *truth, obs.x, obs.theta, obs.x_dot, obs.theta_dot,
                u_cmd, u, mode, reading.x_counts, reading.theta_counts, reading.t_us,
-               reading.flags, *reading.extra.values())
+               reading.flags, k, *reading.extra.values())
         log.append(row, tuple(reading.extra))
     return row
 

@@ -12,6 +12,7 @@ Columns (SI units):
     mode                            the controller's active mode (lqr, swingup, brake, ...)
     x_counts, theta_counts, mcu_time_us, flags
                                     the raw reading
+    period                          the loop's period index, 0, 1, 2, ...
 followed by any rig-specific columns (the serial rig adds rtt_ms, period_ms, ...).
 """
 
@@ -28,7 +29,7 @@ import numpy as np
 BASE_COLUMNS = (
     "t", "x", "x_dot", "theta", "theta_dot",
     "x_meas", "theta_meas", "x_dot_est", "theta_dot_est",
-    "u_cmd", "u", "mode", "x_counts", "theta_counts", "mcu_time_us", "flags",
+    "u_cmd", "u", "mode", "x_counts", "theta_counts", "mcu_time_us", "flags", "period",
 )
 NAN = math.nan
 

@@ -18,6 +18,9 @@ from controller.rig import Reading, Rig, quantise_volts
 from hardware import protocol as P
 from hardware.protocol import Fault, MsgType, Status
 
+#: How long (s) the PC waits for each reply: wire time ~2 ms at 115200, plus margin for the
+#: MCU and a USB adapter's 1 ms latency timer.
+REPLY_TIMEOUT = 0.010
 LIST_PORTS_HINT = "list the ports with: python -m serial.tools.list_ports"
 
 
@@ -62,7 +65,7 @@ class SerialRig(Rig):
     """
 
     def __init__(self, port: str, params: Params, baud: int = 115200,
-                 reply_timeout: float = 0.006, max_misses: int = 3) -> None:
+                 reply_timeout: float = REPLY_TIMEOUT, max_misses: int = 3) -> None:
         self.port_name = port
         self.params = params
         self.baud = baud
@@ -161,8 +164,10 @@ class SerialRig(Rig):
                            "check the USB cable and the rig's power") from None
 
     def _await(self, seq: int, expected: MsgType) -> P.Frame | None:
+        """The reply to ``seq``, or None after ``reply_timeout``. The buffer is read once more
+        after the deadline, so a pause of this process (not of the rig) is not a miss."""
         deadline = time.perf_counter() + self.reply_timeout
-        while time.perf_counter() < deadline:
+        while True:
             try:
                 data = self.ser.read(max(1, self.ser.in_waiting))
             except (serial.SerialException, OSError) as exc:
@@ -171,7 +176,8 @@ class SerialRig(Rig):
             for frame in self.decoder.feed(data):
                 if frame.seq == seq and frame.type == expected:
                     return frame            # anything else (stale, duplicate) is discarded
-        return None
+            if time.perf_counter() >= deadline:
+                return None
 
     def _check_faults(self, status: int, faults: int) -> None:
         self.last_status, self.last_faults = Status(status), Fault(faults)

@@ -87,9 +87,7 @@ def main(argv: list[str] | None = None) -> int:
         fail(str(exc))
     except RunAborted as exc:
         log.close()
-        cause = exc.cause
-        what = str(cause) if isinstance(cause, RigFault) else str(exc)
-        fail(f"{what}\n{_summary(log, args)}", code=130 if exc.interrupted else 1)
+        fail(f"{exc}\n{_summary(log, args)}", code=130 if exc.interrupted else 1)
     finally:
         log.close()
         for observer in observers:

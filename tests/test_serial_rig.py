@@ -4,6 +4,7 @@ the watchdog, and every exit path of scripts/hardware.py."""
 from __future__ import annotations
 
 import csv
+import re
 import signal
 import subprocess
 import sys
@@ -14,7 +15,8 @@ import pytest
 
 from controller.params import Params
 from controller.rig import quantise_volts
-from hardware.serial_rig import LatencyTimerWarning, RigFault, SerialRig, latency_warning
+from hardware.serial_rig import REPLY_TIMEOUT, LatencyTimerWarning, RigFault, SerialRig, \
+    latency_warning
 from tests.emulator_process import ROOT, EmulatorProcess
 
 P = Params()
@@ -90,10 +92,11 @@ def _check_safe_stop(emu, rows, r):
     assert "Traceback" not in r.stderr
     assert "0 V" in r.stderr and "disarm" in r.stderr
     mcu = [int(row["mcu_time_us"]) * 1e-6 for row in rows]
-    gaps = [b - a for a, b in zip(mcu, mcu[1:])]
-    # Every cycle is there: one row per period (a retried read samples a little later).
-    assert max(gaps) < 2.5 * PERIOD
-    assert abs((mcu[-1] - mcu[0]) / PERIOD + 1 - len(rows)) <= 1.5
+    # Every cycle up to the fault is on disk: periods 0..k-1, and k too if it got as far as
+    # its command (the abort message names the period k that stopped).
+    stopped = int(re.search(r"\(period (\d+)\)", r.stderr).group(1))
+    assert [int(row["period"]) for row in rows] == list(range(len(rows)))
+    assert len(rows) in (stopped, stopped + 1)
     assert emu.wait_for("disarmed", timeout=5)
     (t_stop, _) = emu.events("disarmed")[-1]
     if emu.events("unplug"):          # the PC cannot reach the MCU: its watchdog stops it
@@ -101,7 +104,7 @@ def _check_safe_stop(emu, rows, r):
         assert emu.events("fault WATCHDOG")
         assert t_stop - t_unplug <= 0.1 + 0.005
     else:
-        assert t_stop - mcu[-1] <= PERIOD + 3 * 0.006 + 0.010
+        assert t_stop - mcu[-1] <= PERIOD + 3 * REPLY_TIMEOUT + 0.010
 
 
 @pytest.mark.parametrize("faults, stops", [
