@@ -84,7 +84,6 @@ def run(rig: Rig, controller: Controller, duration: float, params: Params,
     k = 0
     paused_gc = pacer is not None and gc.isenabled()
     if paused_gc:              # a wall-clock run: no garbage-collector pauses in the loop
-        gc.collect()
         gc.disable()
     try:
         if pacer is not None:

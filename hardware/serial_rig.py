@@ -78,10 +78,14 @@ class SerialRig(Rig):
         self.last_status = Status(0)
         self.last_faults = Fault(0)
         self._last_read_t: float | None = None
+        self._armed = False
 
     # --- Rig interface ----------------------------------------------------------------------
     def connect(self) -> None:
-        """Open the port exclusively, flush it, and arm the motor driver."""
+        """Open the port exclusively, flush it, and check the MCU answers (disarmed).
+
+        The driver is armed by the first write(), so the MCU's 100 ms watchdog starts with
+        the first command, however long the caller takes between connect() and the loop."""
         try:
             self.ser = serial.serial_for_url(self.port_name, baudrate=self.baud, timeout=0.001,
                                              write_timeout=0.05, exclusive=True)
@@ -93,12 +97,16 @@ class SerialRig(Rig):
             warnings.warn(text, LatencyTimerWarning, stacklevel=2)
         self.ser.reset_input_buffer()
         self._transact(P.disarm, MsgType.ACK)
+        self._armed = False
+
+    def _arm(self) -> None:
         ack = self._transact(P.arm, MsgType.ACK)
         status, faults, _ = ack.fields()
         if not status & Status.ARMED:
             self._safe_stop()
             raise RigFault(f"the rig refused to arm (faults: {Fault(faults)!r}); "
                            "check the cart is within the rail and try again")
+        self._armed = True
 
     def read(self) -> Reading:
         """Ask for the counts; returns them with the MCU time and the round-trip time."""
@@ -116,6 +124,8 @@ class SerialRig(Rig):
         """Send the PWM duty for ``volts``; return the volts the MCU reports it applied."""
         p = self.params
         _, duty = quantise_volts(volts, p.voltage_limit, p.pwm_levels)
+        if not self._armed:
+            self._arm()
         ack = self._transact(lambda seq: P.motor_command(seq, duty), MsgType.ACK)
         status, faults, applied = ack.fields()
         self._check_faults(status, faults)
@@ -190,6 +200,7 @@ class SerialRig(Rig):
 
     def _safe_stop(self) -> None:
         """0 V and DISARM without waiting for replies (they may never come)."""
+        self._armed = False
         for frame in (P.motor_command(self._next_seq(), 0), P.disarm(self._next_seq())):
             try:
                 self.ser.write(frame)

@@ -104,7 +104,9 @@ def _check_safe_stop(emu, rows, r):
         assert emu.events("fault WATCHDOG")
         assert t_stop - t_unplug <= 0.1 + 0.005
     else:
-        assert t_stop - mcu[-1] <= PERIOD + 3 * REPLY_TIMEOUT + 0.010
+        # Last good sample -> (at most one more period) -> 3 reply timeouts to detect the
+        # fault -> the safe stop in the same call, so DISARM reaches the MCU within:
+        assert t_stop - mcu[-1] <= 2 * PERIOD + 3 * REPLY_TIMEOUT + 0.005
 
 
 @pytest.mark.parametrize("faults, stops", [
