@@ -27,7 +27,7 @@ from controller.metrics import compute_metrics
 from controller.pacing import RealTimePacer, timing_stats
 from controller.runlog import RunLog
 from controller.supervisor import Supervisor
-from hardware.serial_rig import RigFault, SerialRig
+from hardware.serial_rig import REPLY_TIMEOUT, RigFault, SerialRig
 
 DURATIONS = {"hold": 60.0, "swingup": 30.0}
 
@@ -54,6 +54,8 @@ def main(argv: list[str] | None = None) -> int:
                         help="serial device or pyserial URL, e.g. /dev/ttyUSB0, "
                              "socket://127.0.0.1:5555")
     parser.add_argument("--baud", type=int, default=115200)
+    parser.add_argument("--reply-timeout", type=float, default=REPLY_TIMEOUT, metavar="S",
+                        help=f"wait this long for each reply (default {REPLY_TIMEOUT} s)")
     parser.add_argument("--scenario", choices=list(DURATIONS), default="hold")
     parser.add_argument("--duration", type=float, help="s (hold 60, swingup 30)")
     parser.add_argument("--log", metavar="PATH.csv", help="write the run log as CSV")
@@ -76,7 +78,10 @@ def main(argv: list[str] | None = None) -> int:
     if args.drill_fault_at is not None:
         controller = DrillFault(controller, args.drill_fault_at)
     pacer = RealTimePacer(params.control_period)
-    rig = SerialRig(args.port, params, baud=args.baud)
+    if not 0.001 <= args.reply_timeout <= params.control_period:
+        fail(f"--reply-timeout {args.reply_timeout} s must be between 0.001 s and one control "
+             f"period ({params.control_period} s)", code=2)
+    rig = SerialRig(args.port, params, baud=args.baud, reply_timeout=args.reply_timeout)
     log = RunLog(args.log)
     observers = start_viewer(args, params) if args.viewer == "meshcat" else []
     try:
