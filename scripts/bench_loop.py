@@ -66,11 +66,11 @@ def main(argv: list[str] | None = None) -> int:
 def viewer_observers(params) -> list:
     """The same observers hardware.py --viewer meshcat --shadow adds to the loop."""
     from twin.shadow import ShadowTwin
-    from twin.viewer import RigScene, ViewerThread, open_visualizer
+    from twin.viewer import start_viewer
 
     shadow = ShadowTwin(params)
-    viewer = ViewerThread(RigScene(open_visualizer(), params, shadow=True), shadow_rig=shadow)
-    return [shadow, viewer.start()]
+    _, viewer = start_viewer(params, shadow_rig=shadow)
+    return [shadow, viewer]
 
 
 if __name__ == "__main__":

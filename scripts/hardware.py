@@ -109,15 +109,14 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def start_viewer(args, params) -> list:
-    """The loop's observers for the viewer: (the shadow twin, then) the drawing thread. The
-    drawing happens in the thread, off the 50 Hz path; the shadow steps the twin (~0.1 ms)."""
+    """The loop's observers for the viewer: (the shadow twin, then) the viewer. Drawing
+    happens in its own process, off the 50 Hz path; the shadow steps the twin (~0.1 ms)."""
     from twin.shadow import ShadowTwin
-    from twin.viewer import RigScene, ViewerThread, open_visualizer
+    from twin.viewer import start_viewer as start
 
-    vis = open_visualizer(args.zmq_url)
-    print(f"viewer: {vis.url()}", flush=True)
     shadow = ShadowTwin(params) if args.shadow else None
-    viewer = ViewerThread(RigScene(vis, params, shadow=args.shadow), shadow_rig=shadow).start()
+    url, viewer = start(params, args.zmq_url, shadow_rig=shadow)
+    print(f"viewer: {url}", flush=True)
     return [shadow, viewer] if shadow else [viewer]
 
 

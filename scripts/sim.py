@@ -79,8 +79,7 @@ def main(argv: list[str] | None = None) -> int:
                         f"{scenario.name}: {scenario.description}")
         print(f"plot: {plot}")
     if args.record:
-        path = export_html(log.arrays(), params, args.record,
-                           viewer.scene.vis if viewer else None)
+        path = export_html(log.arrays(), params, args.record, None)
         print(f"recording: {path}")
     if args.json:
         print_json(metrics)
@@ -90,12 +89,12 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def start_viewer(args, params):
-    """A meshcat server (or --zmq-url), the rig scene, and the thread that draws it."""
-    from twin.viewer import RigScene, ViewerThread, open_visualizer
+    """A meshcat server (or --zmq-url), the rig scene, and the process that draws it."""
+    from twin.viewer import start_viewer as start
 
-    vis = open_visualizer(args.zmq_url)
-    print(f"viewer: {vis.url()}", flush=True)
-    return ViewerThread(RigScene(vis, params)).start()
+    url, viewer = start(params, args.zmq_url)
+    print(f"viewer: {url}", flush=True)
+    return viewer
 
 
 if __name__ == "__main__":

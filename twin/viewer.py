@@ -9,7 +9,7 @@ The same scene serves a live twin run, a live hardware run (optionally with a tr
 from __future__ import annotations
 
 import math
-import threading
+import multiprocessing
 from pathlib import Path
 
 import meshcat
@@ -157,42 +157,78 @@ def export_html(log: dict[str, np.ndarray], params: Params, path: str | Path,
     return path
 
 
-class ViewerThread:
-    """Draws the latest row from outside the control loop: the loop's observer only stores a
-    reference (no I/O on the 50 Hz path); a thread sends it to meshcat at ``rate`` Hz."""
+MODE_LIST = tuple(MODE_COLOURS)
 
-    def __init__(self, scene: RigScene, rate: float = 30.0, shadow_rig=None) -> None:
-        self.scene, self.period = scene, 1.0 / rate
+
+class ViewerProcess:
+    """Draws the run from a separate process, so viewing costs the control loop only a few
+    stores into shared memory (no meshcat I/O, no GIL contention on the 50 Hz path).
+
+    The loop's observer writes the latest (x, theta, u, mode[, shadow]) into a shared array;
+    the child process, connected to the meshcat server at ``zmq_url``, draws it at ``rate`` Hz.
+    """
+
+    def __init__(self, params: Params, zmq_url: str, rate: float = 30.0,
+                 shadow_rig=None) -> None:
+        ctx = multiprocessing.get_context("spawn")     # a fresh zmq context in the child
         self.shadow_rig = shadow_rig
-        self._latest: tuple | None = None
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, daemon=True)
-        self.frames = 0
+        self._shared = ctx.Array("d", 7, lock=False)   # seq, x, theta, u, mode, sx, stheta
+        self._stop = ctx.Event()
+        self._proc = ctx.Process(target=_draw_loop, daemon=True,
+                                 args=(params, zmq_url, rate, shadow_rig is not None,
+                                       self._shared, self._stop))
 
-    def __call__(self, row: tuple, log) -> None:
-        """The loop's observer: remember the row (x, theta true or measured, u, mode)."""
-        self._latest = row
-
-    def start(self) -> ViewerThread:
-        self._thread.start()
+    def start(self) -> ViewerProcess:
+        self._proc.start()
         return self
 
     def stop(self) -> None:
+        """Stop drawing (the server and the browser page stay as they are)."""
         self._stop.set()
-        self._thread.join(timeout=2)
+        self._proc.join(timeout=5)
+        if self._proc.is_alive():
+            self._proc.terminate()
 
-    def _run(self) -> None:
-        shown = None
-        while not self._stop.wait(self.period):
-            row = self._latest
-            if row is None or row is shown:
-                continue
-            shown = row
-            x, theta = (row[1], row[3]) if not math.isnan(row[1]) else (row[5], row[6])
-            shadow = self.shadow_rig.state()[0::2] if self.shadow_rig is not None else None
-            try:
-                self.scene.draw(x, theta, 0.0 if math.isnan(row[10]) else row[10], row[11],
-                                shadow=shadow)
-                self.frames += 1
-            except Exception:        # noqa: BLE001 - a viewer hiccup must not stop the rig
-                pass
+    def __call__(self, row: tuple, log) -> None:
+        """The loop's observer: store the row's state (true if known, else measured)."""
+        x, theta = (row[1], row[3]) if not math.isnan(row[1]) else (row[5], row[6])
+        u = row[10]
+        shared = self._shared
+        shared[1], shared[2] = x, theta
+        shared[3] = 0.0 if math.isnan(u) else u
+        shared[4] = MODE_LIST.index(row[11]) if row[11] in MODE_LIST else 0
+        if self.shadow_rig is not None:
+            sx, _, stheta, _ = self.shadow_rig.state()
+            shared[5], shared[6] = sx, stheta
+        shared[0] += 1.0                                # written last: a new frame is ready
+
+
+def _draw_loop(params: Params, zmq_url: str, rate: float, shadow: bool, shared, stop) -> None:
+    """The child process: draw the latest shared state until told to stop."""
+    import contextlib
+    import io
+
+    with contextlib.redirect_stdout(io.StringIO()):    # meshcat prints its URL again
+        vis = meshcat.Visualizer(zmq_url=zmq_url)
+    scene = RigScene(vis, params, shadow=shadow)
+    seen = -1.0
+    while not stop.wait(1.0 / rate):
+        seq = shared[0]
+        if seq == seen:
+            continue
+        seen = seq
+        x, theta, u, mode, sx, stheta = shared[1:7]
+        try:
+            scene.draw(x, theta, u, MODE_LIST[int(mode)],
+                       shadow=(sx, stheta) if shadow else None)
+        except Exception:            # noqa: BLE001 - a viewer hiccup must not stop anything
+            pass
+
+
+def start_viewer(params: Params, zmq_url: str | None = None, shadow_rig=None
+                 ) -> tuple[str, ViewerProcess]:
+    """Start (or connect to) a meshcat server, show the rig, and start the drawing process.
+    Returns the browser URL and the observer to give the control loop."""
+    vis = open_visualizer(zmq_url)
+    RigScene(vis, params, shadow=shadow_rig is not None)
+    return vis.url(), ViewerProcess(params, vis.window.zmq_url, shadow_rig=shadow_rig).start()
