@@ -37,8 +37,8 @@ def params_table() -> str:
     """Every parameter: name, default, unit and source, one a line."""
     lines = []
     for name, f in param_fields().items():
-        lines.append(f"{name:20s} {f.default!s:>12} {f.metadata['unit']:9s} "
-                     f"{f.metadata['source']}")
+        default = f"{f.default:.6g}" if isinstance(f.default, float) else str(f.default)
+        lines.append(f"{name:20s} {default:>10} {f.metadata['unit']:9s} {f.metadata['source']}")
     return "\n".join(lines)
 
 
