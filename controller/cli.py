@@ -9,7 +9,8 @@ import signal
 import sys
 from collections.abc import Sequence
 
-from controller.params import ParamError, Params, load_params, param_fields
+from controller.overrides import load_params
+from controller.params import ParamError, Params, param_fields
 
 
 def add_param_args(parser: argparse.ArgumentParser) -> None:

@@ -5,19 +5,17 @@ equation, ``assumption``, or ``calibrated`` with how it was found) and its allow
 Everything else (the MJCF builder, the SimRig, the estimator, the controllers, the emulator)
 reads its numbers from a :class:`Params`.
 
-Overrides come from a TOML file (``--params FILE``) and from ``--set key=value`` arguments;
-:func:`load_params` applies them in that order and validates the result. A bad key or value
-raises :class:`ParamError`, whose message names the key, the value and what is allowed.
+Overrides (a TOML file and ``--set key=value``) are applied by controller.overrides. A bad key
+or value raises :class:`ParamError`, whose message names the key, the value and what is
+allowed.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import math
-import tomllib
-from collections.abc import Iterable, Mapping
+from collections.abc import Mapping
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any
 
 
@@ -205,7 +203,7 @@ class Params:
         return dataclasses.replace(self, **changes)
 
 
-def _range_text(meta: Mapping[str, Any]) -> str:
+def range_text(meta: Mapping[str, Any]) -> str:
     if meta["choices"]:
         return "one of " + ", ".join(meta["choices"])
     lo, hi = meta["lo"], meta["hi"]
@@ -217,90 +215,19 @@ def _check_field(f: dataclasses.Field, value: Any) -> None:
     meta = f.metadata
     if meta["choices"]:
         if value not in meta["choices"]:
-            raise ParamError(f"{f.name} = {value!r} is not allowed; allowed: {_range_text(meta)}")
+            raise ParamError(f"{f.name} = {value!r} is not allowed; allowed: {range_text(meta)}")
         return
     if isinstance(value, bool) or not isinstance(value, (int, float)) or math.isnan(value):
         raise ParamError(f"{f.name} = {value!r} is not a number; allowed range "
-                         f"{_range_text(meta)} {meta['unit']}")
+                         f"{range_text(meta)} {meta['unit']}")
     lo, hi = meta["lo"], meta["hi"]
     bad_lo = lo is not None and (value <= lo if meta["lo_open"] else value < lo)
     bad_hi = hi is not None and value > hi
     if bad_lo or bad_hi or math.isinf(value):
         raise ParamError(f"{f.name} = {value!r} {meta['unit']} is out of range; allowed range "
-                         f"{_range_text(meta)} {meta['unit']}")
+                         f"{range_text(meta)} {meta['unit']}")
 
 
 def param_fields() -> dict[str, dataclasses.Field]:
     """The fields of :class:`Params` by name (for help texts and documentation)."""
     return {f.name: f for f in dataclasses.fields(Params)}
-
-
-def _convert(f: dataclasses.Field, value: Any) -> Any:
-    """Convert a TOML or command-line value to the field's type, or raise ParamError."""
-    if f.metadata["choices"]:
-        return str(value)
-    if isinstance(value, str):
-        try:
-            value = float(value)
-        except ValueError:
-            raise ParamError(f"{f.name} = {value!r} is not a number; allowed range "
-                             f"{_range_text(f.metadata)} {f.metadata['unit']}") from None
-    if f.type in ("int", int) and isinstance(value, float):
-        if not value.is_integer():
-            raise ParamError(f"{f.name} = {value!r} must be a whole number; allowed range "
-                             f"{_range_text(f.metadata)}")
-        value = int(value)
-    return value
-
-
-def with_overrides(base: Params, overrides: Mapping[str, Any]) -> Params:
-    """A copy of ``base`` with ``overrides`` applied; unknown keys and bad values raise."""
-    fields = param_fields()
-    changes = {}
-    for key, value in overrides.items():
-        if key not in fields:
-            close = [n for n in fields if key.split("_")[0] in n][:5]
-            hint = f" (did you mean {', '.join(close)}?)" if close else ""
-            raise ParamError(f"unknown parameter {key!r}{hint}; see README.md for the list")
-        changes[key] = _convert(fields[key], value)
-    return dataclasses.replace(base, **changes)
-
-
-def parse_set_args(items: Iterable[str]) -> dict[str, str]:
-    """Parse ``key=value`` strings from ``--set`` into a dict, raising on a malformed item."""
-    out = {}
-    for item in items:
-        key, sep, value = item.partition("=")
-        if not sep or not key.strip():
-            raise ParamError(f"--set {item!r} is not of the form key=value, "
-                             "e.g. --set cart_friction=0.4")
-        out[key.strip()] = value.strip()
-    return out
-
-
-def read_params_file(path: str | Path) -> dict[str, Any]:
-    """Read a TOML parameter file (flat ``key = value`` pairs; tables are flattened)."""
-    path = Path(path)
-    try:
-        with path.open("rb") as fh:
-            data = tomllib.load(fh)
-    except FileNotFoundError:
-        raise ParamError(f"parameter file {str(path)!r} does not exist") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ParamError(f"parameter file {str(path)!r} is not valid TOML: {exc}") from None
-    flat: dict[str, Any] = {}
-    for key, value in data.items():
-        if isinstance(value, dict):
-            flat.update(value)
-        else:
-            flat[key] = value
-    return flat
-
-
-def load_params(params_file: str | Path | None = None, sets: Iterable[str] = (),
-                base: Params | None = None) -> Params:
-    """Defaults, then the TOML file, then ``--set`` items; validated. Raises ParamError."""
-    params = base or Params()
-    if params_file is not None:
-        params = with_overrides(params, read_params_file(params_file))
-    return with_overrides(params, parse_set_args(sets))

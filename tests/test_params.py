@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import pytest
 
-from controller.params import ParamError, Params, load_params, parse_set_args
+from controller.overrides import load_params, parse_set_args
+from controller.params import ParamError, Params
 
 
 def test_defaults_are_the_papers_numbers():
