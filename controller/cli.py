@@ -23,6 +23,14 @@ def add_param_args(parser: argparse.ArgumentParser) -> None:
                         help="print every parameter with its unit, default and source, and exit")
 
 
+def add_viewer_args(parser: argparse.ArgumentParser, default: str = "none",
+                    what: str = "the run") -> None:
+    """Add ``--viewer {none,meshcat}`` and ``--zmq-url`` (an already running meshcat server)."""
+    parser.add_argument("--viewer", choices=["none", "meshcat"], default=default,
+                        help=f"meshcat: watch {what} in a browser")
+    parser.add_argument("--zmq-url", help="connect to a running meshcat server instead")
+
+
 def params_from_args(args: argparse.Namespace) -> Params:
     """The run's parameters; prints a clear error and exits 2 on bad input."""
     if getattr(args, "list_params", False):

@@ -14,7 +14,6 @@ from controller.lqr import design_gains
 from controller.params import Params
 
 LQR, SWINGUP, BRAKE, OFF = "lqr", "swingup", "brake", "off"
-MODES = (LQR, SWINGUP, BRAKE, OFF)
 
 
 class Supervisor:

@@ -75,7 +75,6 @@ class SerialRig(Rig):
         self.decoder = P.StreamDecoder()
         self._seq = 0
         self.misses = 0
-        self.last_status = Status(0)
         self.last_faults = Fault(0)
         self._last_read_t: float | None = None
         self._armed = False
@@ -190,7 +189,7 @@ class SerialRig(Rig):
                 return None
 
     def _check_faults(self, status: int, faults: int) -> None:
-        self.last_status, self.last_faults = Status(status), Fault(faults)
+        self.last_faults = Fault(faults)
         if faults:
             self._safe_stop()
             raise RigFault(f"the rig reports fault {Fault(faults)!r} (status "

@@ -20,8 +20,8 @@ from pathlib import Path
 # first on the path so that `import hardware` finds the package.
 sys.path[0] = str(Path(__file__).resolve().parent.parent)
 
-from controller.cli import add_param_args, exit_cleanly_on_sigterm, fail, format_table, \
-    params_from_args, print_json
+from controller.cli import (add_param_args, add_viewer_args, exit_cleanly_on_sigterm, fail,
+                            format_table, params_from_args, print_json)
 from controller.loop import RunAborted, run
 from controller.metrics import compute_metrics
 from controller.pacing import RealTimePacer, timing_stats
@@ -62,9 +62,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--json", action="store_true", help="last line: metrics as JSON")
     parser.add_argument("--drill-fault-at", type=float, metavar="S",
                         help="raise an error in the controller at S s (safety drill)")
-    parser.add_argument("--viewer", choices=["none", "meshcat"], default="none",
-                        help="meshcat: show the measured state live in a browser")
-    parser.add_argument("--zmq-url", help="connect to a running meshcat server instead")
+    add_viewer_args(parser, what="the measured state live")
     parser.add_argument("--shadow", action="store_true",
                         help="with --viewer: add a translucent twin run from the same commands")
     add_param_args(parser)

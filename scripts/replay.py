@@ -13,15 +13,15 @@ from pathlib import Path
 
 sys.path[0] = str(Path(__file__).resolve().parent.parent)   # the packages, not scripts/
 
-from controller.cli import add_param_args, exit_cleanly_on_sigterm, fail, params_from_args  # noqa: E402,E501
+from controller.cli import (add_param_args, add_viewer_args, exit_cleanly_on_sigterm, fail,
+                            params_from_args)
 from controller.runlog import read_log  # noqa: E402
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("log", help="a CSV run log")
-    parser.add_argument("--viewer", choices=["none", "meshcat"], default="meshcat")
-    parser.add_argument("--zmq-url", help="connect to a running meshcat server instead")
+    add_viewer_args(parser, default="meshcat", what="the replay")
     parser.add_argument("--speed", type=float, default=1.0, help="F times real time")
     parser.add_argument("--record", metavar="PATH.html", help="write an HTML animation")
     add_param_args(parser)

@@ -12,8 +12,8 @@ from __future__ import annotations
 import argparse
 import sys
 
-from controller.cli import add_param_args, exit_cleanly_on_sigterm, fail, format_table, \
-    params_from_args, parse_state, print_json
+from controller.cli import (add_param_args, add_viewer_args, exit_cleanly_on_sigterm, fail,
+                            format_table, params_from_args, parse_state, print_json)
 from controller.loop import RunAborted
 from controller.pacing import RealTimePacer
 from controller.runlog import RunLog
@@ -39,9 +39,7 @@ def main(argv: list[str] | None = None) -> int:
                         help="plot x, theta, u, mode vs t (default runs/SCENARIO.png)")
     parser.add_argument("--no-plot", action="store_true", help="do not write a plot")
     parser.add_argument("--json", action="store_true", help="last line: metrics as JSON")
-    parser.add_argument("--viewer", choices=["none", "meshcat"], default="none",
-                        help="meshcat: watch the run in a browser, paced to real time")
-    parser.add_argument("--zmq-url", help="connect to a running meshcat server instead")
+    add_viewer_args(parser, what="the run, paced to real time")
     parser.add_argument("--speed", type=float, default=1.0,
                         help="with a viewer: F times faster (or slower) than real time")
     parser.add_argument("--record", metavar="PATH.html",

@@ -36,7 +36,6 @@ class SimRig(Rig):
         self._n = params.steps_per_period
         self._n_late = params.latency_steps
         self._pending = 0.0
-        self._connected = False
 
     # --- Rig interface ----------------------------------------------------------------------
     def connect(self) -> None:
@@ -45,7 +44,6 @@ class SimRig(Rig):
         self.set_state(self.init)
         self._rng = np.random.default_rng(self.seed)
         self._pending = 0.0
-        self._connected = True
 
     def read(self) -> Reading:
         """Quantised encoder counts of the current state, the time in us, and the truth."""
@@ -84,7 +82,6 @@ class SimRig(Rig):
         """Command 0 V (the twin stays inspectable)."""
         self._pending = 0.0
         self.data.ctrl[0] = 0.0
-        self._connected = False
 
     # --- twin-only access (scenarios, viewers, tests) ------------------------------------------
     def state(self) -> tuple[float, float, float, float]:
@@ -102,11 +99,6 @@ class SimRig(Rig):
     def kick(self, theta_dot: float) -> None:
         """Set the rod's angular velocity (rad/s), as a tap on the rod would."""
         self.data.qvel[ROD] = theta_dot
-
-    @property
-    def time(self) -> float:
-        """Simulated time, s."""
-        return float(self.data.time)
 
 
 def _check_state(state: Sequence[float], params: Params) -> tuple[float, float, float, float]:

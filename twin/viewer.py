@@ -41,10 +41,12 @@ def _along_x() -> np.ndarray:
 class RigScene:
     """Builds the rig in a meshcat Visualizer and poses it from (x, theta, u, mode)."""
 
-    def __init__(self, vis: meshcat.Visualizer, params: Params, shadow: bool = False) -> None:
+    def __init__(self, vis: meshcat.Visualizer, params: Params, shadow: bool = False,
+                 build: bool = True) -> None:
         self.vis, self.params = vis, params
         self.shadow = shadow
-        self._build()
+        if build:            # False: the objects are already on the server, only pose them
+            self._build()
 
     def _build(self) -> None:
         p, v = self.params, self.vis["rig"]
@@ -210,7 +212,7 @@ def _draw_loop(params: Params, zmq_url: str, rate: float, shadow: bool, shared, 
 
     with contextlib.redirect_stdout(io.StringIO()):    # meshcat prints its URL again
         vis = meshcat.Visualizer(zmq_url=zmq_url)
-    scene = RigScene(vis, params, shadow=shadow)
+    scene = RigScene(vis, params, shadow=shadow, build=False)   # start_viewer built it
     seen = -1.0
     while not stop.wait(1.0 / rate):
         seq = shared[0]
