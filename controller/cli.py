@@ -5,12 +5,16 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import signal
 import sys
+import tempfile
 from collections.abc import Sequence
+from pathlib import Path
 
 from controller.overrides import load_params
 from controller.params import ParamError, Params, param_fields
+from controller.rig import check_state
 
 
 def add_param_args(parser: argparse.ArgumentParser) -> None:
@@ -51,8 +55,9 @@ def params_table() -> str:
     return "\n".join(lines)
 
 
-def parse_state(text: str) -> tuple[float, float, float, float]:
-    """Parse ``X,XDOT,THETA,THETADOT`` (m, m/s, rad, rad/s) for ``--init``."""
+def parse_state(text: str, params: Params | None = None) -> tuple[float, float, float, float]:
+    """Parse ``X,XDOT,THETA,THETADOT`` (m, m/s, rad, rad/s) for ``--init``; with ``params``,
+    also check that the cart starts on the rail."""
     try:
         values = tuple(float(v) for v in text.split(","))
     except ValueError:
@@ -60,7 +65,36 @@ def parse_state(text: str) -> tuple[float, float, float, float]:
     if len(values) != 4 or not all(math.isfinite(v) for v in values):
         fail(f"--init {text!r} must be four finite numbers X,XDOT,THETA,THETADOT "
              "(m, m/s, rad, rad/s), e.g. --init 0,0,2.6,0", code=2)
+    if params is not None:
+        try:
+            check_state(values, params)
+        except ValueError as exc:
+            fail(f"--init {text!r}: {exc}", code=2)
     return values  # type: ignore[return-value]
+
+
+def check_writable(path: str | None, option: str) -> None:
+    """Before a run starts: fail with a clear error if ``path`` (for ``option``) cannot be
+    written, so that no run's result is lost at its end. Creates missing parent folders."""
+    if path is None:
+        return
+    target = Path(path)
+    try:
+        if target.is_dir():
+            raise IsADirectoryError(f"{path} is a folder")
+        for parent in target.parents:
+            if parent.exists():
+                if not parent.is_dir():
+                    raise NotADirectoryError(f"{parent} is a file, not a folder")
+                break
+        target.parent.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryFile(dir=target.parent):
+            pass
+        if target.exists() and not os.access(target, os.W_OK):
+            raise PermissionError(f"{path} is read-only")
+    except OSError as exc:
+        fail(f"{option} {path!r} cannot be written ({exc.strerror or exc}); give a path in a "
+             "folder you can write to", code=2)
 
 
 def fail(message: str, code: int = 1) -> None:
@@ -87,6 +121,23 @@ def format_table(metrics: dict, keys: Sequence[str] | None = None) -> str:
 def print_json(metrics: dict) -> None:
     """Print the metrics as one JSON line (the last line of stdout)."""
     print(json.dumps(metrics), flush=True)
+
+
+def quiet_startup_interrupts(what: str) -> None:
+    """Until :func:`normal_interrupts`, Ctrl-C exits at once with one line (code 130) instead
+    of a traceback from whatever import or set-up it lands in. Only for the start-up, before
+    anything is driven or written: ``what`` says what had not started yet."""
+    def handler(signum, frame):
+        print(f"error: interrupted by Ctrl-C during start-up; {what}", file=sys.stderr,
+              flush=True)
+        os._exit(130)
+
+    signal.signal(signal.SIGINT, handler)
+
+
+def normal_interrupts() -> None:
+    """From here on Ctrl-C raises KeyboardInterrupt, which the run's safe stop handles."""
+    signal.signal(signal.SIGINT, signal.default_int_handler)
 
 
 def exit_cleanly_on_sigterm() -> None:

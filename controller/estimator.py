@@ -48,11 +48,17 @@ class Observation:
     theta_dot: float
 
 
+#: The microcontroller's microsecond clock wraps here (a 32-bit counter, about 71.6 min).
+CLOCK_WRAP_US = 1 << 32
+
+
 class Estimator:
     """Counts -> :class:`Observation`, velocities by finite differences of the counts.
 
     The time step of a difference is the microcontroller's own timestamp difference, so a late
-    sample on the real rig does not bias the velocity. The first sample has zero velocity.
+    sample on the real rig does not bias the velocity. The timestamps are taken modulo the MCU
+    clock's 2^32 us wrap, so a run that crosses the wrap sees no jump. The first sample has
+    zero velocity.
     """
 
     def __init__(self, params: Params) -> None:
@@ -63,22 +69,23 @@ class Estimator:
     def reset(self) -> None:
         """Forget the previous sample (the next one is a first sample)."""
         self._prev: Reading | None = None
-        self._t0_us: int | None = None
+        self._elapsed_us = 0
 
     def update(self, reading: Reading) -> Observation:
         """Turn a reading into an observation; called once per control period."""
-        if self._t0_us is None:
-            self._t0_us = reading.t_us
         prev = self._prev
-        if prev is None or reading.t_us <= prev.t_us:
-            x_dot = theta_dot = 0.0
+        step_us = 0 if prev is None else (reading.t_us - prev.t_us) % CLOCK_WRAP_US
+        if step_us == 0 or step_us >= CLOCK_WRAP_US // 2:
+            x_dot = theta_dot = 0.0      # first sample, a repeated one, or the clock went back
+            step_us = 0
         else:
-            dt = (reading.t_us - prev.t_us) * 1e-6
+            dt = step_us * 1e-6
             x_dot = (reading.x_counts - prev.x_counts) * self.x_res / dt
             theta_dot = (reading.theta_counts - prev.theta_counts) * self.theta_res / dt
+        self._elapsed_us += step_us
         self._prev = reading
         return Observation(
-            t=(reading.t_us - self._t0_us) * 1e-6,
+            t=self._elapsed_us * 1e-6,
             x=reading.x_counts * self.x_res,
             x_dot=x_dot,
             theta=wrap_angle(reading.theta_counts * self.theta_res + HANGING),

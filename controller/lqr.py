@@ -7,7 +7,8 @@ voltage u (V). The law is u = -K x; with the paper's numbers K = [-10, -16.099, 
 
 from __future__ import annotations
 
-import control
+from functools import lru_cache
+
 import numpy as np
 
 from controller.params import Params
@@ -38,6 +39,8 @@ def bryson_weights(params: Params) -> tuple[np.ndarray, np.ndarray]:
 
 def continuous_gains(A: np.ndarray, B: np.ndarray, params: Params) -> np.ndarray:
     """K (length 4) of the continuous-time LQR for (A, B) with the Bryson weights."""
+    import control                      # here, not at the top: scripts start fast
+
     Q, R = bryson_weights(params)
     K, _, _ = control.lqr(A, B, Q, R)
     return np.asarray(K, dtype=float).ravel()
@@ -46,6 +49,8 @@ def continuous_gains(A: np.ndarray, B: np.ndarray, params: Params) -> np.ndarray
 def discrete_gains(A: np.ndarray, B: np.ndarray, params: Params) -> np.ndarray:
     """K of the discrete-time LQR at the control period (zero-order hold of (A, B)); the cost
     weights are the continuous ones times the period, so both designs price the same cost."""
+    import control
+
     T = params.control_period
     sysd = control.c2d(control.ss(A, B, np.eye(4), np.zeros((4, 1))), T, method="zoh")
     Q, R = bryson_weights(params)
@@ -62,6 +67,22 @@ def design_gains(params: Params, linearisation: tuple[np.ndarray, np.ndarray] | 
             raise ValueError("lqr_design = 'mujoco' needs the MuJoCo linearisation; "
                              "build the controller with twin.linearise.mujoco_linearisation")
         return continuous_gains(*linearisation, params)
+    key = tuple(getattr(params, name) for name in DESIGN_INPUTS)
+    return _analytic_design(key).copy()
+
+
+#: The parameters an analytic design depends on (and nothing else: the dither, swing-up and
+#: braking settings do not change K).
+DESIGN_INPUTS = ("cart_mass", "rod_mass", "rod_length", "gravity", "motor_gain",
+                 "motor_damping", "bryson_x", "bryson_x_dot", "bryson_theta",
+                 "bryson_theta_dot", "bryson_u", "lqr_design", "control_rate")
+
+
+@lru_cache(maxsize=256)
+def _analytic_design(key: tuple) -> np.ndarray:
+    """The design from eq. (7)+(9), once per distinct set of its inputs: a tuning sweep builds
+    thousands of supervisors that share one design (control.lqr costs about 8 ms)."""
+    params = Params(**dict(zip(DESIGN_INPUTS, key)))
     A, B = analytic_linearisation(params)
     if params.lqr_design == "discrete":
         return discrete_gains(A, B, params)

@@ -27,6 +27,18 @@ def state_columns(log: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
     return x, wrap_angles(theta)
 
 
+def continuous_angle(theta: np.ndarray) -> np.ndarray:
+    """theta (rad) without the jumps of 2 pi that wrapping puts where the rod passes hanging
+    (+/-pi), shifted by whole turns so the last sample is in (-pi, pi]. A rod that swings about
+    hanging reads as a swing about pi, not as a square wave between -pi and pi."""
+    theta = np.asarray(theta, float)
+    if not len(theta):
+        return theta
+    smooth = np.unwrap(theta)
+    return smooth - 2.0 * np.pi * np.round((smooth[-1] - wrap_angles(smooth[-1:])[0])
+                                           / (2.0 * np.pi))
+
+
 def caught_at(log: dict[str, np.ndarray], params: Params, hold: float = 2.0) -> float | None:
     """The first time (s) LQR takes over and then holds for ``hold`` s, or None."""
     lqr = log["mode"] == "lqr"
@@ -62,13 +74,17 @@ def compute_metrics(log: dict[str, np.ndarray], params: Params,
     late = t >= t[-1] - 5.0 + 1e-9
     second_half = x[len(x) // 2:]
     u = log["u"]
+    turning = continuous_angle(theta)[len(theta) // 2:]
+    balanced = bool((mode == "lqr").any())
     finite = lambda v: None if v is None or not math.isfinite(v) else float(v)  # noqa: E731
     return {
         "duration": float(t[-1] + params.control_period),
         "caught_at": caught_at(log, params),
-        "fell": bool(np.abs(theta[t >= t[-1] - 2.0 + 1e-9]).max() >= FALLEN_ANGLE),
+        # None: the rod was never balanced (an open-loop run, a hanging rod), so it cannot fall.
+        "fell": bool(np.abs(theta[t >= t[-1] - 2.0 + 1e-9]).max() >= FALLEN_ANGLE)
+        if balanced else None,
         "hunting_amplitude": float((second_half.max() - second_half.min()) / 2.0),
-        "theta_pp": float(theta[len(theta) // 2:].max() - theta[len(theta) // 2:].min()),
+        "theta_pp": float(turning.max() - turning.min()),
         "max_abs_x": float(np.abs(x).max()),
         "endstop_hits": endstop_hits(x, params),
         "mode_switches": int(np.count_nonzero(mode[1:] != mode[:-1])),

@@ -65,7 +65,9 @@ class Params:
         "1.25 N: 0.085 m, 1.30 N: 0.102 m). The paper's ~10 cm hunting (Fig. 7) needs at "
         "least 1.20 N for 0.07 m; the paper's settled release (Fig. 8, |theta| < 0.035 rad in "
         "the last 5 s) allows at most ~1.25 N; 1.22 N sits inside both", 0.0, 50.0)
-    voltage_limit: float = _p(24.0, "V", "assumption: 24 V supply to the VNH3SP30", **POSITIVE)
+    voltage_limit: float = _p(24.0, "V", "assumption: 24 V supply to the VNH3SP30 (the "
+                              "driver's supply range ends at 40 V; the motor is rated 30 V)",
+                              0.0, 40.0, lo_open=True)
     pwm_levels: int = _p(255, "count", "assumption: 8-bit PWM duty, +/-255 steps", 1, 65535)
 
     # --- sensing and timing (paper section 3.2) ------------------------------------------

@@ -10,7 +10,10 @@ from __future__ import annotations
 
 import abc
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field
+
+from controller.params import Params
 
 
 @dataclass(frozen=True)
@@ -46,6 +49,21 @@ def quantise_volts(u: float, voltage_limit: float, pwm_levels: int) -> tuple[flo
         raise ValueError(f"commanded voltage is {u!r}; a controller produced a non-finite value")
     duty = round(max(-1.0, min(1.0, u / voltage_limit)) * pwm_levels)
     return duty * voltage_limit / pwm_levels, duty
+
+
+def check_state(state: Sequence[float], params: Params) -> tuple[float, float, float, float]:
+    """``state`` (x m, x_dot m/s, theta rad, theta_dot rad/s) as floats, or a ValueError that
+    says what is wrong with it: not 4 values, not finite, or x beyond the end stops."""
+    values = tuple(float(v) for v in state)
+    if len(values) != 4:
+        raise ValueError(f"initial state {tuple(state)!r} must have 4 values: x, x_dot, theta, "
+                         "theta_dot (m, m/s, rad, rad/s)")
+    if not all(math.isfinite(v) for v in values):
+        raise ValueError(f"initial state {values!r} contains NaN or inf")
+    if abs(values[0]) > params.x_limit:
+        raise ValueError(f"initial x = {values[0]:g} m is beyond the end stops at "
+                         f"+/-{params.x_limit:g} m; give |x| <= {params.x_limit:g}")
+    return values  # type: ignore[return-value]
 
 
 class Rig(abc.ABC):

@@ -89,20 +89,57 @@ class RunLog:
         return {name: self.column(name) for name in self.columns}
 
 
-def read_log(path: str | Path) -> dict[str, np.ndarray]:
-    """Read a CSV log written by :class:`RunLog` into arrays keyed by column name."""
+class TruncatedLog(dict):
+    """The arrays of a log whose last row was cut short (a run killed mid-write); that row is
+    left out, and :attr:`dropped_line` says which line of the file it was."""
+
+    dropped_line: int | None = None
+
+
+def read_log(path: str | Path, drop_truncated: bool = False) -> dict[str, np.ndarray]:
+    """Read a CSV log written by :class:`RunLog` into arrays keyed by column name.
+
+    A last row cut short (the run was killed while writing it) raises ValueError, or with
+    ``drop_truncated`` is left out: the result is then a :class:`TruncatedLog` that names the
+    line. Any other malformed row, a missing header or a log without rows raises ValueError
+    naming the line and the problem.
+    """
+    name = str(path)
     with Path(path).open(newline="") as fh:
         reader = csv.reader(fh)
         try:
             header = next(reader)
         except StopIteration:
-            raise ValueError(f"log {str(path)!r} is empty; expected a CSV header") from None
+            raise ValueError(f"log {name!r} is empty; expected a CSV header") from None
+        except csv.Error as exc:
+            raise ValueError(f"log {name!r} is not a CSV file ({exc})") from None
         rows = list(reader)
     if "t" not in header or "mode" not in header:
-        raise ValueError(f"log {str(path)!r} has no 't'/'mode' columns; is it a run log?")
+        raise ValueError(f"log {name!r} has no 't'/'mode' columns; is it a run log?")
     out: dict[str, np.ndarray] = {}
-    for i, name in enumerate(header):
-        values = [r[i] if i < len(r) else "nan" for r in rows]
-        out[name] = np.array(values, dtype=object) if name == "mode" else \
-            np.array([float(v) if v != "" else NAN for v in values])
+    if rows and len(rows[-1]) != len(header):
+        if not drop_truncated:
+            raise ValueError(f"log {name!r} line {len(rows) + 1} is cut short (the run was "
+                             "stopped while writing it); add --drop-truncated to use the "
+                             "complete rows before it")
+        rows.pop()
+        out = TruncatedLog()
+        out.dropped_line = len(rows) + 2
+    if not rows:
+        raise ValueError(f"log {name!r} has a header but no complete row; the run logged "
+                         "nothing to replay")
+    for k, row in enumerate(rows):
+        if len(row) != len(header):
+            raise ValueError(f"log {name!r} line {k + 2} has {len(row)} fields, the header "
+                             f"{len(header)}; the file is damaged")
+    for i, column in enumerate(header):
+        values = [r[i] for r in rows]
+        if column == "mode":
+            out[column] = np.array(values, dtype=object)
+            continue
+        try:
+            out[column] = np.array([float(v) if v != "" else NAN for v in values])
+        except ValueError as exc:
+            raise ValueError(f"log {name!r} column {column!r} has a value that is not a "
+                             f"number ({exc})") from None
     return out

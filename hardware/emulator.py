@@ -1,8 +1,15 @@
-"""An emulator of the rig's microcontroller: protocol v1 on a pseudo-terminal (or a TCP socket on
-127.0.0.1), the firmware duties of hardware/firmware.py, and the MuJoCo twin as the physics,
-stepped in real time (held still at its initial state until the first ARM, as a person holds
-the rod until the controller starts). Started by scripts/emulate_rig.py; its first line of output is
-``PORT <path-or-url>``, and each later line is an ``EVENT t=<s> <what>``.
+"""An emulator of the rig's microcontroller: protocol v1, the firmware duties of
+hardware/firmware.py, and the MuJoCo twin as the physics (held still at its initial state until
+the first ARM, as a person holds the rod until the controller starts).
+
+Two layers:
+- :class:`Mcu` is the MCU and the rig behind it on any clock: bytes and a time in, bytes out.
+  It knows nothing of ports or of the wall clock, so it runs in real time behind a pty
+  (:class:`Emulator`) and in virtual time behind an in-process port (hardware/virtual.py),
+  with the same code.
+- :class:`Emulator` serves an :class:`Mcu` in real time on a pseudo-terminal or a TCP socket on
+  127.0.0.1. Started by scripts/emulate_rig.py; its first line of output is
+  ``PORT <path-or-url>``, and each later line is an ``EVENT t=<s> <what>``.
 
 This is the one module of hardware/ that imports twin/: it drives a SimRig's physics from the
 far side of the serial line.
@@ -17,7 +24,7 @@ import socket
 import sys
 import time
 import tty
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, fields
 
 import mujoco
@@ -29,7 +36,12 @@ from hardware.firmware import Firmware
 from hardware.protocol import Fault
 from twin.simrig import HANGING_AT_REST, SimRig
 
+#: How often (s) the real-time emulator wakes up when nothing arrives: the MCU's tick.
 POLL_S = 0.0005
+#: Send buffer (bytes) of the emulator's TCP socket: about a second of replies at 50 Hz.
+TCP_TX_BUFFER = 4096
+#: The MCU's time from the last byte of a request to the first byte of its reply, s.
+HANDLING_S = 50e-6
 
 
 @dataclass(frozen=True)
@@ -40,7 +52,9 @@ class FaultPlan:
     is sent this late (s); dup: every reply is sent twice; mute: from this time on no reply is
     sent (the MCU's TX line is dead); close: at this time the port is closed (an unplug);
     latch: at this time the firmware latches an END_OF_TRAVEL fault (the MCU reports a fault);
-    start: drop, flip, delay and dup act only from this time on.
+    reboot: at this time the MCU resets (it boots disarmed, its clock restarts at 0 and the
+    encoder counts re-zero where the cart and the rod are); start: drop, flip, delay and dup
+    act only from this time on.
     """
 
     drop: float = 0.0
@@ -50,14 +64,15 @@ class FaultPlan:
     mute: float | None = None
     close: float | None = None
     latch: float | None = None
+    reboot: float | None = None
     start: float = 0.0
 
 
 def parse_faults(text: str | None) -> FaultPlan:
-    """Parse ``drop=0.01,flip=0.01,delay=0.03,dup,mute=5,close=5,latch=3,start=2``."""
+    """Parse ``drop=0.01,flip=0.01,delay=0.03,dup,mute=5,close=5,latch=3,reboot=4,start=2``."""
     if not text:
         return FaultPlan()
-    names = {f.name for f in fields(FaultPlan)}
+    names = [f.name for f in fields(FaultPlan)]
     values: dict = {}
     for item in text.split(","):
         key, sep, value = item.strip().partition("=")
@@ -69,117 +84,123 @@ def parse_faults(text: str | None) -> FaultPlan:
         try:
             number = float(value)
         except ValueError:
-            raise ValueError(f"--faults {key}={value!r} needs a number") from None
+            raise ValueError(f"--faults {key}={value!r} needs a number, e.g. {key}=0.01") \
+                from None
         if number < 0 or (key in ("drop", "flip") and number > 1) or not math.isfinite(number):
-            raise ValueError(f"--faults {key}={value!r} is out of range")
+            raise ValueError(f"--faults {key}={value!r} is out of range (rates 0..1, "
+                             "times and delays >= 0 s)")
         values[key] = number
     return FaultPlan(**values)
 
 
-class Emulator:
-    """The MCU and the rig behind a serial port.
+class Mcu:
+    """The MCU and the rig behind the serial line, driven by a caller's clock.
+
+    The caller gives every byte that arrives with :meth:`receive`, lets time pass with
+    :meth:`update`, and sends what :meth:`transmit` returns. Times are s on the caller's clock,
+    which is also the MCU's.
 
     Args:
         params: the twin's parameters (the same --set/--params as sim.py).
         init: the initial true state (x, x_dot, theta, theta_dot); hanging at rest by default.
         seed: seeds the sensor noise and the fault injection.
-        trace: print an event for every motor command (what was asked, what was applied).
         faults: what to inject.
-        tcp_port: serve a TCP socket on 127.0.0.1 instead of a pty (0 picks a free port).
+        trace: report an event for every motor command (what was asked, what was applied).
+        on_event: called with (time s, text) for every event.
     """
 
     def __init__(self, params: Params, init: Sequence[float] = HANGING_AT_REST, seed: int = 0,
-                 faults: FaultPlan = FaultPlan(), tcp_port: int | None = None,
-                 out=sys.stdout, trace: bool = False) -> None:
+                 faults: FaultPlan = FaultPlan(), trace: bool = False,
+                 on_event: Callable[[float, str], None] = lambda t, text: None) -> None:
         self.params = params
         self.rig = SimRig(params, init=init, seed=seed)
         self.rig.connect()
         self.faults = faults
-        self.rng = np.random.default_rng([seed, 7])
-        self.out = out
         self.trace = trace
-        self._held = True            # the twin is held at its start (by hand) until first ARM
-        self._armed_at: float | None = None
-        self._latched = False
-        self._unplugged = False
+        self.on_event = on_event
+        self.rng = np.random.default_rng([seed, 7])
         self.firmware = Firmware(params.pwm_levels,
                                  math.ceil(params.x_limit / params.x_resolution) + 20,
-                                 self._sample, self._event)
+                                 self._sample, on_event)
         self.decoder = P.StreamDecoder()
-        self._tcp_port = tcp_port
+        self.unplugged = False
+        self._held = True            # the twin is held at its start (by hand) until first ARM
+        self._armed_at: float | None = None
+        self._latched = self._rebooted = False
+        self._boot_time = 0.0        # physics time of the last (re)boot: t_us counts from it
+        self._origin = (0, 0)        # encoder counts at the last reboot
         self._outbox: list[tuple[float, bytes]] = []
-        self._t0 = 0.0
-        self._fd: int | None = None
-        self._slave: int | None = None
-        self._server: socket.socket | None = None
-        self._client: socket.socket | None = None
 
-    # --- ports ---------------------------------------------------------------------------
-    def open(self) -> str:
-        """Open the pty or the TCP socket; return its path or pyserial URL."""
-        if self._tcp_port is None:
-            master, slave = os.openpty()
-            tty.setraw(slave)
-            os.set_blocking(master, False)
-            self._fd, self._slave = master, slave
-            return os.ttyname(slave)
-        server = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
-        server.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-        server.bind(("127.0.0.1", self._tcp_port))
-        server.listen(1)
-        self._server = server
-        return f"socket://127.0.0.1:{server.getsockname()[1]}"
+    # --- what the caller drives ---------------------------------------------------------------
+    def receive(self, data: bytes, now: float) -> None:
+        """Bytes that arrived at ``now``: each complete frame is handled in wire order."""
+        data = self._corrupt(data, now)
+        for frame in self.decoder.events(data):
+            if frame is P.BAD_FRAME:
+                self.firmware.bad_frame(now)
+                continue
+            reply = self.firmware.handle(frame, now, self.t_us())
+            delay = self.faults.delay if self._faulty(now) else 0.0
+            self._outbox.append((now + HANDLING_S + delay, reply))
+            if self.trace and frame.type == P.MsgType.MOTOR_COMMAND:
+                self.on_event(now, f"command seq={frame.seq} duty={frame.fields()[0]} "
+                                   f"applied={self.firmware.duty}")
 
-    def close(self) -> None:
-        """Motor off and close every descriptor."""
+    def update(self, now: float) -> None:
+        """Let time run to ``now``: scheduled faults, the physics, the firmware's periodic
+        duties (watchdog, end of travel) and the motor voltage they leave."""
+        if self._after(self.faults.close, now) and not self.unplugged:
+            self.unplugged = True
+            self.on_event(now, "port closed (unplug)")
+        if self._after(self.faults.latch, now) and not self._latched:
+            self._latched = True
+            self.firmware.latch(Fault.END_OF_TRAVEL, now)
+        if self._after(self.faults.reboot, now) and not self._rebooted:
+            self._rebooted = True
+            self._reboot(now)
+        self._step_to(now)
+        x_counts, _ = self._sample()
+        self.firmware.tick(now, x_counts)
+        self.rig.data.ctrl[0] = self.volts()
+
+    def transmit(self, now: float) -> bytes:
+        """The reply bytes due by ``now`` (empty if none, or if the TX line is dead)."""
+        due = [b for t, b in self._outbox if t <= now]
+        if not due:
+            return b""
+        self._outbox = [(t, b) for t, b in self._outbox if t > now]
+        if self._after(self.faults.mute, now):
+            return b""
+        copies = 2 if self.faults.dup and self._faulty(now) else 1
+        return b"".join(self._corrupt(reply, now) for reply in due for _ in range(copies))
+
+    def next_due(self) -> float | None:
+        """When the next reply is due (s), or None."""
+        return min((t for t, _ in self._outbox), default=None)
+
+    def stop(self) -> None:
+        """Motor off (the emulator is closing)."""
         self.rig.data.ctrl[0] = 0.0
-        self._close_ports()
 
-    def _close_ports(self) -> None:
-        for fd in (self._fd, self._slave):
-            if fd is not None:
-                try:
-                    os.close(fd)
-                except OSError:
-                    pass
-        self._fd = self._slave = None
-        for s in (self._client, self._server):
-            if s is not None:
-                s.close()
-        self._client = self._server = None
+    # --- the MCU's view --------------------------------------------------------------------
+    def t_us(self) -> int:
+        """The MCU's microsecond clock: from its last boot, wrapping at 2^32."""
+        return round((self.rig.data.time - self._boot_time) * 1e6) & 0xFFFFFFFF
 
-    # --- the main loop ---------------------------------------------------------------------
-    def serve(self, duration: float | None = None) -> None:
-        """Run in real time until ``duration`` s have passed, the port closes, or Ctrl-C."""
-        self._t0 = time.monotonic()
-        try:
-            while True:
-                now = self.now()
-                if duration is not None and now >= duration:
-                    return
-                if self._after(self.faults.close, now) and not self._unplugged:
-                    self._unplugged = True
-                    self._event(now, "port closed (unplug)")
-                    self._close_ports()       # the MCU runs on: its watchdog stops the motor
-                if self._after(self.faults.latch, now) and not self._latched:
-                    self._latched = True
-                    self.firmware.latch(Fault.END_OF_TRAVEL, now)
-                self._step_to(now)
-                self._receive(now)
-                x_counts, _ = self._sample()
-                self.firmware.tick(now, x_counts)
-                self.rig.data.ctrl[0] = self._volts()
-                self._send_due(now)
-        finally:
-            self.close()
-
-    def now(self) -> float:
-        """Seconds since serve() started (the MCU's clock)."""
-        return time.monotonic() - self._t0
-
-    def _volts(self) -> float:
+    def volts(self) -> float:
+        """The motor voltage the applied duty gives, V."""
         p = self.params
         return self.firmware.duty * p.voltage_limit / p.pwm_levels
+
+    def _sample(self) -> tuple[int, int]:
+        reading = self.rig.read()
+        return reading.x_counts - self._origin[0], reading.theta_counts - self._origin[1]
+
+    def _reboot(self, now: float) -> None:
+        reading = self.rig.read()
+        self._origin = (reading.x_counts, reading.theta_counts)
+        self._boot_time = self.rig.data.time
+        self.firmware.reboot(now)
 
     def _step_to(self, now: float) -> None:
         m, d = self.rig.model, self.rig.data
@@ -189,66 +210,11 @@ class Emulator:
                 return
             self._held = False
             self._armed_at = now
-        behind = int((now - d.time) / m.opt.timestep)
+        behind = int((now - d.time) / m.opt.timestep + 1e-9)
         if behind > 0:
             mujoco.mj_step(m, d, behind)
 
-    def _sample(self) -> tuple[int, int]:
-        reading = self.rig.read()
-        return reading.x_counts, reading.theta_counts
-
-    def _receive(self, now: float) -> None:
-        fd = self._readable_fd()
-        if fd is None:
-            if self._server is None:
-                time.sleep(POLL_S)        # unplugged: nothing to wait on
-            return
-        ready, _, _ = select.select([fd], [], [], POLL_S)
-        if not ready:
-            return
-        data = self._read(fd)
-        if data is None:
-            return
-        data = self._corrupt(data, now)
-        bad_before = self.decoder.bad_frames
-        frames = self.decoder.feed(data)
-        for _ in range(self.decoder.bad_frames - bad_before):
-            self.firmware.bad_frame(now)
-        us = round(self.rig.data.time * 1e6)
-        for frame in frames:
-            reply = self.firmware.handle(frame, now, us)
-            delay = self.faults.delay if self._faulty(now) else 0.0
-            self._outbox.append((now + delay, reply))
-            if self.trace and frame.type == P.MsgType.MOTOR_COMMAND:
-                self._event(now, f"command seq={frame.seq} duty={frame.fields()[0]} "
-                                 f"applied={self.firmware.duty}")
-
-    def _readable_fd(self):
-        if self._fd is not None:
-            return self._fd
-        if self._client is None and self._server is not None:
-            ready, _, _ = select.select([self._server], [], [], POLL_S)
-            if ready:
-                self._client, _ = self._server.accept()
-                self._client.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-                self._event(self.now(), "client connected")
-            return None
-        return self._client
-
-    def _read(self, fd) -> bytes | None:
-        try:
-            data = os.read(fd, 4096) if isinstance(fd, int) else fd.recv(4096)
-        except (BlockingIOError, InterruptedError):
-            return None
-        except OSError:
-            data = b""
-        if not data and not isinstance(fd, int):         # the TCP client went away
-            self._client.close()
-            self._client = None
-            self._event(self.now(), "client disconnected")
-            return None
-        return data or None
-
+    # --- fault injection -------------------------------------------------------------------
     def _after(self, t: float | None, now: float) -> bool:
         """True once ``t`` s have passed since the first ARM."""
         return t is not None and self._armed_at is not None and now - self._armed_at >= t
@@ -269,26 +235,146 @@ class Emulator:
             out.append(byte)
         return bytes(out)
 
-    def _send_due(self, now: float) -> None:
-        due = [b for t, b in self._outbox if t <= now]
-        if not due:
-            return
-        self._outbox = [(t, b) for t, b in self._outbox if t > now]
-        if self._after(self.faults.mute, now):
-            return
-        copies = 2 if self.faults.dup and self._faulty(now) else 1
-        for reply in due:
-            for _ in range(copies):
-                self._write(self._corrupt(reply, now))
+
+class Emulator:
+    """An :class:`Mcu` served in real time behind a serial port.
+
+    Args:
+        params, init, seed, faults, trace: as for :class:`Mcu`.
+        tcp_port: serve a TCP socket on 127.0.0.1 instead of a pty (0 picks a free port).
+        out: where the EVENT lines go.
+    """
+
+    def __init__(self, params: Params, init: Sequence[float] = HANGING_AT_REST, seed: int = 0,
+                 faults: FaultPlan = FaultPlan(), tcp_port: int | None = None,
+                 out=sys.stdout, trace: bool = False) -> None:
+        self.out = out
+        self.mcu = Mcu(params, init, seed, faults, trace, self._event)
+        self._tcp_port = tcp_port
+        self._t0 = 0.0
+        self._fd: int | None = None
+        self._slave: int | None = None
+        self._server: socket.socket | None = None
+        self._client: socket.socket | None = None
+        self._tx_lost = 0
+
+    # --- ports ---------------------------------------------------------------------------
+    def open(self) -> str:
+        """Open the pty or the TCP socket; return its path or pyserial URL."""
+        if self._tcp_port is None:
+            master, slave = os.openpty()
+            tty.setraw(slave)
+            os.set_blocking(master, False)
+            self._fd, self._slave = master, slave
+            return os.ttyname(slave)
+        server = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+        server.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        server.bind(("127.0.0.1", self._tcp_port))
+        server.listen(1)
+        self._server = server
+        return f"socket://127.0.0.1:{server.getsockname()[1]}"
+
+    def close(self) -> None:
+        """Motor off and close every descriptor."""
+        self.mcu.stop()
+        self._close_ports()
+
+    def _close_ports(self) -> None:
+        for fd in (self._fd, self._slave):
+            if fd is not None:
+                try:
+                    os.close(fd)
+                except OSError:
+                    pass
+        self._fd = self._slave = None
+        for s in (self._client, self._server):
+            if s is not None:
+                s.close()
+        self._client = self._server = None
+
+    # --- the main loop ---------------------------------------------------------------------
+    def serve(self, duration: float | None = None) -> None:
+        """Run in real time until ``duration`` s have passed, or Ctrl-C."""
+        self._t0 = time.monotonic()
+        mcu = self.mcu
+        try:
+            while True:
+                now = self.now()
+                if duration is not None and now >= duration:
+                    return
+                mcu.update(now)
+                if mcu.unplugged and (self._fd is not None or self._server is not None):
+                    self._close_ports()       # the MCU runs on: its watchdog stops the motor
+                data = self._receive()
+                if data:
+                    now = self.now()
+                    mcu.receive(data, now)
+                    mcu.update(now)
+                self._write(mcu.transmit(self.now()))
+        finally:
+            self.close()
+
+    def now(self) -> float:
+        """Seconds since serve() started (the MCU's clock)."""
+        return time.monotonic() - self._t0
+
+    def _receive(self) -> bytes | None:
+        """Wait up to POLL_S for bytes from the PC (or until a reply is due)."""
+        fd = self._readable_fd()
+        if fd is None:
+            time.sleep(POLL_S)
+            return None
+        due = self.mcu.next_due()
+        wait = POLL_S if due is None else max(0.0, min(POLL_S, due - self.now()))
+        ready, _, _ = select.select([fd], [], [], wait)
+        return self._read(fd) if ready else None
+
+    def _readable_fd(self):
+        if self._fd is not None:
+            return self._fd
+        if self._client is None and self._server is not None:
+            ready, _, _ = select.select([self._server], [], [], 0)
+            if ready:
+                self._client, _ = self._server.accept()
+                self._client.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+                # A UART has next to no TX buffer: replies the PC does not take are lost, and
+                # a PC that stops reading must never stop the MCU.
+                self._client.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, TCP_TX_BUFFER)
+                self._client.setblocking(False)
+                self._event(self.now(), "client connected")
+        return self._client
+
+    def _read(self, fd) -> bytes | None:
+        try:
+            data = os.read(fd, 4096) if isinstance(fd, int) else fd.recv(4096)
+        except (BlockingIOError, InterruptedError):
+            return None
+        except OSError:
+            data = b""
+        if not data and not isinstance(fd, int):         # the TCP client went away
+            self._client.close()
+            self._client = None
+            self._event(self.now(), "client disconnected")
+            return None
+        return data or None
 
     def _write(self, data: bytes) -> None:
+        """Send without blocking. Like a UART's TX line, the MCU never waits for the PC:
+        what the PC's side cannot take now is lost (and reported once)."""
+        if not data:
+            return
+        sent = 0
         try:
             if self._fd is not None:
-                os.write(self._fd, data)
+                sent = os.write(self._fd, data)
             elif self._client is not None:
-                self._client.sendall(data)
+                sent = self._client.send(data)
         except (BlockingIOError, BrokenPipeError, ConnectionError, OSError):
-            pass
+            sent = 0
+        if sent < len(data):
+            if not self._tx_lost:
+                self._event(self.now(), "tx overflow: the PC is not reading; replies are lost")
+            self._tx_lost += len(data) - sent
 
     def _event(self, now: float, text: str) -> None:
         print(f"EVENT t={now:.4f} {text}", file=self.out, flush=True)

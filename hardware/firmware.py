@@ -86,10 +86,23 @@ class Firmware:
             self.latch(Fault.END_OF_TRAVEL, now)
 
     def latch(self, fault: Fault, now: float) -> None:
-        """Latch ``fault``: motor off and disarmed until the next ARM."""
+        """Latch ``fault``: motor off and disarmed until the next ARM. A fault that is already
+        latched changes nothing and reports nothing (a storm goes on frame after frame)."""
+        if self.faults & fault:
+            return
         self.faults |= fault
         self.on_event(now, f"fault {fault.name}")
         self._disarm(now, "disarmed by fault")
+
+    def reboot(self, now: float) -> None:
+        """A reset of the MCU (brown-out, a watchdog reset, a pressed button): every state is
+        lost and it boots as at power-on, disarmed with no fault latched."""
+        self.armed = False
+        self.duty = 0
+        self.faults = Fault(0)
+        self.last_command_t = now
+        self._bad_times.clear()
+        self.on_event(now, "reboot")
 
     def _arm(self, now: float) -> None:
         x, _ = self.sample()

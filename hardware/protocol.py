@@ -122,6 +122,10 @@ def decode_frame(encoded: bytes) -> Frame:
     return Frame(msg_type, body[2], payload)
 
 
+#: What StreamDecoder.events yields for a frame that was rejected.
+BAD_FRAME = None
+
+
 class StreamDecoder:
     """Split a byte stream into frames. Never raises; bad frames are counted and dropped.
 
@@ -134,9 +138,11 @@ class StreamDecoder:
         self._overflow = False
         self.bad_frames = 0
 
-    def feed(self, data: bytes) -> list[Frame]:
-        """Add received bytes; return the complete valid frames among them, in order."""
-        frames = []
+    def events(self, data: bytes) -> list[Frame | None]:
+        """Add received bytes; return, in the order they ended on the wire, each complete frame:
+        a :class:`Frame` if it is valid, :data:`BAD_FRAME` (None) if it was rejected. A receiver
+        that acts on bad frames (the MCU's storm counter) must see them in this order."""
+        out: list[Frame | None] = []
         for piece, ends_frame in _split_points(data):
             if not self._overflow:
                 self._buf += piece
@@ -145,15 +151,20 @@ class StreamDecoder:
                     self._buf.clear()
             if ends_frame:
                 if self._overflow:
-                    self.bad_frames += 1
+                    out.append(BAD_FRAME)
                 elif self._buf:
                     try:
-                        frames.append(decode_frame(bytes(self._buf)))
+                        out.append(decode_frame(bytes(self._buf)))
                     except ProtocolError:
-                        self.bad_frames += 1
+                        out.append(BAD_FRAME)
                 self._buf.clear()
                 self._overflow = False
-        return frames
+        self.bad_frames += sum(e is BAD_FRAME for e in out)
+        return out
+
+    def feed(self, data: bytes) -> list[Frame]:
+        """Add received bytes; return the complete valid frames among them, in order."""
+        return [e for e in self.events(data) if e is not BAD_FRAME]
 
     @property
     def buffered(self) -> int:

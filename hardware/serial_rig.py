@@ -7,12 +7,12 @@ from __future__ import annotations
 
 import os
 import re
-import time
 import warnings
 from pathlib import Path
 
 import serial
 
+from controller.pacing import SYSTEM_CLOCK, Clock
 from controller.params import Params
 from controller.rig import Reading, Rig, quantise_volts
 from hardware import protocol as P
@@ -57,48 +57,69 @@ class SerialRig(Rig):
     """The rig over a serial port.
 
     Args:
-        port: a device path (``/dev/ttyUSB0``) or a pyserial URL (``socket://127.0.0.1:5555``).
+        port: a device path (``/dev/ttyUSB0``), a pyserial URL (``socket://127.0.0.1:5555``),
+            or an open pyserial-like port object (a test's in-process port).
         params: the run's parameters (voltage limit, PWM levels).
         baud: the line rate (protocol default 115200 8N1).
         reply_timeout: how long (s) to wait for each reply.
         max_misses: consecutive missed or corrupt replies that trigger the safe stop.
+        clock: where time is read (s) for deadlines and timing; the wall clock by default, a
+            virtual one with an in-process port.
+
+    Arming: the first write() of a session arms the MCU, so its 100 ms watchdog starts with
+    the first command. Nothing else ever arms: after a fault, a safe stop or a disarm, writes
+    of 0 V are no-ops and any other write raises :class:`RigFault`. A new session (connect)
+    is needed to drive the motor again.
     """
 
-    def __init__(self, port: str, params: Params, baud: int = 115200,
-                 reply_timeout: float = REPLY_TIMEOUT, max_misses: int = 3) -> None:
-        self.port_name = port
+    def __init__(self, port, params: Params, baud: int = 115200,
+                 reply_timeout: float = REPLY_TIMEOUT, max_misses: int = 3,
+                 clock: Clock = SYSTEM_CLOCK) -> None:
+        if isinstance(port, str):
+            self.port_name, self._port_object = port, None
+        else:
+            self.port_name, self._port_object = getattr(port, "name", repr(port)), port
         self.params = params
         self.baud = baud
         self.reply_timeout = reply_timeout
         self.max_misses = max_misses
-        self.ser: serial.SerialBase | None = None
+        self.clock = clock
+        self.ser = None
         self.decoder = P.StreamDecoder()
         self._seq = 0
         self.misses = 0
         self.last_faults = Fault(0)
         self._last_read_t: float | None = None
         self._armed = False
+        self._may_arm = False
+        self._last_t_us: int | None = None
+        self._last_command_sent: float | None = None
+        self._last_reply_seen: float | None = None
+        self._largest_command_gap = 0.0
 
     # --- Rig interface ----------------------------------------------------------------------
     def connect(self) -> None:
-        """Open the port exclusively, flush it, and check the MCU answers (disarmed).
-
-        The driver is armed by the first write(), so the MCU's 100 ms watchdog starts with
-        the first command, however long the caller takes between connect() and the loop."""
-        try:
-            self.ser = serial.serial_for_url(self.port_name, baudrate=self.baud, timeout=0.001,
-                                             write_timeout=0.05, exclusive=True)
-        except (serial.SerialException, ValueError, OSError) as exc:
-            raise RigFault(f"cannot open serial port {self.port_name!r}: {exc}; "
-                           f"{LIST_PORTS_HINT}") from None
-        text = latency_warning(self.port_name)
-        if text:
-            warnings.warn(text, LatencyTimerWarning, stacklevel=2)
+        """Open the port exclusively, flush it, and check the MCU answers (disarmed)."""
+        if self._port_object is not None:
+            self.ser = self._port_object
+        else:
+            try:
+                self.ser = serial.serial_for_url(self.port_name, baudrate=self.baud,
+                                                 timeout=0.001, write_timeout=0.05,
+                                                 exclusive=True)
+            except (serial.SerialException, ValueError, OSError) as exc:
+                raise RigFault(f"cannot open serial port {self.port_name!r}: {exc}; "
+                               f"{LIST_PORTS_HINT}") from None
+            text = latency_warning(self.port_name)
+            if text:
+                warnings.warn(text, LatencyTimerWarning, stacklevel=2)
         self.ser.reset_input_buffer()
         self._transact(P.disarm, MsgType.ACK)
         self._armed = False
+        self._may_arm = True
 
     def _arm(self) -> None:
+        self._may_arm = False                  # one ARM a session, whatever its outcome
         ack = self._transact(P.arm, MsgType.ACK)
         status, faults, _ = ack.fields()
         if not status & Status.ARMED:
@@ -109,11 +130,12 @@ class SerialRig(Rig):
 
     def read(self) -> Reading:
         """Ask for the counts; returns them with the MCU time and the round-trip time."""
-        t0 = time.perf_counter()
+        t0 = self.clock.now()
         reply = self._transact(P.state_request, MsgType.STATE_REPLY)
-        rtt = time.perf_counter() - t0
+        rtt = self.clock.now() - t0
         x, theta, t_us, status, faults = reply.fields()
         self._check_faults(status, faults)
+        self._check_clock(t_us)
         period = 0.0 if self._last_read_t is None else t0 - self._last_read_t
         self._last_read_t = t0
         return Reading(x, theta, t_us, flags=status | (faults << 8),
@@ -124,8 +146,19 @@ class SerialRig(Rig):
         p = self.params
         _, duty = quantise_volts(volts, p.voltage_limit, p.pwm_levels)
         if not self._armed:
-            self._arm()
+            if self._may_arm:
+                self._arm()
+            elif duty == 0:
+                return 0.0                     # stopped: 0 V and DISARM were already sent
+            else:
+                raise RigFault(f"{volts:.3g} V commanded but the rig is disarmed after a "
+                               "stop; it is re-armed only by a new run")
         ack = self._transact(lambda seq: P.motor_command(seq, duty), MsgType.ACK)
+        now = self.clock.now()
+        if self._last_command_sent is not None:
+            self._largest_command_gap = max(self._largest_command_gap,
+                                            now - self._last_command_sent)
+        self._last_command_sent = now
         status, faults, applied = ack.fields()
         self._check_faults(status, faults)
         return applied * p.voltage_limit / p.pwm_levels
@@ -155,15 +188,17 @@ class SerialRig(Rig):
             reply = self._await(seq, expected)
             if reply is not None:
                 self.misses = 0
+                self._last_reply_seen = self.clock.now()
                 return reply
             self.misses += 1
             if self.misses >= self.max_misses:
                 self._safe_stop()
                 raise RigFault(
                     f"no valid reply from {self.port_name!r} to {self.misses} consecutive "
-                    f"requests (last: {expected.name} seq {seq}); safe stop: 0 V commanded and "
-                    "disarmed. Check the cable, the baud rate and that the firmware speaks "
-                    "protocol v1 (hardware/PROTOCOL.md)")
+                    f"requests (last: {expected.name} seq {seq}, each given "
+                    f"{self.reply_timeout * 1e3:g} ms; {self._timing_text()}); safe stop: "
+                    "0 V commanded and disarmed. Check the cable, the baud rate and that the "
+                    "firmware speaks protocol v1 (hardware/PROTOCOL.md)")
 
     def _send(self, data: bytes) -> None:
         try:
@@ -175,7 +210,7 @@ class SerialRig(Rig):
     def _await(self, seq: int, expected: MsgType) -> P.Frame | None:
         """The reply to ``seq``, or None after ``reply_timeout``. The buffer is read once more
         after the deadline, so a pause of this process (not of the rig) is not a miss."""
-        deadline = time.perf_counter() + self.reply_timeout
+        deadline = self.clock.now() + self.reply_timeout
         while True:
             try:
                 data = self.ser.read(max(1, self.ser.in_waiting))
@@ -185,21 +220,51 @@ class SerialRig(Rig):
             for frame in self.decoder.feed(data):
                 if frame.seq == seq and frame.type == expected:
                     return frame            # anything else (stale, duplicate) is discarded
-            if time.perf_counter() >= deadline:
+            if self.clock.now() >= deadline:
                 return None
 
     def _check_faults(self, status: int, faults: int) -> None:
         self.last_faults = Fault(faults)
         if faults:
             self._safe_stop()
-            raise RigFault(f"the rig reports fault {Fault(faults)!r} (status "
-                           f"{Status(status)!r}); the motor is off and disarmed. "
-                           f"{_FAULT_HINTS.get(Fault(faults), 'Check the rig')}, then re-run "
-                           "to re-arm")
+            fault = Fault(faults)
+            hint = self._timing_text() if fault & Fault.WATCHDOG else ""
+            raise RigFault(f"the rig reports fault {fault!r} (status {Status(status)!r}); "
+                           f"the motor is off and disarmed. {_hint(fault)}"
+                           f"{'; ' + hint if hint else ''}. Then re-run to re-arm")
+        if self._armed and not status & Status.ARMED:
+            self._safe_stop()
+            raise RigFault(f"the MCU reset during the run: it reports disarmed with no fault "
+                           f"(status {Status(status)!r}), as after power-on; its encoder "
+                           "counts re-zeroed where the cart and rod stood. Check the rig's "
+                           "power supply and reset line, re-centre the cart, hang the rod "
+                           "still, then re-run")
+
+    def _check_clock(self, t_us: int) -> None:
+        """The MCU's clock only moves forward (modulo its 2^32 us wrap): a step back is a
+        reset that the ARMED check cannot see (e.g. before the first command)."""
+        last, self._last_t_us = self._last_t_us, t_us
+        if last is not None and (t_us - last) % (1 << 32) >= 1 << 31:
+            self._safe_stop()
+            raise RigFault(f"the MCU reset during the run: its clock went back from {last} us "
+                           f"to {t_us} us. Check the rig's power supply and reset line, "
+                           "re-centre the cart, then re-run")
+
+    def _timing_text(self) -> str:
+        """What the PC measured of its own timing, for fault messages (ms)."""
+        now = self.clock.now()
+
+        def ago(t):
+            return "never" if t is None else f"{(now - t) * 1e3:.1f} ms ago"
+
+        return (f"the PC sent its last motor command {ago(self._last_command_sent)} and saw "
+                f"its last reply {ago(self._last_reply_seen)}; the largest gap between its "
+                f"commands was {self._largest_command_gap * 1e3:.1f} ms")
 
     def _safe_stop(self) -> None:
         """0 V and DISARM without waiting for replies (they may never come)."""
         self._armed = False
+        self._may_arm = False
         for frame in (P.motor_command(self._next_seq(), 0), P.disarm(self._next_seq())):
             try:
                 self.ser.write(frame)
@@ -208,8 +273,13 @@ class SerialRig(Rig):
                 return
 
 
+def _hint(fault: Fault) -> str:
+    return " ".join(text for f, text in _FAULT_HINTS.items() if fault & f) or "Check the rig"
+
+
 _FAULT_HINTS = {
-    Fault.WATCHDOG: "The PC was silent for over 100 ms: check the machine's load and the link",
+    Fault.WATCHDOG: "The MCU saw no motor command for 100 ms: check the PC's load, the cable "
+                    "and the USB adapter's latency",
     Fault.END_OF_TRAVEL: "The cart count went beyond the rail: re-centre the cart by hand and "
                          "restart the MCU to zero the encoder",
     Fault.FRAMING_STORM: "Many corrupt frames arrived: check the cable, ground and baud rate",

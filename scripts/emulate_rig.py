@@ -5,7 +5,9 @@
     python scripts/emulate_rig.py --faults drop=0.01,delay=0.03 --init 0,0,0.05,0
 
 Then run `python scripts/hardware.py --port <the printed port>`. --faults takes
-drop=RATE, flip=RATE, delay=S, dup, mute=T, close=T, latch=T (see hardware/emulator.py).
+drop=RATE, flip=RATE, delay=S, dup, mute=T, close=T, latch=T, reboot=T, start=T
+(see hardware/emulator.py). The emulator plays the MCU, a real-time device: it runs under
+SCHED_FIFO where the OS allows it (above the PC loop's priority), and warns where it cannot.
 """
 
 from __future__ import annotations
@@ -19,7 +21,12 @@ from pathlib import Path
 sys.path[0] = str(Path(__file__).resolve().parent.parent)
 import signal
 
+from controller.cli import normal_interrupts, quiet_startup_interrupts
+
+quiet_startup_interrupts("the emulator had not opened its port")
+
 from controller.cli import add_param_args, fail, params_from_args, parse_state
+from controller.pacing import LOOP_PRIORITY, enter_realtime
 from hardware.emulator import Emulator, parse_faults
 from twin.simrig import HANGING_AT_REST
 
@@ -35,6 +42,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--duration", type=float, help="stop after this many seconds")
     parser.add_argument("--trace", action="store_true",
                         help="print an EVENT line for every motor command")
+    parser.add_argument("--no-realtime", action="store_true",
+                        help="do not ask for real-time scheduling")
     add_param_args(parser)
     args = parser.parse_args(argv)
     params = params_from_args(args)
@@ -42,10 +51,22 @@ def main(argv: list[str] | None = None) -> int:
         faults = parse_faults(args.faults)
     except ValueError as exc:
         fail(str(exc), code=2)
-    init = parse_state(args.init) if args.init else HANGING_AT_REST
+    if args.duration is not None and not args.duration > 0:
+        fail(f"--duration {args.duration} s must be positive (or leave it out to run until "
+             "stopped)", code=2)
+    init = parse_state(args.init, params) if args.init else HANGING_AT_REST
     emulator = Emulator(params, init, args.seed, faults, args.tcp, trace=args.trace)
     signal.signal(signal.SIGTERM, lambda *_: sys.exit(0))
-    print(f"PORT {emulator.open()}", flush=True)
+    try:
+        port = emulator.open()
+    except OSError as exc:
+        fail(f"cannot open the emulator's port ({exc}); for --tcp pick a free port, or 0 for "
+             "any", code=2)
+    if not args.no_realtime:
+        for text in enter_realtime(LOOP_PRIORITY + 10):
+            print(f"warning: {text}", file=sys.stderr, flush=True)
+    print(f"PORT {port}", flush=True)
+    normal_interrupts()
     try:
         emulator.serve(args.duration)
     except KeyboardInterrupt:

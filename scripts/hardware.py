@@ -13,6 +13,7 @@ vanished port, a rig fault) commands 0 V, disarms, flushes the log and closes th
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 from pathlib import Path
 
@@ -20,16 +21,23 @@ from pathlib import Path
 # first on the path so that `import hardware` finds the package.
 sys.path[0] = str(Path(__file__).resolve().parent.parent)
 
-from controller.cli import (add_param_args, add_viewer_args, exit_cleanly_on_sigterm, fail,
-                            format_table, params_from_args, print_json)
+from controller.cli import normal_interrupts, quiet_startup_interrupts
+
+quiet_startup_interrupts("the port was not opened and the motor was not driven")
+
+from controller.cli import (add_param_args, add_viewer_args, check_writable,
+                            exit_cleanly_on_sigterm, fail, format_table, params_from_args,
+                            print_json)
 from controller.loop import RunAborted, run
 from controller.metrics import compute_metrics
-from controller.pacing import RealTimePacer, timing_stats
+from controller.pacing import RealTimePacer, enter_realtime, is_realtime, timing_stats
 from controller.runlog import RunLog
 from controller.supervisor import Supervisor
 from hardware.serial_rig import REPLY_TIMEOUT, RigFault, SerialRig
 
 DURATIONS = {"hold": 60.0, "swingup": 30.0}
+#: The fastest line rate accepted (an FTDI adapter's 3 Mbaud, with margin).
+MAX_BAUD = 4_000_000
 
 
 class DrillFault:
@@ -62,26 +70,48 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--json", action="store_true", help="last line: metrics as JSON")
     parser.add_argument("--drill-fault-at", type=float, metavar="S",
                         help="raise an error in the controller at S s (safety drill)")
+    parser.add_argument("--no-realtime", action="store_true",
+                        help="do not ask for real-time scheduling (SCHED_FIFO, locked memory)")
     add_viewer_args(parser, what="the measured state live")
     parser.add_argument("--shadow", action="store_true",
                         help="with --viewer: add a translucent twin run from the same commands")
     add_param_args(parser)
     args = parser.parse_args(argv)
     exit_cleanly_on_sigterm()
+    normal_interrupts()
+    try:
+        return _run(args)
+    except KeyboardInterrupt:
+        fail("interrupted by Ctrl-C before the run started; the motor was not driven "
+             "(0 V, disarmed)", code=130)
+
+
+def _run(args) -> int:
     params = params_from_args(args)
     if args.scenario == "hold" and not any(s.startswith("fallback=") for s in args.set):
         params = params.replace(fallback="off")     # hold: no swing-up, lift the rod by hand
-    duration = args.duration or DURATIONS[args.scenario]
+    duration = args.duration if args.duration is not None else DURATIONS[args.scenario]
+    if not (duration > 0 and math.isfinite(duration)):
+        fail(f"--duration {args.duration} s must be a positive number of seconds, e.g. "
+             f"--duration 30 (or leave it out: {args.scenario} runs "
+             f"{DURATIONS[args.scenario]:g} s)", code=2)
+    if not 0 < args.baud <= MAX_BAUD:
+        fail(f"--baud {args.baud} is not a line rate; give the rate the firmware uses, "
+             f"e.g. --baud 115200 (1 .. {MAX_BAUD})", code=2)
+    if not 0.001 <= args.reply_timeout <= params.control_period:
+        fail(f"--reply-timeout {args.reply_timeout} s must be between 0.001 s and one control "
+             f"period ({params.control_period} s)", code=2)
+    check_writable(args.log, "--log")
     controller = Supervisor(params)
     if args.drill_fault_at is not None:
         controller = DrillFault(controller, args.drill_fault_at)
     pacer = RealTimePacer(params.control_period)
-    if not 0.001 <= args.reply_timeout <= params.control_period:
-        fail(f"--reply-timeout {args.reply_timeout} s must be between 0.001 s and one control "
-             f"period ({params.control_period} s)", code=2)
     rig = SerialRig(args.port, params, baud=args.baud, reply_timeout=args.reply_timeout)
     log = RunLog(args.log)
     observers = start_viewer(args, params) if args.viewer == "meshcat" else []
+    if not args.no_realtime:             # after the viewer: its processes stay at normal priority
+        for text in enter_realtime():
+            print(f"warning: {text}", file=sys.stderr, flush=True)
     try:
         with rig:
             run(rig, controller, duration, params, log, pacer=pacer, observers=observers)
@@ -98,7 +128,7 @@ def main(argv: list[str] | None = None) -> int:
     metrics = compute_metrics(log.arrays(), params, controller.K)
     metrics = {"scenario": args.scenario, "port": args.port, **metrics,
                **timing_stats(pacer.periods, log.column("rtt_ms"), params.control_period),
-               "overruns": pacer.overruns}
+               "overruns": pacer.overruns, "realtime": is_realtime()}
     print(format_table(metrics))
     print(_summary(log, args))
     if args.json:

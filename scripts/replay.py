@@ -13,9 +13,13 @@ from pathlib import Path
 
 sys.path[0] = str(Path(__file__).resolve().parent.parent)   # the packages, not scripts/
 
-from controller.cli import (add_param_args, add_viewer_args, exit_cleanly_on_sigterm, fail,
-                            params_from_args)
-from controller.runlog import read_log  # noqa: E402
+from controller.cli import normal_interrupts, quiet_startup_interrupts
+
+quiet_startup_interrupts("nothing was replayed or written")
+
+from controller.cli import (add_param_args, add_viewer_args, check_writable,
+                            exit_cleanly_on_sigterm, fail, params_from_args)
+from controller.runlog import read_log
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -24,24 +28,35 @@ def main(argv: list[str] | None = None) -> int:
     add_viewer_args(parser, default="meshcat", what="the replay")
     parser.add_argument("--speed", type=float, default=1.0, help="F times real time")
     parser.add_argument("--record", metavar="PATH.html", help="write an HTML animation")
+    parser.add_argument("--drop-truncated", action="store_true",
+                        help="replay a log whose last row was cut short, without that row")
     add_param_args(parser)
     args = parser.parse_args(argv)
     exit_cleanly_on_sigterm()
+    normal_interrupts()
     params = params_from_args(args)
     if not args.speed > 0:
         fail(f"--speed {args.speed} must be positive", code=2)
     try:
-        log = read_log(args.log)
+        log = read_log(args.log, drop_truncated=args.drop_truncated)
     except (OSError, ValueError) as exc:
         fail(f"cannot replay {args.log!r}: {exc}", code=2)
+    if getattr(log, "dropped_line", None):
+        print(f"warning: {args.log}: the last row (line {log.dropped_line}) was cut short and "
+              "is left out", file=sys.stderr)
     from twin.viewer import RigScene, export_html, log_states, open_visualizer
 
-    vis = open_visualizer(args.zmq_url)
     if args.record:
-        print(f"recording: {export_html(log, params, args.record, vis)}")
+        check_writable(args.record, "--record")
+        print(f"recording: {export_html(log, params, args.record)}")
         return 0
     if args.viewer == "none":
+        print(f"{len(log['t'])} rows of {args.log} read; nothing shown (--viewer none)")
         return 0
+    try:
+        vis = open_visualizer(args.zmq_url)
+    except KeyboardInterrupt:
+        return 130
     print(f"viewer: {vis.url()}", flush=True)
     scene = RigScene(vis, params)
     t_wall0 = time.perf_counter()

@@ -10,14 +10,19 @@
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 
-from controller.cli import (add_param_args, add_viewer_args, exit_cleanly_on_sigterm, fail,
-                            format_table, params_from_args, parse_state, print_json)
+from controller.cli import normal_interrupts, quiet_startup_interrupts
+
+quiet_startup_interrupts("the run had not started; nothing was written")
+
+from controller.cli import (add_param_args, add_viewer_args, check_writable,
+                            exit_cleanly_on_sigterm, fail, format_table, params_from_args,
+                            parse_state, print_json)
 from controller.loop import RunAborted
 from controller.pacing import RealTimePacer
 from controller.runlog import RunLog
-from twin.plots import plot_run
 from twin.scenarios import DEFAULT_SCENARIO, SCENARIOS, get_scenario, run_scenario
 
 
@@ -47,15 +52,27 @@ def main(argv: list[str] | None = None) -> int:
     add_param_args(parser)
     args = parser.parse_args(argv)
     exit_cleanly_on_sigterm()
+    normal_interrupts()
+    try:
+        return _main(args)
+    except KeyboardInterrupt:
+        fail("interrupted by Ctrl-C; the run had not started or had finished, nothing was "
+             "lost", code=130)
 
+
+def _main(args) -> int:
     params = params_from_args(args)
     scenario = get_scenario(args.scenario)
     duration = args.duration if args.duration is not None else scenario.duration
-    if not duration > 0:
-        fail(f"--duration {duration} s must be positive", code=2)
+    if not (duration > 0 and math.isfinite(duration)):
+        fail(f"--duration {duration} s must be a positive number of seconds", code=2)
     if not args.speed > 0:
         fail(f"--speed {args.speed} must be positive", code=2)
-    init = parse_state(args.init) if args.init else None
+    init = parse_state(args.init, params) if args.init else None
+    check_writable(args.log, "--log")
+    if not args.no_plot:
+        check_writable(args.plot or f"runs/{scenario.name}.png", "--plot")
+    check_writable(args.record, "--record")
     log = RunLog(args.log)
     viewer = start_viewer(args, params) if args.viewer == "meshcat" else None
     pacer = RealTimePacer(params.control_period, args.speed) if viewer else None
@@ -73,6 +90,8 @@ def main(argv: list[str] | None = None) -> int:
     if args.log:
         print(f"log: {args.log}")
     if not args.no_plot:
+        from twin.plots import plot_run     # matplotlib: imported only when a plot is made
+
         plot = plot_run(log.arrays(), params, args.plot or f"runs/{scenario.name}.png",
                         f"{scenario.name}: {scenario.description}")
         print(f"plot: {plot}")

@@ -35,12 +35,19 @@ def parse_grid(text: str) -> tuple[int, int]:
     return a, w
 
 
-def optimise(params, cases, trials: int, seed: int, amp_range, width_range, threads, bar):
-    """Optuna (TPE) over the same objective, asked in batches of 10 candidates."""
+def require_optuna():
+    """optuna, or a clear error before any work is done."""
     try:
         import optuna
     except ImportError:
-        fail("--optimise needs optuna: pip install -e '.[tune]'", code=2)
+        fail("--optimise needs optuna, which is not installed: pip install -e '.[tune]' "
+             "(or run without --optimise)", code=2)
+    return optuna
+
+
+def optimise(params, cases, trials: int, seed: int, amp_range, width_range, threads, bar):
+    """Optuna (TPE) over the same objective, asked in batches of 10 candidates."""
+    optuna = require_optuna()
     optuna.logging.set_verbosity(optuna.logging.WARNING)
     study = optuna.create_study(sampler=optuna.samplers.TPESampler(seed=seed))
     found = []
@@ -75,6 +82,8 @@ def main(argv: list[str] | None = None) -> int:
     add_param_args(parser)
     args = parser.parse_args(argv)
     params = tuning.scoring_params(params_from_args(args))
+    if args.optimise:
+        require_optuna()                 # before the grid: fail in a second, not in minutes
     n_amp, n_width = parse_grid(args.grid)
     amps, widths = tuning.grid(tuple(args.amplitude), tuple(args.width), n_amp, n_width)
     paper_in_batch = params.compensation == "dither"

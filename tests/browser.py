@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import shutil
 import time
 
@@ -15,13 +16,21 @@ FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--no-first-run",
 
 
 def require_browser():
-    """Skip (with the reason) when there is no browser or no Playwright."""
+    """Skip (with the reason) when there is no browser or no Playwright; under CI (CI set),
+    fail instead: .ci/run installs both, so a missing one there is a broken install, not a
+    reason to report the viewer as tested."""
+    missing = None
     if CHROMIUM is None:
-        pytest.skip("no chromium on PATH: apt-get install -y chromium (.ci/run does)")
-    try:
-        import playwright.sync_api  # noqa: F401
-    except ImportError:
-        pytest.skip("playwright is not installed: pip install -e '.[test]'")
+        missing = "no chromium on PATH: apt-get install -y chromium (.ci/run does)"
+    else:
+        try:
+            import playwright.sync_api  # noqa: F401
+        except ImportError:
+            missing = "playwright is not installed: pip install -e '.[test]'"
+    if missing and os.environ.get("CI"):
+        pytest.fail(f"CI must run the browser tests: {missing}")
+    if missing:
+        pytest.skip(missing)
 
 
 def screenshots(url: str, times: list[float], path_prefix) -> list[np.ndarray]:

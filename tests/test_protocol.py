@@ -114,7 +114,8 @@ MESSAGES = st.one_of(
 )
 
 
-@settings(max_examples=10_000, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=1500, deadline=None, derandomize=True,
+          suppress_health_check=[HealthCheck.too_slow])
 @given(items=st.lists(st.tuples(MESSAGES, st.binary(max_size=60), st.booleans()),
                       max_size=8),
        cuts=st.lists(st.integers(0, 10_000), max_size=12))

@@ -1,5 +1,6 @@
 """One interface test, run against every Rig: the same supervisor swings the rod up and keeps
-it up, on the twin directly and on SerialRig -> emulator over a real pty."""
+it up, on the twin directly and on SerialRig -> the MCU emulator over a (virtual) serial line.
+The same run over a real pty, in real time, is scripts/hardware.py's (README)."""
 
 from __future__ import annotations
 
@@ -13,8 +14,9 @@ from controller.pacing import RealTimePacer
 from controller.params import Params
 from controller.rig import Rig
 from controller.supervisor import Supervisor
+from hardware.emulator import Mcu
 from hardware.serial_rig import SerialRig
-from tests.emulator_process import EmulatorProcess
+from hardware.virtual import VirtualLink
 from twin.simrig import HANGING_AT_REST, SimRig
 
 P = Params()
@@ -27,11 +29,11 @@ def sim_rig():
 
 @contextlib.contextmanager
 def serial_rig():
-    with EmulatorProcess() as emu:                 # hanging at rest is its default start
-        yield SerialRig(emu.port, P), RealTimePacer(P.control_period)
+    link = VirtualLink(Mcu(P, init=HANGING_AT_REST))
+    yield SerialRig(link, P, clock=link), RealTimePacer(P.control_period, clock=link)
 
 
-@pytest.mark.parametrize("make_rig", [sim_rig, serial_rig], ids=["SimRig", "SerialRig-pty"])
+@pytest.mark.parametrize("make_rig", [sim_rig, serial_rig], ids=["SimRig", "SerialRig"])
 def test_same_controller_swings_up_and_holds_on_every_rig(make_rig):
     with make_rig() as (rig, pacer):
         assert isinstance(rig, Rig)

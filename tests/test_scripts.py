@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 import json
+import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -44,3 +46,101 @@ def test_sim_bad_input_is_one_clear_line(args, words, tmp_path):
     for word in words:
         assert word in r.stderr
     assert not log.exists(), "a run with bad input must not start"
+
+
+def _truncated_log(tmp_path) -> str:
+    log = tmp_path / "whole.csv"
+    r = sh("scripts/sim.py", "--scenario", "release", "--duration", "1", "--log", str(log),
+           "--no-plot")
+    assert r.returncode == 0, r.stderr
+    cut = tmp_path / "cut.csv"
+    cut.write_bytes(log.read_bytes()[:3000])            # killed in the middle of a row
+    return str(cut)
+
+
+def _file(tmp_path) -> str:
+    f = tmp_path / "a-file"
+    f.write_text("")
+    return str(f)
+
+
+#: (script and arguments, words the one-line error must contain); {f} is a regular file,
+#: so {f}/x is a path that cannot be created, {cut} a log cut short in its last row.
+BAD_INPUTS = [
+    (["scripts/sim.py", "--init", "5,0,0,0"], ["--init", "beyond the end stops", "|x| <="]),
+    (["scripts/emulate_rig.py", "--init", "5,0,0,0"], ["--init", "beyond the end stops"]),
+    (["scripts/sim.py", "--log", "{f}/x.csv"], ["--log", "cannot be written"]),
+    (["scripts/sim.py", "--plot", "{f}/x.png"], ["--plot", "cannot be written"]),
+    (["scripts/sim.py", "--record", "{f}/x.html"], ["--record", "cannot be written"]),
+    (["scripts/sim.py", "--duration", "0"], ["--duration", "positive"]),
+    (["scripts/sim.py", "--set", "voltage_limit=1e9"], ["voltage_limit", "out of range", "40"]),
+    (["scripts/hardware.py", "--port", "/dev/ttyNOPE9", "--duration", "-1"],
+     ["--duration -1", "positive"]),
+    (["scripts/hardware.py", "--port", "/dev/ttyNOPE9", "--duration", "0"],
+     ["--duration 0", "positive"]),
+    (["scripts/hardware.py", "--port", "/dev/ttyNOPE9", "--baud", "0"],
+     ["--baud 0", "115200"]),
+    (["scripts/hardware.py", "--port", "/dev/ttyNOPE9", "--log", "{f}/x.csv"],
+     ["--log", "cannot be written"]),
+    (["scripts/hardware.py", "--port", "/dev/ttyNOPE9", "--set", "voltage_limit=1e9"],
+     ["voltage_limit", "out of range"]),
+    (["scripts/replay.py", "{cut}", "--record", "{f}.html"], ["cut short", "--drop-truncated"]),
+    (["scripts/replay.py", "{cut}", "--viewer", "none"], ["cut short", "--drop-truncated"]),
+    (["scripts/emulate_rig.py", "--faults", "reboot=soon"], ["reboot", "needs a number"]),
+    (["scripts/tune_dither.py", "--grid", "ten"], ["AxW"]),
+]
+
+
+@pytest.mark.parametrize("argv, words", BAD_INPUTS, ids=lambda v: " ".join(v)[:60]
+                         if isinstance(v, list) and v and v[0].startswith("scripts") else "")
+def test_bad_input_is_one_line_with_the_fix_and_no_traceback(argv, words, tmp_path):
+    values = {"f": _file(tmp_path)}
+    if any("{cut}" in a for a in argv):
+        values["cut"] = _truncated_log(tmp_path)
+    r = sh(*(a.format(**values) for a in argv), timeout=60)
+    assert r.returncode == 2, (r.returncode, r.stderr)
+    assert "Traceback" not in r.stderr
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error:"), r.stderr
+    for word in words:
+        assert word in lines[0]
+    assert not list(tmp_path.glob("**/x.*")), "nothing may be written for a bad input"
+    assert "scenario" not in r.stdout, "the run must not have started"
+
+
+def test_tune_dither_without_optuna_fails_before_the_grid(tmp_path):
+    """--optimise needs optuna: without it the error comes at once, not after the sweep."""
+    code = ("import sys, runpy; sys.modules['optuna'] = None; "
+            "sys.argv = ['scripts/tune_dither.py', '--grid', '2x2', '--optimise', '5', "
+            f"'--out', {str(tmp_path)!r}]; runpy.run_path('scripts/tune_dither.py', "
+            "run_name='__main__')")
+    r = sh("-c", code, timeout=60)
+    assert r.returncode == 2 and "optuna" in r.stderr and "Traceback" not in r.stderr
+    assert "candidates" not in r.stdout, "the grid must not have run"
+    assert not list(tmp_path.iterdir())
+
+
+def _wait_for_library(pid: int, name: str, timeout: float = 60) -> bool:
+    """True once process ``pid`` has loaded a shared library whose path contains ``name``
+    (it is then deep in its start-up imports), False if it ended first."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        try:
+            if name in Path(f"/proc/{pid}/maps").read_text():
+                return True
+        except OSError:
+            return False
+        time.sleep(0.005)
+    return False
+
+
+@pytest.mark.skipif(not Path("/proc/self/maps").exists(), reason="needs Linux /proc")
+def test_ctrl_c_during_start_up_is_one_line():
+    proc = subprocess.Popen([sys.executable, "scripts/sim.py", "--no-plot"], cwd=ROOT,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    assert _wait_for_library(proc.pid, "mujoco")       # importing the physics engine
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130, err
+    assert "Traceback" not in err and "Ctrl-C" in err
+    assert len(err.strip().splitlines()) == 1

@@ -1,181 +1,230 @@
-"""SerialRig against the emulator process over a real pty (and a TCP socket), fault injection,
-the watchdog, and every exit path of scripts/hardware.py."""
+"""SerialRig against the MCU emulator in virtual time: the protocol, arming, the watchdog, every
+injected fault and its safe stop, MCU resets. The PC side (SerialRig, the loop, the pacer) and
+the MCU side (hardware.emulator.Mcu) are the production code; only the wire and the clock are
+virtual (hardware/virtual.py), so these tests are deterministic and do not depend on how busy
+the machine is. tests/test_hardware_realtime.py runs the few real-time end-to-end checks."""
 
 from __future__ import annotations
 
-import csv
 import re
-import signal
-import subprocess
-import sys
-import time
-import warnings
 
 import pytest
 
+from controller.loop import RunAborted, run
+from controller.pacing import RealTimePacer
 from controller.params import Params
 from controller.rig import quantise_volts
-from hardware.serial_rig import REPLY_TIMEOUT, LatencyTimerWarning, RigFault, SerialRig, \
-    latency_warning
-from tests.emulator_process import ROOT, EmulatorProcess
+from controller.runlog import RunLog
+from controller.supervisor import Supervisor
+from hardware.emulator import HANDLING_S, Mcu, parse_faults
+from hardware.firmware import WATCHDOG_S
+from hardware.protocol import Fault
+from hardware.serial_rig import REPLY_TIMEOUT, RigFault, SerialRig
+from hardware.virtual import TICK_S, VirtualLink
 
 P = Params()
 PERIOD = P.control_period
+NEAR_UPRIGHT = (0.0, 0.0, 0.02, 0.0)
 
 
-def hardware(port: str, *args: str, timeout: float = 60) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "scripts/hardware.py", "--port", port, *args],
-                          cwd=ROOT, capture_output=True, text=True, timeout=timeout)
+class Bench:
+    """An MCU on a virtual line, SerialRig on its far end, the emulator's events collected."""
+
+    def __init__(self, faults: str = "", init=NEAR_UPRIGHT, seed: int = 0,
+                 params: Params = P) -> None:
+        self.events: list[tuple[float, str]] = []
+        self.mcu = Mcu(params, init, seed, parse_faults(faults), trace=True,
+                       on_event=lambda t, text: self.events.append((t, text)))
+        self.link = VirtualLink(self.mcu)
+        self.rig = SerialRig(self.link, params, clock=self.link)
+        self.params = params
+
+    def run(self, duration: float, controller=None) -> tuple[RunLog, BaseException | None]:
+        """The loop for ``duration`` s on the pacer's virtual clock; the log and the error."""
+        log = RunLog()
+        pacer = RealTimePacer(self.params.control_period, clock=self.link)
+        try:
+            with self.rig:
+                run(self.rig, controller or Supervisor(self.params), duration, self.params,
+                    log, pacer=pacer)
+        except RunAborted as exc:
+            return log, exc
+        return log, None
+
+    def times(self, pattern: str) -> list[float]:
+        return [t for t, text in self.events if re.search(pattern, text)]
+
+    def applied(self) -> list[tuple[int, int]]:
+        """(asked, applied) duty of every motor command the MCU received."""
+        out = []
+        for _, text in self.events:
+            m = re.match(r"command seq=\d+ duty=(-?\d+) applied=(-?\d+)", text)
+            if m:
+                out.append((int(m.group(1)), int(m.group(2))))
+        return out
+
+    def after_first_stop(self, pattern: str) -> list[float]:
+        """Times of ``pattern`` events after the first fault or disarm of the run."""
+        stops = self.times(r"^fault |^disarmed|^reboot")
+        return [t for t in self.times(pattern) if stops and t > stops[0]]
 
 
-def read_csv(path):
-    with open(path, newline="") as fh:
-        return list(csv.DictReader(fh))
+def test_a_run_reads_writes_and_ends_disarmed():
+    bench = Bench()
+    log, exc = bench.run(2.0)
+    assert exc is None
+    assert len(log) == 100
+    assert bench.times("^armed$") and len(bench.times("^armed")) == 1
+    assert bench.events[-1][1] == "disarmed"
+    asked = {quantise_volts(u, P.voltage_limit, P.pwm_levels)[1] for u in log.column("u_cmd")}
+    assert {a for a, _ in bench.applied()} <= asked | {0}
+    assert all(a == b for a, b in bench.applied()), "armed: every duty applied as asked"
 
 
-def sent_duties(rows) -> set[int]:
-    return {quantise_volts(float(r["u_cmd"]), P.voltage_limit, P.pwm_levels)[1] for r in rows}
+def test_first_read_before_arming_is_the_state_at_rest():
+    bench = Bench(init=(0.1, 0.0, 0.5, 0.0))
+    with bench.rig as rig:
+        r = rig.read()
+        assert r.x_counts == round(0.1 / P.x_resolution)
+        assert r.theta_counts == round((0.5 - 3.141592653589793) / P.theta_resolution)
+        assert not bench.times("armed"), "reading does not arm"
+        assert rig.write(2.0) == pytest.approx(quantise_volts(2.0, 24, 255)[0])
+        assert len(bench.times("^armed")) == 1
 
 
-def test_serial_rig_over_tcp_reads_and_writes():
-    with EmulatorProcess("--tcp", "0", "--init", "0.1,0,0.5,0", "--trace") as emu:
-        assert emu.port.startswith("socket://127.0.0.1:")
-        with SerialRig(emu.port, P) as rig:
-            r = rig.read()
-            assert r.x_counts == round(0.1 / P.x_resolution)
-            assert r.theta_counts == round((0.5 - 3.141592653589793) / P.theta_resolution)
-            assert rig.write(2.0) == pytest.approx(quantise_volts(2.0, 24, 255)[0])
-        assert emu.wait_for("disarmed")
+def test_the_watchdog_stops_the_motor_100_ms_after_the_last_command():
+    bench = Bench(init=(0.0, 0.0, 3.14159, 0.0))
+    rig, link = bench.rig, bench.link
+    rig.connect()
+    rig.write(3.0)
+    link.sleep_until(link.now() + 0.4)                    # the PC goes silent
+    with pytest.raises(RigFault, match="WATCHDOG") as info:
+        rig.read()
+    rig.close()
+    (t_cmd,) = bench.times(r"^command .* applied=32$")
+    (t_off,) = bench.times("fault WATCHDOG")
+    assert WATCHDOG_S < t_off - t_cmd <= WATCHDOG_S + TICK_S + 1e-9
+    # The message says what the PC measured, not what it assumes.
+    text = str(info.value)
+    last_cmd_ms = float(re.search(r"last motor command ([\d.]+) ms ago", text).group(1))
+    assert 400.0 <= last_cmd_ms <= 405.0
+    assert "last reply" in text
+    assert not bench.after_first_stop("^armed"), "the stop must not re-arm"
 
 
-def test_the_watchdog_stops_the_motor_within_100_ms_of_silence():
-    with EmulatorProcess("--init", "0,0,3.14159,0", "--trace") as emu:
-        rig = SerialRig(emu.port, P)
-        rig.connect()
-        rig.write(3.0)
-        time.sleep(0.4)                                       # the PC goes silent
-        with pytest.raises(RigFault, match="WATCHDOG"):
-            rig.read()
-        rig.close()
-        (t_cmd, _), = emu.events(r"^command .* applied=32$")
-        (t_off, _), = emu.events(r"fault WATCHDOG")
-        assert 0.1 - 2e-4 <= t_off - t_cmd <= 0.105      # events are printed to 0.1 ms
-
-
-def test_wrong_port_is_one_clear_line():
-    r = hardware("/dev/ttyNOPE9")
-    assert r.returncode == 1
-    assert "Traceback" not in r.stderr
-    assert "/dev/ttyNOPE9" in r.stderr and "serial.tools.list_ports" in r.stderr
-    assert len(r.stderr.strip().splitlines()) == 1
-
-
-def test_latency_timer_warning(tmp_path):
-    dev = tmp_path / "dev"
-    dev.mkdir()
-    (dev / "ttyUSB3").touch()
-    sysfs = tmp_path / "sys"
-    (sysfs / "ttyUSB3").mkdir(parents=True)
-    (sysfs / "ttyUSB3" / "latency_timer").write_text("16\n")
-    text = latency_warning(str(dev / "ttyUSB3"), sysfs)
-    assert "16 ms" in text and "latency_timer" in text
-    (sysfs / "ttyUSB3" / "latency_timer").write_text("1\n")
-    assert latency_warning(str(dev / "ttyUSB3"), sysfs) is None
-    assert latency_warning("/dev/pts/3", sysfs) is None
-    assert issubclass(LatencyTimerWarning, Warning)
-    warnings.simplefilter("ignore")
-
-
-def _check_safe_stop(emu, rows, r):
-    """The run ended in a safe stop right after the fault, and the log is whole."""
-    assert r.returncode == 1, r.stderr
-    assert "Traceback" not in r.stderr
-    assert "0 V" in r.stderr and "disarm" in r.stderr
-    mcu = [int(row["mcu_time_us"]) * 1e-6 for row in rows]
-    # Every cycle up to the fault is on disk: periods 0..k-1, and k too if it got as far as
-    # its command (the abort message names the period k that stopped).
-    stopped = int(re.search(r"\(period (\d+)\)", r.stderr).group(1))
-    assert [int(row["period"]) for row in rows] == list(range(len(rows)))
-    assert len(rows) in (stopped, stopped + 1)
-    assert emu.wait_for("disarmed", timeout=5)
-    (t_stop, _) = emu.events("disarmed")[-1]
-    if emu.events("unplug"):          # the PC cannot reach the MCU: its watchdog stops it
-        (t_unplug, _), = emu.events("unplug")
-        assert emu.events("fault WATCHDOG")
-        assert t_stop - t_unplug <= 0.1 + 0.005
-    else:
+def _check_safe_stop(bench: Bench, log: RunLog, exc: RunAborted) -> None:
+    """The run ended in a safe stop right after the fault, with the whole log, and the MCU
+    was left disarmed: nothing re-armed it after the fault."""
+    assert isinstance(exc.cause, RigFault), exc.cause
+    assert "0 V" in str(exc)
+    periods = [int(p) for p in log.column("period")]
+    assert periods == list(range(len(periods)))
+    stopped = int(re.search(r"\(period (\d+)\)", str(exc)).group(1))
+    assert len(log) in (stopped, stopped + 1)
+    bench.link.sleep_until(bench.link.now() + 0.2)      # the MCU runs on after the PC stops
+    assert not bench.mcu.firmware.armed and bench.mcu.firmware.duty == 0
+    assert not bench.after_first_stop("^armed"), bench.events
+    if bench.times("unplug"):             # the PC cannot reach the MCU: its watchdog stops it
+        (t_unplug,) = bench.times("unplug")
+        (t_fault,) = bench.times("fault WATCHDOG")
+        assert t_fault - t_unplug <= WATCHDOG_S + TICK_S + 1e-9
+    elif not bench.times("^reboot"):          # (a reset's timing has its own test)
         # Last good sample -> (at most one more period) -> 3 reply timeouts to detect the
         # fault -> the safe stop in the same call, so DISARM reaches the MCU within:
-        assert t_stop - mcu[-1] <= 2 * PERIOD + 3 * REPLY_TIMEOUT + 0.005
+        t_stop = bench.times("disarmed")[-1]
+        last_sample = log.column("mcu_time_us")[-1] * 1e-6
+        assert t_stop - last_sample <= 2 * PERIOD + 3 * REPLY_TIMEOUT + 0.005
 
 
-@pytest.mark.parametrize("faults, stops", [
-    ("drop=0.01,start=1", None),        # None: retries may ride it out, or it safe-stops
-    ("flip=0.01,start=1", None),
-    ("delay=0.03,start=1", True),
-    ("dup,start=1", False),
-    ("mute=1", True),
-    ("close=1", True),
-    ("latch=1", True),
+@pytest.mark.parametrize("faults, stops, words", [
+    ("drop=0.01,start=1", None, ""),     # None: retries may ride it out, or it safe-stops
+    ("flip=0.01,start=1", None, ""),
+    ("drop=0.05,start=1", True, "no valid reply"),
+    ("delay=0.03,start=1", True, "no valid reply"),
+    ("dup,start=1", False, ""),
+    ("mute=1", True, "no valid reply"),
+    ("close=1", True, "vanished"),
+    ("latch=1", True, "END_OF_TRAVEL"),
+    ("reboot=1", True, "MCU reset"),
 ])
-def test_fault_injection(faults, stops, tmp_path):
-    log = tmp_path / "run.csv"
-    with EmulatorProcess("--init", "0,0,0.02,0", "--trace", "--faults", faults) as emu:
-        r = hardware(emu.port, "--duration", "4", "--log", str(log), "--json")
-        time.sleep(0.2)
-    rows = read_csv(log)
-    assert len(rows) >= 40, "the run went on for at least the fault-free second"
-    asked = {duty for _, duty, _ in emu.applied_duties()}
-    assert asked <= sent_duties(rows) | {0}, "a command was applied that the PC did not send"
+@pytest.mark.parametrize("seed", [0, 1])
+def test_fault_injection(faults, stops, words, seed):
+    bench = Bench(faults, seed=seed)
+    log, exc = bench.run(4.0)
+    assert len(log) >= 50, "the run went on for the fault-free second"
+    asked = {quantise_volts(u, P.voltage_limit, P.pwm_levels)[1] for u in log.column("u_cmd")}
+    assert {a for a, _ in bench.applied()} <= asked | {0}, "applied a duty the PC never sent"
     if stops is None:
-        stops = r.returncode != 0
-        assert stops or len(rows) == 200
+        stops = exc is not None
+        assert stops or len(log) == 200
     if stops:
-        _check_safe_stop(emu, rows, r)
-        if faults.startswith("close"):
-            assert "vanished" in r.stderr
-        if faults.startswith("latch"):
-            assert "END_OF_TRAVEL" in r.stderr
+        assert exc is not None, "the fault must stop the run"
+        assert words in str(exc)
+        _check_safe_stop(bench, log, exc)
     else:
-        assert r.returncode == 0, r.stderr
-        assert len(rows) == 200
+        assert exc is None, exc
+        assert len(log) == 200
 
 
-def test_ctrl_c_stops_safely(tmp_path):
-    log = tmp_path / "run.csv"
-    with EmulatorProcess("--init", "0,0,0.02,0", "--trace") as emu:
-        proc = subprocess.Popen([sys.executable, "scripts/hardware.py", "--port", emu.port,
-                                 "--duration", "30", "--log", str(log)], cwd=ROOT,
-                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-        assert emu.wait_for("armed", timeout=20)
-        time.sleep(1.0)
-        proc.send_signal(signal.SIGINT)
-        _, err = proc.communicate(timeout=20)
-        assert emu.wait_for("disarmed", timeout=5)
-    assert proc.returncode == 130
-    assert "Ctrl-C" in err and "0 V" in err and "Traceback" not in err
-    rows = read_csv(log)
-    assert 30 <= len(rows) <= 80
-    assert emu.applied_duties()[-1][2] == 0
+def test_a_reset_ends_the_run_within_two_periods_and_says_so():
+    bench = Bench("reboot=1")
+    log, exc = bench.run(4.0)
+    t_end = bench.link.now()                          # the run returned after its safe stop
+    (t_reboot,) = bench.times("^reboot")
+    assert "MCU reset" in str(exc) and "re-centre" in str(exc)
+    assert t_end - t_reboot <= 2 * PERIOD
+    assert not bench.after_first_stop("^armed")
+    assert not bench.mcu.firmware.armed
 
 
-def test_a_controller_error_stops_safely(tmp_path):
-    log = tmp_path / "run.csv"
-    with EmulatorProcess("--init", "0,0,0.02,0", "--trace") as emu:
-        r = hardware(emu.port, "--duration", "10", "--log", str(log), "--drill-fault-at", "1")
-        assert emu.wait_for("disarmed", timeout=5)
-    assert r.returncode == 1 and "drill: controller error" in r.stderr
-    assert "Traceback" not in r.stderr
-    rows = read_csv(log)
-    assert 45 <= len(rows) <= 52 and float(rows[-1]["t"]) < 1.0     # every cycle before it
-    assert emu.applied_duties()[-1][2] == 0
+def test_a_reset_before_any_command_is_seen_from_the_clock():
+    """Before the first command nothing is armed, so only the MCU clock shows a reset."""
+    bench = Bench()
+    rig, link = bench.rig, bench.link
+    rig.connect()
+    rig.read()
+    link.sleep_until(link.now() + 0.5)
+    rig.read()
+    bench.mcu._reboot(link.now())                     # as a reset button would
+    with pytest.raises(RigFault, match="clock went back"):
+        rig.read()
 
 
-def test_hardware_hold_waits_for_the_rod_instead_of_swinging_up(tmp_path):
-    log = tmp_path / "run.csv"
-    with EmulatorProcess() as emu:                       # the rod hangs at rest
-        r = hardware(emu.port, "--duration", "2", "--log", str(log))
-    assert r.returncode == 0, r.stderr
-    rows = read_csv(log)
-    assert {row["mode"] for row in rows} == {"off"}
-    assert all(float(row["u"]) == 0.0 for row in rows)
+def test_after_a_fault_writes_never_arm_again():
+    bench = Bench("latch=0.5")
+    rig, link = bench.rig, bench.link
+    rig.connect()
+    with pytest.raises(RigFault, match="END_OF_TRAVEL"):
+        for _ in range(100):
+            rig.write(1.0)
+            link.sleep_until(link.now() + PERIOD)
+    assert rig.write(0.0) == 0.0                      # the loop's final zero: a no-op
+    with pytest.raises(RigFault, match="disarmed after a stop"):
+        rig.write(2.0)
+    rig.close()
+    assert len(bench.times("^armed")) == 1
+    assert bench.mcu.firmware.faults == Fault.END_OF_TRAVEL, "the fault stays latched"
+
+
+def test_a_refused_arm_is_a_clear_error():
+    bench = Bench()
+    rig = bench.rig
+    rig.connect()
+    bench.mcu.firmware.x_limit_counts = -1            # the cart reads as beyond the rail
+    with pytest.raises(RigFault, match="refused to arm"):
+        rig.write(1.0)
+    assert not bench.mcu.firmware.armed
+
+
+def test_same_seed_same_faulty_run():
+    a_log, a_exc = Bench("drop=0.02,flip=0.01,start=0.5", seed=3).run(3.0)
+    b_log, b_exc = Bench("drop=0.02,flip=0.01,start=0.5", seed=3).run(3.0)
+    assert a_log.rows == b_log.rows
+    assert str(a_exc) == str(b_exc)
+
+
+def test_the_reply_time_is_the_wire_time_plus_handling():
+    bench = Bench()
+    log, _ = bench.run(0.5)
+    wire = (7 + 21) * 10 / 115200                     # STATE_REQUEST + STATE_REPLY, 8N1
+    assert log.column("rtt_ms")[1:] == pytest.approx((wire + HANDLING_S) * 1e3, rel=1e-6)

@@ -10,6 +10,7 @@ import numpy as np
 
 from controller.params import Params
 from tests.browser import foreground_pixels, require_browser, screenshots
+from tests.netcheck import descendants, is_loopback, listening
 from tests.test_scripts import ROOT
 from twin.viewer import RigScene
 
@@ -58,10 +59,14 @@ def test_live_viewer_shows_the_rig_and_animates(tmp_path):
                 url = line.split(" ", 1)[1].strip()
                 break
         assert url and url.startswith("http://127.0.0.1:")
+        sockets = listening(proc.pid)
         a, b = screenshots(url, [4.0, 5.0], tmp_path / "live")
     finally:
         proc.terminate()
-        proc.wait(timeout=10)
+        out, _ = proc.communicate(timeout=10)
+    assert len(sockets) >= 2, sockets                     # the web page and ZeroMQ
+    assert all(is_loopback(s) for s in sockets), f"a server listens beyond loopback: {sockets}"
+    assert "http://" not in out, "the URL is printed once"
     assert foreground_pixels(a) > MIN_RIG_PIXELS, "the viewer page shows no rig"
     assert np.abs(a - b).sum(axis=2).astype(bool).sum() > 200, "the run does not animate"
 
@@ -105,3 +110,22 @@ def test_hardware_viewer_with_shadow_runs_against_the_emulator(tmp_path):
                            cwd=ROOT, capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, r.stderr
     assert "viewer: http://127.0.0.1:" in r.stdout
+
+
+def test_recording_starts_no_server(tmp_path):
+    """--record (sim.py, replay.py) writes the HTML from an in-process scene: no server
+    process and no listening socket."""
+    import os
+
+    from controller.runlog import read_log
+    from twin.viewer import export_html
+
+    log = tmp_path / "release.csv"
+    subprocess.run([sys.executable, "scripts/sim.py", "--scenario", "release", "--duration",
+                    "1", "--no-plot", "--log", str(log)], cwd=ROOT, check=True,
+                   capture_output=True)
+    before = set(listening(os.getpid())), set(descendants(os.getpid()))
+    html = export_html(read_log(log), Params(), tmp_path / "r.html")
+    assert set(listening(os.getpid())) == before[0], "a server was started"
+    assert set(descendants(os.getpid())) <= before[1], "a server process was started"
+    assert "MeshCat.Viewer" in html.read_text() and "set_animation" in html.read_text()

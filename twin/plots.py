@@ -10,7 +10,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from controller.metrics import state_columns  # noqa: E402
+from controller.metrics import continuous_angle, state_columns  # noqa: E402
 from controller.params import Params  # noqa: E402
 
 MODE_LEVELS = ("off", "chirp", "swingup", "brake", "lqr")
@@ -31,7 +31,7 @@ def plot_run(log: dict[str, np.ndarray], params: Params, path: str | Path, title
     ax_x.set_ylabel("x [m]")
     ax_x.set_ylim(-1.1 * params.x_limit, 1.1 * params.x_limit)
     ax_x.legend(loc="upper right", fontsize=8)
-    ax_th.plot(t, theta, color="tab:green", lw=1.2)
+    ax_th.plot(t, continuous_angle(theta), color="tab:green", lw=1.2)
     for s in (-1, 1):
         ax_th.axhline(s * params.switch_angle, color="gray", lw=0.6, ls=":")
     ax_th.set_ylabel("θ [rad]")

@@ -15,7 +15,7 @@ import mujoco
 import numpy as np
 
 from controller.params import Params
-from controller.rig import Reading, Rig, quantise_volts
+from controller.rig import Reading, Rig, check_state, quantise_volts
 from twin.model import CART, ROD, build_model
 
 #: The rod hanging at rest with the cart mid-rack: (x m, x_dot m/s, theta rad, theta_dot rad/s).
@@ -29,7 +29,7 @@ class SimRig(Rig):
     def __init__(self, params: Params, init: Sequence[float] = HANGING_AT_REST, seed: int = 0,
                  model: mujoco.MjModel | None = None) -> None:
         self.params = params
-        self.init = _check_state(init, params)
+        self.init = check_state(init, params)
         self.seed = seed
         self.model = model if model is not None else build_model(params)
         self.data = mujoco.MjData(self.model)
@@ -99,16 +99,3 @@ class SimRig(Rig):
     def kick(self, theta_dot: float) -> None:
         """Set the rod's angular velocity (rad/s), as a tap on the rod would."""
         self.data.qvel[ROD] = theta_dot
-
-
-def _check_state(state: Sequence[float], params: Params) -> tuple[float, float, float, float]:
-    values = tuple(float(v) for v in state)
-    if len(values) != 4:
-        raise ValueError(f"initial state {state!r} must have 4 values: x, x_dot, theta, "
-                         "theta_dot (m, m/s, rad, rad/s)")
-    if not all(math.isfinite(v) for v in values):
-        raise ValueError(f"initial state {values!r} contains NaN or inf")
-    if abs(values[0]) > params.x_limit:
-        raise ValueError(f"initial x = {values[0]:g} m is beyond the end stops at "
-                         f"+/-{params.x_limit:g} m")
-    return values

@@ -8,6 +8,8 @@ The same scene serves a live twin run, a live hardware run (optionally with a tr
 
 from __future__ import annotations
 
+import contextlib
+import io
 import math
 import multiprocessing
 from pathlib import Path
@@ -18,6 +20,7 @@ import meshcat.transformations as tf
 import numpy as np
 
 from controller.params import Params
+from twin.meshcat_server import RecordingWindow, start_server
 
 RAIL_Z = 0.10            # height of the guide shaft, m (models/cartpole_rig.xml)
 HINGE_Y = -0.05          # the rod hangs in front of the cart
@@ -121,8 +124,21 @@ class RigScene:
 
 
 def open_visualizer(zmq_url: str | None = None) -> meshcat.Visualizer:
-    """Start a meshcat server on 127.0.0.1 (or connect to ``zmq_url``)."""
-    vis = meshcat.Visualizer(zmq_url=zmq_url)
+    """Start a meshcat server that listens on 127.0.0.1 only (or connect to the one at
+    ``zmq_url``). meshcat's own print of the URL is silenced: the scripts print it once."""
+    if zmq_url is None:
+        _, zmq_url, _ = start_server()
+    with contextlib.redirect_stdout(io.StringIO()):
+        vis = meshcat.Visualizer(zmq_url=zmq_url)
+    return _styled(vis)
+
+
+def recording_visualizer() -> meshcat.Visualizer:
+    """A visualizer that records the scene in this process, for HTML export (no server)."""
+    return _styled(meshcat.Visualizer(window=RecordingWindow()))
+
+
+def _styled(vis: meshcat.Visualizer) -> meshcat.Visualizer:
     vis["/Background"].set_property("top_color", [0.93, 0.95, 0.98])
     vis["/Background"].set_property("bottom_color", [0.80, 0.84, 0.90])
     vis["/Axes"].set_property("visible", False)
@@ -132,12 +148,14 @@ def open_visualizer(zmq_url: str | None = None) -> meshcat.Visualizer:
 
 
 def log_states(log: dict[str, np.ndarray]):
-    """(t, x, theta, u, mode) rows of a log: the true state if known, else the measured."""
+    """(t, x, theta, u, mode) rows of a log: the true state if known, else the measured.
+    Rows without a finite time and state (nothing to draw) are left out."""
     x, theta = log["x"], log["theta"]
     if np.isnan(x).all():
         x, theta = log["x_meas"], log["theta_meas"]
     u = np.nan_to_num(log["u"])
-    return zip(log["t"], x, theta, u, log["mode"])
+    keep = np.isfinite(log["t"]) & np.isfinite(x) & np.isfinite(theta)
+    return zip(log["t"][keep], x[keep], theta[keep], u[keep], log["mode"][keep])
 
 
 def export_html(log: dict[str, np.ndarray], params: Params, path: str | Path,
@@ -145,7 +163,7 @@ def export_html(log: dict[str, np.ndarray], params: Params, path: str | Path,
     """Write a self-contained HTML animation of the run (opens offline in any browser)."""
     import meshcat.animation as ma
 
-    vis = vis or open_visualizer()
+    vis = vis or recording_visualizer()
     scene = RigScene(vis, params)
     anim = ma.Animation(default_framerate=fps)
     t0 = float(log["t"][0]) if len(log["t"]) else 0.0
@@ -207,9 +225,6 @@ class ViewerProcess:
 
 def _draw_loop(params: Params, zmq_url: str, rate: float, shadow: bool, shared, stop) -> None:
     """The child process: draw the latest shared state until told to stop."""
-    import contextlib
-    import io
-
     with contextlib.redirect_stdout(io.StringIO()):    # meshcat prints its URL again
         vis = meshcat.Visualizer(zmq_url=zmq_url)
     scene = RigScene(vis, params, shadow=shadow, build=False)   # start_viewer built it

@@ -1,0 +1,156 @@
+"""The few real-time end-to-end checks: scripts/hardware.py against scripts/emulate_rig.py over
+a real pty or TCP socket, as a user runs them. Their assertions do not depend on the machine
+being idle: counts of periods have wide margins, and the timing of the MCU's own duties is
+tested in virtual time (tests/test_serial_rig.py)."""
+
+from __future__ import annotations
+
+import csv
+import signal
+import subprocess
+import sys
+import time
+import warnings
+
+import pytest
+
+from controller.params import Params
+from controller.rig import quantise_volts
+from hardware.serial_rig import LatencyTimerWarning, SerialRig, latency_warning
+from tests.emulator_process import ROOT, EmulatorProcess
+
+P = Params()
+
+
+def hardware(port: str, *args: str, timeout: float = 90) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "scripts/hardware.py", "--port", port, *args],
+                          cwd=ROOT, capture_output=True, text=True, timeout=timeout)
+
+
+def wait_until(condition, timeout: float) -> bool:
+    """Poll ``condition`` until it holds (True) or ``timeout`` s pass (False)."""
+    deadline = time.monotonic() + timeout
+    while not condition():
+        if time.monotonic() > deadline:
+            return False
+        time.sleep(0.02)
+    return True
+
+
+def read_csv(path):
+    with open(path, newline="") as fh:
+        return list(csv.DictReader(fh))
+
+
+def test_serial_rig_over_tcp_reads_and_writes():
+    with EmulatorProcess("--tcp", "0", "--init", "0.1,0,0.5,0", "--trace") as emu:
+        assert emu.port.startswith("socket://127.0.0.1:")
+        with SerialRig(emu.port, P, reply_timeout=0.02) as rig:
+            r = rig.read()
+            assert r.x_counts == round(0.1 / P.x_resolution)
+            assert r.theta_counts == round((0.5 - 3.141592653589793) / P.theta_resolution)
+            assert rig.write(2.0) == pytest.approx(quantise_volts(2.0, 24, 255)[0])
+        assert emu.wait_for("disarmed")
+
+
+def test_wrong_port_is_one_clear_line():
+    r = hardware("/dev/ttyNOPE9")
+    assert r.returncode == 1
+    assert "Traceback" not in r.stderr
+    assert "/dev/ttyNOPE9" in r.stderr and "serial.tools.list_ports" in r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1
+
+
+def test_latency_timer_warning(tmp_path):
+    dev = tmp_path / "dev"
+    dev.mkdir()
+    (dev / "ttyUSB3").touch()
+    sysfs = tmp_path / "sys"
+    (sysfs / "ttyUSB3").mkdir(parents=True)
+    (sysfs / "ttyUSB3" / "latency_timer").write_text("16\n")
+    text = latency_warning(str(dev / "ttyUSB3"), sysfs)
+    assert "16 ms" in text and "latency_timer" in text
+    (sysfs / "ttyUSB3" / "latency_timer").write_text("1\n")
+    assert latency_warning(str(dev / "ttyUSB3"), sysfs) is None
+    assert latency_warning("/dev/pts/3", sysfs) is None
+    assert issubclass(LatencyTimerWarning, Warning)
+    warnings.simplefilter("ignore")
+
+
+def test_a_run_over_a_pty_holds_and_leaves_the_mcu_disarmed(tmp_path):
+    log = tmp_path / "run.csv"
+    with EmulatorProcess("--init", "0,0,0.02,0", "--trace") as emu:
+        r = hardware(emu.port, "--duration", "3", "--log", str(log), "--json")
+        assert emu.wait_for("disarmed", timeout=10)
+    assert r.returncode == 0, r.stderr
+    rows = read_csv(log)
+    assert len(rows) == 150
+    assert [int(row["period"]) for row in rows] == list(range(150))
+    assert len(emu.events("^armed")) == 1
+    assert '"realtime":' in r.stdout
+
+
+def test_a_latched_fault_stops_safely_and_nothing_re_arms(tmp_path):
+    log = tmp_path / "run.csv"
+    with EmulatorProcess("--init", "0,0,0.02,0", "--trace", "--faults", "latch=1") as emu:
+        r = hardware(emu.port, "--duration", "4", "--log", str(log))
+        assert emu.wait_for("disarmed by fault", timeout=10)
+    assert r.returncode == 1 and "END_OF_TRAVEL" in r.stderr and "Traceback" not in r.stderr
+    assert "0 V" in r.stderr and "disarmed" in r.stderr
+    (t_fault, _), = emu.events("^fault ")
+    assert not [t for t, _ in emu.events("^armed") if t > t_fault], emu.lines
+    assert 40 <= len(read_csv(log)) <= 60
+
+
+def test_an_unplug_is_a_clear_error_and_the_mcu_watchdog_stops_the_motor(tmp_path):
+    log = tmp_path / "run.csv"
+    with EmulatorProcess("--init", "0,0,0.02,0", "--trace", "--faults", "close=1") as emu:
+        r = hardware(emu.port, "--duration", "4", "--log", str(log))
+        assert emu.wait_for("fault WATCHDOG", timeout=10)
+    assert r.returncode == 1 and "vanished" in r.stderr and "Traceback" not in r.stderr
+    rows = read_csv(log)
+    assert [int(row["period"]) for row in rows] == list(range(len(rows)))
+    assert 40 <= len(rows) <= 60
+
+
+def test_ctrl_c_stops_safely(tmp_path):
+    log = tmp_path / "run.csv"
+    with EmulatorProcess("--init", "0,0,0.02,0", "--trace") as emu:
+        proc = subprocess.Popen([sys.executable, "scripts/hardware.py", "--port", emu.port,
+                                 "--duration", "30", "--log", str(log)], cwd=ROOT,
+                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        assert emu.wait_for("armed", timeout=60)
+        assert emu.wait_for(r"^EVENT t=\S+ command seq=\d+ ", timeout=10)
+        assert wait_until(lambda: len(emu.applied_duties()) >= 50, 60)  # 1 s of commands
+        proc.send_signal(signal.SIGINT)
+        _, err = proc.communicate(timeout=60)
+        assert emu.wait_for("disarmed", timeout=10)
+    assert proc.returncode == 130
+    assert "Ctrl-C" in err and "0 V" in err and "Traceback" not in err
+    rows = read_csv(log)
+    assert len(rows) >= 50
+    assert emu.applied_duties()[-1][2] == 0
+    assert len(emu.events("^armed")) == 1
+
+
+def test_a_controller_error_stops_safely(tmp_path):
+    log = tmp_path / "run.csv"
+    with EmulatorProcess("--init", "0,0,0.02,0", "--trace") as emu:
+        r = hardware(emu.port, "--duration", "10", "--log", str(log), "--drill-fault-at", "1")
+        assert emu.wait_for("disarmed", timeout=10)
+    assert r.returncode == 1 and "drill: controller error" in r.stderr
+    assert "Traceback" not in r.stderr
+    rows = read_csv(log)
+    assert 45 <= len(rows) <= 52 and float(rows[-1]["t"]) < 1.0     # every cycle before it
+    assert [int(row["period"]) for row in rows] == list(range(len(rows)))
+    assert emu.applied_duties()[-1][2] == 0
+
+
+def test_hardware_hold_waits_for_the_rod_instead_of_swinging_up(tmp_path):
+    log = tmp_path / "run.csv"
+    with EmulatorProcess() as emu:                       # the rod hangs at rest
+        r = hardware(emu.port, "--duration", "2", "--log", str(log))
+    assert r.returncode == 0, r.stderr
+    rows = read_csv(log)
+    assert {row["mode"] for row in rows} == {"off"}
+    assert all(float(row["u"]) == 0.0 for row in rows)
