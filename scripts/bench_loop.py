@@ -19,7 +19,7 @@ sys.path[0] = str(ROOT)      # `hardware` is the package, not scripts/hardware.p
 
 from controller.cli import add_param_args, params_from_args  # noqa: E402
 from controller.loop import run  # noqa: E402
-from controller.pacing import RealTimePacer, timing_stats  # noqa: E402
+from controller.pacing import RealTimePacer, enter_realtime, is_realtime, timing_stats  # noqa: E402,E501
 from controller.runlog import RunLog  # noqa: E402
 from controller.supervisor import Supervisor  # noqa: E402
 from hardware.serial_rig import SerialRig  # noqa: E402
@@ -48,9 +48,15 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seconds", type=float, default=20.0)
     parser.add_argument("--viewer", action="store_true",
                         help="also measure with the meshcat viewer and shadow twin attached")
+    parser.add_argument("--no-realtime", action="store_true",
+                        help="measure the loop at normal priority (as hardware.py --no-realtime)")
     add_param_args(parser)
     args = parser.parse_args(argv)
     params = params_from_args(args)
+    if not args.no_realtime:
+        for text in enter_realtime():
+            print(f"warning: {text}", file=sys.stderr)
+    print(f"loop scheduling: {'SCHED_FIFO' if is_realtime() else 'normal'}")
     runs = {"no viewer": measure(params, args.seconds)}
     if args.viewer:
         runs["meshcat viewer + shadow"] = measure(params, args.seconds, viewer_observers(params))
