@@ -127,7 +127,7 @@ class Mcu:
         self._held = True            # the twin is held at its start (by hand) until first ARM
         self._armed_at: float | None = None
         self._latched = self._rebooted = False
-        self._boot_time = 0.0        # physics time of the last (re)boot: t_us counts from it
+        self._boot_time = 0.0        # time (s) of the last (re)boot: t_us counts from it
         self._origin = (0, 0)        # encoder counts at the last reboot
         self._outbox: list[tuple[float, bytes]] = []
 
@@ -139,9 +139,10 @@ class Mcu:
             if frame is P.BAD_FRAME:
                 self.firmware.bad_frame(now)
                 continue
-            reply = self.firmware.handle(frame, now, self.t_us())
-            delay = self.faults.delay if self._faulty(now) else 0.0
-            self._outbox.append((now + HANDLING_S + delay, reply))
+            reply = self.firmware.handle(frame, now, self.t_us(now))
+            if reply is not None:
+                delay = self.faults.delay if self._faulty(now) else 0.0
+                self._outbox.append((now + HANDLING_S + delay, reply))
             if self.trace and frame.type == P.MsgType.MOTOR_COMMAND:
                 self.on_event(now, f"command seq={frame.seq} duty={frame.fields()[0]} "
                                    f"applied={self.firmware.duty}")
@@ -183,9 +184,10 @@ class Mcu:
         self.rig.data.ctrl[0] = 0.0
 
     # --- the MCU's view --------------------------------------------------------------------
-    def t_us(self) -> int:
-        """The MCU's microsecond clock: from its last boot, wrapping at 2^32."""
-        return round((self.rig.data.time - self._boot_time) * 1e6) & 0xFFFFFFFF
+    def t_us(self, now: float) -> int:
+        """The MCU's microsecond clock at ``now`` (s): 1 us resolution, counted from its
+        last boot, wrapping at 2^32."""
+        return round((now - self._boot_time) * 1e6) & 0xFFFFFFFF
 
     def volts(self) -> float:
         """The motor voltage the applied duty gives, V."""
@@ -199,7 +201,7 @@ class Mcu:
     def _reboot(self, now: float) -> None:
         reading = self.rig.read()
         self._origin = (reading.x_counts, reading.theta_counts)
-        self._boot_time = self.rig.data.time
+        self._boot_time = now
         self.firmware.reboot(now)
 
     def _step_to(self, now: float) -> None:
@@ -243,13 +245,20 @@ class Emulator:
         params, init, seed, faults, trace: as for :class:`Mcu`.
         tcp_port: serve a TCP socket on 127.0.0.1 instead of a pty (0 picks a free port).
         out: where the EVENT lines go.
+        firmware: an ELF of the rig's firmware to run under simavr (hardware/avr.py) instead
+            of the Python model of its duties.
     """
 
     def __init__(self, params: Params, init: Sequence[float] = HANGING_AT_REST, seed: int = 0,
                  faults: FaultPlan = FaultPlan(), tcp_port: int | None = None,
-                 out=sys.stdout, trace: bool = False) -> None:
+                 out=sys.stdout, trace: bool = False, firmware=None) -> None:
         self.out = out
-        self.mcu = Mcu(params, init, seed, faults, trace, self._event)
+        if firmware is None:
+            self.mcu = Mcu(params, init, seed, faults, trace, self._event)
+        else:
+            from hardware.avr import AvrMcu
+
+            self.mcu = AvrMcu(params, firmware, init, seed, faults, trace, self._event)
         self._tcp_port = tcp_port
         self._t0 = 0.0
         self._fd: int | None = None

@@ -1,6 +1,7 @@
-"""The microcontroller's duties (hardware/PROTOCOL.md, "Firmware duties") as a pure state
+"""The microcontroller's duties (hardware/PROTOCOL.md v1.1, "Firmware duties") as a pure state
 machine: frames and time in, reply bytes and the PWM duty out. The emulator runs it in front of
-the twin; a firmware author can read it as the reference behaviour.
+the twin; the C firmware (hardware/firmware/fw_core.c) implements the same rules, and the
+conformance suite (tests/test_conformance.py) holds both to them.
 """
 
 from __future__ import annotations
@@ -11,21 +12,21 @@ from collections.abc import Callable
 from hardware import protocol as P
 from hardware.protocol import Fault, Frame, MsgType, Status
 
-#: Silence (s) after which the watchdog stops the motor and latches a fault.
+#: A command gap of this long (s) or more, while armed, latches WATCHDOG.
 WATCHDOG_S = 0.100
-#: More than this many bad frames within STORM_WINDOW_S latch FRAMING_STORM.
+#: The 11th rejected frame less than STORM_WINDOW_S after the first of them latches a storm.
 STORM_FRAMES = 10
 STORM_WINDOW_S = 1.0
 
 
 class Firmware:
-    """State: armed or not, latched faults, the applied duty, the watchdog timer.
+    """State: armed or not, latched faults, the BOOTED flag, the applied duty, the watchdog.
 
     Args:
-        pwm_levels: the largest |duty|.
+        pwm_levels: the largest |duty| accepted (a larger one is a rejected frame).
         x_limit_counts: |cart count| beyond this latches END_OF_TRAVEL.
         sample: returns (x_counts, theta_counts) of the encoders now.
-        on_event: called with a short text on every change (arm, disarm, fault, ...).
+        on_event: called with (time s, a short text) on every change (arm, disarm, fault...).
     """
 
     def __init__(self, pwm_levels: int, x_limit_counts: int,
@@ -35,11 +36,7 @@ class Firmware:
         self.x_limit_counts = x_limit_counts
         self.sample = sample
         self.on_event = on_event
-        self.armed = False        # boots disarmed
-        self.duty = 0             # with the motor off
-        self.faults = Fault(0)
-        self.last_command_t = 0.0
-        self._bad_times: deque[float] = deque()
+        self.reboot(0.0, quiet=True)
 
     @property
     def status(self) -> Status:
@@ -51,38 +48,49 @@ class Firmware:
             s |= Status.MOTOR_ON
         if self.faults:
             s |= Status.FAULT
+        if self.booted:
+            s |= Status.BOOTED
         return s
 
-    def handle(self, frame: Frame, now: float, now_us: int) -> bytes:
-        """Act on one valid frame at time ``now`` (s); return the reply's bytes."""
+    def handle(self, frame: Frame, now: float, now_us: int) -> bytes | None:
+        """Act on one frame that decoded at time ``now`` (s); return the reply's bytes, or None
+        (a reply type, which the MCU ignores, or a duty out of range, which it rejects)."""
+        if frame.type in P.REPLY_TYPES:
+            return None
         if frame.type == MsgType.STATE_REQUEST:
             x, theta = self.sample()
             return P.state_reply(frame.seq, x, theta, now_us, self.status, self.faults)
+        if frame.type == MsgType.VERSION_REQUEST:
+            return P.version_reply(frame.seq, P.VERSION, P.MINOR, self.pwm_levels)
         if frame.type == MsgType.MOTOR_COMMAND:
             (duty,) = frame.fields()
-            self.last_command_t = now
-            self.duty = max(-self.pwm_levels, min(self.pwm_levels, duty)) if self.armed else 0
+            if abs(duty) > self.pwm_levels:
+                self.bad_frame(now)          # rejected, never clipped
+                return None
+            if self.armed:
+                self.duty = duty
+                self.last_command_t = now
         elif frame.type == MsgType.ARM:
             self._arm(now)
         elif frame.type == MsgType.DISARM:
             self._disarm(now, "disarmed")
-        else:                       # a reply type sent to the MCU: ignore, but answer
-            pass
         return P.ack(frame.seq, self.status, self.faults, self.duty)
 
     def bad_frame(self, now: float) -> None:
-        """Count a frame that failed to decode; a storm of them latches a fault."""
+        """Count a rejected frame; the 11th within 1 s of the first of them latches a storm."""
         self._bad_times.append(now)
-        while self._bad_times and self._bad_times[0] < now - STORM_WINDOW_S:
+        while len(self._bad_times) > STORM_FRAMES + 1:
             self._bad_times.popleft()
-        if len(self._bad_times) > STORM_FRAMES:
+        if (len(self._bad_times) > STORM_FRAMES
+                and now - self._bad_times[0] < STORM_WINDOW_S):
             self.latch(Fault.FRAMING_STORM, now)
 
     def tick(self, now: float, x_counts: int) -> None:
-        """Periodic duties: the watchdog and the end-of-travel check."""
-        if self.armed and now - self.last_command_t > WATCHDOG_S:
+        """Periodic duties, at least every 1 ms: the watchdog and the end-of-travel check
+        (whether armed or not)."""
+        if self.armed and now - self.last_command_t >= WATCHDOG_S - 1e-9:
             self.latch(Fault.WATCHDOG, now)
-        if abs(x_counts) > self.x_limit_counts and not self.faults & Fault.END_OF_TRAVEL:
+        if abs(x_counts) > self.x_limit_counts:
             self.latch(Fault.END_OF_TRAVEL, now)
 
     def latch(self, fault: Fault, now: float) -> None:
@@ -94,26 +102,33 @@ class Firmware:
         self.on_event(now, f"fault {fault.name}")
         self._disarm(now, "disarmed by fault")
 
-    def reboot(self, now: float) -> None:
-        """A reset of the MCU (brown-out, a watchdog reset, a pressed button): every state is
-        lost and it boots as at power-on, disarmed with no fault latched."""
+    def reboot(self, now: float, quiet: bool = False) -> None:
+        """A reset of the MCU (power-on, brown-out, the hardware WDT, a pressed button): every
+        state is lost and it boots disarmed, with no fault latched and BOOTED set."""
         self.armed = False
+        self.booted = True
         self.duty = 0
         self.faults = Fault(0)
         self.last_command_t = now
-        self._bad_times.clear()
-        self.on_event(now, "reboot")
+        self._bad_times: deque[float] = deque()
+        if not quiet:
+            self.on_event(now, "reboot")
 
     def _arm(self, now: float) -> None:
+        if self.armed:
+            return                           # ARM while armed changes nothing
         x, _ = self.sample()
-        cleared = self.faults
-        self.faults = Fault(0)
         if abs(x) > self.x_limit_counts:
-            self.faults = Fault.END_OF_TRAVEL          # the condition persists: stay disarmed
+            self.faults |= Fault.END_OF_TRAVEL     # refused: nothing is cleared
             self.on_event(now, "arm refused: cart beyond the rail")
             return
+        cleared = self.faults
+        self.faults = Fault(0)
+        self.booted = False
         self.armed = True
-        self.last_command_t = now
+        self.duty = 0                        # nothing runs until the next MOTOR_COMMAND
+        self.last_command_t = now            # the watchdog starts at ARM
+        self._bad_times.clear()              # a fresh storm window
         self.on_event(now, f"armed (cleared {cleared.name})" if cleared else "armed")
 
     def _disarm(self, now: float, why: str) -> None:

@@ -1,4 +1,4 @@
-"""Wire protocol v1 between the PC and the rig's microcontroller (see hardware/PROTOCOL.md).
+"""Wire protocol v1.1 between the PC and the rig's microcontroller (see hardware/PROTOCOL.md).
 
 Pure functions and a streaming decoder; no I/O. A frame on the wire is
 
@@ -19,8 +19,10 @@ from enum import IntEnum, IntFlag
 from cobs import cobs
 
 VERSION = 1
-#: Longest decoded frame (version + type + seq + payload + CRC), bytes.
-MAX_FRAME = 32
+#: The protocol's minor version (v1.1), reported by VERSION_REPLY; frames carry VERSION only.
+MINOR = 1
+#: Longest decoded frame (version + type + seq + payload + CRC), bytes: a STATE_REPLY.
+MAX_FRAME = 19
 #: Longest encoded frame without its 0x00 delimiter (COBS adds 1 byte per 254).
 MAX_ENCODED = MAX_FRAME + 1
 DELIMITER = b"\x00"
@@ -37,8 +39,10 @@ class MsgType(IntEnum):
     MOTOR_COMMAND = 0x02
     ARM = 0x03
     DISARM = 0x04
+    VERSION_REQUEST = 0x05
     STATE_REPLY = 0x81
     ACK = 0x82
+    VERSION_REPLY = 0x83
 
 
 class Status(IntFlag):
@@ -47,6 +51,7 @@ class Status(IntFlag):
     ARMED = 0x01
     MOTOR_ON = 0x02
     FAULT = 0x04
+    BOOTED = 0x08        # set at every reset, cleared by the first successful ARM
 
 
 class Fault(IntFlag):
@@ -63,9 +68,13 @@ PAYLOAD = {
     MsgType.MOTOR_COMMAND: struct.Struct("<h"),          # signed duty
     MsgType.ARM: struct.Struct("<"),
     MsgType.DISARM: struct.Struct("<"),
+    MsgType.VERSION_REQUEST: struct.Struct("<"),
     MsgType.STATE_REPLY: struct.Struct("<iiIBB"),        # x, theta, t_us, status, faults
     MsgType.ACK: struct.Struct("<BBh"),                  # status, faults, applied duty
+    MsgType.VERSION_REPLY: struct.Struct("<BBH"),        # major, minor, pwm_levels
 }
+#: Types only the MCU sends; an MCU that receives one ignores it (no reply).
+REPLY_TYPES = (MsgType.STATE_REPLY, MsgType.ACK, MsgType.VERSION_REPLY)
 
 
 @dataclass(frozen=True)
@@ -203,6 +212,17 @@ def arm(seq: int) -> bytes:
 def disarm(seq: int) -> bytes:
     """PC -> MCU: motor off, commands ignored until the next ARM."""
     return encode_frame(MsgType.DISARM, seq)
+
+
+def version_request(seq: int) -> bytes:
+    """PC -> MCU: which protocol version do you speak?"""
+    return encode_frame(MsgType.VERSION_REQUEST, seq)
+
+
+def version_reply(seq: int, major: int, minor: int, pwm_levels: int) -> bytes:
+    """MCU -> PC: the protocol version (1, 1) and the largest |duty| it accepts."""
+    return encode_frame(MsgType.VERSION_REPLY, seq,
+                        PAYLOAD[MsgType.VERSION_REPLY].pack(major, minor, pwm_levels))
 
 
 def state_reply(seq: int, x_counts: int, theta_counts: int, t_us: int, status: int,

@@ -33,7 +33,9 @@ class VirtualLink:
     def __init__(self, mcu: Mcu, baud: int = 115200, read_timeout: float = 0.001) -> None:
         self.mcu = mcu
         self.name = "virtual://mcu"
-        self.byte_time = 10.0 / baud
+        # An MCU that runs its own UART (the firmware under simulation) takes the bytes at the
+        # line rate itself: the line adds no time of its own then.
+        self.byte_time = 0.0 if getattr(mcu, "paces_its_uart", False) else 10.0 / baud
         self.timeout = read_timeout
         self.is_open = True
         self._now = 0.0

@@ -42,6 +42,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--duration", type=float, help="stop after this many seconds")
     parser.add_argument("--trace", action="store_true",
                         help="print an EVENT line for every motor command")
+    parser.add_argument("--firmware", metavar="PATH.elf",
+                        help="run this build of the rig's firmware under simavr instead of "
+                             "the Python model (make -C hardware/firmware all sim)")
     parser.add_argument("--no-realtime", action="store_true",
                         help="do not ask for real-time scheduling")
     add_param_args(parser)
@@ -55,7 +58,11 @@ def main(argv: list[str] | None = None) -> int:
         fail(f"--duration {args.duration} s must be positive (or leave it out to run until "
              "stopped)", code=2)
     init = parse_state(args.init, params) if args.init else HANGING_AT_REST
-    emulator = Emulator(params, init, args.seed, faults, args.tcp, trace=args.trace)
+    try:
+        emulator = Emulator(params, init, args.seed, faults, args.tcp, trace=args.trace,
+                            firmware=args.firmware)
+    except (OSError, RuntimeError, ValueError) as exc:
+        fail(f"cannot start the emulator: {exc}", code=2)
     signal.signal(signal.SIGTERM, lambda *_: sys.exit(0))
     try:
         port = emulator.open()

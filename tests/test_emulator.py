@@ -24,7 +24,7 @@ NOW = 0.25
 def reference_replies(stream: bytes, sample) -> tuple[bytes, Firmware]:
     """Feed ``stream`` to firmware.py one frame at a time, split by the spec's rules written
     out here (PROTOCOL.md, Framing): 0x00 ends a frame, an empty frame is nothing, a frame of
-    more than 33 encoded bytes or one that does not decode is a rejected frame; bytes after the
+    more than 20 encoded bytes or one that does not decode is a rejected frame; bytes after the
     last 0x00 are still waiting."""
     fw = Firmware(PARAMS.pwm_levels, _x_limit(), sample)
     out = bytearray()
@@ -39,7 +39,7 @@ def reference_replies(stream: bytes, sample) -> tuple[bytes, Firmware]:
         except P.ProtocolError:
             fw.bad_frame(NOW)
             continue
-        out += fw.handle(frame, NOW, round(NOW * 1e6))
+        out += fw.handle(frame, NOW, round(NOW * 1e6)) or b""
     return bytes(out), fw
 
 

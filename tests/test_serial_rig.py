@@ -103,7 +103,7 @@ def test_the_watchdog_stops_the_motor_100_ms_after_the_last_command():
     rig.close()
     (t_cmd,) = bench.times(r"^command .* applied=32$")
     (t_off,) = bench.times("fault WATCHDOG")
-    assert WATCHDOG_S < t_off - t_cmd <= WATCHDOG_S + TICK_S + 1e-9
+    assert WATCHDOG_S - 1e-9 <= t_off - t_cmd <= WATCHDOG_S + TICK_S + 1e-9
     # The message says what the PC measured, not what it assumes.
     text = str(info.value)
     last_cmd_ms = float(re.search(r"last motor command ([\d.]+) ms ago", text).group(1))

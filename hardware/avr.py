@@ -1,0 +1,267 @@
+"""The rig's own firmware in the loop: hardware/firmware/'s ELF on simavr's ATmega16, wired to
+the MuJoCo twin (hardware/firmware/sim/fwsim.c does the wiring).
+
+:class:`AvrMcu` has the interface of :class:`hardware.emulator.Mcu` (bytes and a time in,
+bytes out), so the real-time emulator (``emulate_rig.py --firmware PATH.elf``) and the virtual
+line of the tests serve it unchanged. In lock-step with AVR time it
+- feeds the bytes from the PC to the AVR's RX pin at the line rate;
+- turns the twin's cart and rod motion into quadrature edges on the encoder pins;
+- reads the PWM duty (OCR0) and the direction pins (INA/INB) back into the twin's volts;
+- reports the same events as the Python emulator (armed, disarmed, faults, and with ``trace``
+  every motor command), read from the firmware's state in SRAM.
+
+Build the pieces with ``make -C hardware/firmware all sim``.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import ctypes
+import math
+import os
+import subprocess
+import sys
+from collections.abc import Callable, Sequence
+from pathlib import Path
+
+import mujoco
+
+from controller.params import Params
+from hardware import protocol as P
+from hardware.emulator import FaultPlan, Mcu
+from hardware.protocol import Fault
+from twin.model import CART, ROD
+from twin.simrig import HANGING_AT_REST
+
+FIRMWARE_DIR = Path(__file__).resolve().parent / "firmware"
+DEFAULT_ELF = FIRMWARE_DIR / "build" / "rig.elf"
+SIM_LIBRARY = FIRMWARE_DIR / "build" / "libfwsim.so"
+#: The rig's crystal (PROTOCOL.md, hardware annex): 0 % baud error at 115200.
+F_CPU = 14_745_600
+#: AVR time between looks at the firmware's state and pins, s.
+CHUNK_S = 0.0005
+
+
+def build(targets: Sequence[str] = ("all", "sim")) -> None:
+    """``make -C hardware/firmware`` the given targets; raises RuntimeError with make's
+    output if the toolchain (gcc-avr, avr-libc, libsimavr-dev, libelf-dev) is missing."""
+    r = subprocess.run(["make", "-s", "-C", str(FIRMWARE_DIR), *targets],
+                       capture_output=True, text=True)
+    if r.returncode:
+        raise RuntimeError(f"make -C {FIRMWARE_DIR} {' '.join(targets)} failed: "
+                           f"{r.stderr.strip() or r.stdout.strip()}; install gcc-avr avr-libc "
+                           "simavr libsimavr-dev libelf-dev")
+
+
+def _library() -> ctypes.CDLL:
+    lib = ctypes.CDLL(str(SIM_LIBRARY))
+    vp, u8p, u64p = ctypes.c_void_p, ctypes.POINTER(ctypes.c_uint8), \
+        ctypes.POINTER(ctypes.c_uint64)
+    for name, res, args in [
+        ("fwsim_new", vp, [ctypes.c_char_p, ctypes.c_uint32, ctypes.c_uint32]),
+        ("fwsim_free", None, [vp]),
+        ("fwsim_cycles", ctypes.c_uint64, [vp]),
+        ("fwsim_reset", None, [vp]),
+        ("fwsim_run_to", ctypes.c_int, [vp, ctypes.c_uint64]),
+        ("fwsim_uart_write", None, [vp, ctypes.c_char_p, ctypes.c_int]),
+        ("fwsim_uart_read", ctypes.c_int, [vp, u8p, u64p, ctypes.c_int]),
+        ("fwsim_set_encoder", None, [vp, ctypes.c_int, ctypes.c_int64]),
+        ("fwsim_motor", ctypes.c_int, [vp]),
+        ("fwsim_encoder", ctypes.c_int64, [vp, ctypes.c_int]),
+        ("fwsim_peek", ctypes.c_uint8, [vp, ctypes.c_uint16]),
+    ]:
+        fn = getattr(lib, name)
+        fn.restype, fn.argtypes = res, args
+    return lib
+
+
+@contextlib.contextmanager
+def _quiet_stdout():
+    """Send this process's stdout (the file descriptor, for C code) to /dev/null."""
+    sys.stdout.flush()
+    saved = os.dup(1)
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    try:
+        os.dup2(devnull, 1)
+        yield
+    finally:
+        os.dup2(saved, 1)
+        os.close(saved)
+        os.close(devnull)
+
+
+def _symbol(elf: Path, name: str) -> int:
+    """The data-space address of a variable of the ELF (avr-nm)."""
+    out = subprocess.run(["avr-nm", str(elf)], capture_output=True, text=True, check=True)
+    for line in out.stdout.splitlines():
+        parts = line.split()
+        if len(parts) == 3 and parts[2] == name:
+            return int(parts[0], 16) & 0xFFFF          # 0x800000 marks the data space
+    raise RuntimeError(f"{elf} has no symbol {name!r}; is it the rig's firmware?")
+
+
+class _FirmwareView:
+    """The firmware's state as it sits in SRAM: the first members of fw_state (fw_core.h)."""
+
+    def __init__(self, lib, sim, address: int) -> None:
+        self._lib, self._sim, self._at = lib, sim, address
+
+    def _byte(self, offset: int) -> int:
+        return self._lib.fwsim_peek(self._sim, self._at + offset)
+
+    @property
+    def armed(self) -> bool:
+        return bool(self._byte(0))
+
+    @property
+    def faults(self) -> Fault:
+        return Fault(self._byte(2))
+
+    @property
+    def duty(self) -> int:
+        raw = self._byte(3) | self._byte(4) << 8
+        return raw - 0x10000 if raw & 0x8000 else raw
+
+
+class AvrMcu(Mcu):
+    """The firmware ELF on simavr in front of the twin; see the module's docstring.
+
+    Args: as for :class:`hardware.emulator.Mcu`, plus ``elf`` (the firmware). Of the faults,
+    ``latch`` cannot be injected into real firmware (drive the cart past the rail instead).
+    """
+
+    #: This MCU's UART runs at the line rate itself: a virtual line adds no wire time.
+    paces_its_uart = True
+
+    def __init__(self, params: Params, elf: str | Path = DEFAULT_ELF,
+                 init: Sequence[float] = HANGING_AT_REST, seed: int = 0,
+                 faults: FaultPlan = FaultPlan(), trace: bool = False,
+                 on_event: Callable[[float, str], None] = lambda t, text: None) -> None:
+        if faults.latch is not None:
+            raise ValueError("--faults latch= needs the Python emulator: real firmware latches "
+                             "END_OF_TRAVEL only when the cart passes the rail")
+        super().__init__(params, init, seed, faults, trace, on_event)
+        elf = Path(elf)
+        if not elf.exists():
+            raise FileNotFoundError(f"firmware {elf} does not exist; build it with "
+                                    "make -C hardware/firmware")
+        if not SIM_LIBRARY.exists():
+            build(["sim"])
+        self.lib = _library()
+        with _quiet_stdout():            # simavr prints "Loaded ..." on stdout
+            self.sim = self.lib.fwsim_new(str(elf).encode(), F_CPU, 115200)
+        if not self.sim:
+            raise RuntimeError(f"simavr could not load {elf} as an ATmega16 ELF")
+        self.firmware = _FirmwareView(self.lib, self.sim, _symbol(elf, "state"))
+        self._q0 = self._quarter_steps()
+        self._seen = (False, Fault(0))
+        self._pc_frames = P.StreamDecoder()
+        self._mcu_frames = P.StreamDecoder()
+        self._asked: dict[int, int] = {}
+        self._tx = bytearray()           # bytes of a reply not yet complete
+        self._buf = (ctypes.c_uint8 * 4096)()
+        self._cycles = (ctypes.c_uint64 * 4096)()
+
+    def __del__(self) -> None:
+        if getattr(self, "sim", None):
+            self.lib.fwsim_free(self.sim)
+            self.sim = None
+
+    # --- the Mcu interface -------------------------------------------------------------------
+    def receive(self, data: bytes, now: float) -> None:
+        """Bytes from the PC at ``now``: onto the AVR's RX line, at the line rate."""
+        self.update(now)
+        data = self._corrupt(data, now)
+        if self.trace:
+            for frame in self._pc_frames.feed(data):
+                if frame.type == P.MsgType.MOTOR_COMMAND:
+                    self._asked[frame.seq] = frame.fields()[0]
+        self.lib.fwsim_uart_write(self.sim, data, len(data))
+
+    def update(self, now: float) -> None:
+        """Run the AVR and the twin in lock-step to ``now`` (s)."""
+        if self._after(self.faults.close, now) and not self.unplugged:
+            self.unplugged = True
+            self.on_event(now, "port closed (unplug)")
+        if self._after(self.faults.reboot, now) and not self._rebooted:
+            self._rebooted = True
+            self.lib.fwsim_reset(self.sim)
+            self.on_event(now, "reboot")
+        target = round(now * F_CPU)
+        cycles = self.lib.fwsim_cycles(self.sim)
+        while cycles < target:
+            cycles = min(target, cycles + round(CHUNK_S * F_CPU))
+            self.rig.data.ctrl[0] = self.volts()
+            state = self.lib.fwsim_run_to(self.sim, cycles)
+            if state:
+                raise RuntimeError(f"the firmware stopped under simavr (state {state})")
+            t = cycles / F_CPU
+            self._collect(t)
+            self._watch(t)
+            self._step_to(t)
+            x_q, th_q = self._quarter_steps()
+            self.lib.fwsim_set_encoder(self.sim, 0, x_q - self._q0[0])
+            self.lib.fwsim_set_encoder(self.sim, 1, th_q - self._q0[1])
+
+    def transmit(self, now: float) -> bytes:
+        """The bytes the AVR sent by ``now``."""
+        return super().transmit(now)
+
+    def t_us(self, now: float) -> int:
+        """Not kept here: the firmware has its own clock."""
+        raise NotImplementedError("the firmware keeps its own clock")
+
+    def volts(self) -> float:
+        """The motor voltage the PWM and direction pins give, V."""
+        p = self.params
+        return self.lib.fwsim_motor(self.sim) * p.voltage_limit / p.pwm_levels
+
+    # --- wiring --------------------------------------------------------------------------------
+    def _quarter_steps(self) -> tuple[int, int]:
+        """Where the encoders are, in quarter steps of their quadrature cycles (x2 decoding:
+        two quarter steps a count)."""
+        p, d = self.params, self.rig.data
+        return (math.floor(d.qpos[CART] / (p.x_resolution / 2)),
+                math.floor((d.qpos[ROD] - math.pi) / (p.theta_resolution / 2)))
+
+    def _collect(self, t: float) -> None:
+        n = self.lib.fwsim_uart_read(self.sim, self._buf, self._cycles, len(self._buf))
+        if not n:
+            return
+        data = bytes(self._buf[:n])
+        for i in range(n):               # whole frames into the outbox, as the Mcu's replies
+            self._tx.append(data[i])
+            if data[i] == 0:
+                self._outbox.append((self._cycles[i] / F_CPU, bytes(self._tx)))
+                self._tx.clear()
+        if self.trace:
+            for frame in self._mcu_frames.feed(data):
+                if frame.type == P.MsgType.ACK and frame.seq in self._asked:
+                    asked = self._asked.pop(frame.seq)
+                    self.on_event(t, f"command seq={frame.seq} duty={asked} "
+                                     f"applied={frame.fields()[2]}")
+
+    def _watch(self, t: float) -> None:
+        """Events from changes of the firmware's state, as the Python emulator reports them."""
+        armed, faults = self.firmware.armed, self.firmware.faults
+        was_armed, had = self._seen
+        for fault in Fault:
+            if faults & fault and not had & fault:
+                self.on_event(t, f"fault {fault.name}")
+        if armed and not was_armed:
+            self.on_event(t, f"armed (cleared {had.name})" if had and not faults else "armed")
+        elif was_armed and not armed:
+            self.on_event(t, "disarmed by fault" if faults & ~had else "disarmed")
+        self._seen = (armed, faults)
+
+    def _step_to(self, now: float) -> None:
+        m, d = self.rig.model, self.rig.data
+        if self._held:
+            if not self.firmware.armed:
+                d.time = now
+                return
+            self._held = False
+            self._armed_at = now
+        behind = int((now - d.time) / m.opt.timestep + 1e-9)
+        if behind > 0:
+            mujoco.mj_step(m, d, behind)

@@ -1,0 +1,66 @@
+/* The rig's MCU duties, protocol v1.1 (hardware/PROTOCOL.md), free of any hardware: framing,
+ * CRC, the message handlers, the watchdog, latched faults and the quadrature step. main.c
+ * runs it on the ATmega16; the tests build the same file for the host (tests/test_fw_core.py)
+ * and the simulator runs main.c's ELF (hardware/firmware/sim). */
+#ifndef FW_CORE_H
+#define FW_CORE_H
+
+#include <stdint.h>
+
+#define FW_VERSION_BYTE 1      /* the frame's version byte (v1 framing) */
+#define FW_PROTOCOL_MINOR 1    /* v1.1, reported by VERSION_REPLY */
+#define FW_MAX_DECODED 19      /* version + type + seq + 14 payload + CRC */
+#define FW_MAX_ENCODED 20      /* COBS adds one byte; the 0x00 delimiter is not counted */
+#define FW_MAX_REPLY 21        /* encoded reply with its delimiter */
+
+#define FW_WATCHDOG_US 100000UL
+#define FW_STORM_FRAMES 10     /* more than this many rejected frames within 1 s: a storm */
+#define FW_STORM_WINDOW_US 1000000UL
+
+enum { MSG_STATE_REQUEST = 0x01, MSG_MOTOR_COMMAND = 0x02, MSG_ARM = 0x03, MSG_DISARM = 0x04,
+       MSG_VERSION_REQUEST = 0x05, MSG_STATE_REPLY = 0x81, MSG_ACK = 0x82,
+       MSG_VERSION_REPLY = 0x83 };
+enum { ST_ARMED = 0x01, ST_MOTOR_ON = 0x02, ST_FAULT = 0x04, ST_BOOTED = 0x08 };
+enum { F_WATCHDOG = 0x01, F_END_OF_TRAVEL = 0x02, F_FRAMING_STORM = 0x04 };
+
+/* The encoders and the clock, read by the platform at the moment of a request. */
+typedef void (*fw_sample_fn)(int32_t *x, int32_t *theta, uint32_t *t_us);
+
+typedef struct {
+    uint8_t armed, booted, faults;
+    int16_t duty;
+    uint32_t last_command_us;    /* the watchdog runs from here (a command, or the ARM) */
+    uint32_t bad_us[FW_STORM_FRAMES];  /* times of the last rejected frames, a ring */
+    uint8_t bad_count, bad_head;
+    uint8_t rx[FW_MAX_ENCODED];
+    uint8_t rx_len, rx_overflow;
+    int16_t pwm_levels;
+    int32_t x_limit;             /* |x| above this many counts is beyond the rail */
+    fw_sample_fn sample;
+} fw_state;
+
+void fw_init(fw_state *s, int32_t x_limit, int16_t pwm_levels, fw_sample_fn sample);
+/* One received byte at now_us. Returns the length of the reply written to out (0: none). */
+uint8_t fw_rx_byte(fw_state *s, uint8_t byte, uint32_t now_us, uint8_t *out);
+/* Periodic duties (at least every 1 ms): the watchdog and the end-of-travel check. */
+void fw_tick(fw_state *s, uint32_t now_us, int32_t x);
+uint8_t fw_status(const fw_state *s);
+/* For callers that cannot see the struct (the host tests over ctypes). */
+uint16_t fw_state_size(void);
+int16_t fw_duty(const fw_state *s);
+
+uint16_t fw_crc16(const uint8_t *data, uint8_t n);
+uint8_t fw_cobs_encode(const uint8_t *in, uint8_t n, uint8_t *out);
+/* Returns the decoded length, or -1 if the input is not valid COBS. */
+int16_t fw_cobs_decode(const uint8_t *in, uint8_t n, uint8_t *out);
+/* x2 decoding: the count step after an edge of channel A, from the levels of A and B now.
+ * A leads B when counting up (AB: 00 -> 10 -> 11 -> 01), so after an edge of A, A != B is +1.
+ * Inline: the encoder interrupts call it, and a call would double their cost. */
+static inline int8_t fw_quad_step(uint8_t a, uint8_t b)
+{
+    return ((a ^ b) & 1) ? 1 : -1;
+}
+/* The same, exported for the host tests. */
+int8_t fw_quad_step_exported(uint8_t a, uint8_t b);
+
+#endif

@@ -1,0 +1,297 @@
+"""The MCU implementations the conformance suite holds to protocol v1.1, behind one small
+interface: send bytes now, let time pass, collect the replies, read the motor duty, place the
+encoders.
+
+- ``model``: hardware/firmware.py, the Python reference of the duties;
+- ``emulator``: hardware/emulator.py's Mcu (the model in front of the twin);
+- ``c-host``: hardware/firmware/fw_core.c built for this PC (ctypes);
+- ``avr``: the firmware ELF on simavr's ATmega16 (hardware/firmware/sim/fwsim.c), its encoder
+  pins driven with quadrature edges and its UART at the line rate.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import math
+import os
+import shutil
+import subprocess
+
+import pytest
+
+from controller.params import Params
+from hardware import protocol as P
+from hardware.emulator import Mcu
+from hardware.firmware import Firmware
+
+PARAMS = Params()
+X_LIMIT = math.ceil(PARAMS.x_limit / PARAMS.x_resolution) + 20       # 4475 counts
+TICK_S = 0.0005
+FIRMWARE = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))),
+                        "hardware", "firmware")
+BUILD = os.path.join(FIRMWARE, "build")
+
+
+class Target:
+    """Bytes in at ``now``, time passing in ticks, reply frames out."""
+
+    name = "?"
+    decodes_encoders = False     # True where counts come from quadrature edges
+    reply_s = 0.0                # the longest time a reply takes to come out, s
+
+    def __init__(self) -> None:
+        self.now = 0.0
+        self._decoder = P.StreamDecoder()
+        self._frames: list[P.Frame] = []
+
+    def send(self, data: bytes) -> None:
+        raise NotImplementedError
+
+    def wait(self, dt: float) -> None:
+        raise NotImplementedError
+
+    def replies(self) -> list[P.Frame]:
+        """The valid frames the MCU sent since the last call."""
+        out, self._frames = self._frames, []
+        return out
+
+    def _heard(self, data: bytes) -> None:
+        self._frames += self._decoder.feed(data)
+
+    def request(self, data: bytes) -> P.Frame | None:
+        """Send a request and wait for its reply (None if none came): until it arrives, or
+        for as long as a reply may take after the bytes still queued for the MCU."""
+        self.replies()
+        self.send(data)
+        deadline = self.now + self.queued_s() + self.reply_s + 0.001
+        while self.now < deadline - 1e-12 and not self._frames:
+            self.wait(min(TICK_S, deadline - self.now))
+        frames = self.replies()
+        return frames[-1] if frames else None
+
+    def queued_s(self) -> float:
+        """How long the bytes sent but not yet taken by the MCU still need, s."""
+        return 0.0
+
+    def wire_s(self, n: int) -> float:
+        """How long ``n`` bytes take to reach the MCU (0 where no line is modelled), s."""
+        return 0.0
+
+    def set_cart(self, counts: int) -> None:
+        """Put the cart encoder at ``counts``."""
+        raise NotImplementedError
+
+    @property
+    def duty(self) -> int:
+        raise NotImplementedError
+
+
+class ModelTarget(Target):
+    """hardware/firmware.py fed frame by frame."""
+
+    name = "model"
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.counts = [0, 0]
+        self.fw = Firmware(PARAMS.pwm_levels, X_LIMIT, lambda: tuple(self.counts))
+        self._rx = P.StreamDecoder()
+
+    def send(self, data: bytes) -> None:
+        for frame in self._rx.events(data):
+            if frame is P.BAD_FRAME:
+                self.fw.bad_frame(self.now)
+            else:
+                self._heard(self.fw.handle(frame, self.now, round(self.now * 1e6)) or b"")
+
+    def wait(self, dt: float) -> None:
+        end = self.now + dt
+        while self.now < end - 1e-12:
+            self.now = min(end, self.now + TICK_S)
+            self.fw.tick(self.now, self.counts[0])
+
+    def set_cart(self, counts: int) -> None:
+        self.counts[0] = counts
+
+    @property
+    def duty(self) -> int:
+        return self.fw.duty
+
+
+class EmulatorTarget(Target):
+    """hardware/emulator.py's Mcu, its twin hanging at rest; the cart encoder is placed by
+    shifting the count origin (the twin stays where it is)."""
+
+    name = "emulator"
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.mcu = Mcu(PARAMS)
+        self.mcu.update(0.0)
+
+    def send(self, data: bytes) -> None:
+        self.mcu.receive(data, self.now)
+
+    def wait(self, dt: float) -> None:
+        end = self.now + dt
+        while self.now < end - 1e-12:
+            self.now = min(end, self.now + TICK_S)
+            self.mcu.update(self.now)
+            self._heard(self.mcu.transmit(self.now))
+
+    def set_cart(self, counts: int) -> None:
+        raw = self.mcu.rig.read()
+        self.mcu._origin = (raw.x_counts - counts, self.mcu._origin[1])
+
+    @property
+    def duty(self) -> int:
+        return self.mcu.firmware.duty
+
+
+def make(args: list[str]) -> None:
+    """Build hardware/firmware targets, or skip (fail under CI) without the toolchain."""
+    need = ["make", "gcc"] + (["avr-gcc"] if "all" in args or "sim" in args else [])
+    missing = [tool for tool in need if shutil.which(tool) is None]
+    if missing:
+        text = (f"needs {', '.join(missing)}: apt-get install gcc-avr avr-libc simavr "
+                "libsimavr-dev libelf-dev (.ci/run does)")
+        if os.environ.get("CI"):
+            pytest.fail(f"CI must run the firmware tests: {text}")
+        pytest.skip(text)
+    r = subprocess.run(["make", "-s", "-C", FIRMWARE, *args], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr + r.stdout
+
+
+_SAMPLE = ctypes.CFUNCTYPE(None, ctypes.POINTER(ctypes.c_int32), ctypes.POINTER(ctypes.c_int32),
+                           ctypes.POINTER(ctypes.c_uint32))
+
+
+def core_library() -> ctypes.CDLL:
+    """hardware/firmware/fw_core.c built for the host."""
+    make(["host"])
+    lib = ctypes.CDLL(os.path.join(BUILD, "libfwcore.so"))
+    lib.fw_state_size.restype = ctypes.c_uint16
+    lib.fw_init.argtypes = [ctypes.c_void_p, ctypes.c_int32, ctypes.c_int16, _SAMPLE]
+    lib.fw_rx_byte.argtypes = [ctypes.c_void_p, ctypes.c_uint8, ctypes.c_uint32,
+                               ctypes.c_void_p]
+    lib.fw_rx_byte.restype = ctypes.c_uint8
+    lib.fw_tick.argtypes = [ctypes.c_void_p, ctypes.c_uint32, ctypes.c_int32]
+    lib.fw_duty.argtypes = [ctypes.c_void_p]
+    lib.fw_duty.restype = ctypes.c_int16
+    lib.fw_crc16.argtypes = [ctypes.c_char_p, ctypes.c_uint8]
+    lib.fw_crc16.restype = ctypes.c_uint16
+    lib.fw_cobs_encode.argtypes = [ctypes.c_char_p, ctypes.c_uint8, ctypes.c_void_p]
+    lib.fw_cobs_encode.restype = ctypes.c_uint8
+    lib.fw_cobs_decode.argtypes = [ctypes.c_char_p, ctypes.c_uint8, ctypes.c_void_p]
+    lib.fw_cobs_decode.restype = ctypes.c_int16
+    lib.fw_quad_step_exported.argtypes = [ctypes.c_uint8, ctypes.c_uint8]
+    lib.fw_quad_step_exported.restype = ctypes.c_int8
+    return lib
+
+
+class CoreTarget(Target):
+    """fw_core.c on this PC: bytes one at a time with the time in us, a tick every 0.5 ms."""
+
+    name = "c-host"
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.lib = core_library()
+        self.counts = [0, 0]
+        self.state = ctypes.create_string_buffer(self.lib.fw_state_size())
+
+        def sample(x, theta, t_us):
+            x[0], theta[0], t_us[0] = self.counts[0], self.counts[1], self._us()
+
+        self._sample = _SAMPLE(sample)            # kept alive as long as the state
+        self.lib.fw_init(self.state, X_LIMIT, PARAMS.pwm_levels, self._sample)
+        self._out = ctypes.create_string_buffer(32)
+
+    def _us(self) -> int:
+        return round(self.now * 1e6) & 0xFFFFFFFF
+
+    def send(self, data: bytes) -> None:
+        for byte in data:
+            n = self.lib.fw_rx_byte(self.state, byte, self._us(), self._out)
+            if n:
+                self._heard(self._out.raw[:n])
+
+    def wait(self, dt: float) -> None:
+        end = self.now + dt
+        while self.now < end - 1e-12:
+            self.now = min(end, self.now + TICK_S)
+            self.lib.fw_tick(self.state, self._us(), self.counts[0])
+
+    def set_cart(self, counts: int) -> None:
+        self.counts[0] = counts
+
+    @property
+    def duty(self) -> int:
+        return self.lib.fw_duty(self.state)
+
+
+class AvrTarget(Target):
+    """The firmware ELF on simavr: the encoders are driven edge by edge, the UART runs at the
+    line rate, the duty is read from OCR0 and the direction pins."""
+
+    name = "avr"
+    decodes_encoders = True
+    reply_s = 0.004              # 7-byte request in, 21-byte reply out at 115200 baud
+
+    def __init__(self) -> None:
+        super().__init__()
+        make(["all", "sim"])
+        from hardware import avr
+
+        self.avr = avr
+        self.lib = avr._library()
+        with avr._quiet_stdout():
+            self.sim = self.lib.fwsim_new(os.path.join(BUILD, "rig.elf").encode(), avr.F_CPU,
+                                          115200)
+        assert self.sim
+        self._buf = (ctypes.c_uint8 * 4096)()
+        self._cycles = (ctypes.c_uint64 * 4096)()
+        self.sent_at: list[float] = []           # when each byte came out, s
+        self._rx_free = 0.0                       # when the RX queue will be empty, s
+        self.wait(0.005)                          # the firmware's set-up
+
+    def __del__(self) -> None:
+        if getattr(self, "sim", None):
+            self.lib.fwsim_free(self.sim)
+
+    def send(self, data: bytes) -> None:
+        self._rx_free = max(self.now, self._rx_free) + len(data) * 10 / 115200
+        self.lib.fwsim_uart_write(self.sim, data, len(data))
+
+    def queued_s(self) -> float:
+        return max(0.0, self._rx_free - self.now)
+
+    def wire_s(self, n: int) -> float:
+        return n * 10 / 115200
+
+    def wait(self, dt: float) -> None:
+        end = self.now + dt
+        while self.now < end - 1e-12:
+            self.now = min(end, self.now + TICK_S)
+            assert self.lib.fwsim_run_to(self.sim, round(self.now * self.avr.F_CPU)) == 0
+            n = self.lib.fwsim_uart_read(self.sim, self._buf, self._cycles, 4096)
+            if n:
+                self.sent_at += [self._cycles[i] / self.avr.F_CPU for i in range(n)]
+                self._heard(bytes(self._buf[:n]))
+
+    def set_cart(self, counts: int) -> None:
+        self.move(0, 2 * counts)
+
+    def move(self, which: int, quarter_steps: int) -> None:
+        """Drive encoder ``which`` (0 cart, 1 rod) to ``quarter_steps`` and wait for the
+        edges to be made (73.7 k quarter steps a second)."""
+        start = self.lib.fwsim_encoder(self.sim, which)
+        self.lib.fwsim_set_encoder(self.sim, which, quarter_steps)
+        self.wait(abs(quarter_steps - start) * 200 / self.avr.F_CPU + 0.001)
+
+    @property
+    def duty(self) -> int:
+        return self.lib.fwsim_motor(self.sim)
+
+
+TARGETS = {t.name: t for t in (ModelTarget, EmulatorTarget, CoreTarget, AvrTarget)}
