@@ -153,7 +153,10 @@ class AvrMcu(Mcu):
         if not self.sim:
             raise RuntimeError(f"simavr could not load {elf} as an ATmega16 ELF")
         self.firmware = _FirmwareView(self.lib, self.sim, _symbol(elf, "state"))
-        self._q0 = self._quarter_steps()
+        # The MCU powered up with the cart at the middle and the rod hanging at rest (count
+        # 0 there, as the PC assumes); the encoders walk from there to the initial state, as
+        # if the rod had been lifted by hand before the run.
+        self._q0 = (0, 0)
         self._seen = (False, Fault(0))
         self._pc_frames = P.StreamDecoder()
         self._mcu_frames = P.StreamDecoder()
@@ -232,7 +235,9 @@ class AvrMcu(Mcu):
         for i in range(n):               # whole frames into the outbox, as the Mcu's replies
             self._tx.append(data[i])
             if data[i] == 0:
-                self._outbox.append((self._cycles[i] / F_CPU, bytes(self._tx)))
+                sent = self._cycles[i] / F_CPU
+                delay = self.faults.delay if self._faulty(sent) else 0.0
+                self._outbox.append((sent + delay, bytes(self._tx)))
                 self._tx.clear()
         if self.trace:
             for frame in self._mcu_frames.feed(data):

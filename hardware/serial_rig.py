@@ -96,6 +96,7 @@ class SerialRig(Rig):
         self._last_command_sent: float | None = None
         self._last_reply_seen: float | None = None
         self._largest_command_gap = 0.0
+        self.version: tuple[int, int] | None = None
 
     # --- Rig interface ----------------------------------------------------------------------
     def connect(self) -> None:
@@ -115,8 +116,29 @@ class SerialRig(Rig):
                 warnings.warn(text, LatencyTimerWarning, stacklevel=2)
         self.ser.reset_input_buffer()
         self._transact(P.disarm, MsgType.ACK)
+        self._check_version()
         self._armed = False
         self._may_arm = True
+
+    def _check_version(self) -> None:
+        """The MCU must speak protocol v1.1 and agree on the PWM range."""
+        try:
+            reply = self._transact(P.version_request, MsgType.VERSION_REPLY)
+        except RigFault:
+            raise RigFault(f"the MCU on {self.port_name!r} answers but not VERSION_REQUEST: "
+                           "its firmware predates protocol v1.1; flash hardware/firmware "
+                           "(README, 'Flashing the firmware')") from None
+        major, minor, levels = reply.fields()
+        if major != P.VERSION or minor < P.MINOR:
+            self._safe_stop()
+            raise RigFault(f"the MCU speaks protocol v{major}.{minor}, this PC v{P.VERSION}."
+                           f"{P.MINOR}; flash the firmware of this version")
+        if levels != self.params.pwm_levels:
+            self._safe_stop()
+            raise RigFault(f"the MCU's PWM range is +/-{levels}, the parameters say "
+                           f"pwm_levels = {self.params.pwm_levels}; set --set "
+                           f"pwm_levels={levels} or flash matching firmware")
+        self.version = (major, minor)
 
     def _arm(self) -> None:
         self._may_arm = False                  # one ARM a session, whatever its outcome
@@ -232,7 +254,7 @@ class SerialRig(Rig):
             raise RigFault(f"the rig reports fault {fault!r} (status {Status(status)!r}); "
                            f"the motor is off and disarmed. {_hint(fault)}"
                            f"{'; ' + hint if hint else ''}. Then re-run to re-arm")
-        if self._armed and not status & Status.ARMED:
+        if self._armed and (not status & Status.ARMED or status & Status.BOOTED):
             self._safe_stop()
             raise RigFault(f"the MCU reset during the run: it reports disarmed with no fault "
                            f"(status {Status(status)!r}), as after power-on; its encoder "

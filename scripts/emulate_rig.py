@@ -73,6 +73,10 @@ def main(argv: list[str] | None = None) -> int:
         for text in enter_realtime(LOOP_PRIORITY + 10):
             print(f"warning: {text}", file=sys.stderr, flush=True)
     print(f"PORT {port}", flush=True)
+    if args.firmware:
+        print("note: the simulated firmware answers in 5-9 ms (its UART at 115200 baud plus "
+              "the simulation); run hardware.py with --reply-timeout 0.02", file=sys.stderr,
+              flush=True)
     normal_interrupts()
     try:
         emulator.serve(args.duration)

@@ -146,6 +146,25 @@ def test_a_controller_error_stops_safely(tmp_path):
     assert emu.applied_duties()[-1][2] == 0
 
 
+def test_hardware_py_runs_unchanged_against_the_firmware_under_simavr(tmp_path):
+    """emulate_rig.py --firmware: the C firmware's ELF on simavr, in real time over a pty."""
+    from tests.fw_targets import BUILD, make
+
+    make(["all", "sim"])
+    log = tmp_path / "run.csv"
+    with EmulatorProcess("--firmware", f"{BUILD}/rig.elf", "--init", "0,0,0.02,0",
+                         "--trace") as emu:
+        r = hardware(emu.port, "--duration", "3", "--log", str(log), "--reply-timeout", "0.02",
+                     "--json")
+        assert emu.wait_for("disarmed", timeout=10)
+    assert r.returncode == 0, r.stderr
+    rows = read_csv(log)
+    assert len(rows) == 150 and {row["mode"] for row in rows} <= {"lqr", "brake"}
+    assert max(abs(float(row["theta_meas"])) for row in rows[50:]) < 0.2, "the rod stays up"
+    assert len(emu.events("^armed")) == 1
+    assert emu.applied_duties()[-1][2] == 0
+
+
 def test_hardware_hold_waits_for_the_rod_instead_of_swinging_up(tmp_path):
     log = tmp_path / "run.csv"
     with EmulatorProcess() as emu:                       # the rod hangs at rest

@@ -21,6 +21,7 @@ from hardware.firmware import WATCHDOG_S
 from hardware.protocol import Fault
 from hardware.serial_rig import REPLY_TIMEOUT, RigFault, SerialRig
 from hardware.virtual import TICK_S, VirtualLink
+from tests.fw_targets import make
 
 P = Params()
 PERIOD = P.control_period
@@ -31,10 +32,16 @@ class Bench:
     """An MCU on a virtual line, SerialRig on its far end, the emulator's events collected."""
 
     def __init__(self, faults: str = "", init=NEAR_UPRIGHT, seed: int = 0,
-                 params: Params = P) -> None:
+                 params: Params = P, target: str = "emulator") -> None:
         self.events: list[tuple[float, str]] = []
-        self.mcu = Mcu(params, init, seed, parse_faults(faults), trace=True,
-                       on_event=lambda t, text: self.events.append((t, text)))
+        if target == "firmware":                  # the C firmware's ELF under simavr
+            make(["all", "sim"])
+            from hardware.avr import AvrMcu
+            self.mcu = AvrMcu(params, init=init, seed=seed, faults=parse_faults(faults),
+                              trace=True, on_event=lambda t, text: self.events.append((t, text)))
+        else:
+            self.mcu = Mcu(params, init, seed, parse_faults(faults), trace=True,
+                           on_event=lambda t, text: self.events.append((t, text)))
         self.link = VirtualLink(self.mcu)
         self.rig = SerialRig(self.link, params, clock=self.link)
         self.params = params
@@ -149,7 +156,64 @@ def _check_safe_stop(bench: Bench, log: RunLog, exc: RunAborted) -> None:
 ])
 @pytest.mark.parametrize("seed", [0, 1])
 def test_fault_injection(faults, stops, words, seed):
-    bench = Bench(faults, seed=seed)
+    _fault_run(Bench(faults, seed=seed), stops, words)
+
+
+@pytest.mark.parametrize("faults, stops, words", [
+    ("flip=0.01,start=1", None, ""),
+    ("delay=0.03,start=1", True, "no valid reply"),
+    ("mute=1", True, "no valid reply"),
+    ("close=1", True, "vanished"),
+    ("reboot=1", True, "MCU reset"),
+])
+def test_fault_injection_against_the_firmware_under_simavr(faults, stops, words):
+    _fault_run(Bench(faults, target="firmware"), stops, words)
+
+
+def test_the_firmware_under_simavr_swings_up_over_the_line():
+    bench = Bench(init=(0.0, 0.0, 3.141592653589793, 0.0), target="firmware")
+    controller = Supervisor(P)
+    log, exc = bench.run(24.0, controller)
+    assert exc is None, exc
+    from controller.metrics import compute_metrics
+    m = compute_metrics(log.arrays(), P, controller.K)
+    assert m["caught_at"] is not None and m["caught_at"] <= 20.0, m
+    assert not m["fell"] and m["endstop_hits"] == 0 and m["theta_late_max"] < 0.05
+
+
+def test_the_watchdog_of_the_firmware_under_simavr():
+    bench = Bench(init=(0.0, 0.0, 3.14159, 0.0), target="firmware")
+    rig, link = bench.rig, bench.link
+    rig.connect()
+    rig.write(3.0)
+    link.sleep_until(link.now() + 0.4)
+    with pytest.raises(RigFault, match="WATCHDOG"):
+        rig.read()
+    rig.close()
+    (t_cmd,) = bench.times(r"^command .* applied=32$")
+    (t_off,) = bench.times("fault WATCHDOG")
+    # t_cmd is when the ACK came out, ~1.3 ms after the command was in.
+    assert WATCHDOG_S - 0.003 <= t_off - t_cmd <= WATCHDOG_S + 0.001
+    assert not bench.after_first_stop("^armed")
+
+
+def test_a_pre_v1_1_mcu_is_named_at_connect():
+    bench = Bench()
+    handle = bench.mcu.firmware.handle
+    bench.mcu.firmware.handle = lambda frame, now, us: None if frame.type == 0x05 else \
+        handle(frame, now, us)
+    with pytest.raises(RigFault, match="predates protocol v1.1"):
+        bench.rig.connect()
+
+
+def test_a_pwm_range_mismatch_is_named_at_connect():
+    bench = Bench()
+    rig = SerialRig(bench.link, P.replace(pwm_levels=1023), clock=bench.link)
+    with pytest.raises(RigFault, match="pwm_levels=255"):
+        rig.connect()
+
+
+def _fault_run(bench: Bench, stops, words) -> None:
     log, exc = bench.run(4.0)
     assert len(log) >= 50, "the run went on for the fault-free second"
     asked = {quantise_volts(u, P.voltage_limit, P.pwm_levels)[1] for u in log.column("u_cmd")}
