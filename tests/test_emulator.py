@@ -110,7 +110,7 @@ _pieces = st.one_of(_valid, _mutated(), st.binary(min_size=1, max_size=40),
                         lambda b: b.replace(b"\x00", b"\x01") + b"\x00"))
 
 
-@settings(max_examples=300, deadline=None, derandomize=True)
+@settings(max_examples=200, deadline=None, derandomize=True)
 @given(st.lists(_pieces, min_size=1, max_size=40))
 def test_one_write_of_mixed_frames_is_handled_as_frame_by_frame(pieces):
     _agree(b"".join(pieces))

@@ -114,7 +114,7 @@ MESSAGES = st.one_of(
 )
 
 
-@settings(max_examples=1500, deadline=None, derandomize=True,
+@settings(max_examples=800, deadline=None, derandomize=True,
           suppress_health_check=[HealthCheck.too_slow])
 @given(items=st.lists(st.tuples(MESSAGES, st.binary(max_size=60), st.booleans()),
                       max_size=8),

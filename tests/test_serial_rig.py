@@ -173,11 +173,11 @@ def test_fault_injection_against_the_firmware_under_simavr(faults, stops, words)
 def test_the_firmware_under_simavr_swings_up_over_the_line():
     bench = Bench(init=(0.0, 0.0, 3.141592653589793, 0.0), target="firmware")
     controller = Supervisor(P)
-    log, exc = bench.run(24.0, controller)
+    log, exc = bench.run(14.0, controller)
     assert exc is None, exc
     from controller.metrics import compute_metrics
     m = compute_metrics(log.arrays(), P, controller.K)
-    assert m["caught_at"] is not None and m["caught_at"] <= 20.0, m
+    assert m["caught_at"] is not None and m["caught_at"] <= 9.0, m
     assert not m["fell"] and m["endstop_hits"] == 0 and m["theta_late_max"] < 0.05
 
 
