@@ -17,6 +17,7 @@ far side of the serial line.
 
 from __future__ import annotations
 
+import gc
 import math
 import os
 import select
@@ -304,6 +305,11 @@ class Emulator:
     # --- the main loop ---------------------------------------------------------------------
     def serve(self, duration: float | None = None) -> None:
         """Run in real time until ``duration`` s have passed, or Ctrl-C."""
+        # A full garbage collection walks every object of the process (MuJoCo, numpy, scipy:
+        # hundreds of thousands): tens of ms in which the MCU would not answer. Freeze what
+        # exists now, so collections only look at what the loop itself creates.
+        gc.collect()
+        gc.freeze()
         self._t0 = time.monotonic()
         mcu = self.mcu
         try:
