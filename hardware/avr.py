@@ -206,10 +206,6 @@ class AvrMcu(Mcu):
             self.lib.fwsim_set_encoder(self.sim, 0, x_q - self._q0[0])
             self.lib.fwsim_set_encoder(self.sim, 1, th_q - self._q0[1])
 
-    def transmit(self, now: float) -> bytes:
-        """The bytes the AVR sent by ``now``."""
-        return super().transmit(now)
-
     def t_us(self, now: float) -> int:
         """Not kept here: the firmware has its own clock."""
         raise NotImplementedError("the firmware keeps its own clock")

@@ -40,8 +40,8 @@ def test_F1_documented_examples_are_answered_byte_for_byte(mcu):
     mcu.replies()
     mcu.send(bytes.fromhex("08 01 02 08 9c ff e2 bc 00"))
     mcu.wait(mcu.reply_s + 0.001)
-    assert mcu._decoder and [f for f in mcu.replies()] == \
-        P.StreamDecoder().feed(bytes.fromhex("05 01 82 08 03 05 9c ff 48 cc 00"))
+    documented = P.StreamDecoder().feed(bytes.fromhex("05 01 82 08 03 05 9c ff 48 cc 00"))
+    assert mcu.replies() == documented
 
 
 def test_F2_an_over_long_run_is_one_rejected_frame_and_the_next_decodes(mcu):

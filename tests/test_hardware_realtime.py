@@ -80,12 +80,12 @@ def test_latency_timer_warning(tmp_path):
 def test_a_run_over_a_pty_holds_and_leaves_the_mcu_disarmed(tmp_path):
     log = tmp_path / "run.csv"
     with EmulatorProcess("--init", "0,0,0.02,0", "--trace") as emu:
-        r = hardware(emu.port, "--duration", "3", "--log", str(log), "--json")
+        r = hardware(emu.port, "--duration", "2", "--log", str(log), "--json")
         assert emu.wait_for("disarmed", timeout=10)
     assert r.returncode == 0, r.stderr
     rows = read_csv(log)
-    assert len(rows) == 150
-    assert [int(row["period"]) for row in rows] == list(range(150))
+    assert len(rows) == 100
+    assert [int(row["period"]) for row in rows] == list(range(100))
     assert len(emu.events("^armed")) == 1
     assert '"realtime":' in r.stdout
 

@@ -48,13 +48,16 @@ def test_sim_bad_input_is_one_clear_line(args, words, tmp_path):
     assert not log.exists(), "a run with bad input must not start"
 
 
-def _truncated_log(tmp_path) -> str:
-    log = tmp_path / "whole.csv"
+@pytest.fixture(scope="module")
+def truncated_log(tmp_path_factory) -> str:
+    """A log cut in the middle of a row, as when a run is killed while writing."""
+    folder = tmp_path_factory.mktemp("cut")
+    log = folder / "whole.csv"
     r = sh("scripts/sim.py", "--scenario", "release", "--duration", "1", "--log", str(log),
            "--no-plot")
     assert r.returncode == 0, r.stderr
-    cut = tmp_path / "cut.csv"
-    cut.write_bytes(log.read_bytes()[:3000])            # killed in the middle of a row
+    cut = folder / "cut.csv"
+    cut.write_bytes(log.read_bytes()[:3000])
     return str(cut)
 
 
@@ -93,10 +96,9 @@ BAD_INPUTS = [
 
 @pytest.mark.parametrize("argv, words", BAD_INPUTS, ids=lambda v: " ".join(v)[:60]
                          if isinstance(v, list) and v and v[0].startswith("scripts") else "")
-def test_bad_input_is_one_line_with_the_fix_and_no_traceback(argv, words, tmp_path):
-    values = {"f": _file(tmp_path)}
-    if any("{cut}" in a for a in argv):
-        values["cut"] = _truncated_log(tmp_path)
+def test_bad_input_is_one_line_with_the_fix_and_no_traceback(argv, words, tmp_path,
+                                                            truncated_log):
+    values = {"f": _file(tmp_path), "cut": truncated_log}
     r = sh(*(a.format(**values) for a in argv), timeout=60)
     assert r.returncode == 2, (r.returncode, r.stderr)
     assert "Traceback" not in r.stderr

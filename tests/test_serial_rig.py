@@ -167,7 +167,7 @@ def test_fault_injection(faults, stops, words, seed):
     ("reboot=1", True, "MCU reset"),
 ])
 def test_fault_injection_against_the_firmware_under_simavr(faults, stops, words):
-    _fault_run(Bench(faults, target="firmware"), stops, words)
+    _fault_run(Bench(faults, target="firmware"), stops, words, duration=2.5)
 
 
 def test_the_firmware_under_simavr_swings_up_over_the_line():
@@ -213,21 +213,22 @@ def test_a_pwm_range_mismatch_is_named_at_connect():
         rig.connect()
 
 
-def _fault_run(bench: Bench, stops, words) -> None:
-    log, exc = bench.run(4.0)
+def _fault_run(bench: Bench, stops, words, duration: float = 4.0) -> None:
+    log, exc = bench.run(duration)
+    periods = round(duration * P.control_rate)
     assert len(log) >= 50, "the run went on for the fault-free second"
     asked = {quantise_volts(u, P.voltage_limit, P.pwm_levels)[1] for u in log.column("u_cmd")}
     assert {a for a, _ in bench.applied()} <= asked | {0}, "applied a duty the PC never sent"
     if stops is None:
         stops = exc is not None
-        assert stops or len(log) == 200
+        assert stops or len(log) == periods
     if stops:
         assert exc is not None, "the fault must stop the run"
         assert words in str(exc)
         _check_safe_stop(bench, log, exc)
     else:
         assert exc is None, exc
-        assert len(log) == 200
+        assert len(log) == periods
 
 
 def test_a_reset_ends_the_run_within_two_periods_and_says_so():

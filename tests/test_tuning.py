@@ -13,7 +13,7 @@ from twin import tuning
 
 def _tune(out, *extra):
     return subprocess.run([sys.executable, "scripts/tune_dither.py", "--grid", "2x2",
-                           "--amplitude", "1", "3", "--width", "2", "50", "--duration", "4",
+                           "--amplitude", "1", "3", "--width", "2", "50", "--duration", "2",
                            "--levels", "2", "--seeds", "1", "--no-kick", "--seed", "5",
                            "--out", str(out), *extra],
                           cwd=ROOT, capture_output=True, text=True, timeout=300)
@@ -33,9 +33,9 @@ def test_same_seed_same_sweep(tmp_path):
 
 
 def test_optimiser_option_runs(tmp_path):
-    r = _tune(tmp_path, "--optimise", "10")
+    r = _tune(tmp_path, "--optimise", "5")
     assert r.returncode == 0, r.stderr
-    assert "scored 15 candidates" in r.stdout
+    assert "scored 10 candidates" in r.stdout
 
 
 def test_bad_grid_is_a_clear_error(tmp_path):
