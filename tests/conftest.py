@@ -11,6 +11,9 @@ def pytest_addoption(parser: pytest.Parser) -> None:
 
 
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    for item in items:              # one port, one test at a time: all on one test worker
+        if "rig" in item.keywords:
+            item.add_marker(pytest.mark.xdist_group("rig"))
     if config.getoption("--rig-port"):
         return
     skip = pytest.mark.skip(reason="needs the real rig: pass --rig-port /dev/ttyUSB0")

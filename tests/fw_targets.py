@@ -12,6 +12,7 @@ encoders.
 from __future__ import annotations
 
 import ctypes
+import fcntl
 import math
 import os
 import shutil
@@ -158,7 +159,11 @@ def make(args: list[str]) -> None:
         if os.environ.get("CI"):
             pytest.fail(f"CI must run the firmware tests: {text}")
         pytest.skip(text)
-    r = subprocess.run(["make", "-s", "-C", FIRMWARE, *args], capture_output=True, text=True)
+    os.makedirs(BUILD, exist_ok=True)
+    with open(os.path.join(BUILD, ".make.lock"), "w") as lock:   # one make at a time across
+        fcntl.flock(lock, fcntl.LOCK_EX)                            # the test workers
+        r = subprocess.run(["make", "-s", "-C", FIRMWARE, *args], capture_output=True,
+                           text=True)
     assert r.returncode == 0, r.stderr + r.stdout
 
 

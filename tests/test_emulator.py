@@ -7,6 +7,7 @@ from __future__ import annotations
 import socket
 import time
 
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -132,6 +133,7 @@ def test_a_storm_is_reported_once_however_long_it_lasts():
     assert events.count("disarmed by fault") == 1
 
 
+@pytest.mark.xdist_group("realtime")
 def test_a_tcp_client_that_stops_reading_does_not_freeze_the_mcu():
     """The PC floods requests and never reads: the MCU must keep its watchdog running (a real
     UART never waits for the PC), so the motor stops about 100 ms after the last command."""

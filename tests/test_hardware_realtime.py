@@ -20,6 +20,7 @@ from hardware.serial_rig import LatencyTimerWarning, SerialRig, latency_warning
 from tests.emulator_process import ROOT, EmulatorProcess
 
 P = Params()
+pytestmark = pytest.mark.xdist_group("realtime")
 
 
 def hardware(port: str, *args: str, timeout: float = 90) -> subprocess.CompletedProcess:

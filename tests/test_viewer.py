@@ -7,6 +7,7 @@ import subprocess
 import sys
 
 import numpy as np
+import pytest
 
 from controller.params import Params
 from tests.browser import foreground_pixels, require_browser, screenshots
@@ -101,6 +102,7 @@ def test_replay_exports_a_log_and_rejects_a_bad_one(tmp_path):
     assert r.returncode == 2 and "is it a run log" in r.stderr and "Traceback" not in r.stderr
 
 
+@pytest.mark.xdist_group("realtime")
 def test_hardware_viewer_with_shadow_runs_against_the_emulator(tmp_path):
     from tests.emulator_process import EmulatorProcess
 
