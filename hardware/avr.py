@@ -24,8 +24,6 @@ import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
-import mujoco
-
 from controller.params import Params
 from hardware import protocol as P
 from hardware.emulator import FaultPlan, Mcu
@@ -254,15 +252,3 @@ class AvrMcu(Mcu):
         elif was_armed and not armed:
             self.on_event(t, "disarmed by fault" if faults & ~had else "disarmed")
         self._seen = (armed, faults)
-
-    def _step_to(self, now: float) -> None:
-        m, d = self.rig.model, self.rig.data
-        if self._held:
-            if not self.firmware.armed:
-                d.time = now
-                return
-            self._held = False
-            self._armed_at = now
-        behind = int((now - d.time) / m.opt.timestep + 1e-9)
-        if behind > 0:
-            mujoco.mj_step(m, d, behind)
