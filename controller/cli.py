@@ -140,6 +140,18 @@ def normal_interrupts() -> None:
     signal.signal(signal.SIGINT, signal.default_int_handler)
 
 
+def run_main(body, args: argparse.Namespace, interrupted: str) -> int:
+    """Run a script's ``body(args)`` with the exit paths the scripts share: SIGTERM exits
+    cleanly, Ctrl-C raises KeyboardInterrupt (a run's safe stop handles it), and a Ctrl-C that
+    lands outside a run is one line, exit 130, saying ``interrupted``."""
+    exit_cleanly_on_sigterm()
+    normal_interrupts()
+    try:
+        return body(args)
+    except KeyboardInterrupt:
+        fail(f"interrupted by Ctrl-C {interrupted}", code=130)
+
+
 def exit_cleanly_on_sigterm() -> None:
     """Turn SIGTERM into SystemExit, so that the loop's safe stop, the log flush and atexit
     clean-ups (e.g. the meshcat server) also run when the process is terminated."""

@@ -13,9 +13,12 @@ the machine's real-time performance (scripts/bench_loop.py measures that).
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import serial
 
-from hardware.emulator import Mcu
+if TYPE_CHECKING:                 # only for the annotations: no twin import at run time
+    from hardware.emulator import Mcu
 
 #: The MCU's periodic tick in virtual time, s (the real-time emulator polls at 0.5 ms too).
 TICK_S = 0.0005

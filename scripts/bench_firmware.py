@@ -22,7 +22,7 @@ from controller.loop import run
 from controller.pacing import RealTimePacer
 from controller.params import Params
 from controller.supervisor import Supervisor
-from hardware import avr
+from hardware.emulator import avr
 from hardware.serial_rig import SerialRig
 from hardware.virtual import VirtualLink
 

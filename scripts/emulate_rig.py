@@ -6,7 +6,7 @@
 
 Then run `python scripts/hardware.py --port <the printed port>`. --faults takes
 drop=RATE, flip=RATE, delay=S, dup, mute=T, close=T, latch=T, reboot=T, start=T
-(see hardware/emulator.py). The emulator plays the MCU, a real-time device: it runs under
+(see hardware/emulator/mcu.py). The emulator plays the MCU, a real-time device: it runs under
 SCHED_FIFO where the OS allows it (above the PC loop's priority), and warns where it cannot.
 """
 

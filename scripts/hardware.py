@@ -21,13 +21,12 @@ from pathlib import Path
 # first on the path so that `import hardware` finds the package.
 sys.path[0] = str(Path(__file__).resolve().parent.parent)
 
-from controller.cli import normal_interrupts, quiet_startup_interrupts
+from controller.cli import quiet_startup_interrupts
 
 quiet_startup_interrupts("the port was not opened and the motor was not driven")
 
-from controller.cli import (add_param_args, add_viewer_args, check_writable,
-                            exit_cleanly_on_sigterm, fail, format_table, params_from_args,
-                            print_json)
+from controller.cli import (add_param_args, add_viewer_args, check_writable, fail,
+                            format_table, params_from_args, print_json, run_main)
 from controller.loop import RunAborted, run
 from controller.metrics import compute_metrics
 from controller.pacing import RealTimePacer, enter_realtime, is_realtime, timing_stats
@@ -77,13 +76,8 @@ def main(argv: list[str] | None = None) -> int:
                         help="with --viewer: add a translucent twin run from the same commands")
     add_param_args(parser)
     args = parser.parse_args(argv)
-    exit_cleanly_on_sigterm()
-    normal_interrupts()
-    try:
-        return _run(args)
-    except KeyboardInterrupt:
-        fail("interrupted by Ctrl-C before the run started; the motor was not driven "
-             "(0 V, disarmed)", code=130)
+    return run_main(_run, args, "before the run started; the motor was not driven "
+                                "(0 V, disarmed)")
 
 
 def _run(args) -> int:

@@ -13,13 +13,12 @@ import argparse
 import math
 import sys
 
-from controller.cli import normal_interrupts, quiet_startup_interrupts
+from controller.cli import quiet_startup_interrupts
 
 quiet_startup_interrupts("the run had not started; nothing was written")
 
-from controller.cli import (add_param_args, add_viewer_args, check_writable,
-                            exit_cleanly_on_sigterm, fail, format_table, params_from_args,
-                            parse_state, print_json)
+from controller.cli import (add_param_args, add_viewer_args, check_writable, fail,
+                            format_table, params_from_args, parse_state, print_json, run_main)
 from controller.loop import RunAborted
 from controller.pacing import RealTimePacer
 from controller.runlog import RunLog
@@ -51,13 +50,7 @@ def main(argv: list[str] | None = None) -> int:
                         help="write a self-contained HTML animation of the run")
     add_param_args(parser)
     args = parser.parse_args(argv)
-    exit_cleanly_on_sigterm()
-    normal_interrupts()
-    try:
-        return _main(args)
-    except KeyboardInterrupt:
-        fail("interrupted by Ctrl-C; the run had not started or had finished, nothing was "
-             "lost", code=130)
+    return run_main(_main, args, "outside the run (before or after it); nothing was lost")
 
 
 def _main(args) -> int:

@@ -3,7 +3,7 @@ interface: send bytes now, let time pass, collect the replies, read the motor du
 encoders.
 
 - ``model``: hardware/firmware.py, the Python reference of the duties;
-- ``emulator``: hardware/emulator.py's Mcu (the model in front of the twin);
+- ``emulator``: hardware/emulator/mcu.py's Mcu (the model in front of the twin);
 - ``c-host``: hardware/firmware/fw_core.c built for this PC (ctypes);
 - ``avr``: the firmware ELF on simavr's ATmega16 (hardware/firmware/sim/fwsim.c), its encoder
   pins driven with quadrature edges and its UART at the line rate.
@@ -120,7 +120,7 @@ class ModelTarget(Target):
 
 
 class EmulatorTarget(Target):
-    """hardware/emulator.py's Mcu, its twin hanging at rest; the cart encoder is placed by
+    """hardware/emulator/mcu.py's Mcu, its twin hanging at rest; the cart encoder is placed by
     shifting the count origin (the twin stays where it is)."""
 
     name = "emulator"
@@ -246,7 +246,7 @@ class AvrTarget(Target):
     def __init__(self) -> None:
         super().__init__()
         make(["all", "sim"])
-        from hardware import avr
+        from hardware.emulator import avr
 
         self.avr = avr
         self.lib = avr._library()

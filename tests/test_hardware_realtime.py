@@ -91,25 +91,27 @@ def test_a_run_over_a_pty_holds_and_leaves_the_mcu_disarmed(tmp_path):
     assert '"realtime":' in r.stdout
 
 
-def test_a_latched_fault_stops_safely_and_nothing_re_arms(tmp_path):
+def _faulty_run(tmp_path, faults: str, event: str, words: str):
+    """hardware.py for 4 s against an emulator injecting ``faults``: it must stop with
+    ``words`` in one clear error, and the emulator must report ``event``."""
     log = tmp_path / "run.csv"
-    with EmulatorProcess("--init", "0,0,0.02,0", "--trace", "--faults", "latch=1") as emu:
+    with EmulatorProcess("--init", "0,0,0.02,0", "--trace", "--faults", faults) as emu:
         r = hardware(emu.port, "--duration", "4", "--log", str(log))
-        assert emu.wait_for("disarmed by fault", timeout=10)
-    assert r.returncode == 1 and "END_OF_TRAVEL" in r.stderr and "Traceback" not in r.stderr
+        assert emu.wait_for(event, timeout=10)
+    assert r.returncode == 1 and words in r.stderr and "Traceback" not in r.stderr
+    return emu, r, read_csv(log)
+
+
+def test_a_latched_fault_stops_safely_and_nothing_re_arms(tmp_path):
+    emu, r, rows = _faulty_run(tmp_path, "latch=1", "disarmed by fault", "END_OF_TRAVEL")
     assert "0 V" in r.stderr and "disarmed" in r.stderr
     (t_fault, _), = emu.events("^fault ")
     assert not [t for t, _ in emu.events("^armed") if t > t_fault], emu.lines
-    assert 40 <= len(read_csv(log)) <= 60
+    assert 40 <= len(rows) <= 60
 
 
 def test_an_unplug_is_a_clear_error_and_the_mcu_watchdog_stops_the_motor(tmp_path):
-    log = tmp_path / "run.csv"
-    with EmulatorProcess("--init", "0,0,0.02,0", "--trace", "--faults", "close=1") as emu:
-        r = hardware(emu.port, "--duration", "4", "--log", str(log))
-        assert emu.wait_for("fault WATCHDOG", timeout=10)
-    assert r.returncode == 1 and "vanished" in r.stderr and "Traceback" not in r.stderr
-    rows = read_csv(log)
+    emu, r, rows = _faulty_run(tmp_path, "close=1", "fault WATCHDOG", "vanished")
     assert [int(row["period"]) for row in rows] == list(range(len(rows)))
     assert 40 <= len(rows) <= 60
 

@@ -36,7 +36,7 @@ class Bench:
         self.events: list[tuple[float, str]] = []
         if target == "firmware":                  # the C firmware's ELF under simavr
             make(["all", "sim"])
-            from hardware.avr import AvrMcu
+            from hardware.emulator.avr import AvrMcu
             self.mcu = AvrMcu(params, init=init, seed=seed, faults=parse_faults(faults),
                               trace=True, on_event=lambda t, text: self.events.append((t, text)))
         else:

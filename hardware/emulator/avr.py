@@ -26,12 +26,12 @@ from pathlib import Path
 
 from controller.params import Params
 from hardware import protocol as P
-from hardware.emulator import FaultPlan, Mcu
+from hardware.emulator.mcu import FaultPlan, Mcu
 from hardware.protocol import Fault
 from twin.model import CART, ROD
 from twin.simrig import HANGING_AT_REST
 
-FIRMWARE_DIR = Path(__file__).resolve().parent / "firmware"
+FIRMWARE_DIR = Path(__file__).resolve().parent.parent / "firmware"
 DEFAULT_ELF = FIRMWARE_DIR / "build" / "rig.elf"
 SIM_LIBRARY = FIRMWARE_DIR / "build" / "libfwsim.so"
 #: The rig's crystal (PROTOCOL.md, hardware annex): 0 % baud error at 115200.
@@ -138,23 +138,14 @@ class AvrMcu(Mcu):
         if faults.latch is not None:
             raise ValueError("--faults latch= needs the Python emulator: real firmware latches "
                              "END_OF_TRAVEL only when the cart passes the rail")
-        super().__init__(params, init, seed, faults, trace, on_event)
-        elf = Path(elf)
-        if not elf.exists():
-            raise FileNotFoundError(f"firmware {elf} does not exist; build it with "
+        self.elf = Path(elf)
+        if not self.elf.exists():
+            raise FileNotFoundError(f"firmware {self.elf} does not exist; build it with "
                                     "make -C hardware/firmware")
         if not SIM_LIBRARY.exists():
             build(["sim"])
         self.lib = _library()
-        with _quiet_stdout():            # simavr prints "Loaded ..." on stdout
-            self.sim = self.lib.fwsim_new(str(elf).encode(), F_CPU, 115200)
-        if not self.sim:
-            raise RuntimeError(f"simavr could not load {elf} as an ATmega16 ELF")
-        self.firmware = _FirmwareView(self.lib, self.sim, _symbol(elf, "state"))
-        # The MCU powered up with the cart at the middle and the rod hanging at rest (count
-        # 0 there, as the PC assumes); the encoders walk from there to the initial state, as
-        # if the rod had been lifted by hand before the run.
-        self._q0 = (0, 0)
+        super().__init__(params, init, seed, faults, trace, on_event)   # _make_firmware()
         self._seen = (False, Fault(0))
         self._pc_frames = P.StreamDecoder()
         self._mcu_frames = P.StreamDecoder()
@@ -162,6 +153,14 @@ class AvrMcu(Mcu):
         self._tx = bytearray()           # bytes of a reply not yet complete
         self._buf = (ctypes.c_uint8 * 4096)()
         self._cycles = (ctypes.c_uint64 * 4096)()
+
+    def _make_firmware(self) -> _FirmwareView:
+        """The ELF loaded on simavr; the firmware's state read from its SRAM."""
+        with _quiet_stdout():            # simavr prints "Loaded ..." on stdout
+            self.sim = self.lib.fwsim_new(str(self.elf).encode(), F_CPU, 115200)
+        if not self.sim:
+            raise RuntimeError(f"simavr could not load {self.elf} as an ATmega16 ELF")
+        return _FirmwareView(self.lib, self.sim, _symbol(self.elf, "state"))
 
     def __del__(self) -> None:
         if getattr(self, "sim", None):
@@ -181,13 +180,7 @@ class AvrMcu(Mcu):
 
     def update(self, now: float) -> None:
         """Run the AVR and the twin in lock-step to ``now`` (s)."""
-        if self._after(self.faults.close, now) and not self.unplugged:
-            self.unplugged = True
-            self.on_event(now, "port closed (unplug)")
-        if self._after(self.faults.reboot, now) and not self._rebooted:
-            self._rebooted = True
-            self.lib.fwsim_reset(self.sim)
-            self.on_event(now, "reboot")
+        self._scheduled_faults(now)
         target = round(now * F_CPU)
         cycles = self.lib.fwsim_cycles(self.sim)
         while cycles < target:
@@ -201,8 +194,8 @@ class AvrMcu(Mcu):
             self._watch(t)
             self._step_to(t)
             x_q, th_q = self._quarter_steps()
-            self.lib.fwsim_set_encoder(self.sim, 0, x_q - self._q0[0])
-            self.lib.fwsim_set_encoder(self.sim, 1, th_q - self._q0[1])
+            self.lib.fwsim_set_encoder(self.sim, 0, x_q)
+            self.lib.fwsim_set_encoder(self.sim, 1, th_q)
 
     def t_us(self, now: float) -> int:
         """Not kept here: the firmware has its own clock."""
@@ -214,9 +207,17 @@ class AvrMcu(Mcu):
         return self.lib.fwsim_motor(self.sim) * p.voltage_limit / p.pwm_levels
 
     # --- wiring --------------------------------------------------------------------------------
+    def _reboot(self, now: float) -> None:
+        """A reset of the AVR: the firmware boots again (its counts re-zero where the
+        encoders stand, its clock restarts)."""
+        self.lib.fwsim_reset(self.sim)
+        self.on_event(now, "reboot")
+
     def _quarter_steps(self) -> tuple[int, int]:
         """Where the encoders are, in quarter steps of their quadrature cycles (x2 decoding:
-        two quarter steps a count)."""
+        two quarter steps a count), from the cart at the middle and the rod hanging at rest.
+        The MCU powered up there (count 0, as the PC assumes), and the encoders walk from there
+        to the initial state, as if the rod had been lifted by hand before the run."""
         p, d = self.params, self.rig.data
         return (math.floor(d.qpos[CART] / (p.x_resolution / 2)),
                 math.floor((d.qpos[ROD] - math.pi) / (p.theta_resolution / 2)))
