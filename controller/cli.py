@@ -15,6 +15,7 @@ from pathlib import Path
 from controller.overrides import load_params
 from controller.params import ParamError, Params, param_fields
 from controller.rig import check_state
+from controller.scenarios import Scenario
 
 
 def add_param_args(parser: argparse.ArgumentParser) -> None:
@@ -35,13 +36,15 @@ def add_viewer_args(parser: argparse.ArgumentParser, default: str = "none",
     parser.add_argument("--zmq-url", help="connect to a running meshcat server instead")
 
 
-def params_from_args(args: argparse.Namespace) -> Params:
-    """The run's parameters; prints a clear error and exits 2 on bad input."""
+def params_from_args(args: argparse.Namespace, scenario: Scenario | None = None) -> Params:
+    """The run's parameters: the defaults, the ``scenario``'s settings (its fallback), then
+    ``--params`` and ``--set``; prints a clear error and exits 2 on bad input."""
     if getattr(args, "list_params", False):
         print(params_table())
         raise SystemExit(0)
     try:
-        return load_params(args.params, args.set)
+        base = scenario.base_params() if scenario is not None else None
+        return load_params(args.params, args.set, base)
     except ParamError as exc:
         fail(f"bad parameter: {exc}", code=2)
 

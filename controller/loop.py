@@ -15,10 +15,15 @@ import math
 from collections.abc import Callable, Sequence
 from typing import Protocol
 
+from controller.arrays import all_finite
 from controller.estimator import Estimator, Observation
 from controller.params import Params
 from controller.rig import Rig
-from controller.runlog import RunLog
+from controller.runlog import Row, RunLog
+
+
+#: The true state of a rig that does not know it (the real rig): NaN in the log.
+NO_TRUTH = (math.nan, math.nan, math.nan, math.nan)
 
 
 class Controller(Protocol):
@@ -42,7 +47,7 @@ class Pacer(Protocol):
 
 
 #: Called after each period with the row just logged (viewers, disturbances, progress).
-Observer = Callable[[tuple, RunLog], None]
+Observer = Callable[[Row, RunLog], None]
 
 
 class RunAborted(RuntimeError):
@@ -107,24 +112,24 @@ def run(rig: Rig, controller: Controller, duration: float, params: Params,
 
 
 def _one_period(rig: Rig, estimator: Estimator, controller: Controller, log: RunLog,
-                k: int) -> tuple:
+                k: int) -> Row:
     """Read, estimate, decide, write; log the row, also when the write fails (u = NaN), so the
     log shows every command that was sent."""
     reading = rig.read()
     obs = estimator.update(reading)
     u_cmd, mode = controller(obs)
-    if not math.isfinite(u_cmd):
+    if not all_finite(u_cmd):
         raise FloatingPointError(
-            f"controller returned {u_cmd!r} V at t = {obs.t:.3f} s from the state "
-            f"x={obs.x:.4f} m, theta={obs.theta:.4f} rad; check its parameters")
+            f"controller returned {u_cmd!r} V at t = {obs.t!r} s from the state "
+            f"x={obs.x!r} m, theta={obs.theta!r} rad; check its parameters")
     u = math.nan
     try:
         u = rig.write(u_cmd)
     finally:
-        truth = reading.truth or (math.nan, math.nan, math.nan, math.nan)
-        row = (obs.t, *truth, obs.x, obs.theta, obs.x_dot, obs.theta_dot,
-               u_cmd, u, mode, reading.x_counts, reading.theta_counts, reading.t_us,
-               reading.flags, k, *reading.extra.values())
+        truth = reading.truth or NO_TRUTH
+        row = Row(obs.t, *truth, obs.x, obs.theta, obs.x_dot, obs.theta_dot, u_cmd, u, mode,
+                  reading.x_counts, reading.theta_counts, reading.t_us, reading.flags, k,
+                  tuple(reading.extra.values()))
         log.append(row, tuple(reading.extra))
     return row
 

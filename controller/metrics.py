@@ -1,97 +1,129 @@
 """Metrics of a run log (pure numpy): what the scenarios, regressions and tuning compare.
 
-All take the log's arrays (see controller.runlog) and use the true state where the log has it
-(the twin) and the measured state otherwise (the real rig).
+:func:`compute_metrics` reads only what every rig logs: the measured state (x_meas,
+theta_meas), the volts and the modes, so a metric means the same on the twin and on the real
+rig. :func:`truth_metrics` adds the twin's extras, computed from the true state that only the
+twin knows, under names that start with ``true_``.
+
+Each metric is written once over the log's columns along axis 0: a log of one rig has columns of
+shape (periods,) and gives floats; a batch's log has (periods, rigs) and gives an array, one
+element a rig, with the same bits as the rig's own run.
 """
 
 from __future__ import annotations
 
-import math
+from typing import Any
 
 import numpy as np
 
 from controller.estimator import wrap_angles
+from controller.modes import LQR
 from controller.params import Params
 
 #: A sample within this distance (m) of an end stop counts as touching it.
 ENDSTOP_MARGIN = 0.5e-3
-#: The rod has fallen if |theta| (rad) reached this in the last 2 s of the run.
-FALLEN_ANGLE = 0.4
+#: The windows (s) at the end of a run: `fell` looks at the last 2 s, `theta_late_max` at 5 s.
+FALL_WINDOW, LATE_WINDOW = 2.0, 5.0
+#: |theta| (rad) within which the rod counts as settled (settle_time).
+SETTLE_BAND = 0.05
+#: LQR must hold this long (s) for the rod to count as caught.
+CATCH_HOLD = 2.0
 
 
-def state_columns(log: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
-    """x (m) and theta (rad, wrapped) from the log: the truth if known, else the measurement."""
-    x, theta = log["x"], log["theta"]
-    if len(x) and np.isnan(x).all():
-        x, theta = log["x_meas"], log["theta_meas"]
-    return x, wrap_angles(theta)
+def _rows(seconds: float, params: Params) -> int:
+    return max(1, round(seconds * params.control_rate))
+
+
+def _value(v: Any) -> Any:
+    """A 0-d result as a plain Python value (float, int, bool or None), else the array."""
+    v = np.asarray(v)
+    if v.ndim:
+        return v
+    v = v.item()
+    return v.item() if isinstance(v, np.generic) else v
 
 
 def continuous_angle(theta: np.ndarray) -> np.ndarray:
-    """theta (rad) without the jumps of 2 pi that wrapping puts where the rod passes hanging
-    (+/-pi), shifted by whole turns so the last sample is in (-pi, pi]. A rod that swings about
-    hanging reads as a swing about pi, not as a square wave between -pi and pi."""
+    """theta (rad) along axis 0 without the jumps of 2 pi that wrapping puts where the rod passes
+    hanging (+/-pi), shifted by whole turns so the last sample is in (-pi, pi]. A rod that swings
+    about hanging reads as a swing about pi, not as a square wave between -pi and pi."""
     theta = np.asarray(theta, float)
     if not len(theta):
         return theta
-    smooth = np.unwrap(theta)
-    return smooth - 2.0 * np.pi * np.round((smooth[-1] - wrap_angles(smooth[-1:])[0])
-                                           / (2.0 * np.pi))
+    smooth = np.unwrap(theta, axis=0)
+    last = smooth[-1]
+    return smooth - 2.0 * np.pi * np.round((last - wrap_angles(last)) / (2.0 * np.pi))
 
 
-def caught_at(log: dict[str, np.ndarray], params: Params, hold: float = 2.0) -> float | None:
-    """The first time (s) LQR takes over and then holds for ``hold`` s, or None."""
-    lqr = log["mode"] == "lqr"
-    n = max(1, round(hold * params.control_rate))
+def caught_at(t: np.ndarray, mode: np.ndarray, params: Params) -> Any:
+    """The first time (s) LQR takes over and then holds for CATCH_HOLD s, or None."""
+    n = _rows(CATCH_HOLD, params)
+    lqr = (mode == LQR).astype(int)
     if len(lqr) < n:
-        return None
-    run_len = np.convolve(lqr.astype(int), np.ones(n, int), mode="valid")
-    starts = np.flatnonzero(run_len == n)
-    return float(log["t"][starts[0]]) if len(starts) else None
+        return np.full(lqr.shape[1:], None, dtype=object)
+    total = np.concatenate([np.zeros((1, *lqr.shape[1:]), int), np.cumsum(lqr, axis=0)])
+    held = (total[n:] - total[:-n]) == n
+    first = held.argmax(axis=0)
+    return np.where(held.any(axis=0), np.take_along_axis(t, first[None], 0)[0] if t.ndim > 1
+                    else t[first], None).astype(object)
 
 
-def endstop_hits(x: np.ndarray, params: Params) -> int:
-    """How many times the cart arrived at an end stop (rising edges of touching)."""
+def endstop_hits(x: np.ndarray, params: Params) -> np.ndarray:
+    """How many times the cart arrived at an end stop (rising edges of touching, per sample)."""
     touching = np.abs(x) >= params.x_limit - ENDSTOP_MARGIN
-    return int(np.count_nonzero(touching[1:] & ~touching[:-1]) + (touching[:1].sum()))
+    return np.count_nonzero(touching[1:] & ~touching[:-1], axis=0) + touching[0]
 
 
-def settle_time(t: np.ndarray, theta: np.ndarray, band: float = 0.05) -> float | None:
+def settle_time(t: np.ndarray, theta: np.ndarray, band: float = SETTLE_BAND) -> Any:
     """The time (s) after which |theta| stays below ``band`` rad, or None if it never does."""
-    outside = np.flatnonzero(np.abs(theta) >= band)
-    if len(outside) == 0:
-        return float(t[0]) if len(t) else None
-    last = outside[-1]
-    return float(t[last + 1]) if last + 1 < len(t) else None
+    outside = np.abs(theta) >= band
+    n = len(theta)
+    last = n - 1 - outside[::-1].argmax(axis=0)            # the last sample outside the band
+    after = np.where(outside.any(axis=0), last + 1, 0)
+    times = np.take_along_axis(t, np.minimum(after, n - 1)[None], 0)[0] if t.ndim > 1 \
+        else t[min(int(after), n - 1)]
+    return np.where(after < n, times, None).astype(object)
 
 
 def compute_metrics(log: dict[str, np.ndarray], params: Params,
                     K: tuple[float, ...] | None = None) -> dict:
-    """The metrics of one run, as a JSON-ready dict (SI units)."""
-    t = log["t"]
-    x, theta = state_columns(log)
-    mode = log["mode"]
-    late = t >= t[-1] - 5.0 + 1e-9
-    second_half = x[len(x) // 2:]
-    u = log["u"]
-    turning = continuous_angle(theta)[len(theta) // 2:]
-    balanced = bool((mode == "lqr").any())
-    finite = lambda v: None if v is None or not math.isfinite(v) else float(v)  # noqa: E731
-    return {
-        "duration": float(t[-1] + params.control_period),
-        "caught_at": caught_at(log, params),
+    """The metrics of a run (SI units) from what every rig logs: JSON-ready for one rig."""
+    t, x, mode, u = log["t"], log["x_meas"], log["mode"], log["u"]
+    theta = wrap_angles(log["theta_meas"])
+    balanced = (mode == LQR).any(axis=0)
+    fell = np.abs(theta[-_rows(FALL_WINDOW, params):]).max(axis=0) >= params.switch_angle
+    out = {
+        "duration": t[-1] + params.control_period,
+        "caught_at": caught_at(t, mode, params),
         # None: the rod was never balanced (an open-loop run, a hanging rod), so it cannot fall.
-        "fell": bool(np.abs(theta[t >= t[-1] - 2.0 + 1e-9]).max() >= FALLEN_ANGLE)
-        if balanced else None,
-        "hunting_amplitude": float((second_half.max() - second_half.min()) / 2.0),
-        "theta_pp": float(turning.max() - turning.min()),
-        "max_abs_x": float(np.abs(x).max()),
+        "fell": np.where(balanced, fell, None).astype(object),
+        **_position_metrics(x, theta, params),
+        "mode_switches": np.count_nonzero(mode[1:] != mode[:-1], axis=0),
+        "theta_final": theta[-1],
+        "x_final": x[-1],
+        "settle_time": settle_time(t, theta),
+        # a running sum: the same order of additions for one rig's column and a batch's
+        "u_rms": np.sqrt(np.cumsum(u * u, axis=0)[-1] / len(u)),
+    }
+    metrics = {name: _value(v) for name, v in out.items()}
+    metrics["lqr_gains"] = None if K is None else [round(float(k), 6) for k in K]
+    return metrics
+
+
+def truth_metrics(log: dict[str, np.ndarray], params: Params) -> dict:
+    """The twin's extras: the position metrics of the true state, as ``true_<name>``."""
+    theta = wrap_angles(log["theta"])
+    return {f"true_{name}": _value(v)
+            for name, v in _position_metrics(log["x"], theta, params).items()}
+
+
+def _position_metrics(x: np.ndarray, theta: np.ndarray, params: Params) -> dict:
+    half = len(x) // 2
+    turning = continuous_angle(theta)[half:]
+    return {
+        "hunting_amplitude": (x[half:].max(axis=0) - x[half:].min(axis=0)) / 2.0,
+        "theta_pp": turning.max(axis=0) - turning.min(axis=0),
+        "max_abs_x": np.abs(x).max(axis=0),
         "endstop_hits": endstop_hits(x, params),
-        "mode_switches": int(np.count_nonzero(mode[1:] != mode[:-1])),
-        "theta_late_max": float(np.abs(theta[late]).max()),
-        "theta_final": float(theta[-1]),
-        "x_final": float(x[-1]),
-        "settle_time": finite(settle_time(t, theta)),
-        "u_rms": float(np.sqrt(np.mean(u * u))),
-        "lqr_gains": None if K is None else [round(float(k), 6) for k in K],
+        "theta_late_max": np.abs(theta[-_rows(LATE_WINDOW, params):]).max(axis=0),
     }

@@ -7,8 +7,7 @@ import math
 import numpy as np
 
 from controller.estimator import Observation
-
-OFF, CHIRP = "off", "chirp"
+from controller.modes import CHIRP, OFF
 
 
 class ZeroVolts:

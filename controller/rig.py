@@ -10,14 +10,19 @@ from __future__ import annotations
 
 import abc
 import math
-from collections.abc import Sequence
-from dataclasses import dataclass, field
+from collections.abc import Mapping, Sequence
+from types import MappingProxyType
+from typing import Any, NamedTuple
 
+from controller.arrays import all_finite, clip, rint
 from controller.params import Params
 
 
-@dataclass(frozen=True)
-class Reading:
+#: The empty ``extra`` of a reading that has no rig-specific values.
+NO_EXTRA: Mapping[str, float] = MappingProxyType({})
+
+
+class Reading(NamedTuple):
     """One sample from the rig, as the microcontroller reports it.
 
     Attributes:
@@ -29,25 +34,28 @@ class Reading:
         truth: the true state (x m, x_dot m/s, theta rad, theta_dot rad/s) where the rig knows
             it (the twin), else None.
         extra: rig-specific values that go into the log (e.g. the round-trip time).
+
+    A batch of twins (twin.simrig.SimBatch) gives arrays, one element a rig, in each field.
     """
 
-    x_counts: int
-    theta_counts: int
-    t_us: int
-    flags: int = 0
-    truth: tuple[float, float, float, float] | None = None
-    extra: dict[str, float] = field(default_factory=dict)
+    x_counts: Any
+    theta_counts: Any
+    t_us: Any
+    flags: Any = 0
+    truth: tuple[Any, Any, Any, Any] | None = None
+    extra: Mapping[str, float] = NO_EXTRA
 
 
-def quantise_volts(u: float, voltage_limit: float, pwm_levels: int) -> tuple[float, int]:
+def quantise_volts(u: Any, voltage_limit: float, pwm_levels: int) -> tuple[Any, Any]:
     """Clip ``u`` (V) to +/-voltage_limit and round to the PWM grid.
 
-    Returns the applied volts and the signed duty in [-pwm_levels, pwm_levels]. A NaN or
-    infinite request raises ValueError: it would otherwise become an arbitrary duty.
+    Returns the applied volts and the signed duty in [-pwm_levels, pwm_levels] (an int, or a
+    float array of whole numbers for an array ``u``). A NaN or infinite request raises
+    ValueError: it would otherwise become an arbitrary duty.
     """
-    if not math.isfinite(u):
+    if not all_finite(u):
         raise ValueError(f"commanded voltage is {u!r}; a controller produced a non-finite value")
-    duty = round(max(-1.0, min(1.0, u / voltage_limit)) * pwm_levels)
+    duty = rint(clip(u / voltage_limit, -1.0, 1.0) * pwm_levels)
     return duty * voltage_limit / pwm_levels, duty
 
 

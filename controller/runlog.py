@@ -22,15 +22,37 @@ import csv
 import math
 from collections.abc import Sequence
 from pathlib import Path
-from typing import IO
+from typing import IO, Any, NamedTuple
 
 import numpy as np
 
-BASE_COLUMNS = (
-    "t", "x", "x_dot", "theta", "theta_dot",
-    "x_meas", "theta_meas", "x_dot_est", "theta_dot_est",
-    "u_cmd", "u", "mode", "x_counts", "theta_counts", "mcu_time_us", "flags", "period",
-)
+class Row(NamedTuple):
+    """One logged period; the fields are the columns above, then the rig's own values.
+
+    For a batch of twins every field holds an array, one element a rig.
+    """
+
+    t: Any
+    x: Any
+    x_dot: Any
+    theta: Any
+    theta_dot: Any
+    x_meas: Any
+    theta_meas: Any
+    x_dot_est: Any
+    theta_dot_est: Any
+    u_cmd: Any
+    u: Any
+    mode: Any
+    x_counts: Any
+    theta_counts: Any
+    mcu_time_us: Any
+    flags: Any
+    period: int
+    extra: tuple = ()
+
+
+BASE_COLUMNS = Row._fields[:-1]
 NAN = math.nan
 
 
@@ -38,13 +60,17 @@ class RunLog:
     """Rows of a run; ``path`` (optional) receives them as CSV as they arrive.
 
     The rig-specific columns are the keys of the first reading's ``extra`` (the loop passes
-    them with the first row); the CSV header is written with that row.
+    them with the first row); the CSV header is written with that row. ``keep`` names the
+    columns held in memory (all by default): a long batched run keeps only what its metrics
+    read.
     """
 
-    def __init__(self, path: str | Path | None = None) -> None:
+    def __init__(self, path: str | Path | None = None, keep: Sequence[str] | None = None) -> None:
         self.path = Path(path) if path is not None else None
         self.columns = BASE_COLUMNS
         self.rows: list[tuple] = []
+        self._keep = None if keep is None else tuple(keep)
+        self._index: tuple[int, ...] | None = None
         self._fh: IO[str] | None = None
         self._writer = None
         if self.path is not None:
@@ -52,15 +78,25 @@ class RunLog:
             self._fh = self.path.open("w", newline="")
             self._writer = csv.writer(self._fh)
 
-    def append(self, row: tuple, extra_columns: Sequence[str] = ()) -> None:
-        """Add one row (values in :attr:`columns` order, then the extra columns')."""
+    def append(self, row: Row, extra_columns: Sequence[str] = ()) -> None:
+        """Add one row; ``extra_columns`` names the values of ``row.extra``."""
         if not self.rows:
-            self.columns = BASE_COLUMNS + tuple(extra_columns)
-            if self._writer is not None:
-                self._writer.writerow(self.columns)
-        self.rows.append(row)
+            self._start(tuple(extra_columns))
+        flat = (*row[:-1], *row.extra)
+        self.rows.append(flat if self._index is None else tuple(flat[i] for i in self._index))
         if self._writer is not None:
-            self._writer.writerow(row)
+            self._writer.writerow(flat)
+
+    def _start(self, extra_columns: tuple[str, ...]) -> None:
+        all_columns = BASE_COLUMNS + extra_columns
+        if self._keep is not None:
+            unknown = sorted(set(self._keep) - set(all_columns))
+            if unknown:
+                raise ValueError(f"cannot keep unknown log columns {unknown}")
+            self._index = tuple(all_columns.index(c) for c in self._keep)
+        self.columns = all_columns if self._keep is None else self._keep
+        if self._writer is not None:
+            self._writer.writerow(all_columns)
 
     def flush(self) -> None:
         """Push everything written so far to disk."""
@@ -79,7 +115,8 @@ class RunLog:
         return len(self.rows)
 
     def column(self, name: str) -> np.ndarray:
-        """One column as an array (float, or str for ``mode``)."""
+        """One column as an array (float, or str for ``mode``); shape (periods,) for one rig,
+        (periods, rigs) for a batch."""
         i = self.columns.index(name)
         values = [r[i] for r in self.rows]
         return np.array(values, dtype=object if name == "mode" else float)

@@ -1,19 +1,26 @@
 """The supervisor of the paper's section 5: LQR near upright, energy swing-up elsewhere, and
 braking near the rail ends; saturated at the voltage limit. Pure: observation in, volts out.
+
+One implementation serves one rig and a batch: :meth:`Supervisor.decide` takes floats or numpy
+arrays of the estimated state (see controller.arrays) and may be given per-element compensation
+amplitudes and widths, for the batched tuning runs.
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 
 from controller import laws
+from controller.arrays import all_true, any_true, clip, maximum, where
 from controller.estimator import Observation
 from controller.lqr import design_gains
+from controller.modes import BRAKE, CODE, LQR, OFF, SWINGUP, mode_name
 from controller.params import Params
 
-LQR, SWINGUP, BRAKE, OFF = "lqr", "swingup", "brake", "off"
+__all__ = ["Supervisor", "LQR", "SWINGUP", "BRAKE", "OFF"]
 
 
 class Supervisor:
@@ -36,57 +43,68 @@ class Supervisor:
         params: the run's parameters (gains, limits, rod constants).
         K: LQR gains; designed from ``params`` by default.
         linearisation: (A, B) of the MuJoCo model, for ``lqr_design = mujoco``.
+        amplitude, width: the compensation's amplitude (V) and width (s^2/m^2), floats or one
+            per element of a batch; ``params.dither_amplitude`` and ``dither_width`` by default.
     """
 
     def __init__(self, params: Params, K: Sequence[float] | None = None,
-                 linearisation: tuple[np.ndarray, np.ndarray] | None = None) -> None:
+                 linearisation: tuple[np.ndarray, np.ndarray] | None = None,
+                 amplitude: Any = None, width: Any = None) -> None:
         self.params = params
         gains = design_gains(params, linearisation) if K is None else np.asarray(K, float)
         self.K = tuple(float(k) for k in gains)
+        self.amplitude = params.dither_amplitude if amplitude is None else amplitude
+        self.width = params.dither_width if width is None else width
         self._centred = params.swingup_law == "centred"
         self._feedforward = params.compensation == "feedforward"
+        self._fallback_code = CODE[OFF] if params.fallback == "off" else CODE[SWINGUP]
 
     def reset(self) -> None:
         """The supervisor keeps no state between periods."""
 
-    def __call__(self, obs: Observation) -> tuple[float, str]:
-        """Volts (saturated at +/-voltage_limit) and the active mode for ``obs``."""
-        p = self.params
-        if abs(obs.theta) < p.switch_angle:
-            mode = LQR
-            u = laws.lqr(self.K, obs.x, obs.x_dot, obs.theta, obs.theta_dot)
-            if self._feedforward:
-                u += laws.feedforward(obs.x_dot, u, p.dither_amplitude, p.dither_width)
-            else:
-                u += laws.dither(obs.x_dot, p.dither_amplitude, p.dither_width)
-        elif p.fallback == "off":
-            mode, u = OFF, 0.0
-        else:
-            mode = SWINGUP
-            u = self._swingup(obs)
-        if self._in_brake_zone(obs) and (obs.x * obs.x_dot > 0.0 or obs.x * u > 0.0):
-            mode = BRAKE
-            u = laws.brake(obs.x_dot, p.brake_gain)
-        limit = p.voltage_limit
-        return max(-limit, min(limit, u)), mode
+    def __call__(self, obs: Observation) -> tuple[Any, Any]:
+        """Volts (saturated at +/-voltage_limit) and the active mode's name for ``obs``."""
+        u, code = self.decide(obs.x, obs.x_dot, obs.theta, obs.theta_dot)
+        return u, mode_name(code)
 
-    def _in_brake_zone(self, obs: Observation) -> bool:
+    def decide(self, x: Any, x_dot: Any, theta: Any, theta_dot: Any) -> tuple[Any, Any]:
+        """Volts and mode codes (controller.modes) for the state (m, m/s, rad, rad/s), floats
+        or arrays. A branch is computed only where some element needs it."""
+        p = self.params
+        balance = abs(theta) < p.switch_angle
+        u = self._balance(x, x_dot, theta, theta_dot) if any_true(balance) else 0.0
+        if not all_true(balance):
+            u = where(balance, u, self._fallback(x, x_dot, theta, theta_dot))
+        code = where(balance, CODE[LQR], self._fallback_code)
+        braking = self._in_brake_zone(x, x_dot) & ((x * x_dot > 0.0) | (x * u > 0.0))
+        u = where(braking, laws.brake(x_dot, p.brake_gain), u)
+        code = where(braking, CODE[BRAKE], code)
+        return clip(u, -p.voltage_limit, p.voltage_limit), code
+
+    def _balance(self, x: Any, x_dot: Any, theta: Any, theta_dot: Any) -> Any:
+        u = laws.lqr(self.K, x, x_dot, theta, theta_dot)
+        if self._feedforward:
+            return u + laws.feedforward(x_dot, u, self.amplitude, self.width)
+        return u + laws.dither(x_dot, self.amplitude, self.width)
+
+    def _in_brake_zone(self, x: Any, x_dot: Any) -> Any:
         """In the last brake_zone m of travel, or closer to the stop than the stopping
         distance of the outward speed."""
         p = self.params
-        out = obs.x_dot if obs.x > 0.0 else -obs.x_dot
-        zone = p.brake_zone
-        if out > 0.0:
-            zone = max(zone, out * out / (2.0 * p.brake_decel) + out * p.control_period)
-        return abs(obs.x) > p.x_limit - zone
+        out = where(x > 0.0, x_dot, -x_dot)
+        stopping = out * out / (2.0 * p.brake_decel) + out * p.control_period
+        zone = where(out > 0.0, maximum(p.brake_zone, stopping), p.brake_zone)
+        return abs(x) > p.x_limit - zone
 
-    def _swingup(self, obs: Observation) -> float:
+    def _fallback(self, x: Any, x_dot: Any, theta: Any, theta_dot: Any) -> Any:
         p = self.params
+        if self._fallback_code == CODE[OFF]:
+            return 0.0
         if not self._centred:
-            return laws.swingup(obs.theta, obs.theta_dot, obs.x_dot, p.swingup_gain,
-                                p.swingup_damping, p.rod_mass, p.rod_length, p.gravity)
-        energy = laws.swingup(obs.theta, obs.theta_dot, 0.0, p.centred_gain, 0.0, p.rod_mass,
+            return laws.swingup(theta, theta_dot, x_dot, p.swingup_gain, p.swingup_damping,
+                                p.rod_mass, p.rod_length, p.gravity)
+        energy = laws.swingup(theta, theta_dot, 0.0, p.centred_gain, 0.0, p.rod_mass,
                               p.rod_length, p.gravity)
-        u = energy + p.centred_friction_ff * laws.sgn(energy) + p.swingup_damping * obs.x_dot
-        u -= p.centred_x_gain * obs.x + p.centred_x_damping * obs.x_dot
-        return max(-p.centred_voltage, min(p.centred_voltage, u))
+        u = energy + p.centred_friction_ff * laws.sgn(energy) + p.swingup_damping * x_dot
+        u = u - (p.centred_x_gain * x + p.centred_x_damping * x_dot)
+        return clip(u, -p.centred_voltage, p.centred_voltage)

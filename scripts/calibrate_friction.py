@@ -16,17 +16,17 @@ from concurrent.futures import ProcessPoolExecutor
 from tqdm import tqdm
 
 from controller.cli import add_param_args, params_from_args
+from controller.scenarios import HUNTING_BAND as HUNT_BAND
+from controller.scenarios import RELEASE_SETTLED as RELEASE_BAR
+from controller.scenarios import get_scenario
 from twin.scenarios import run_scenario
-
-HUNT_BAND = (0.07, 0.13)
-RELEASE_BAR = 0.035
 
 
 def _job(args):
     params, friction, seed = args
     p = params.replace(cart_friction=friction)
-    hold, _ = run_scenario("hold", p, seed)
-    release, _ = run_scenario("release", p, seed)
+    hold, _ = run_scenario("hold", get_scenario("hold").base_params(p), seed)
+    release, _ = run_scenario("release", get_scenario("release").base_params(p), seed)
     return friction, seed, hold["hunting_amplitude"], hold["theta_late_max"], \
         release["theta_late_max"], hold["fell"] or release["fell"]
 

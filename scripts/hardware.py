@@ -31,10 +31,9 @@ from controller.loop import RunAborted, run
 from controller.metrics import compute_metrics
 from controller.pacing import RealTimePacer, enter_realtime, is_realtime, timing_stats
 from controller.runlog import RunLog
-from controller.supervisor import Supervisor
+from controller.scenarios import RIG_SCENARIOS, build_controller, get_scenario
 from hardware.serial_rig import REPLY_TIMEOUT, RigFault, SerialRig
 
-DURATIONS = {"hold": 60.0, "swingup": 30.0}
 #: The fastest line rate accepted (an FTDI adapter's 3 Mbaud, with margin).
 MAX_BAUD = 4_000_000
 
@@ -63,8 +62,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--baud", type=int, default=115200)
     parser.add_argument("--reply-timeout", type=float, default=REPLY_TIMEOUT, metavar="S",
                         help=f"wait this long for each reply (default {REPLY_TIMEOUT} s)")
-    parser.add_argument("--scenario", choices=list(DURATIONS), default="hold")
-    parser.add_argument("--duration", type=float, help="s (hold 60, swingup 30)")
+    parser.add_argument("--scenario", choices=RIG_SCENARIOS, default="hold")
+    parser.add_argument("--duration", type=float, help="s (default: the scenario's, " + ", ".join(
+        f"{name} {get_scenario(name).duration:g}" for name in RIG_SCENARIOS) + ")")
     parser.add_argument("--log", metavar="PATH.csv", help="write the run log as CSV")
     parser.add_argument("--json", action="store_true", help="last line: metrics as JSON")
     parser.add_argument("--drill-fault-at", type=float, metavar="S",
@@ -81,14 +81,13 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _run(args) -> int:
-    params = params_from_args(args)
-    if args.scenario == "hold" and not any(s.startswith("fallback=") for s in args.set):
-        params = params.replace(fallback="off")     # hold: no swing-up, lift the rod by hand
-    duration = args.duration if args.duration is not None else DURATIONS[args.scenario]
+    scenario = get_scenario(args.scenario)
+    params = params_from_args(args, scenario)          # hold: fallback off, lift the rod by hand
+    duration = args.duration if args.duration is not None else scenario.duration
     if not (duration > 0 and math.isfinite(duration)):
         fail(f"--duration {args.duration} s must be a positive number of seconds, e.g. "
              f"--duration 30 (or leave it out: {args.scenario} runs "
-             f"{DURATIONS[args.scenario]:g} s)", code=2)
+             f"{scenario.duration:g} s)", code=2)
     if not 0 < args.baud <= MAX_BAUD:
         fail(f"--baud {args.baud} is not a line rate; give the rate the firmware uses, "
              f"e.g. --baud 115200 (1 .. {MAX_BAUD})", code=2)
@@ -96,7 +95,7 @@ def _run(args) -> int:
         fail(f"--reply-timeout {args.reply_timeout} s must be between 0.001 s and one control "
              f"period ({params.control_period} s)", code=2)
     check_writable(args.log, "--log")
-    controller = Supervisor(params)
+    controller = build_controller(scenario, params)
     if args.drill_fault_at is not None:
         controller = DrillFault(controller, args.drill_fault_at)
     pacer = RealTimePacer(params.control_period)

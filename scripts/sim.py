@@ -54,8 +54,8 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _main(args) -> int:
-    params = params_from_args(args)
     scenario = get_scenario(args.scenario)
+    params = params_from_args(args, scenario)
     duration = args.duration if args.duration is not None else scenario.duration
     if not (duration > 0 and math.isfinite(duration)):
         fail(f"--duration {duration} s must be a positive number of seconds", code=2)

@@ -18,6 +18,7 @@ from concurrent.futures import ProcessPoolExecutor
 from tqdm import tqdm
 
 from controller.cli import add_param_args, params_from_args
+from controller.scenarios import CATCH_WITHIN, KICK_SETTLED
 from twin.scenarios import run_scenario
 
 FRICTIONS = (0.9, 1.1, 1.22, 1.4, 1.6)
@@ -35,8 +36,9 @@ def _case(args):
     s, _ = run_scenario("swingup", p)
     k, _ = run_scenario("kick", p)
     clear = p.x_limit - 0.01
-    ok = (s["caught_at"] is not None and s["caught_at"] <= 20 and s["theta_late_max"] < 0.05
-          and k["theta_late_max"] < 0.05 and max(s["max_abs_x"], k["max_abs_x"]) < clear)
+    ok = (s["caught_at"] is not None and s["caught_at"] <= CATCH_WITHIN
+          and s["theta_late_max"] < KICK_SETTLED and k["theta_late_max"] < KICK_SETTLED
+          and max(s["max_abs_x"], k["max_abs_x"]) < clear)
     return ok, s["caught_at"]
 
 

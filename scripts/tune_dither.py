@@ -22,7 +22,10 @@ import numpy as np
 from tqdm import tqdm
 
 from controller.cli import add_param_args, fail, params_from_args
+from controller.scenarios import get_scenario
 from twin import tuning
+
+HOLD = get_scenario("hold")
 
 
 def parse_grid(text: str) -> tuple[int, int]:
@@ -73,7 +76,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--levels", type=int, default=4, help="friction levels")
     parser.add_argument("--seeds", type=int, default=3, help="hold seeds a friction level")
     parser.add_argument("--no-kick", action="store_true", help="score hold only")
-    parser.add_argument("--duration", type=float, default=60.0, help="hold length, s")
+    parser.add_argument("--duration", type=float,
+                        help=f"hold length, s (default {HOLD.duration:g})")
     parser.add_argument("--optimise", type=int, default=0, metavar="N",
                         help="after the grid, N optuna trials (batched)")
     parser.add_argument("--seed", type=int, default=0, help="seeds the cases and optuna")
@@ -81,7 +85,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", default="runs/tune", help="folder for the CSV and PNG")
     add_param_args(parser)
     args = parser.parse_args(argv)
-    params = tuning.scoring_params(params_from_args(args))
+    params = tuning.scoring_params(params_from_args(args, HOLD))
+    hold_s = HOLD.duration if args.duration is None else args.duration
     if args.optimise:
         require_optuna()                 # before the grid: fail in a second, not in minutes
     n_amp, n_width = parse_grid(args.grid)
@@ -93,47 +98,44 @@ def main(argv: list[str] | None = None) -> int:
     cases = [tuning.Case(c.scenario, c.friction, c.seed + args.seed) for c in
              tuning.make_cases(params, args.spread, args.levels, args.seeds, not args.no_kick)]
 
-    periods = sum(round((args.duration if c == "hold" else 20.0) * params.control_rate)
-                  for c in dict.fromkeys(k.scenario for k in cases))
+    seconds = {name: hold_s if name == "hold" else get_scenario(name).duration
+               for name in dict.fromkeys(k.scenario for k in cases)}
+    periods = sum(round(d * params.control_rate) for d in seconds.values())
     total = periods * (1 + -(-args.optimise // 10) + (not paper_in_batch))
     hold_cases = sum(c.scenario == "hold" for c in cases)
     print(f"compensation: {params.compensation}; {len(amps)} candidates x {len(cases)} cases "
-          f"({hold_cases} hold x {args.duration:g} s, {len(cases) - hold_cases} kick x 20 s); "
+          f"({hold_cases} hold x {hold_s:g} s, {len(cases) - hold_cases} kick x "
+          f"{get_scenario('kick').duration:g} s); "
           f"x_noise {params.x_noise:.3g} m, theta_noise {params.theta_noise:.3g} rad, "
           f"latency {params.latency * 1e3:g} ms; frictions "
           f"{sorted({round(c.friction, 3) for c in cases})} N")
     print(f"objective: {tuning.OBJECTIVE}")
     t0 = time.perf_counter()
     with tqdm(total=total, desc="control periods (all candidates at once)") as bar:
-        scores = tuning.score(params, amps, widths, cases, args.threads, bar.update,
-                              args.duration)
+        scores = tuning.score(params, amps, widths, cases, args.threads, bar.update, hold_s)
         extra = optimise(params, cases, args.optimise, args.seed, tuple(args.amplitude),
                          tuple(args.width), args.threads, bar) if args.optimise else []
         paper_scores = scores if paper_in_batch else tuning.score(
             params.replace(compensation="dither"), [tuning.PAPER[0]], [tuning.PAPER[1]],
-            cases, args.threads, bar.update, args.duration)
+            cases, args.threads, bar.update, hold_s)
     wall = time.perf_counter() - t0
     out = Path(args.out)
     scores.write_csv(out / f"{params.compensation}.csv", params.compensation)
     png = tuning.heatmap(scores, n_amp, n_width, out / f"{params.compensation}_heatmap.png",
                          f"{params.compensation}: worst-case hold hunting over "
                          f"{hold_cases} cases")
-    candidates = [(scores, i) for i in range(len(amps))] + \
-        [(s, i) for s in extra for i in range(len(s.amplitude))]
-    admissible = [(s, i) for s, i in candidates if not s.rejected[i]]
-    sim_s = sum(len(s.amplitude) for s, _ in [(scores, 0), *[(s, 0) for s in extra]]) * \
-        sum((args.duration if c.scenario == "hold" else 20.0) for c in cases)
-    print(f"scored {len(candidates)} candidates in {wall:.1f} s wall "
+    every = sum(extra, scores)
+    sim_s = len(every.amplitude) * sum(seconds[c.scenario] for c in cases)
+    print(f"scored {len(every.amplitude)} candidates in {wall:.1f} s wall "
           f"({sim_s / wall:.0f} simulated s per wall s); CSV {out}/{params.compensation}.csv; "
           f"heatmap {png}")
     paper = paper_scores.summary(len(paper_scores.amplitude) - 1)
     _print_summary("paper eq. (13)", paper)
-    if not admissible:
+    try:
+        best = every.summary(every.best())
+    except ValueError:
         print("no candidate survived every case (all fell or hit a stop)")
         return 1
-    best_s, best_i = min(admissible, key=lambda si: (si[0].worst_hunting[si[1]],
-                                                     si[0].mean_hunting[si[1]]))
-    best = best_s.summary(best_i)
     _print_summary("best", best)
     ratio = best["hunting_amplitude_worst"] / paper["hunting_amplitude_worst"]
     print(f"worst-case hunting: best / paper = {ratio:.3f}")

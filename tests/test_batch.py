@@ -1,5 +1,5 @@
-"""The batched pipeline: the vectorised controller gives the scalar volts, and a batched run
-agrees with the scalar twin run of the same scenario."""
+"""The batched pipeline is the single one: a batch of twins gives, rig for rig, the same bits
+as each rig's own run, in every period's volts and mode and in every metric (``==``)."""
 
 from __future__ import annotations
 
@@ -8,11 +8,14 @@ import math
 import numpy as np
 import pytest
 
-from controller.batch import MODE_CODES, BatchEstimator, BatchSupervisor
-from controller.estimator import Estimator, Observation
+from controller.estimator import Estimator
+from controller.modes import CODE
 from controller.params import Params
 from controller.rig import Reading
+from controller.runlog import RunLog
+from controller.scenarios import get_scenario
 from controller.supervisor import Supervisor
+from twin import tuning
 from twin.batch import Case, run_batch
 from twin.scenarios import run_scenario
 
@@ -21,49 +24,70 @@ from twin.scenarios import run_scenario
     {}, {"compensation": "feedforward"}, {"swingup_law": "paper"},
     {"brake_decel": 1e6, "dither_amplitude": 0.0}, {"fallback": "off"},
 ])
-def test_batched_controller_gives_the_scalar_volts(overrides):
+def test_supervisor_over_arrays_gives_each_elements_scalar_volts(overrides):
     p = Params(**overrides)
     rng = np.random.default_rng(1)
-    n = 4000
+    n = 3000
     x = rng.uniform(-0.48, 0.48, n)
     x_dot = rng.choice([0.0, 1.0], n) * rng.normal(0, 1.0, n)        # many exact zeros
     theta = rng.uniform(-math.pi, math.pi, n) * rng.choice([0.1, 1.0], n)
     theta_dot = rng.normal(0, 3.0, n) * rng.choice([0.0, 1.0], n, p=[0.1, 0.9])
-    amp = rng.uniform(0, 5, n)
-    width = rng.uniform(0, 100, n)
-    u_batch, modes = BatchSupervisor(p, amp, width)(x, x_dot, theta, theta_dot)
-    for i in range(n):
-        sup = Supervisor(p.replace(dither_amplitude=float(amp[i]), dither_width=float(width[i])))
-        u, mode = sup(Observation(0.0, x[i], x_dot[i], theta[i], theta_dot[i]))
-        assert u_batch[i] == pytest.approx(u, rel=1e-12, abs=1e-12), (i, mode)
-        assert modes[i] == MODE_CODES[mode]
-    assert set(modes) == ({0, 2, 3} if p.fallback == "off" else {0, 1, 2})
+    amp, width = rng.uniform(0, 5, n), rng.uniform(0, 100, n)
+    u_batch, codes = Supervisor(p, amplitude=amp, width=width).decide(x, x_dot, theta, theta_dot)
+    scalar = [Supervisor(p, amplitude=float(amp[i]), width=float(width[i])).decide(
+        float(x[i]), float(x_dot[i]), float(theta[i]), float(theta_dot[i])) for i in range(n)]
+    assert u_batch.tolist() == [u for u, _ in scalar]
+    assert codes.tolist() == [c for _, c in scalar]
+    fallback = CODE["off"] if p.fallback == "off" else CODE["swingup"]
+    assert set(codes.tolist()) == {CODE["lqr"], CODE["brake"], fallback}
 
 
-def test_batched_estimator_matches_the_scalar_one():
+def test_estimator_over_arrays_gives_each_elements_scalar_estimate():
     p = Params()
     rng = np.random.default_rng(2)
-    counts = rng.integers(-4000, 4000, size=(5, 2, 30))
-    batch = BatchEstimator(p, 30)
+    counts = rng.integers(-4000, 4000, size=(6, 2, 30))
+    # late, early, repeated and wrapping MCU timestamps
+    t_us = (np.arange(6)[:, None] * 20_000 + rng.integers(-900, 900, size=(6, 30))
+            + (1 << 32) - 50_000) % (1 << 32)
+    t_us[3, :5] = t_us[2, :5]
+    batch = Estimator(p)
     scalars = [Estimator(p) for _ in range(30)]
-    for k in range(5):
-        got = batch.update(counts[k, 0].astype(float), counts[k, 1].astype(float))
-        for i, est in enumerate(scalars):
-            obs = est.update(Reading(int(counts[k, 0, i]), int(counts[k, 1, i]), k * 20_000))
-            assert [g[i] for g in got] == pytest.approx(
-                [obs.x, obs.x_dot, obs.theta, obs.theta_dot], abs=1e-12)
+    for k in range(6):
+        got = batch.update(Reading(counts[k, 0].astype(float), counts[k, 1].astype(float),
+                                   t_us[k].astype(float)))
+        want = [est.update(Reading(int(counts[k, 0, i]), int(counts[k, 1, i]), int(t_us[k, i])))
+                for i, est in enumerate(scalars)]
+        for name in ("t", "x", "x_dot", "theta", "theta_dot"):
+            assert getattr(got, name).tolist() == [getattr(o, name) for o in want], name
 
 
 @pytest.mark.parametrize("scenario", ["hold", "kick"])
-def test_batched_run_agrees_with_the_scalar_twin(scenario):
-    p = Params()
-    m, _ = run_scenario(scenario, p, seed=0)
-    r = run_batch(p, [1.5, 1.5], [20.0, 20.0], [Case(scenario, p.cart_friction, 0)])
-    assert r.hunting_amplitude[0, 0] == pytest.approx(m["hunting_amplitude"], rel=0.03)
-    assert r.theta_pp[0, 0] == pytest.approx(m["theta_pp"], rel=0.1)
-    assert r.u_rms[0, 0] == pytest.approx(m["u_rms"], rel=0.02)
-    assert r.fell[0, 0] == m["fell"] and r.endstop_hits[0, 0] == m["endstop_hits"]
-    assert r.hunting_amplitude[1, 0] == r.hunting_amplitude[0, 0]
+def test_batched_run_is_bit_identical_to_each_rigs_own_run(scenario):
+    """Every period's u and mode, and every metric, with noise and latency on."""
+    p = tuning.scoring_params(get_scenario(scenario).base_params())
+    amps, widths = [1.5, 0.7], [20.0, 5.0]
+    cases = [Case(scenario, p.cart_friction, 0), Case(scenario, 1.0, 1)]
+    log = RunLog()
+    metrics = run_batch(p, amps, widths, cases, log=log)
+    u, mode = log.column("u"), log.column("mode")
+    assert u.shape == (round(get_scenario(scenario).duration * p.control_rate), 4)
+    for i, (a, w) in enumerate(zip(amps, widths)):
+        for j, case in enumerate(cases):
+            q = p.replace(dither_amplitude=a, dither_width=w, cart_friction=case.friction)
+            m, own = run_scenario(scenario, q, case.seed)
+            k = i * len(cases) + j
+            assert u[:, k].tolist() == own.column("u").tolist()
+            assert mode[:, k].tolist() == own.column("mode").tolist()
+            for name, values in metrics.items():
+                assert values[i, j] == m[name], name
+    assert len({m for m in mode.ravel()}) >= 2 or scenario == "hold"
+
+
+def test_batch_with_the_mujoco_lqr_design():
+    p = Params(lqr_design="mujoco")
+    r = run_batch(p, [1.5], [20.0], [Case("hold", p.cart_friction, 0)], duration=2.0)
+    m, _ = run_scenario("hold", get_scenario("hold").base_params(p), 0, duration=2.0)
+    assert r["u_rms"][0, 0] == m["u_rms"] and r["theta_pp"][0, 0] == m["theta_pp"]
 
 
 def test_threads_and_seeds_give_the_same_result():
@@ -71,9 +95,11 @@ def test_threads_and_seeds_give_the_same_result():
     cases = [Case("hold", 1.0, 4), Case("hold", 1.4, 5)]
     a = run_batch(p, [1.0, 3.0], [5.0, 50.0], cases, duration=6.0, nthread=1)
     b = run_batch(p, [1.0, 3.0], [5.0, 50.0], cases, duration=6.0, nthread=2)
-    np.testing.assert_array_equal(a.hunting_amplitude, b.hunting_amplitude)
+    for name in a:
+        assert a[name].tolist() == b[name].tolist(), name
     c = run_batch(p, [1.0, 3.0], [5.0, 50.0], [Case("hold", 1.0, 6), cases[1]], duration=6.0)
-    assert c.hunting_amplitude[0, 0] != a.hunting_amplitude[0, 0]
+    assert c["hunting_amplitude"][0, 0] != a["hunting_amplitude"][0, 0]
+    assert c["hunting_amplitude"][0, 1] == a["hunting_amplitude"][0, 1]
 
 
 def test_one_scenario_a_batch():

@@ -16,6 +16,7 @@ from controller.estimator import Estimator  # noqa: E402
 from controller.params import Params  # noqa: E402
 from controller.rig import Reading, quantise_volts  # noqa: E402
 from twin.model import CART, ROD, build_spec  # noqa: E402
+from twin.simrig import sense  # noqa: E402
 
 
 class CountsTask(control.Task):
@@ -38,12 +39,12 @@ class CountsTask(control.Task):
                                             p.pwm_levels)[0]])
 
     def get_observation(self, physics):
-        p = self.params
         qpos = physics.data.qpos
-        return collections.OrderedDict(
-            x_counts=np.array([round(qpos[CART] / p.x_resolution)]),
-            theta_counts=np.array([round((qpos[ROD] - np.pi) / p.theta_resolution)]),
-            t_us=np.array([round(physics.data.time * 1e6)]))
+        x_counts, theta_counts, t_us = sense(qpos[CART], qpos[ROD], physics.data.time,
+                                             (0.0, 0.0), self.params)
+        return collections.OrderedDict(x_counts=np.array([x_counts]),
+                                       theta_counts=np.array([theta_counts]),
+                                       t_us=np.array([t_us]))
 
     def get_reward(self, physics) -> float:
         return 0.0

@@ -10,21 +10,26 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from controller.metrics import continuous_angle, state_columns  # noqa: E402
+from controller.estimator import wrap_angles  # noqa: E402
+from controller.metrics import continuous_angle  # noqa: E402
+from controller.modes import BRAKE, CHIRP, LQR, OFF, SWINGUP  # noqa: E402
 from controller.params import Params  # noqa: E402
 
-MODE_LEVELS = ("off", "chirp", "swingup", "brake", "lqr")
+MODE_LEVELS = (OFF, CHIRP, SWINGUP, BRAKE, LQR)
 
 
 def plot_run(log: dict[str, np.ndarray], params: Params, path: str | Path, title: str) -> Path:
-    """Write a PNG of the run (x m, theta rad, u V, mode) against t (s); return its path."""
+    """Write a PNG of the run (x m, theta rad, u V, mode) against t (s); return its path.
+
+    The measured state is drawn, as every rig logs it; a twin's log also has the true state,
+    drawn under it (a real rig's log has NaN there, which draws nothing)."""
     t = log["t"]
-    x, theta = state_columns(log)
+    theta = wrap_angles(log["theta_meas"])
     fig, axes = plt.subplots(4, 1, figsize=(9, 8.5), sharex=True,
                              gridspec_kw={"height_ratios": [3, 3, 3, 1.3]})
     ax_x, ax_th, ax_u, ax_m = axes
-    ax_x.plot(t, x, color="tab:blue", lw=1.2, label="x (true)")
-    ax_x.plot(t, log["x_meas"], color="tab:cyan", lw=0.8, ls="--", label="x (measured)")
+    ax_x.plot(t, log["x_meas"], color="tab:blue", lw=1.2, label="x (measured)")
+    ax_x.plot(t, log["x"], color="tab:cyan", lw=0.8, ls="--", label="x (true, twin only)")
     for s in (-1, 1):
         ax_x.axhline(s * params.x_limit, color="tab:red", lw=1.0)
         ax_x.axhline(s * (params.x_limit - params.brake_zone), color="tab:red", lw=0.6, ls=":")

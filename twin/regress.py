@@ -15,7 +15,8 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from controller.params import Params
-from twin.scenarios import CLOSED_LOOP, run_scenario
+from controller.scenarios import CLOSED_LOOP, get_scenario, paper_failures
+from twin.scenarios import run_scenario
 
 BASELINES = Path(__file__).resolve().parent / "baselines.json"
 SEEDS = (0, 1, 2)
@@ -36,29 +37,12 @@ TOLERANCES: dict[str, tuple[float, int]] = {
 
 def bars(scenario: str, m: dict) -> list[str]:
     """The paper-derived requirements this run fails (empty if it meets them all)."""
-    failed = []
-    if m["endstop_hits"]:
-        failed.append(f"{m['endstop_hits']} end-stop hits (must be 0)")
-    if m["fell"]:
-        failed.append("fell")
-    if scenario == "swingup" and (m["caught_at"] is None or m["caught_at"] > 20.0):
-        failed.append(f"caught_at {m['caught_at']} (must be <= 20 s)")
-    if scenario == "release" and not m["theta_late_max"] < 0.035:
-        failed.append(f"theta_late_max {m['theta_late_max']:.4f} (must be < 0.035 rad)")
-    if scenario == "kick":
-        if m["mode_switches"] < 2:
-            failed.append(f"{m['mode_switches']} mode switches (must be >= 2)")
-        if not m["theta_late_max"] < 0.05:
-            failed.append(f"theta_late_max {m['theta_late_max']:.4f} (must be < 0.05 rad)")
-    if scenario == "hold" and not 0.07 <= m["hunting_amplitude"] <= 0.13:
-        failed.append(f"hunting_amplitude {m['hunting_amplitude']:.4f} (paper: ~0.1, "
-                      "must be 0.07..0.13 m)")
-    return failed
+    return paper_failures(scenario, m)
 
 
 def _job(args: tuple[str, Params, int]) -> dict:
     name, params, seed = args
-    metrics, _ = run_scenario(name, params, seed)
+    metrics, _ = run_scenario(name, get_scenario(name).base_params(params), seed)
     return metrics
 
 

@@ -1,25 +1,29 @@
-"""Named scenarios: the paper's experiments (section 6) and two open-loop model checks.
+"""The scenarios on the twin: where each starts and what disturbs it (controller.scenarios says
+what a scenario is: its duration, controller and fallback, and the paper's bars).
 
-A scenario fixes the initial true state, the default duration, the controller and any
-disturbance. The seed draws a small perturbation of the initial state (unless ``--init`` gives
-the state exactly) and the sensor noise, so different seeds give different, reproducible runs.
+The seed draws a small perturbation of the initial state (unless ``--init`` gives the state
+exactly) and the sensor noise, so different seeds give different, reproducible runs.
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
 from controller.loop import Controller, Observer, run
-from controller.metrics import compute_metrics
-from controller.openloop import Chirp, ZeroVolts
+from controller.metrics import compute_metrics, truth_metrics
 from controller.params import Params
-from controller.runlog import RunLog
-from controller.supervisor import Supervisor
+from controller.runlog import Row, RunLog
+from controller.scenarios import (CLOSED_LOOP, DEFAULT_SCENARIO, SCENARIOS, Scenario,
+                                  build_controller, get_scenario)
 from twin.simrig import SimRig
+
+__all__ = ["CLOSED_LOOP", "DEFAULT_SCENARIO", "SCENARIOS", "Scenario", "Disturbance", "START",
+           "get_scenario", "initial_state", "twin_controller", "disturbance_observer",
+           "make_rig", "run_scenario"]
 
 #: Std of the seeded perturbation of the initial state: (m, m/s, rad, rad/s).
 INIT_SPREAD = (0.005, 0.0, 0.005, 0.0)
@@ -34,42 +38,24 @@ class Disturbance:
 
 
 @dataclass(frozen=True)
-class Scenario:
-    """A named experiment. ``init`` is (x m, x_dot m/s, theta rad, theta_dot rad/s)."""
+class TwinStart:
+    """Where a scenario starts on the twin, (x m, x_dot m/s, theta rad, theta_dot rad/s), and
+    what disturbs it."""
 
-    name: str
-    description: str
     init: tuple[float, float, float, float]
-    duration: float
-    controller: str = "supervisor"
-    disturbances: tuple[Disturbance, ...] = field(default=())
+    disturbances: tuple[Disturbance, ...] = ()
 
 
-SCENARIOS: dict[str, Scenario] = {s.name: s for s in (
-    Scenario("swingup", "paper Fig. 6: swing-up from hanging at rest, then the catch",
-             (0.0, 0.0, math.pi, 0.0), 30.0),
-    Scenario("hold", "paper Fig. 7: held upright; the cart hunts about 10 cm",
-             (0.0, 0.0, 0.03, 0.0), 60.0),
-    Scenario("release", "paper Fig. 8: released from theta = -0.23 rad at rest",
-             (0.0, 0.0, -0.23, 0.0), 10.0),
-    Scenario("kick", "paper Fig. 9: balanced, then theta_dot = -2 rad/s at t = 5 s",
-             (0.0, 0.0, 0.0, 0.0), 20.0, disturbances=(Disturbance(5.0, -2.0),)),
-    Scenario("free", "open loop: 0 V, rod released 0.3 rad from hanging",
-             (0.0, 0.0, math.pi - 0.3, 0.0), 10.0, controller="zero"),
-    Scenario("chirp", "open loop: a seeded voltage chirp on the hanging rod",
-             (0.0, 0.0, math.pi, 0.0), 10.0, controller="chirp"),
-)}
-DEFAULT_SCENARIO = "swingup"
-CLOSED_LOOP = ("swingup", "hold", "release", "kick")
-
-
-def get_scenario(name: str) -> Scenario:
-    """The scenario called ``name``; a ValueError lists the known ones."""
-    try:
-        return SCENARIOS[name]
-    except KeyError:
-        raise ValueError(f"unknown scenario {name!r}; choose one of "
-                         f"{', '.join(SCENARIOS)}") from None
+#: The twin's start of every scenario in controller.scenarios.SCENARIOS.
+START: dict[str, TwinStart] = {
+    "swingup": TwinStart((0.0, 0.0, math.pi, 0.0)),
+    "hold": TwinStart((0.0, 0.0, 0.03, 0.0)),
+    "release": TwinStart((0.0, 0.0, -0.23, 0.0)),
+    "kick": TwinStart((0.0, 0.0, 0.0, 0.0), (Disturbance(5.0, -2.0),)),
+    "free": TwinStart((0.0, 0.0, math.pi - 0.3, 0.0)),
+    "chirp": TwinStart((0.0, 0.0, math.pi, 0.0)),
+}
+assert set(START) == set(SCENARIOS), "every scenario needs a start on the twin"
 
 
 def initial_state(scenario: Scenario, seed: int, init: Sequence[float] | None = None
@@ -78,31 +64,32 @@ def initial_state(scenario: Scenario, seed: int, init: Sequence[float] | None = 
     if init is not None:
         return tuple(float(v) for v in init)
     rng = np.random.default_rng([seed, 1])
-    return tuple(float(v + s * rng.normal()) for v, s in zip(scenario.init, INIT_SPREAD))
+    return tuple(float(v + s * rng.normal())
+                 for v, s in zip(START[scenario.name].init, INIT_SPREAD))
 
 
-def build_controller(scenario: Scenario, params: Params, seed: int = 0,
-                     duration: float | None = None) -> Controller:
-    """The scenario's controller. The supervisor's LQR follows ``params.lqr_design``."""
-    if scenario.controller == "zero":
-        return ZeroVolts()
-    if scenario.controller == "chirp":
-        return Chirp(duration=duration or scenario.duration, seed=seed)
+def twin_controller(scenario: Scenario, params: Params, seed: int = 0,
+                    duration: float | None = None, **batch) -> Controller:
+    """The scenario's controller; for ``lqr_design = mujoco`` its LQR is designed from this
+    twin's linearisation. ``batch``: per-element amplitude and width (Supervisor)."""
     linearisation = None
-    if params.lqr_design == "mujoco":
+    if params.lqr_design == "mujoco" and scenario.controller == "supervisor":
         from twin.linearise import mujoco_linearisation
         linearisation = mujoco_linearisation(params)
-    return Supervisor(params, linearisation=linearisation)
+    return build_controller(scenario, params, seed, duration, linearisation, **batch)
 
 
-def disturbance_observer(scenario: Scenario, rig: SimRig) -> list[Observer]:
-    """Observers that apply the scenario's disturbances to the twin at their times."""
-    pending = sorted(scenario.disturbances, key=lambda d: d.t)
+def disturbance_observer(scenario: Scenario, rig) -> list[Observer]:
+    """Observers that apply the scenario's disturbances to the twin (a SimRig or SimBatch) at
+    their times: after the sample at that time, before the period's physics."""
+    pending = sorted(START[scenario.name].disturbances, key=lambda d: d.t)
     if not pending:
         return []
+    due = [round(d.t * rig.params.control_rate) for d in pending]
 
-    def apply(row: tuple, log) -> None:
-        while pending and row[0] >= pending[0].t - 1e-9:
+    def apply(row: Row, log) -> None:
+        while due and row.period >= due[0]:
+            due.pop(0)
             rig.kick(pending.pop(0).theta_dot)
 
     return [apply]
@@ -114,21 +101,24 @@ def make_rig(scenario: Scenario, params: Params, seed: int = 0,
     return SimRig(params, init=initial_state(scenario, seed, init), seed=seed)
 
 
-
 def run_scenario(name: str, params: Params, seed: int = 0, duration: float | None = None,
-                 init: Sequence[float] | None = None, log=None,
-                 observers: Sequence[Observer] = (), pacer=None):
+                 init: Sequence[float] | None = None, log: RunLog | None = None,
+                 observers: Sequence[Observer] = (), pacer=None) -> tuple[dict, RunLog]:
     """Run scenario ``name`` on a fresh twin; return (metrics dict, RunLog).
 
-    ``duration`` (s) and ``init`` (SI state) override the scenario's; ``log`` receives rows.
+    ``params`` are used as given (apply the scenario's settings with
+    ``get_scenario(name).base_params`` first, as the scripts do). ``duration`` (s) and ``init``
+    (SI state) override the scenario's; ``log`` receives rows. The metrics are those every rig
+    has, then the twin's ``true_`` extras.
     """
     scenario = get_scenario(name)
     duration = scenario.duration if duration is None else duration
     rig = make_rig(scenario, params, seed, init)
-    controller = build_controller(scenario, params, seed, duration)
+    controller = twin_controller(scenario, params, seed, duration)
     log = log if log is not None else RunLog()
     with rig:
         run(rig, controller, duration, params, log, pacer=pacer,
             observers=[*disturbance_observer(scenario, rig), *observers])
-    metrics = compute_metrics(log.arrays(), params, getattr(controller, "K", None))
-    return {"scenario": name, "seed": seed, **metrics}, log
+    arrays = log.arrays()
+    metrics = compute_metrics(arrays, params, getattr(controller, "K", None))
+    return {"scenario": name, "seed": seed, **metrics, **truth_metrics(arrays, params)}, log

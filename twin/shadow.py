@@ -6,7 +6,7 @@ from __future__ import annotations
 import math
 
 from controller.params import Params
-from controller.runlog import RunLog
+from controller.runlog import Row, RunLog
 from twin.simrig import SimRig
 
 
@@ -18,12 +18,11 @@ class ShadowTwin:
         self.params = params
         self.rig: SimRig | None = None
 
-    def __call__(self, row: tuple, log: RunLog) -> None:
-        x_meas, theta_meas, u = row[5], row[6], row[10]
+    def __call__(self, row: Row, log: RunLog) -> None:
         if self.rig is None:
-            self.rig = SimRig(self.params, init=(x_meas, 0.0, theta_meas, 0.0))
+            self.rig = SimRig(self.params, init=(row.x_meas, 0.0, row.theta_meas, 0.0))
             self.rig.connect()
-        self.rig.write(0.0 if math.isnan(u) else u)
+        self.rig.write(0.0 if math.isnan(row.u) else row.u)
         self.rig.advance()
 
     def state(self) -> tuple[float, float, float, float]:

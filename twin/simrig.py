@@ -1,25 +1,82 @@
-"""SimRig: the MuJoCo twin behind the :class:`~controller.rig.Rig` interface.
+"""SimRig: the MuJoCo twin behind the :class:`~controller.rig.Rig` interface; SimBatch: many
+twins at once, stepped by ``mujoco.rollout`` on several threads.
 
 Each written voltage is held for one control period (zero-order hold over whole physics steps)
 and takes effect ``latency`` after the sample it was computed from; until then the previous
-voltage acts. Reads return quantised encoder counts with optional seeded noise, exactly what the
-microcontroller would report, plus the true state for the log.
+voltage acts (:func:`period_controls`). Reads return quantised encoder counts
+(controller.encoder) with optional seeded noise (:class:`SensorNoise`), exactly what the
+microcontroller would report, plus the true state for the log. The two classes share each of
+these steps; SimRig holds floats and steps one MjData with ``mj_step``, SimBatch holds arrays,
+one element a rig, and gives the same bits rig for rig (tests/test_batch.py).
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from typing import Any
 
 import mujoco
 import numpy as np
+from mujoco import rollout
 
+from controller import encoder
+from controller.arrays import rint
 from controller.params import Params
 from controller.rig import Reading, Rig, check_state, quantise_volts
 from twin.model import CART, ROD, build_model
 
 #: The rod hanging at rest with the cart mid-rack: (x m, x_dot m/s, theta rad, theta_dot rad/s).
 HANGING_AT_REST = (0.0, 0.0, math.pi, 0.0)
+#: Layout of mjSTATE_FULLPHYSICS for the rig: time, qpos (x, theta), qvel (x_dot, theta_dot).
+STATE_SPEC = mujoco.mjtState.mjSTATE_FULLPHYSICS
+S_TIME, S_X, S_TH, S_XD, S_THD = 0, 1, 2, 3, 4
+
+
+class SensorNoise:
+    """Seeded sensor noise (m, rad) for one rig, drawn in blocks (the same numbers as one draw
+    a period: numpy's Generator gives one sequence whatever the block size)."""
+
+    BLOCK = 512
+
+    def __init__(self, params: Params, seed: int) -> None:
+        self.scale = np.array([params.x_noise, params.theta_noise])
+        self.on = bool(self.scale.any())
+        self._rng = np.random.default_rng(seed)
+        self._block = np.zeros((0, 2))
+        self._k = 0
+
+    def next(self) -> tuple[float, float]:
+        """The noise of the next read: (x m, theta rad); (0, 0) if the noise is off."""
+        if not self.on:
+            return 0.0, 0.0
+        if self._k == len(self._block):
+            self._block = self._rng.normal(size=(self.BLOCK, 2)) * self.scale
+            self._k = 0
+        nx, nt = self._block[self._k]
+        self._k += 1
+        return float(nx), float(nt)
+
+
+def sense(x: Any, theta: Any, t: Any, noise: tuple[Any, Any], params: Params) -> tuple:
+    """(x_counts, theta_counts, t_us) the MCU reads at true ``x`` (m), ``theta`` (rad) and time
+    ``t`` (s), with ``noise`` (m, rad) added before quantisation."""
+    x_counts, theta_counts = encoder.to_counts(x + noise[0], theta + noise[1], params)
+    return x_counts, theta_counts, rint(t * 1e6)
+
+
+def period_controls(previous: Any, volts: Any, params: Params) -> tuple[tuple[Any, int], ...]:
+    """The motor voltage over one control period as (volts, physics steps) segments: the
+    previous command for ``latency``, then the new one."""
+    n, late = params.steps_per_period, params.latency_steps
+    return tuple((v, k) for v, k in ((previous, late), (volts, n - late)) if k)
+
+
+def check_finite(t: float, x: Any, theta: Any) -> None:
+    """Raise FloatingPointError if the physics diverged."""
+    if not (np.isfinite(x).all() and np.isfinite(theta).all()):
+        raise FloatingPointError(f"the simulation diverged at t = {float(np.max(t)):.3f} s; "
+                                 "check physics_timestep and the parameters")
 
 
 class SimRig(Rig):
@@ -33,57 +90,71 @@ class SimRig(Rig):
         self.seed = seed
         self.model = model if model is not None else build_model(params)
         self.data = mujoco.MjData(self.model)
-        self._n = params.steps_per_period
-        self._n_late = params.latency_steps
-        self._pending = 0.0
+        self._pending = self._acting = 0.0
 
     # --- Rig interface ----------------------------------------------------------------------
     def connect(self) -> None:
         """Reset the physics to the initial state with the motor at 0 V."""
         mujoco.mj_resetData(self.model, self.data)
         self.set_state(self.init)
-        self._rng = np.random.default_rng(self.seed)
-        self._pending = 0.0
+        self._noise = SensorNoise(self.params, self.seed)
+        self._pending = self._acting = 0.0
 
     def read(self) -> Reading:
         """Quantised encoder counts of the current state, the time in us, and the truth."""
-        p, d = self.params, self.data
-        x, theta = d.qpos[CART], d.qpos[ROD]
-        if p.x_noise > 0.0 or p.theta_noise > 0.0:
-            nx, nt = self._rng.normal(size=2)
-            x, theta = x + p.x_noise * nx, theta + p.theta_noise * nt
-        return Reading(
-            x_counts=round(x / p.x_resolution),
-            theta_counts=round((theta - math.pi) / p.theta_resolution),
-            t_us=round(d.time * 1e6),
-            truth=(float(d.qpos[CART]), float(d.qvel[CART]), float(d.qpos[ROD]),
-                   float(d.qvel[ROD])),
-        )
+        d = self.data
+        truth = (float(d.qpos[CART]), float(d.qvel[CART]), float(d.qpos[ROD]),
+                 float(d.qvel[ROD]))
+        x_counts, theta_counts, t_us = sense(truth[0], truth[2], d.time, self._noise.next(),
+                                             self.params)
+        return Reading(x_counts, theta_counts, t_us, truth=truth)
 
     def write(self, volts: float) -> float:
         """Clip and quantise ``volts`` (V) like the PWM driver; it acts from the next advance."""
-        applied, _ = quantise_volts(volts, self.params.voltage_limit, self.params.pwm_levels)
-        self._pending = applied
-        return applied
+        self._pending, _ = quantise_volts(volts, self.params.voltage_limit,
+                                          self.params.pwm_levels)
+        return self._pending
 
     def advance(self) -> None:
         """Step one control period: the old voltage for ``latency``, then the new one."""
-        m, d = self.model, self.data
-        if self._n_late:
-            mujoco.mj_step(m, d, self._n_late)
-        d.ctrl[0] = self._pending
-        if self._n - self._n_late:
-            mujoco.mj_step(m, d, self._n - self._n_late)
-        if not (math.isfinite(d.qpos[CART]) and math.isfinite(d.qpos[ROD])):
-            raise FloatingPointError(f"the simulation diverged at t = {d.time:.3f} s; "
-                                     "check physics_timestep and the parameters")
+        for volts, steps in period_controls(self._acting, self._pending, self.params):
+            self.set_volts(volts)
+            self.step(steps)
+        self._acting = self._pending
+        d = self.data
+        check_finite(d.time, d.qpos[CART], d.qpos[ROD])
 
     def close(self) -> None:
         """Command 0 V (the twin stays inspectable)."""
         self._pending = 0.0
-        self.data.ctrl[0] = 0.0
+        self.set_volts(0.0)
 
-    # --- twin-only access (scenarios, viewers, tests) ------------------------------------------
+    # --- twin-only access (scenarios, viewers, the emulator, tests) ----------------------------
+    @property
+    def time(self) -> float:
+        """The twin's time, s."""
+        return float(self.data.time)
+
+    def set_volts(self, volts: float) -> None:
+        """Apply ``volts`` (V) to the motor now, as a PWM stage does (no latency, no
+        quantisation: the emulator's firmware has quantised it)."""
+        self.data.ctrl[0] = volts
+
+    def step(self, steps: int) -> None:
+        """Run the physics ``steps`` steps of physics_timestep."""
+        mujoco.mj_step(self.model, self.data, steps)
+
+    def step_to(self, t: float) -> None:
+        """Run the physics in whole steps up to time ``t`` (s)."""
+        behind = int((t - self.data.time) / self.model.opt.timestep + 1e-9)
+        if behind > 0:
+            self.step(behind)
+
+    def hold_still(self, t: float) -> None:
+        """Let the clock run to ``t`` (s) with the twin held where it is (a hand holding the
+        rod before a run)."""
+        self.data.time = t
+
     def state(self) -> tuple[float, float, float, float]:
         """The true state (x m, x_dot m/s, theta rad unwrapped, theta_dot rad/s)."""
         d = self.data
@@ -99,3 +170,81 @@ class SimRig(Rig):
     def kick(self, theta_dot: float) -> None:
         """Set the rod's angular velocity (rad/s), as a tap on the rod would."""
         self.data.qvel[ROD] = theta_dot
+
+
+class SimBatch(Rig):
+    """Many twins as one Rig of arrays: element ``i`` is ``SimRig(params_i, inits[i],
+    seeds[i])``, where ``models[i]`` may carry its own parameters (a friction level).
+
+    Reads, writes and observations hold one element a rig; ``advance`` steps every rig one
+    control period with one ``mujoco.rollout`` call on ``nthread`` threads.
+    """
+
+    def __init__(self, params: Params, inits: Sequence[Sequence[float]], seeds: Sequence[int],
+                 models: Sequence[mujoco.MjModel], nthread: int = 2) -> None:
+        if not len(inits) == len(seeds) == len(models):
+            raise ValueError(f"{len(inits)} initial states, {len(seeds)} seeds and "
+                             f"{len(models)} models: give one of each per rig")
+        self.params = params
+        self.inits = [check_state(s, params) for s in inits]
+        self.seeds, self.models, self.nthread = list(seeds), list(models), nthread
+        self.size = len(self.inits)
+        n = params.steps_per_period
+        self._datas = [mujoco.MjData(self.models[0]) for _ in range(max(1, nthread))]
+        self._control = np.zeros((self.size, n, 1))
+        self._out = np.zeros((self.size, n, mujoco.mj_stateSize(self.models[0], STATE_SPEC)))
+        self._pool: rollout.Rollout | None = None
+
+    def connect(self) -> None:
+        """Every rig at its initial state with the motor at 0 V."""
+        self.close()
+        self.state = np.stack([_full_state(m, s) for m, s in zip(self.models, self.inits)])
+        self._noise = [SensorNoise(self.params, s) for s in self.seeds]
+        self._pending = self._acting = np.zeros(self.size)
+        self._pool = rollout.Rollout(nthread=self.nthread)
+
+    def read(self) -> Reading:
+        """Arrays of counts, times and true states, one element a rig."""
+        s = self.state
+        noise = np.array([n.next() for n in self._noise]).T if self._noise[0].on else (0.0, 0.0)
+        x_counts, theta_counts, t_us = sense(s[:, S_X], s[:, S_TH], s[:, S_TIME], noise,
+                                             self.params)
+        truth = (s[:, S_X].copy(), s[:, S_XD].copy(), s[:, S_TH].copy(), s[:, S_THD].copy())
+        return Reading(x_counts, theta_counts, t_us, truth=truth)
+
+    def write(self, volts: np.ndarray) -> np.ndarray:
+        """Clip and quantise each rig's ``volts`` (V); they act from the next advance."""
+        self._pending, _ = quantise_volts(np.asarray(volts, float), self.params.voltage_limit,
+                                          self.params.pwm_levels)
+        return self._pending
+
+    def advance(self) -> None:
+        """Step every rig one control period on the rollout threads."""
+        start = 0
+        for volts, steps in period_controls(self._acting, self._pending, self.params):
+            self._control[:, start:start + steps, 0] = volts[:, None]
+            start += steps
+        self._pool.rollout(self.models, self._datas, self.state, self._control,
+                           nstep=start, state=self._out, skip_checks=True)
+        self.state = self._out[:, -1, :].copy()
+        self._acting = self._pending
+        check_finite(self.state[:, S_TIME], self.state[:, S_X], self.state[:, S_TH])
+
+    def close(self) -> None:
+        """Motor at 0 V everywhere; the rollout threads end."""
+        self._pending = np.zeros(self.size)
+        if self._pool is not None:
+            self._pool.close()
+            self._pool = None
+
+    def kick(self, theta_dot: float) -> None:
+        """Set every rod's angular velocity (rad/s)."""
+        self.state[:, S_THD] = theta_dot
+
+
+def _full_state(model: mujoco.MjModel, init: Sequence[float]) -> np.ndarray:
+    data = mujoco.MjData(model)
+    data.qpos[CART], data.qvel[CART], data.qpos[ROD], data.qvel[ROD] = init
+    out = np.zeros(mujoco.mj_stateSize(model, STATE_SPEC))
+    mujoco.mj_getState(model, data, out, STATE_SPEC)
+    return out

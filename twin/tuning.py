@@ -16,9 +16,10 @@ from pathlib import Path
 import numpy as np
 
 from controller.params import Params
-from twin.batch import BatchResult, Case, run_batch
+from twin.batch import Case, run_batch
 
-PAPER = (1.5, 20.0)
+#: The paper's eq. (13) setting (amplitude V, width s^2/m^2): the parameters' defaults.
+PAPER = (Params().dither_amplitude, Params().dither_width)
 OBJECTIVE = ("minimise the worst-case hold hunting_amplitude (half peak-to-peak of x over the "
              "last half of each hold run) over all friction levels and seeds; reject any "
              "candidate that falls or touches an end stop in any hold or kick case; ties by the "
@@ -53,11 +54,22 @@ class Scores:
     amplitude: np.ndarray
     width: np.ndarray
     cases: list[Case]
-    results: dict[str, BatchResult]          # by scenario
+    results: dict[str, dict[str, np.ndarray]]     # by scenario: metric -> (cand, case)
     case_index: dict[str, list[int]]
 
     def hold(self, metric: str) -> np.ndarray:
-        return getattr(self.results["hold"], metric)
+        """One metric of the hold cases, (candidates, cases)."""
+        return self.results["hold"][metric]
+
+    def __add__(self, other: Scores) -> Scores:
+        """The candidates of both, over the same cases."""
+        if other.cases != self.cases:
+            raise ValueError("scores over different cases cannot be joined")
+        results = {name: {m: np.concatenate([r[m], other.results[name][m]])
+                          for m in r} for name, r in self.results.items()}
+        return Scores(np.concatenate([self.amplitude, other.amplitude]),
+                      np.concatenate([self.width, other.width]), self.cases, results,
+                      self.case_index)
 
     @property
     def worst_hunting(self) -> np.ndarray:
@@ -71,7 +83,7 @@ class Scores:
     def rejected(self) -> np.ndarray:
         bad = np.zeros(len(self.amplitude), bool)
         for r in self.results.values():
-            bad |= r.fell.any(axis=1) | (r.endstop_hits > 0).any(axis=1)
+            bad |= (r["fell"] == True).any(axis=1) | (r["endstop_hits"] > 0).any(axis=1)  # noqa: E712
         return bad
 
     def best(self) -> int:
@@ -87,12 +99,14 @@ class Scores:
         out = {"amplitude": float(self.amplitude[i]), "width": float(self.width[i]),
                "rejected": bool(self.rejected[i])}
         for metric in ("hunting_amplitude", "theta_pp", "u_rms"):
-            values = np.concatenate([getattr(r, metric)[i] for r in self.results.values()]) \
+            values = np.concatenate([r[metric][i] for r in self.results.values()]) \
                 if metric != "hunting_amplitude" else self.hold(metric)[i]
             out[f"{metric}_worst"] = float(values.max())
             out[f"{metric}_mean"] = float(values.mean())
-        out["falls"] = int(sum(r.fell[i].sum() for r in self.results.values()))
-        out["endstop_hits"] = int(sum(r.endstop_hits[i].sum() for r in self.results.values()))
+        out["falls"] = int(sum((r["fell"][i] == True).sum()  # noqa: E712
+                               for r in self.results.values()))
+        out["endstop_hits"] = int(sum(r["endstop_hits"][i].sum()
+                                      for r in self.results.values()))
         return out
 
     def write_csv(self, path: Path, compensation: str) -> None:
@@ -110,16 +124,18 @@ class Scores:
                         case = self.cases[c]
                         w.writerow([compensation, self.amplitude[i], self.width[i], name,
                                     f"{case.friction:.4f}", case.seed,
-                                    f"{r.hunting_amplitude[i, j]:.6f}",
-                                    f"{r.theta_pp[i, j]:.6f}", f"{r.u_rms[i, j]:.4f}",
-                                    int(r.fell[i, j]), int(r.endstop_hits[i, j])])
+                                    f"{r['hunting_amplitude'][i, j]:.6f}",
+                                    f"{r['theta_pp'][i, j]:.6f}", f"{r['u_rms'][i, j]:.4f}",
+                                    int(r["fell"][i, j] is True),
+                                    int(r["endstop_hits"][i, j])])
 
 
 def score(params: Params, amplitude: Sequence[float], width: Sequence[float],
           cases: Sequence[Case], nthread: int = 2,
           progress: Callable[[int], None] | None = None,
-          hold_duration: float = 60.0) -> Scores:
-    """Run every candidate in every case (batched) and collect the scores."""
+          hold_duration: float | None = None) -> Scores:
+    """Run every candidate in every case (batched) and collect the scores; ``hold_duration``
+    (s) overrides the hold scenario's."""
     results, index = {}, {}
     for name in dict.fromkeys(c.scenario for c in cases):
         idx = [k for k, c in enumerate(cases) if c.scenario == name]

@@ -19,15 +19,17 @@ import meshcat.geometry as g
 import meshcat.transformations as tf
 import numpy as np
 
+from controller.modes import BRAKE, CHIRP, CODE, LQR, MODES, OFF, SWINGUP
 from controller.params import Params
+from controller.runlog import Row
 from twin.meshcat_server import RecordingWindow, start_server
 
 RAIL_Z = 0.10            # height of the guide shaft, m (models/cartpole_rig.xml)
 HINGE_Y = -0.05          # the rod hangs in front of the cart
 PINION = (0.0, 0.035, -0.015)
 ARROW_M_PER_V = 0.01
-MODE_COLOURS = {"lqr": 0x2ca02c, "swingup": 0x1f77b4, "brake": 0xd62728, "off": 0x7f7f7f,
-                "chirp": 0x9467bd}
+MODE_COLOURS = {LQR: 0x2ca02c, SWINGUP: 0x1f77b4, BRAKE: 0xd62728, OFF: 0x7f7f7f,
+                CHIRP: 0x9467bd}
 LAMP_ON = (0.0, 0.0, 0.045)         # on top of the cart
 LAMP_OFF = (0.0, 0.0, -0.02)        # inside the cart body, out of sight
 
@@ -148,11 +150,9 @@ def _styled(vis: meshcat.Visualizer) -> meshcat.Visualizer:
 
 
 def log_states(log: dict[str, np.ndarray]):
-    """(t, x, theta, u, mode) rows of a log: the true state if known, else the measured.
+    """(t, x, theta, u, mode) rows of a log, with the measured state (what every rig logs).
     Rows without a finite time and state (nothing to draw) are left out."""
-    x, theta = log["x"], log["theta"]
-    if np.isnan(x).all():
-        x, theta = log["x_meas"], log["theta_meas"]
+    x, theta = log["x_meas"], log["theta_meas"]
     u = np.nan_to_num(log["u"])
     keep = np.isfinite(log["t"]) & np.isfinite(x) & np.isfinite(theta)
     return zip(log["t"][keep], x[keep], theta[keep], u[keep], log["mode"][keep])
@@ -175,9 +175,6 @@ def export_html(log: dict[str, np.ndarray], params: Params, path: str | Path,
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(vis.static_html())
     return path
-
-
-MODE_LIST = tuple(MODE_COLOURS)
 
 
 class ViewerProcess:
@@ -209,14 +206,12 @@ class ViewerProcess:
         if self._proc.is_alive():
             self._proc.terminate()
 
-    def __call__(self, row: tuple, log) -> None:
-        """The loop's observer: store the row's state (true if known, else measured)."""
-        x, theta = (row[1], row[3]) if not math.isnan(row[1]) else (row[5], row[6])
-        u = row[10]
+    def __call__(self, row: Row, log) -> None:
+        """The loop's observer: store the row's measured state (what every rig has)."""
         shared = self._shared
-        shared[1], shared[2] = x, theta
-        shared[3] = 0.0 if math.isnan(u) else u
-        shared[4] = MODE_LIST.index(row[11]) if row[11] in MODE_LIST else 0
+        shared[1], shared[2] = row.x_meas, row.theta_meas
+        shared[3] = 0.0 if math.isnan(row.u) else row.u
+        shared[4] = CODE.get(row.mode, CODE[OFF])
         if self.shadow_rig is not None:
             sx, _, stheta, _ = self.shadow_rig.state()
             shared[5], shared[6] = sx, stheta
@@ -236,7 +231,7 @@ def _draw_loop(params: Params, zmq_url: str, rate: float, shadow: bool, shared, 
         seen = seq
         x, theta, u, mode, sx, stheta = shared[1:7]
         try:
-            scene.draw(x, theta, u, MODE_LIST[int(mode)],
+            scene.draw(x, theta, u, MODES[int(mode)],
                        shadow=(sx, stheta) if shadow else None)
         except Exception:            # noqa: BLE001 - a viewer hiccup must not stop anything
             pass

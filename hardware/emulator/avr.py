@@ -17,18 +17,17 @@ from __future__ import annotations
 
 import contextlib
 import ctypes
-import math
 import os
 import subprocess
 import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
+from controller import encoder
 from controller.params import Params
 from hardware import protocol as P
 from hardware.emulator.mcu import FaultPlan, Mcu
 from hardware.protocol import Fault
-from twin.model import CART, ROD
 from twin.simrig import HANGING_AT_REST
 
 FIRMWARE_DIR = Path(__file__).resolve().parent.parent / "firmware"
@@ -185,7 +184,7 @@ class AvrMcu(Mcu):
         cycles = self.lib.fwsim_cycles(self.sim)
         while cycles < target:
             cycles = min(target, cycles + round(CHUNK_S * F_CPU))
-            self.rig.data.ctrl[0] = self.volts()
+            self.rig.set_volts(self.volts())
             state = self.lib.fwsim_run_to(self.sim, cycles)
             if state:
                 raise RuntimeError(f"the firmware stopped under simavr (state {state})")
@@ -218,9 +217,8 @@ class AvrMcu(Mcu):
         two quarter steps a count), from the cart at the middle and the rod hanging at rest.
         The MCU powered up there (count 0, as the PC assumes), and the encoders walk from there
         to the initial state, as if the rod had been lifted by hand before the run."""
-        p, d = self.params, self.rig.data
-        return (math.floor(d.qpos[CART] / (p.x_resolution / 2)),
-                math.floor((d.qpos[ROD] - math.pi) / (p.theta_resolution / 2)))
+        x, _, theta, _ = self.rig.state()
+        return encoder.quarter_steps(x, theta, self.params)
 
     def _collect(self, t: float) -> None:
         n = self.lib.fwsim_uart_read(self.sim, self._buf, self._cycles, len(self._buf))

@@ -13,9 +13,9 @@ import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, fields
 
-import mujoco
 import numpy as np
 
+from controller import encoder
 from controller.params import Params
 from hardware import protocol as P
 from hardware.firmware import Firmware
@@ -134,7 +134,7 @@ class Mcu:
         self._step_to(now)
         x_counts, _ = self._sample()
         self.firmware.tick(now, x_counts)
-        self.rig.data.ctrl[0] = self.volts()
+        self.rig.set_volts(self.volts())
 
     def transmit(self, now: float) -> bytes:
         """The reply bytes due by ``now`` (empty if none, or if the TX line is dead)."""
@@ -153,7 +153,7 @@ class Mcu:
 
     def stop(self) -> None:
         """Motor off (the emulator is closing)."""
-        self.rig.data.ctrl[0] = 0.0
+        self.rig.set_volts(0.0)
 
     # --- the MCU's view --------------------------------------------------------------------
     def t_us(self, now: float) -> int:
@@ -173,8 +173,8 @@ class Mcu:
     def _make_firmware(self):
         """The firmware duties: the Python model (hardware/firmware.py)."""
         p = self.params
-        return Firmware(p.pwm_levels, math.ceil(p.x_limit / p.x_resolution) + 20,
-                        self._sample, self.on_event)
+        return Firmware(p.pwm_levels, encoder.rail_counts(p) + 20, self._sample,
+                        self.on_event)
 
     def _scheduled_faults(self, now: float) -> None:
         """The unplug, latch and reboot of the fault plan, each once, when its time comes."""
@@ -195,16 +195,13 @@ class Mcu:
         self.firmware.reboot(now)
 
     def _step_to(self, now: float) -> None:
-        m, d = self.rig.model, self.rig.data
         if self._held:
             if not self.firmware.armed:
-                d.time = now             # the clock runs; the rod is held still
+                self.rig.hold_still(now)     # the clock runs; the rod is held still
                 return
             self._held = False
             self._armed_at = now
-        behind = int((now - d.time) / m.opt.timestep + 1e-9)
-        if behind > 0:
-            mujoco.mj_step(m, d, behind)
+        self.rig.step_to(now)
 
     # --- fault injection -------------------------------------------------------------------
     def _after(self, t: float | None, now: float) -> bool:
