@@ -1,7 +1,7 @@
 <mujoco model="cartpole_rig scene">
   <include file="cartpole_rig.xml"/>
 
-  <statistic center="0 0 0.3" extent="0.8"/>
+  <statistic center="0 0 -0.1" extent="1.0"/>
 
   <visual>
     <headlight diffuse="0.6 0.6 0.6" ambient="0.3 0.3 0.3" specular="0 0 0"/>
@@ -16,7 +16,9 @@
 
   <worldbody>
     <light name="key" pos="0 -1 1.5" dir="0 1 -1"/>
-    <geom name="floor" type="plane" size="2 2 0.05" material="grid" contype="0" conaffinity="0"/>
+    <!-- rod_length + 0.1 m below the rail (twin/model.py moves it with rod_length). -->
+    <geom name="floor" type="plane" pos="0 0 -0.6" size="2 2 0.05" material="grid" contype="0"
+          conaffinity="0"/>
     <camera name="front" pos="0 -2.0 0.45" xyaxes="1 0 0 0 0.2 1"/>
   </worldbody>
 </mujoco>

@@ -61,7 +61,7 @@ def test_rod_is_a_uniform_rod_about_its_end():
 
 
 def test_positive_theta_leans_toward_plus_x():
-    model = build_model(Params())
+    model = build_model(Params(), visual=True)
     data = mujoco.MjData(model)
     data.qpos[ROD] = 0.2
     mujoco.mj_forward(model, data)
@@ -88,7 +88,7 @@ def test_overrides_reach_the_compiled_model():
 
 def test_actuator_force_is_c1_u_minus_c2_xdot():
     p = Params(cart_friction=0.0)
-    model = build_model(p)
+    model = build_model(p, visual=True)
     data = mujoco.MjData(model)
     rng = np.random.default_rng(0)
     for _ in range(20):
@@ -139,7 +139,7 @@ def test_plain_frictionloss_would_creep():
 
 def test_end_stops_bound_the_travel():
     p = Params(cart_friction=0.0)
-    model = build_model(p)
+    model = build_model(p, visual=True)
     data = mujoco.MjData(model)
     data.qpos[ROD] = math.pi
     data.ctrl[0] = 24.0
@@ -159,12 +159,66 @@ def test_linearised_twin_matches_eq7_and_eq9():
     A_ref, B_ref = analytic_linearisation(p)
     nz = np.abs(A_ref) > 1e-12
     np.testing.assert_array_equal(np.abs(A) > 1e-6, nz)
-    np.testing.assert_allclose(A[nz], A_ref[nz], rtol=0.01)
+    np.testing.assert_allclose(A[nz], A_ref[nz], rtol=1e-9)
     nzb = np.abs(B_ref) > 1e-12
-    np.testing.assert_allclose(B[nzb], B_ref[nzb], rtol=0.01)
+    np.testing.assert_allclose(B[nzb], B_ref[nzb], rtol=1e-9)
     np.testing.assert_allclose(B[~nzb], 0.0, atol=1e-6)
 
 
 def test_params_dataclass_fields_all_have_sources():
     for f in dataclasses.fields(Params):
         assert f.metadata["unit"] and f.metadata["source"], f.name
+
+
+@pytest.mark.parametrize("rail_length, cart_length", [(0.972, 0.0), (0.8, 0.0), (0.8, 0.1)])
+def test_stops_and_rack_follow_the_rail_length(rail_length, cart_length):
+    """The stops' inner faces sit where the rack ends (+/-rail_length/2), so the cart's edge
+    meets them when its centre reaches the joint limit +/-x_limit."""
+    p = Params(rail_length=rail_length, cart_length=cart_length)
+    model = build_model(p, visual=True)
+    for name, side in (("stop_left", -1), ("stop_right", 1)):
+        stop = model.geom(name)
+        inner = stop.pos[0] - side * stop.size[0]
+        assert inner == pytest.approx(side * rail_length / 2, abs=1e-12)
+    assert model.geom("rack").size[0] == pytest.approx(rail_length / 2, abs=1e-12)
+    np.testing.assert_allclose(model.joint("cart_slide").range,
+                               [-(rail_length - cart_length) / 2, (rail_length - cart_length) / 2],
+                               atol=1e-12)
+
+
+@pytest.mark.parametrize("rod_length", [0.6, 0.9])
+def test_the_hanging_rods_tip_clears_the_floor(rod_length):
+    model = build_model(Params(rod_length=rod_length), scene=True)
+    data = mujoco.MjData(model)
+    mujoco.mj_resetDataKeyframe(model, data, model.key("hanging").id)
+    mujoco.mj_forward(model, data)
+    assert data.site("rod_tip").xpos[2] > model.geom("floor").pos[2] + 0.05
+    assert data.qpos[ROD] == math.pi
+
+
+def test_keyframes_hang_and_stand_the_rod():
+    model = build_model(Params(), visual=True)
+    data = mujoco.MjData(model)
+    for key, up in (("hanging", -1.0), ("upright", 1.0)):
+        mujoco.mj_resetDataKeyframe(model, data, model.key(key).id)
+        mujoco.mj_forward(model, data)
+        tip, hinge = data.site("rod_tip").xpos, data.site("hinge_site").xpos
+        assert tip[2] - hinge[2] == pytest.approx(up * 0.6, abs=1e-12)
+
+
+def test_the_runs_physics_model_gives_the_visual_models_trajectory_bit_for_bit():
+    """Leaving out the geoms and sensors changes nothing but speed."""
+    p = Params()
+    trajectories = []
+    for visual in (True, False):
+        model = build_model(p, visual=visual)
+        data = mujoco.MjData(model)
+        data.qpos[:] = [0.0, 0.1]
+        out = []
+        for k in range(400):
+            data.ctrl[0] = 6.0 * math.sin(k / 20.0)
+            mujoco.mj_step(model, data, 5)
+            out.append([*data.qpos, *data.qvel])
+        trajectories.append(np.array(out))
+    assert model.ngeom == 0 and model.nsensor == 0
+    assert (trajectories[0] == trajectories[1]).all()

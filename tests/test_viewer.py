@@ -18,16 +18,18 @@ from twin.viewer import RigScene
 MIN_RIG_PIXELS = 1500
 
 
+class Nothing:
+    """A visualizer that draws nothing (the poses are computed, not sent)."""
+
+    def __getitem__(self, key):
+        return self
+
+    def __getattr__(self, name):
+        return lambda *a, **k: None
+
+
 def test_scene_poses_follow_the_state():
     """The rod follows theta, the arrow follows u, and one lamp is lit."""
-
-    class Nothing:
-        def __getitem__(self, key):
-            return self
-
-        def __getattr__(self, name):
-            return lambda *a, **k: None
-
     scene = RigScene(Nothing(), Params())
     poses = scene.poses(0.1, 0.3, -12.0, "brake")
     rod = poses["cart/rod"][0]
@@ -40,12 +42,27 @@ def test_scene_poses_follow_the_state():
 
 
 def test_pinion_turns_by_minus_x_over_r():
-    scene = RigScene.__new__(RigScene)
-    scene.params = Params()
+    scene = RigScene(Nothing(), Params(), build=False)
     for x in (0.0, 0.005, -0.012):
         m = scene.poses(x, 0.0, 0.0, "lqr")["cart/pinion"][0]
         angle = np.arctan2(m[0, 2], m[0, 0])
         assert np.isclose(angle, -x / 0.01, atol=1e-9)
+
+
+@pytest.mark.parametrize("rail_length", [0.972, 0.8])
+def test_the_viewer_draws_the_models_stops_where_the_rack_ends(rail_length):
+    """The scene is the compiled model's geoms: the stops' inner faces at +/-rail_length/2,
+    the joint limit (x_limit with cart_length 0)."""
+    scene = RigScene(Nothing(), Params(rail_length=rail_length), build=False)
+    parts = scene.parts()
+    for name, side in (("stop_left", -1), ("stop_right", 1)):
+        shape, _, matrix = parts[f"rail/{name}/0"]
+        inner = matrix[0, 3] - side * shape.lengths[0] / 2
+        assert inner == pytest.approx(side * rail_length / 2, abs=1e-12)
+    assert parts["rail/rack/0"][0].lengths[0] == pytest.approx(rail_length)
+    assert scene.params.x_limit == pytest.approx(rail_length / 2)
+    assert {p.split("/")[1] for p in parts if p.startswith("cart/")} >= {"rod", "pinion",
+                                                                          "cart_body"}
 
 
 def test_live_viewer_shows_the_rig_and_animates(tmp_path):

@@ -2,7 +2,13 @@
 
 models/cartpole_rig.xml gives the structure and, as shipped, the default numbers; this module
 writes every parameter of the run into the spec before compiling, so the parameters are the one
-authority and an override always reaches the compiled model.
+authority and an override always reaches the compiled model: the physics and the geometry that
+follows from it (the rack and its stops from rail_length, the rod from rod_length, the rail's
+height so the hanging rod clears the floor). The viewer draws the compiled geoms
+(twin/viewer.py), so it shows what the model is.
+
+A run's physics model (``visual=False``) leaves out the geoms, which have no mass and collide
+with nothing, and the sensors, which no run reads: the dynamics are the same bits, faster.
 """
 
 from __future__ import annotations
@@ -20,54 +26,78 @@ SCENE_XML = MODELS / "scene.xml"
 
 #: Index of the cart slide and rod hinge in qpos/qvel (checked against the names on build).
 CART, ROD = 0, 1
+#: The hanging rod's tip clears the scene's floor by this much, m.
+FLOOR_CLEARANCE = 0.1
+#: How far the guide shaft runs past each end of the rack, m (visual only).
+SHAFT_OVERHANG = 0.075
 
 
-#: Radius of the aluminium tube, m (assumption; only its negligible spin inertia depends on it).
-ROD_RADIUS = 0.005
+def rod_radius(spec: mujoco.MjSpec) -> float:
+    """Radius of the aluminium tube, m: the rod geom's (only its negligible spin inertia
+    depends on it)."""
+    return float(spec.geom("rod_tube").size[0])
 
 
-def rod_inertia(params: Params) -> np.ndarray:
+def rod_inertia(params: Params, radius: float) -> np.ndarray:
     """Principal inertia (kg m^2) of the uniform rod about its centre: m l^2 / 12 across it,
     m r^2 / 2 about its own axis (which no joint turns)."""
     m, length = params.rod_mass, params.rod_length
     across = m * length * length / 12.0
-    return np.array([across, across, m * ROD_RADIUS**2 / 2.0])
+    return np.array([across, across, m * radius**2 / 2.0])
 
 
-def build_spec(params: Params, scene: bool = False) -> mujoco.MjSpec:
-    """The rig's MjSpec with ``params`` applied (``scene`` adds floor, light and camera)."""
+def build_spec(params: Params, scene: bool = False, visual: bool = True) -> mujoco.MjSpec:
+    """The rig's MjSpec with ``params`` applied (``scene`` adds floor, light and camera;
+    ``visual=False`` leaves out the geoms and sensors, for a run's physics)."""
     spec = mujoco.MjSpec.from_file(str(SCENE_XML if scene else RIG_XML))
+    _physics(spec, params)
+    _geometry(spec, params)
+    if not visual:
+        for element in [*spec.geoms, *spec.sensors, *spec.sites]:
+            if element.name != "floor":
+                spec.delete(element)
+    return spec
+
+
+def _physics(spec: mujoco.MjSpec, params: Params) -> None:
     opt = spec.option
     opt.timestep = params.physics_timestep
     opt.gravity = [0.0, 0.0, -params.gravity]
     opt.noslip_iterations = params.noslip_iterations
-
     slide = spec.joint("cart_slide")
     slide.range = [-params.x_limit, params.x_limit]
     slide.frictionloss = params.cart_friction
     slide.solref_limit = [params.endstop_timeconst, 1.0]
-
-    cart = spec.body("cart")
-    cart.mass = params.cart_mass
-
+    spec.body("cart").mass = params.cart_mass
     rod = spec.body("rod")
     rod.mass = params.rod_mass
     rod.ipos = [0.0, 0.0, params.rod_length / 2.0]
-    rod.inertia = rod_inertia(params)
-    spec.geom("rod_tube").fromto = [0, 0, 0, 0, 0, params.rod_length]
-    spec.site("rod_tip").pos = [0, 0, params.rod_length]
-    spec.geom("pinion").size[0] = params.pinion_radius
-
+    rod.inertia = rod_inertia(params, rod_radius(spec))
     motor = spec.actuator("motor")
     motor.gainprm[0] = params.motor_gain
     motor.biasprm[:3] = [0.0, 0.0, -params.motor_damping]
     motor.ctrlrange = [-params.voltage_limit, params.voltage_limit]
-    return spec
 
 
-def build_model(params: Params, scene: bool = False) -> mujoco.MjModel:
-    """Compile the rig (or the scene) for ``params``."""
-    model = build_spec(params, scene).compile()
+def _geometry(spec: mujoco.MjSpec, params: Params) -> None:
+    half = params.rail_length / 2.0
+    if any(g.name == "floor" for g in spec.geoms):
+        spec.geom("floor").pos[2] = spec.body("rail").pos[2] - params.rod_length \
+            - FLOOR_CLEARANCE
+    spec.geom("guide_shaft").size[1] = half + SHAFT_OVERHANG
+    spec.geom("rack").size[0] = half
+    for name, side in (("stop_left", -1.0), ("stop_right", 1.0)):
+        stop = spec.geom(name)
+        stop.pos[0] = side * (half + stop.size[0])     # the inner face where the rack ends
+    spec.geom("rod_tube").fromto = [0, 0, 0, 0, 0, params.rod_length]
+    spec.site("rod_tip").pos = [0, 0, params.rod_length]
+    spec.geom("pinion").size[0] = params.pinion_radius
+
+
+def build_model(params: Params, scene: bool = False, visual: bool = False) -> mujoco.MjModel:
+    """Compile the rig (or the scene) for ``params``: by default the physics model of a run;
+    ``visual=True`` keeps the geoms and sensors (viewer, rendering, tests)."""
+    model = build_spec(params, scene, visual or scene).compile()
     assert model.joint("cart_slide").qposadr[0] == CART
     assert model.joint("rod_hinge").qposadr[0] == ROD
     return model

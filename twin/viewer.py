@@ -16,6 +16,7 @@ from pathlib import Path
 
 import meshcat
 import meshcat.geometry as g
+import mujoco
 import meshcat.transformations as tf
 import numpy as np
 
@@ -23,47 +24,95 @@ from controller.modes import BRAKE, CHIRP, CODE, LQR, MODES, OFF, SWINGUP
 from controller.params import Params
 from controller.runlog import Row
 from twin.meshcat_server import RecordingWindow, start_server
+from twin.model import build_model
 
-RAIL_Z = 0.10            # height of the guide shaft, m (models/cartpole_rig.xml)
-HINGE_Y = -0.05          # the rod hangs in front of the cart
-PINION = (0.0, 0.035, -0.015)
 ARROW_M_PER_V = 0.01
 MODE_COLOURS = {LQR: 0x2ca02c, SWINGUP: 0x1f77b4, BRAKE: 0xd62728, OFF: 0x7f7f7f,
                 CHIRP: 0x9467bd}
 LAMP_ON = (0.0, 0.0, 0.045)         # on top of the cart
 LAMP_OFF = (0.0, 0.0, -0.02)        # inside the cart body, out of sight
+#: The geoms that turn with the pinion (about its own axis, by -x / pinion_radius).
+PINION_GEOMS = ("pinion", "pinion_mark")
 
 
 def _material(colour: int, opacity: float = 1.0) -> g.MeshLambertMaterial:
     return g.MeshLambertMaterial(color=colour, opacity=opacity, transparent=opacity < 1.0)
 
 
-def _along_x() -> np.ndarray:
-    """meshcat cylinders run along y; this turns one to run along x."""
-    return tf.rotation_matrix(math.pi / 2, [0, 0, 1])
+def _colour(rgba: np.ndarray) -> int:
+    r, gr, b = (int(round(255 * float(c))) for c in rgba[:3])
+    return (r << 16) | (gr << 8) | b
+
+
+#: meshcat's cylinders run along their y axis, MuJoCo's along z.
+_Z_FROM_Y = tf.rotation_matrix(math.pi / 2, [1, 0, 0])
+
+
+def _geometry(kind: int, size: np.ndarray) -> list[tuple[g.Geometry, np.ndarray]]:
+    """meshcat geometry for a MuJoCo geom of ``kind`` and ``size``, each with its transform in
+    the geom's frame (a capsule is a cylinder and two spheres)."""
+    t = mujoco.mjtGeom
+    if kind == t.mjGEOM_BOX:
+        return [(g.Box(list(2 * size)), np.eye(4))]
+    if kind == t.mjGEOM_SPHERE:
+        return [(g.Sphere(float(size[0])), np.eye(4))]
+    if kind == t.mjGEOM_CYLINDER:
+        return [(g.Cylinder(2 * float(size[1]), float(size[0])), _Z_FROM_Y)]
+    if kind == t.mjGEOM_CAPSULE:
+        r, h = float(size[0]), float(size[1])
+        return [(g.Cylinder(2 * h, r), _Z_FROM_Y),
+                (g.Sphere(r), tf.translation_matrix([0, 0, h])),
+                (g.Sphere(r), tf.translation_matrix([0, 0, -h]))]
+    raise ValueError(f"the viewer cannot draw MuJoCo geom type {kind}")
 
 
 class RigScene:
-    """Builds the rig in a meshcat Visualizer and poses it from (x, theta, u, mode)."""
+    """Draws the compiled model's geoms (twin.model.build_model(params, visual=True)) in a
+    meshcat Visualizer, so the scene is the model, and poses it from (x, theta, u, mode)."""
 
     def __init__(self, vis: meshcat.Visualizer, params: Params, shadow: bool = False,
                  build: bool = True) -> None:
         self.vis, self.params = vis, params
         self.shadow = shadow
+        self.model = build_model(params, visual=True)
+        m = self.model
+        self._cart_origin = m.body("rail").pos + m.body("cart").pos
+        self._rod_origin = m.body("rod").pos.copy()
+        self._pinion_origin = m.geom("pinion").pos.copy()
         if build:            # False: the objects are already on the server, only pose them
             self._build()
 
+    def parts(self) -> dict[str, tuple[g.Geometry, int, np.ndarray]]:
+        """Every drawn piece of the model: path -> (geometry, colour, transform in its moving
+        part's frame). Paths start ``rail/`` (fixed), ``cart/``, ``cart/pinion/`` or
+        ``cart/rod/``."""
+        m, out = self.model, {}
+        rail_pos = m.body("rail").pos
+        for i in range(m.ngeom):
+            geom = m.geom(i)
+            body = m.body(int(m.geom_bodyid[i])).name
+            local = tf.translation_matrix(geom.pos) @ tf.quaternion_matrix(geom.quat)
+            if body == "rail":
+                where = f"rail/{geom.name}"
+                local = tf.translation_matrix(rail_pos) @ local
+            elif geom.name in PINION_GEOMS:
+                where = f"cart/pinion/{geom.name}"
+                local = tf.translation_matrix(geom.pos - self._pinion_origin) @ \
+                    tf.quaternion_matrix(geom.quat)
+            else:
+                where = f"{body}/{geom.name}" if body == "cart" else f"cart/{body}/{geom.name}"
+            rgba = m.mat_rgba[geom.matid[0]] if geom.matid[0] >= 0 else geom.rgba
+            for k, (shape, inner) in enumerate(_geometry(int(geom.type[0]), geom.size)):
+                out[f"{where}/{k}"] = (shape, _colour(rgba), local @ inner)
+        return out
+
     def _build(self) -> None:
-        p, v = self.params, self.vis["rig"]
+        v = self.vis["rig"]
         v.delete()
-        v["rail"].set_object(g.Cylinder(p.rail_length + 0.15, 0.006), _material(0xb4b8bf))
-        v["rail"].set_transform(tf.translation_matrix([0, 0, RAIL_Z]) @ _along_x())
-        v["rack"].set_object(g.Box([p.rail_length, 0.012, 0.01]), _material(0x404048))
-        v["rack"].set_transform(tf.translation_matrix([0, 0.035, RAIL_Z - 0.03]))
-        for side, s in (("left", -1), ("right", 1)):
-            v[f"stop_{side}"].set_object(g.Box([0.01, 0.04, 0.05]), _material(0xcc2619))
-            v[f"stop_{side}"].set_transform(tf.translation_matrix(
-                [s * (p.rail_length / 2 + 0.005), 0.02, RAIL_Z - 0.01]))
+        for path, (shape, colour, matrix) in self.parts().items():
+            if path.startswith("rail/"):
+                v[path].set_object(shape, _material(colour))
+                v[path].set_transform(matrix)
         for name, opacity in (("cart", 1.0), ("shadow", 0.35)) if self.shadow else \
                 (("cart", 1.0),):
             self._build_cart(v[name], opacity)
@@ -71,16 +120,11 @@ class RigScene:
             v["cart"]["lamp"][mode].set_object(g.Sphere(0.018), _material(colour))
 
     def _build_cart(self, c, opacity: float) -> None:
-        p = self.params
-        c["body"].set_object(g.Box([0.12, 0.08, 0.05]), _material(0x2659bf, opacity))
-        c["motor"].set_object(g.Cylinder(0.06, 0.018), _material(0xb4b8bf, opacity))
-        c["motor"].set_transform(tf.translation_matrix([0, 0.07, -0.005]))
-        c["pinion"].set_object(g.Cylinder(0.012, p.pinion_radius), _material(0x303036, opacity))
-        c["pinion"]["mark"].set_object(g.Box([0.004, 0.014, p.pinion_radius * 1.6]),
-                                       _material(0xffcc00, opacity))
-        c["rod"]["tube"].set_object(g.Cylinder(p.rod_length, 0.005), _material(0xdadae0, opacity))
-        c["rod"]["tube"].set_transform(tf.translation_matrix([0, 0, p.rod_length / 2]) @
-                                       tf.rotation_matrix(math.pi / 2, [1, 0, 0]))
+        for path, (shape, colour, matrix) in self.parts().items():
+            if path.startswith("cart/"):
+                node = c[path.removeprefix("cart/")]
+                node.set_object(shape, _material(colour, opacity))
+                node.set_transform(matrix)
         c["arrow"].set_object(g.Box([1.0, 0.012, 0.012]), _material(0xff8c00, opacity))
 
     # --- posing ---------------------------------------------------------------------------
@@ -93,10 +137,10 @@ class RigScene:
         spin = -x / p.pinion_radius
         length = max(abs(u) * ARROW_M_PER_V, 1e-4)
         out = {
-            "cart": (tf.translation_matrix([x, 0, RAIL_Z]), None),
-            "cart/pinion": (tf.translation_matrix(PINION) @ tf.rotation_matrix(spin, [0, 1, 0]),
-                            None),
-            "cart/rod": (tf.translation_matrix([0, HINGE_Y, 0]) @
+            "cart": (tf.translation_matrix(self._cart_origin + [x, 0, 0]), None),
+            "cart/pinion": (tf.translation_matrix(self._pinion_origin) @
+                            tf.rotation_matrix(spin, [0, 1, 0]), None),
+            "cart/rod": (tf.translation_matrix(self._rod_origin) @
                          tf.rotation_matrix(theta, [0, 1, 0]), None),
             "cart/arrow": (tf.translation_matrix([math.copysign(length / 2 + 0.06, u), 0, 0.04]),
                            [length, 1.0, 1.0]),
@@ -120,8 +164,8 @@ class RigScene:
                 root[path].set_property("scale", "vector3", scale)
         if shadow is not None and self.shadow:
             sx, stheta = shadow
-            root["shadow"].set_transform(tf.translation_matrix([sx, 0, RAIL_Z]))
-            root["shadow/rod"].set_transform(tf.translation_matrix([0, HINGE_Y, 0]) @
+            root["shadow"].set_transform(tf.translation_matrix(self._cart_origin + [sx, 0, 0]))
+            root["shadow/rod"].set_transform(tf.translation_matrix(self._rod_origin) @
                                              tf.rotation_matrix(stheta, [0, 1, 0]))
 
 
