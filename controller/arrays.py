@@ -5,8 +5,9 @@ the batched run of many (arrays) are the same code: tests/test_batch.py asserts 
 are equal with ``==``.
 
 numpy's ``exp`` and ``cos`` are used for both (``math.exp`` differs from ``np.exp`` in the last
-bit for about 5 % of arguments); ``where``, ``clip``, ``maximum``, ``sign`` and ``rint`` pick
-plain Python for a scalar, which is exact, and numpy for an array.
+bit for about 5 % of arguments), returned as a float for a scalar so that the rest of a
+scalar run stays in fast Python floats; ``where``, ``clip``, ``maximum``, ``sign`` and ``rint``
+pick plain Python for a scalar, which is exact, and numpy for an array.
 """
 
 from __future__ import annotations
@@ -16,8 +17,16 @@ from typing import Any
 
 import numpy as np
 
-exp = np.exp
-cos = np.cos
+
+
+def exp(v: Any) -> Any:
+    """e**v with numpy's exp; a float for a scalar (the same bits as an array's element)."""
+    return np.exp(v) if isinstance(v, np.ndarray) else float(np.exp(v))
+
+
+def cos(v: Any) -> Any:
+    """cos v with numpy's cos; a float for a scalar (the same bits as an array's element)."""
+    return np.cos(v) if isinstance(v, np.ndarray) else float(np.cos(v))
 
 
 def where(cond: Any, a: Any, b: Any) -> Any:

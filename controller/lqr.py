@@ -7,7 +7,12 @@ voltage u (V). The law is u = -K x; with the paper's numbers K = [-10, -16.099, 
 
 from __future__ import annotations
 
+import contextlib
+import hashlib
+import json
+import os
 from functools import lru_cache
+from pathlib import Path
 
 import numpy as np
 
@@ -39,9 +44,13 @@ def bryson_weights(params: Params) -> tuple[np.ndarray, np.ndarray]:
 
 def continuous_gains(A: np.ndarray, B: np.ndarray, params: Params) -> np.ndarray:
     """K (length 4) of the continuous-time LQR for (A, B) with the Bryson weights."""
+    Q, R = bryson_weights(params)
+    return cached_design("lqr", (A, B, Q, R), _continuous)
+
+
+def _continuous(A, B, Q, R) -> np.ndarray:
     import control                      # here, not at the top: scripts start fast
 
-    Q, R = bryson_weights(params)
     K, _, _ = control.lqr(A, B, Q, R)
     return np.asarray(K, dtype=float).ravel()
 
@@ -49,13 +58,54 @@ def continuous_gains(A: np.ndarray, B: np.ndarray, params: Params) -> np.ndarray
 def discrete_gains(A: np.ndarray, B: np.ndarray, params: Params) -> np.ndarray:
     """K of the discrete-time LQR at the control period (zero-order hold of (A, B)); the cost
     weights are the continuous ones times the period, so both designs price the same cost."""
+    Q, R = bryson_weights(params)
+    T = np.array([params.control_period])
+    return cached_design("dlqr", (A, B, Q, R, T), _discrete)
+
+
+def _discrete(A, B, Q, R, T) -> np.ndarray:
     import control
 
-    T = params.control_period
-    sysd = control.c2d(control.ss(A, B, np.eye(4), np.zeros((4, 1))), T, method="zoh")
-    Q, R = bryson_weights(params)
-    K, _, _ = control.dlqr(sysd.A, sysd.B, Q * T, R * T)
+    period = float(T[0])
+    sysd = control.c2d(control.ss(A, B, np.eye(4), np.zeros((4, 1))), period, method="zoh")
+    K, _, _ = control.dlqr(sysd.A, sysd.B, Q * period, R * period)
     return np.asarray(K, dtype=float).ravel()
+
+
+def cache_dir() -> Path:
+    """Where python-control's designs are kept between processes:
+    $CARTPOLE_TWIN_CACHE, else ~/.cache/cartpole-twin/lqr."""
+    root = os.environ.get("CARTPOLE_TWIN_CACHE")
+    return Path(root) if root else Path.home() / ".cache" / "cartpole-twin" / "lqr"
+
+
+def cached_design(kind: str, inputs: tuple[np.ndarray, ...], design) -> np.ndarray:
+    """``design(*inputs)`` (python-control), kept on disk under the exact bytes of its inputs
+    and python-control's version: importing python-control costs a script about 0.8 s, a
+    lookup nothing. The gains are stored as exact decimal reprs, so a cached K is the bits
+    python-control gave. An unreadable or unwritable cache only costs the import."""
+    digest = hashlib.sha256(kind.encode())
+    for a in inputs:
+        digest.update(np.ascontiguousarray(a, dtype=float).tobytes())
+    path = cache_dir() / f"{kind}-{_control_version()}-{digest.hexdigest()[:32]}.json"
+    with contextlib.suppress(OSError, ValueError, TypeError):
+        return np.array(json.loads(path.read_text())["K"], dtype=float)
+    K = design(*inputs)
+    with contextlib.suppress(OSError):
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_suffix(f".{os.getpid()}.tmp")
+        tmp.write_text(json.dumps({"K": [repr(float(k)) for k in K]}))
+        os.replace(tmp, path)
+    return K
+
+
+def _control_version() -> str:
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("control")
+    except PackageNotFoundError:
+        return "none"
 
 
 def design_gains(params: Params, linearisation: tuple[np.ndarray, np.ndarray] | None = None

@@ -1,110 +1,139 @@
-"""Speed of the twin, measured side by side in one run (simulated seconds per wall second).
+"""Speed of the twin, measured side by side in one run: rounds of interleaved rows, reported as
+medians of the ratios paired within each round (so a machine that slows down for a while
+slows both sides of a ratio alike).
 
-    python scripts/bench.py [--seconds 20] [--batch 200]
+    python scripts/bench.py [--rounds 5] [--seconds 20] [--batch 200]
 
-Rows, each also as a ratio to the raw bound:
-- the raw mj_step bound of the rig model (physics only, a C loop, one core);
-- an open-loop run through the full pipeline (SimRig, estimator, loop, log);
-- a closed-loop `swingup` run through the full pipeline;
-- the same model and supervisor driven through dm_control's control.Environment;
-- a batch of closed-loop `hold` runs (twin.batch, mujoco.rollout) on 1 and on 2 threads,
+Rows (simulated seconds per wall second):
+- physics alone: the volts a closed-loop `hold` run logged, replayed through mj_step on the
+  frozen reference model (scripts/bench_reference_rig.xml, the physics model before issue #11),
+  in the same chunks as the twin steps (the latency, then the rest of the period);
+- the closed-loop `hold` run through the whole pipeline (SimRig, estimator, supervisor, loop,
+  log): the same trajectory, bit for bit;
+- the same model and supervisor through dm_control's control.Environment;
+- a batch of `hold` runs (twin.batch: SimBatch on mujoco.rollout) on 1 and on 2 threads,
   counted as the sum of the rigs' simulated seconds.
+Ratios: closed loop / physics alone, single loop / dm_control loop, 2 threads / 1 thread.
 """
 
 from __future__ import annotations
 
 import argparse
+import statistics
 import time
+from pathlib import Path
 
 import mujoco
+import numpy as np
 
 from controller.cli import add_param_args, params_from_args
 from controller.loop import run
-from twin.scenarios import build_controller, get_scenario, make_rig
-from twin.simrig import SimRig
+from controller.params import Params
+from controller.runlog import RunLog
+from controller.scenarios import get_scenario
+from twin.scenarios import make_rig, twin_controller
+
+REFERENCE_XML = Path(__file__).resolve().parent / "bench_reference_rig.xml"
+HOLD = get_scenario("hold")
 
 
-def raw_bound(params, seconds: float) -> float:
-    """Simulated s per wall s of mj_step alone, in the same chunks the SimRig steps."""
-    rig = SimRig(params)
-    rig.connect()
-    m, d, n = rig.model, rig.data, params.steps_per_period
-    periods = round(seconds * params.control_rate)
-    t0 = time.perf_counter()
-    for _ in range(periods):
-        mujoco.mj_step(m, d, n)
-    return seconds / (time.perf_counter() - t0)
-
-
-def pipeline(params, scenario_name: str, seconds: float) -> float:
-    """Simulated s per wall s of a scenario through the whole control loop."""
-    scenario = get_scenario(scenario_name)
-    rig = make_rig(scenario, params)
-    controller = build_controller(scenario, params, duration=seconds)
+def closed_loop(params: Params, seconds: float) -> tuple[float, RunLog]:
+    """Sim s per wall s of `hold` through the whole control loop, and its log."""
+    rig = make_rig(HOLD, params)
+    controller = twin_controller(HOLD, params)
+    log = RunLog()
     with rig:
         t0 = time.perf_counter()
-        run(rig, controller, seconds, params)
-        return seconds / (time.perf_counter() - t0)
+        run(rig, controller, seconds, params, log)
+        wall = time.perf_counter() - t0
+    return seconds / wall, log
 
 
-def dm_control_loop(params, seconds: float) -> float:
-    """Simulated s per wall s of `swingup` through dm_control's control.Environment."""
-    from controller.supervisor import Supervisor
-    from twin.dmc import run_dm_control
-    from twin.simrig import HANGING_AT_REST
-
+def physics_alone(params: Params, log: RunLog, check: bool) -> float:
+    """Sim s per wall s of mj_step on the reference model replaying ``log``'s volts; with
+    ``check``, asserts that it retraces the logged trajectory bit for bit."""
+    model = mujoco.MjModel.from_xml_path(str(REFERENCE_XML))
+    data = mujoco.MjData(model)
+    x0 = log.rows[0]
+    data.qpos[:], data.qvel[:] = (x0[1], x0[3]), (x0[2], x0[4])
+    mujoco.mj_forward(model, data)
+    volts = log.column("u").tolist()
+    late, rest = params.latency_steps, params.steps_per_period - params.latency_steps
+    previous, xs = 0.0, []
     t0 = time.perf_counter()
-    run_dm_control(params, Supervisor(params), HANGING_AT_REST, seconds)
+    for u in volts:
+        data.ctrl[0] = previous
+        mujoco.mj_step(model, data, late)
+        data.ctrl[0] = u
+        mujoco.mj_step(model, data, rest)
+        previous = u
+        if check:
+            xs.append(data.qpos[0])
+    wall = time.perf_counter() - t0
+    if check:
+        logged = log.column("x")[1:]
+        assert np.array_equal(np.array(xs[:-1]), logged), "the replay left the logged path"
+    return len(volts) * params.control_period / wall
+
+
+def dm_control_loop(params: Params, seconds: float) -> float:
+    """Sim s per wall s of `hold` through dm_control's control.Environment."""
+    from twin.dmc import run_dm_control
+    from twin.scenarios import initial_state
+
+    controller = twin_controller(HOLD, params)
+    t0 = time.perf_counter()
+    run_dm_control(params, controller, initial_state(HOLD, 0), seconds)
     return seconds / (time.perf_counter() - t0)
 
 
-def batch(params, seconds: float, size: int, nthread: int) -> float:
+def batch(params: Params, seconds: float, size: int, nthread: int) -> float:
     """Rig-seconds simulated per wall s by a batch of ``size`` closed-loop hold runs."""
     from twin.batch import Case, run_batch
 
-    amps = [1.5] * size
     t0 = time.perf_counter()
-    run_batch(params, amps, [20.0] * size, [Case("hold", params.cart_friction, 0)],
-              duration=seconds, nthread=nthread)
+    run_batch(params, [params.dither_amplitude] * size, [params.dither_width] * size,
+              [Case("hold", params.cart_friction, 0)], duration=seconds, nthread=nthread)
     return size * seconds / (time.perf_counter() - t0)
 
 
-def best_of(fn, repeats: int, *args) -> float:
-    """The fastest of ``repeats`` measurements (the least disturbed by the machine)."""
-    return max(fn(*args) for _ in range(repeats))
+ROWS = ("physics alone (reference model)", "closed loop hold, full pipeline",
+        "closed loop hold, dm_control Environment", "batch, 1 thread", "batch, 2 threads")
+RATIOS = (("closed loop / physics alone", 1, 0, 0.9),
+          ("single loop / dm_control loop", 1, 2, 2.0),
+          ("batch 2 threads / 1 thread", 4, 3, 1.75))
+
+
+def one_round(params: Params, seconds: float, size: int, first: bool) -> list[float]:
+    """Every row once, interleaved."""
+    loop_rate, log = closed_loop(params, seconds)
+    return [physics_alone(params, log, check=first), loop_rate,
+            dm_control_loop(params, seconds), batch(params, seconds / 4, size, 1),
+            batch(params, seconds / 4, size, 2)]
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--rounds", type=int, default=5, help="interleaved rounds (>= 1)")
     parser.add_argument("--seconds", type=float, default=20.0, help="simulated s per row")
-    parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--batch", type=int, default=200, help="rigs in the batch rows")
     add_param_args(parser)
     args = parser.parse_args(argv)
-    params = params_from_args(args)
-    rows = [
-        ("raw mj_step bound", best_of(raw_bound, args.repeats, params, args.seconds)),
-        ("open loop (free), full pipeline",
-         best_of(pipeline, args.repeats, params, "free", args.seconds)),
-        ("closed loop (swingup), full pipeline",
-         best_of(pipeline, args.repeats, params, "swingup", args.seconds)),
-        ("closed loop (swingup), dm_control Environment",
-         best_of(dm_control_loop, args.repeats, params, args.seconds)),
-        (f"batch of {args.batch} hold runs, 1 thread",
-         best_of(batch, args.repeats, params, args.seconds / 4, args.batch, 1)),
-        (f"batch of {args.batch} hold runs, 2 threads",
-         best_of(batch, args.repeats, params, args.seconds / 4, args.batch, 2)),
-    ]
-    bound = rows[0][1]
-    print(f"{'what':48s} {'sim s / wall s':>15s} {'ratio to raw':>13s}")
-    for name, rate in rows:
-        print(f"{name:48s} {rate:15.1f} {rate / bound:13.2f}")
-    rate = dict(rows)
-    single, dmc = rate["closed loop (swingup), full pipeline"], \
-        rate["closed loop (swingup), dm_control Environment"]
-    b1, b2 = rows[-2][1], rows[-1][1]
-    print(f"single closed loop / dm_control loop: {single / dmc:.2f}x")
-    print(f"batch 2 threads / batch 1 thread: {b2 / b1:.2f}x")
+    params = HOLD.base_params(params_from_args(args, HOLD))
+    rounds = [one_round(params, args.seconds, args.batch, k == 0) for k in range(args.rounds)]
+    print(f"{args.rounds} rounds; the replay retraced the closed loop's trajectory bit for bit")
+    print(f"{'row':44s} {'sim s / wall s: median':>23s} {'min':>8s} {'max':>8s}")
+    for i, name in enumerate(ROWS):
+        rates = [r[i] for r in rounds]
+        print(f"{name:44s} {statistics.median(rates):23.1f} {min(rates):8.1f} "
+              f"{max(rates):8.1f}")
+    print(f"{'ratio (paired within each round)':44s} {'median':>23s} {'min':>8s} {'max':>8s}"
+          f"  {'bar':>5s}")
+    for name, top, bottom, bar in RATIOS:
+        ratios = [r[top] / r[bottom] for r in rounds]
+        median = statistics.median(ratios)
+        print(f"{name:44s} {median:23.2f} {min(ratios):8.2f} {max(ratios):8.2f}  "
+              f">={bar:g} {'ok' if median >= bar else 'BELOW'}")
     return 0
 
 

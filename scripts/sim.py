@@ -22,7 +22,7 @@ from controller.cli import (add_param_args, add_viewer_args, check_writable, fai
 from controller.loop import RunAborted
 from controller.pacing import RealTimePacer
 from controller.runlog import RunLog
-from twin.scenarios import DEFAULT_SCENARIO, SCENARIOS, get_scenario, run_scenario
+from controller.scenarios import DEFAULT_SCENARIO, SCENARIOS, get_scenario
 
 
 def export_html(log, params, path, vis):
@@ -54,6 +54,8 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _main(args) -> int:
+    from twin.scenarios import run_scenario       # MuJoCo: not needed for --help
+
     scenario = get_scenario(args.scenario)
     params = params_from_args(args, scenario)
     duration = args.duration if args.duration is not None else scenario.duration

@@ -3,7 +3,7 @@ twins at once, stepped by ``mujoco.rollout`` on several threads.
 
 Each written voltage is held for one control period (zero-order hold over whole physics steps)
 and takes effect ``latency`` after the sample it was computed from; until then the previous
-voltage acts (:func:`period_controls`). Reads return quantised encoder counts
+voltage acts (:func:`period_steps`). Reads return quantised encoder counts
 (controller.encoder) with optional seeded noise (:class:`SensorNoise`), exactly what the
 microcontroller would report, plus the true state for the log. The two classes share each of
 these steps; SimRig holds floats and steps one MjData with ``mj_step``, SimBatch holds arrays,
@@ -21,7 +21,7 @@ import numpy as np
 from mujoco import rollout
 
 from controller import encoder
-from controller.arrays import rint
+from controller.arrays import all_finite, rint
 from controller.params import Params
 from controller.rig import Reading, Rig, check_state, quantise_volts
 from twin.model import CART, ROD, build_model
@@ -65,16 +65,16 @@ def sense(x: Any, theta: Any, t: Any, noise: tuple[Any, Any], params: Params) ->
     return x_counts, theta_counts, rint(t * 1e6)
 
 
-def period_controls(previous: Any, volts: Any, params: Params) -> tuple[tuple[Any, int], ...]:
-    """The motor voltage over one control period as (volts, physics steps) segments: the
-    previous command for ``latency``, then the new one."""
-    n, late = params.steps_per_period, params.latency_steps
-    return tuple((v, k) for v, k in ((previous, late), (volts, n - late)) if k)
+def period_steps(params: Params) -> tuple[int, int]:
+    """How a control period's physics steps split: (steps the previous command still acts, for
+    ``latency``; steps the new one acts). SimRig and SimBatch hold the volts so."""
+    late = params.latency_steps
+    return late, params.steps_per_period - late
 
 
-def check_finite(t: float, x: Any, theta: Any) -> None:
+def check_finite(t: Any, x: Any, theta: Any) -> None:
     """Raise FloatingPointError if the physics diverged."""
-    if not (np.isfinite(x).all() and np.isfinite(theta).all()):
+    if not (all_finite(x) and all_finite(theta)):
         raise FloatingPointError(f"the simulation diverged at t = {float(np.max(t)):.3f} s; "
                                  "check physics_timestep and the parameters")
 
@@ -90,6 +90,7 @@ class SimRig(Rig):
         self.seed = seed
         self.model = model if model is not None else build_model(params)
         self.data = mujoco.MjData(self.model)
+        self._steps = period_steps(params)
         self._pending = self._acting = 0.0
 
     # --- Rig interface ----------------------------------------------------------------------
@@ -117,12 +118,13 @@ class SimRig(Rig):
 
     def advance(self) -> None:
         """Step one control period: the old voltage for ``latency``, then the new one."""
-        for volts, steps in period_controls(self._acting, self._pending, self.params):
-            self.set_volts(volts)
-            self.step(steps)
+        for volts, steps in zip((self._acting, self._pending), self._steps):
+            if steps:
+                self.set_volts(volts)
+                self.step(steps)
         self._acting = self._pending
         d = self.data
-        check_finite(d.time, d.qpos[CART], d.qpos[ROD])
+        check_finite(d.time, float(d.qpos[CART]), float(d.qpos[ROD]))
 
     def close(self) -> None:
         """Command 0 V (the twin stays inspectable)."""
@@ -221,7 +223,7 @@ class SimBatch(Rig):
     def advance(self) -> None:
         """Step every rig one control period on the rollout threads."""
         start = 0
-        for volts, steps in period_controls(self._acting, self._pending, self.params):
+        for volts, steps in zip((self._acting, self._pending), period_steps(self.params)):
             self._control[:, start:start + steps, 0] = volts[:, None]
             start += steps
         self._pool.rollout(self.models, self._datas, self.state, self._control,
