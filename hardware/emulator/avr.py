@@ -26,7 +26,8 @@ from pathlib import Path
 from controller import encoder
 from controller.params import Params
 from hardware import protocol as P
-from hardware.emulator.mcu import FaultPlan, Mcu
+from hardware.emulator.faults import FaultPlan
+from hardware.emulator.mcu import Mcu
 from hardware.protocol import Fault
 from twin.simrig import HANGING_AT_REST
 
@@ -170,7 +171,7 @@ class AvrMcu(Mcu):
     def receive(self, data: bytes, now: float) -> None:
         """Bytes from the PC at ``now``: onto the AVR's RX line, at the line rate."""
         self.update(now)
-        data = self._corrupt(data, now)
+        data = self.faults.corrupt(data, now)
         if self.trace:
             for frame in self._pc_frames.feed(data):
                 if frame.type == P.MsgType.MOTOR_COMMAND:
@@ -229,8 +230,7 @@ class AvrMcu(Mcu):
             self._tx.append(data[i])
             if data[i] == 0:
                 sent = self._cycles[i] / F_CPU
-                delay = self.faults.delay if self._faulty(sent) else 0.0
-                self._outbox.append((sent + delay, bytes(self._tx)))
+                self._outbox.append((sent + self.faults.delay(sent), bytes(self._tx)))
                 self._tx.clear()
         if self.trace:
             for frame in self._mcu_frames.feed(data):

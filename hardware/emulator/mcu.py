@@ -2,77 +2,28 @@
 
 :class:`Mcu` runs the firmware duties of hardware/firmware.py in front of the MuJoCo twin (held
 still at its initial state until the first ARM, as a person holds the rod until the controller
-starts), with the faults of a :class:`FaultPlan`. It knows nothing of ports or of the wall
-clock, so it runs in real time behind a pty (hardware.emulator.server) and in virtual time
-behind an in-process port (hardware/virtual.py), with the same code.
+starts), with the faults of a fault plan (hardware.emulator.faults). It knows nothing of ports
+or of the wall clock, so it runs in real time behind a pty (hardware.emulator.server) and in
+virtual time behind an in-process port (hardware/virtual.py), with the same code. It drives the
+twin only through SimRig's own methods (hold_still, step_to, set_volts, read, state).
 """
 
 from __future__ import annotations
 
-import math
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, fields
-
-import numpy as np
 
 from controller import encoder
 from controller.params import Params
 from hardware import protocol as P
 from hardware.firmware import Firmware
+from hardware.emulator.faults import FaultInjector, FaultPlan, parse_faults
 from hardware.protocol import Fault
+
+__all__ = ["HANDLING_S", "Mcu", "FaultPlan", "parse_faults"]
 from twin.simrig import HANGING_AT_REST, SimRig
 
 #: The MCU's time from the last byte of a request to the first byte of its reply, s.
 HANDLING_S = 50e-6
-
-
-@dataclass(frozen=True)
-class FaultPlan:
-    """Faults to inject. Rates are per byte, in both directions; times are s after the first ARM.
-
-    drop: rate of dropped bytes; flip: rate of bytes with one bit flipped; delay: every reply
-    is sent this late (s); dup: every reply is sent twice; mute: from this time on no reply is
-    sent (the MCU's TX line is dead); close: at this time the port is closed (an unplug);
-    latch: at this time the firmware latches an END_OF_TRAVEL fault (the MCU reports a fault);
-    reboot: at this time the MCU resets (it boots disarmed, its clock restarts at 0 and the
-    encoder counts re-zero where the cart and the rod are); start: drop, flip, delay and dup
-    act only from this time on.
-    """
-
-    drop: float = 0.0
-    flip: float = 0.0
-    delay: float = 0.0
-    dup: bool = False
-    mute: float | None = None
-    close: float | None = None
-    latch: float | None = None
-    reboot: float | None = None
-    start: float = 0.0
-
-
-def parse_faults(text: str | None) -> FaultPlan:
-    """Parse ``drop=0.01,flip=0.01,delay=0.03,dup,mute=5,close=5,latch=3,reboot=4,start=2``."""
-    if not text:
-        return FaultPlan()
-    names = [f.name for f in fields(FaultPlan)]
-    values: dict = {}
-    for item in text.split(","):
-        key, sep, value = item.strip().partition("=")
-        if key not in names:
-            raise ValueError(f"unknown fault {key!r} in --faults; known: {', '.join(names)}")
-        if key == "dup":
-            values[key] = True
-            continue
-        try:
-            number = float(value)
-        except ValueError:
-            raise ValueError(f"--faults {key}={value!r} needs a number, e.g. {key}=0.01") \
-                from None
-        if number < 0 or (key in ("drop", "flip") and number > 1) or not math.isfinite(number):
-            raise ValueError(f"--faults {key}={value!r} is out of range (rates 0..1, "
-                             "times and delays >= 0 s)")
-        values[key] = number
-    return FaultPlan(**values)
 
 
 class Mcu:
@@ -97,16 +48,13 @@ class Mcu:
         self.params = params
         self.rig = SimRig(params, init=init, seed=seed)
         self.rig.connect()
-        self.faults = faults
+        self.faults = FaultInjector(faults, seed)
         self.trace = trace
         self.on_event = on_event
-        self.rng = np.random.default_rng([seed, 7])
         self.firmware = self._make_firmware()
         self.decoder = P.StreamDecoder()
         self.unplugged = False
         self._held = True            # the twin is held at its start (by hand) until first ARM
-        self._armed_at: float | None = None
-        self._latched = self._rebooted = False
         self._boot_time = 0.0        # time (s) of the last (re)boot: t_us counts from it
         self._origin = (0, 0)        # encoder counts at the last reboot
         self._outbox: list[tuple[float, bytes]] = []
@@ -114,15 +62,14 @@ class Mcu:
     # --- what the caller drives ---------------------------------------------------------------
     def receive(self, data: bytes, now: float) -> None:
         """Bytes that arrived at ``now``: each complete frame is handled in wire order."""
-        data = self._corrupt(data, now)
+        data = self.faults.corrupt(data, now)
         for frame in self.decoder.events(data):
             if frame is P.BAD_FRAME:
                 self.firmware.bad_frame(now)
                 continue
             reply = self.firmware.handle(frame, now, self.t_us(now))
             if reply is not None:
-                delay = self.faults.delay if self._faulty(now) else 0.0
-                self._outbox.append((now + HANDLING_S + delay, reply))
+                self._outbox.append((now + HANDLING_S + self.faults.delay(now), reply))
             if self.trace and frame.type == P.MsgType.MOTOR_COMMAND:
                 self.on_event(now, f"command seq={frame.seq} duty={frame.fields()[0]} "
                                    f"applied={self.firmware.duty}")
@@ -142,10 +89,10 @@ class Mcu:
         if not due:
             return b""
         self._outbox = [(t, b) for t, b in self._outbox if t > now]
-        if self._after(self.faults.mute, now):
+        if self.faults.muted(now):
             return b""
-        copies = 2 if self.faults.dup and self._faulty(now) else 1
-        return b"".join(self._corrupt(reply, now) for reply in due for _ in range(copies))
+        copies = self.faults.copies(now)
+        return b"".join(self.faults.corrupt(reply, now) for reply in due for _ in range(copies))
 
     def next_due(self) -> float | None:
         """When the next reply is due (s), or None."""
@@ -178,15 +125,14 @@ class Mcu:
 
     def _scheduled_faults(self, now: float) -> None:
         """The unplug, latch and reboot of the fault plan, each once, when its time comes."""
-        if self._after(self.faults.close, now) and not self.unplugged:
-            self.unplugged = True
-            self.on_event(now, "port closed (unplug)")
-        if self._after(self.faults.latch, now) and not self._latched:
-            self._latched = True
-            self.firmware.latch(Fault.END_OF_TRAVEL, now)
-        if self._after(self.faults.reboot, now) and not self._rebooted:
-            self._rebooted = True
-            self._reboot(now)
+        for fault in self.faults.due(now):
+            if fault == "close":
+                self.unplugged = True
+                self.on_event(now, "port closed (unplug)")
+            elif fault == "latch":
+                self.firmware.latch(Fault.END_OF_TRAVEL, now)
+            else:
+                self._reboot(now)
 
     def _reboot(self, now: float) -> None:
         reading = self.rig.read()
@@ -200,26 +146,5 @@ class Mcu:
                 self.rig.hold_still(now)     # the clock runs; the rod is held still
                 return
             self._held = False
-            self._armed_at = now
+            self.faults.start(now)
         self.rig.step_to(now)
-
-    # --- fault injection -------------------------------------------------------------------
-    def _after(self, t: float | None, now: float) -> bool:
-        """True once ``t`` s have passed since the first ARM."""
-        return t is not None and self._armed_at is not None and now - self._armed_at >= t
-
-    def _faulty(self, now: float) -> bool:
-        return self._after(self.faults.start, now)
-
-    def _corrupt(self, data: bytes, now: float) -> bytes:
-        f = self.faults
-        if not (f.drop or f.flip) or not self._faulty(now):
-            return data
-        out = bytearray()
-        for byte in data:
-            if f.drop and self.rng.random() < f.drop:
-                continue
-            if f.flip and self.rng.random() < f.flip:
-                byte ^= 1 << int(self.rng.integers(8))
-            out.append(byte)
-        return bytes(out)

@@ -16,7 +16,8 @@ import tty
 from collections.abc import Sequence
 
 from controller.params import Params
-from hardware.emulator.mcu import FaultPlan, Mcu
+from hardware.emulator.faults import FaultPlan
+from hardware.emulator.mcu import Mcu
 from twin.simrig import HANGING_AT_REST
 
 #: How often (s) the real-time emulator wakes up when nothing arrives: the MCU's tick.
