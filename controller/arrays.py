@@ -18,7 +18,6 @@ from typing import Any
 import numpy as np
 
 
-
 def exp(v: Any) -> Any:
     """e**v with numpy's exp; a float for a scalar (the same bits as an array's element)."""
     return np.exp(v) if isinstance(v, np.ndarray) else float(np.exp(v))

@@ -21,18 +21,31 @@ from controller.scenarios import Scenario
 def add_param_args(parser: argparse.ArgumentParser) -> None:
     """Add ``--params FILE`` and repeatable ``--set key=value``."""
     parser.add_argument("--params", metavar="FILE", help="TOML file of parameter overrides")
-    parser.add_argument("--set", metavar="KEY=VALUE", action="append", default=[],
-                        help="override one parameter (repeatable), e.g. --set "
-                             "cart_friction=0.4; --list-params shows them all")
-    parser.add_argument("--list-params", action="store_true",
-                        help="print every parameter with its unit, default and source, and exit")
+    parser.add_argument(
+        "--set",
+        metavar="KEY=VALUE",
+        action="append",
+        default=[],
+        help="override one parameter (repeatable), e.g. --set "
+        "cart_friction=0.4; --list-params shows them all",
+    )
+    parser.add_argument(
+        "--list-params",
+        action="store_true",
+        help="print every parameter with its unit, default and source, and exit",
+    )
 
 
-def add_viewer_args(parser: argparse.ArgumentParser, default: str = "none",
-                    what: str = "the run") -> None:
+def add_viewer_args(
+    parser: argparse.ArgumentParser, default: str = "none", what: str = "the run"
+) -> None:
     """Add ``--viewer {none,meshcat}`` and ``--zmq-url`` (an already running meshcat server)."""
-    parser.add_argument("--viewer", choices=["none", "meshcat"], default=default,
-                        help=f"meshcat: watch {what} in a browser")
+    parser.add_argument(
+        "--viewer",
+        choices=["none", "meshcat"],
+        default=default,
+        help=f"meshcat: watch {what} in a browser",
+    )
     parser.add_argument("--zmq-url", help="connect to a running meshcat server instead")
 
 
@@ -66,8 +79,11 @@ def parse_state(text: str, params: Params | None = None) -> tuple[float, float, 
     except ValueError:
         values = ()
     if len(values) != 4 or not all(math.isfinite(v) for v in values):
-        fail(f"--init {text!r} must be four finite numbers X,XDOT,THETA,THETADOT "
-             "(m, m/s, rad, rad/s), e.g. --init 0,0,2.6,0", code=2)
+        fail(
+            f"--init {text!r} must be four finite numbers X,XDOT,THETA,THETADOT "
+            "(m, m/s, rad, rad/s), e.g. --init 0,0,2.6,0",
+            code=2,
+        )
     if params is not None:
         try:
             check_state(values, params)
@@ -96,8 +112,11 @@ def check_writable(path: str | None, option: str) -> None:
         if target.exists() and not os.access(target, os.W_OK):
             raise PermissionError(f"{path} is read-only")
     except OSError as exc:
-        fail(f"{option} {path!r} cannot be written ({exc.strerror or exc}); give a path in a "
-             "folder you can write to", code=2)
+        fail(
+            f"{option} {path!r} cannot be written ({exc.strerror or exc}); give a path in a "
+            "folder you can write to",
+            code=2,
+        )
 
 
 def fail(message: str, code: int = 1) -> None:
@@ -130,9 +149,9 @@ def quiet_startup_interrupts(what: str) -> None:
     """Until :func:`normal_interrupts`, Ctrl-C exits at once with one line (code 130) instead
     of a traceback from whatever import or set-up it lands in. Only for the start-up, before
     anything is driven or written: ``what`` says what had not started yet."""
+
     def handler(signum, frame):
-        print(f"error: interrupted by Ctrl-C during start-up; {what}", file=sys.stderr,
-              flush=True)
+        print(f"error: interrupted by Ctrl-C during start-up; {what}", file=sys.stderr, flush=True)
         os._exit(130)
 
     signal.signal(signal.SIGINT, handler)
@@ -158,6 +177,7 @@ def run_main(body, args: argparse.Namespace, interrupted: str) -> int:
 def exit_cleanly_on_sigterm() -> None:
     """Turn SIGTERM into SystemExit, so that the loop's safe stop, the log flush and atexit
     clean-ups (e.g. the meshcat server) also run when the process is terminated."""
+
     def handler(signum, frame):
         raise SystemExit(143)
 

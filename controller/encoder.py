@@ -22,21 +22,25 @@ HANGING = math.pi
 
 def wrap_angle(theta: Any) -> Any:
     """An angle (rad) wrapped to (-pi, pi]."""
-    wrapped = np.fmod(theta + math.pi, 2.0 * math.pi) if isinstance(theta, np.ndarray) \
+    wrapped = (
+        np.fmod(theta + math.pi, 2.0 * math.pi)
+        if isinstance(theta, np.ndarray)
         else math.fmod(theta + math.pi, 2.0 * math.pi)
+    )
     return where(wrapped <= 0.0, wrapped + 2.0 * math.pi, wrapped) - math.pi
 
 
 def to_counts(x: Any, theta: Any, params: Params) -> tuple[Any, Any]:
     """The counts the encoders read at cart position ``x`` (m) and rod angle ``theta`` (rad)."""
-    return (rint(x / params.x_resolution),
-            rint((theta - HANGING) / params.theta_resolution))
+    return (rint(x / params.x_resolution), rint((theta - HANGING) / params.theta_resolution))
 
 
 def to_si(x_counts: Any, theta_counts: Any, params: Params) -> tuple[Any, Any]:
     """Cart position (m) and rod angle (rad, wrapped to (-pi, pi]) of the counts."""
-    return (x_counts * params.x_resolution,
-            wrap_angle(theta_counts * params.theta_resolution + HANGING))
+    return (
+        x_counts * params.x_resolution,
+        wrap_angle(theta_counts * params.theta_resolution + HANGING),
+    )
 
 
 def rate(count_step: Any, dt: Any, resolution: float) -> Any:
@@ -48,8 +52,10 @@ def quarter_steps(x: float, theta: float, params: Params) -> tuple[int, int]:
     """Where the encoders' quadrature signals stand, in quarter steps of their cycles (x2
     decoding, as the rig's firmware does: two quarter steps a count), at ``x`` (m) and
     ``theta`` (rad). Pin-level emulation (hardware/emulator/avr.py) walks these."""
-    return (math.floor(x / (params.x_resolution / 2)),
-            math.floor((theta - HANGING) / (params.theta_resolution / 2)))
+    return (
+        math.floor(x / (params.x_resolution / 2)),
+        math.floor((theta - HANGING) / (params.theta_resolution / 2)),
+    )
 
 
 def rail_counts(params: Params) -> int:

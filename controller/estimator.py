@@ -65,10 +65,14 @@ class Estimator:
         valid = (step_us != 0) & (step_us < CLOCK_WRAP_US // 2)
         step_us = where(valid, step_us, 0)
         dt = where(valid, step_us, 1) * 1e-6
-        x_dot = where(valid, encoder.rate(reading.x_counts - prev.x_counts, dt,
-                                          p.x_resolution), 0.0)
-        theta_dot = where(valid, encoder.rate(reading.theta_counts - prev.theta_counts, dt,
-                                              p.theta_resolution), 0.0)
+        x_dot = where(
+            valid, encoder.rate(reading.x_counts - prev.x_counts, dt, p.x_resolution), 0.0
+        )
+        theta_dot = where(
+            valid,
+            encoder.rate(reading.theta_counts - prev.theta_counts, dt, p.theta_resolution),
+            0.0,
+        )
         self._elapsed_us = self._elapsed_us + step_us
         self._prev = reading
         x, theta = encoder.to_si(reading.x_counts, reading.theta_counts, p)

@@ -14,8 +14,9 @@ from controller.arrays import cos, exp, sign, where
 sgn = sign
 
 
-def lqr(K: tuple[float, float, float, float], x: Any, x_dot: Any, theta: Any,
-        theta_dot: Any) -> Any:
+def lqr(
+    K: tuple[float, float, float, float], x: Any, x_dot: Any, theta: Any, theta_dot: Any
+) -> Any:
     """u = -K x (V) for the state (m, m/s, rad, rad/s)."""
     return -(K[0] * x + K[1] * x_dot + K[2] * theta + K[3] * theta_dot)
 
@@ -39,19 +40,31 @@ def feedforward(x_dot: Any, u_lqr: Any, amplitude: Any, width: Any) -> Any:
     return amplitude * exp(-width * x_dot * x_dot) * sgn(u_lqr)
 
 
-def rod_energy_error(theta: Any, theta_dot: Any, rod_mass: float, rod_length: float,
-                     gravity: float) -> Any:
+def rod_energy_error(
+    theta: Any, theta_dot: Any, rod_mass: float, rod_length: float, gravity: float
+) -> Any:
     """Delta E (J) of the paper's swing-up: the rod's energy minus its energy at rest upright.
 
     dE = (1/6) l^2 m theta_dot^2 + (1/2) l m g cos(theta) - g l m / 2.
     """
     m, length, g = rod_mass, rod_length, gravity
-    return (length * length * m * theta_dot * theta_dot / 6.0
-            + 0.5 * length * m * g * cos(theta) - 0.5 * g * length * m)
+    return (
+        length * length * m * theta_dot * theta_dot / 6.0
+        + 0.5 * length * m * g * cos(theta)
+        - 0.5 * g * length * m
+    )
 
 
-def swingup(theta: Any, theta_dot: Any, x_dot: Any, gain: float, damping: float,
-            rod_mass: float, rod_length: float, gravity: float) -> Any:
+def swingup(
+    theta: Any,
+    theta_dot: Any,
+    x_dot: Any,
+    gain: float,
+    damping: float,
+    rod_mass: float,
+    rod_length: float,
+    gravity: float,
+) -> Any:
     """Energy swing-up of eq. (14): u = K' dE sgn(theta_dot cos theta) + 4.5 x_dot, V.
 
     ``gain`` is K' (V/J) and ``damping`` the back-EMF term (V s/m). Where theta_dot cos theta is

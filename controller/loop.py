@@ -64,9 +64,15 @@ class RunAborted(RuntimeError):
         return isinstance(self.cause, KeyboardInterrupt)
 
 
-def run(rig: Rig, controller: Controller, duration: float, params: Params,
-        log: RunLog | None = None, pacer: Pacer | None = None,
-        observers: Sequence[Observer] = ()) -> RunLog:
+def run(
+    rig: Rig,
+    controller: Controller,
+    duration: float,
+    params: Params,
+    log: RunLog | None = None,
+    pacer: Pacer | None = None,
+    observers: Sequence[Observer] = (),
+) -> RunLog:
     """Run ``controller`` on a connected ``rig`` for ``duration`` seconds; return the log.
 
     Args:
@@ -88,7 +94,7 @@ def run(rig: Rig, controller: Controller, duration: float, params: Params,
     n_periods = round(duration * params.control_rate)
     k = 0
     paused_gc = pacer is not None and gc.isenabled()
-    if paused_gc:              # a wall-clock run: no garbage-collector pauses in the loop
+    if paused_gc:  # a wall-clock run: no garbage-collector pauses in the loop
         gc.disable()
     try:
         if pacer is not None:
@@ -111,8 +117,7 @@ def run(rig: Rig, controller: Controller, duration: float, params: Params,
     return log
 
 
-def _one_period(rig: Rig, estimator: Estimator, controller: Controller, log: RunLog,
-                k: int) -> Row:
+def _one_period(rig: Rig, estimator: Estimator, controller: Controller, log: RunLog, k: int) -> Row:
     """Read, estimate, decide, write; log the row, also when the write fails (u = NaN), so the
     log shows every command that was sent."""
     reading = rig.read()
@@ -121,15 +126,30 @@ def _one_period(rig: Rig, estimator: Estimator, controller: Controller, log: Run
     if not all_finite(u_cmd):
         raise FloatingPointError(
             f"controller returned {u_cmd!r} V at t = {obs.t!r} s from the state "
-            f"x={obs.x!r} m, theta={obs.theta!r} rad; check its parameters")
+            f"x={obs.x!r} m, theta={obs.theta!r} rad; check its parameters"
+        )
     u = math.nan
     try:
         u = rig.write(u_cmd)
     finally:
         truth = reading.truth or NO_TRUTH
-        row = Row(obs.t, *truth, obs.x, obs.theta, obs.x_dot, obs.theta_dot, u_cmd, u, mode,
-                  reading.x_counts, reading.theta_counts, reading.t_us, reading.flags, k,
-                  tuple(reading.extra.values()))
+        row = Row(
+            obs.t,
+            *truth,
+            obs.x,
+            obs.theta,
+            obs.x_dot,
+            obs.theta_dot,
+            u_cmd,
+            u,
+            mode,
+            reading.x_counts,
+            reading.theta_counts,
+            reading.t_us,
+            reading.flags,
+            k,
+            tuple(reading.extra.values()),
+        )
         log.append(row, tuple(reading.extra))
     return row
 
@@ -142,8 +162,13 @@ def _safe_zero(rig: Rig) -> None:
 
 
 def _abort_message(exc: BaseException, k: int, params: Params, log: RunLog) -> str:
-    why = "interrupted by Ctrl-C" if isinstance(exc, KeyboardInterrupt) else \
-        f"{type(exc).__name__}: {exc}"
+    why = (
+        "interrupted by Ctrl-C"
+        if isinstance(exc, KeyboardInterrupt)
+        else f"{type(exc).__name__}: {exc}"
+    )
     where = f"; log flushed to {log.path}" if log.path else ""
-    return (f"run stopped at t = {k * params.control_period:.2f} s (period {k}) - {why}. "
-            f"The motor was commanded to 0 V{where}.")
+    return (
+        f"run stopped at t = {k * params.control_period:.2f} s (period {k}) - {why}. "
+        f"The motor was commanded to 0 V{where}."
+    )

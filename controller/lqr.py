@@ -24,14 +24,16 @@ def analytic_linearisation(params: Params) -> tuple[np.ndarray, np.ndarray]:
     linearised about the upright equilibrium."""
     M, m, l, g = params.cart_mass, params.rod_mass, params.rod_length, params.gravity
     c1, c2 = params.motor_gain, params.motor_damping
-    d_x = 2.0 * m + 8.0 * M          # eq. (7) denominator of X_ddot at theta = 0
-    d_t = -l * (m + 4.0 * M)         # eq. (7) denominator of theta_ddot at theta = 0
-    A = np.array([
-        [0.0, 1.0, 0.0, 0.0],
-        [0.0, -8.0 * c2 / d_x, -6.0 * g * m / d_x, 0.0],
-        [0.0, 0.0, 0.0, 1.0],
-        [0.0, -6.0 * c2 / d_t, -6.0 * g * (m + M) / d_t, 0.0],
-    ])
+    d_x = 2.0 * m + 8.0 * M  # eq. (7) denominator of X_ddot at theta = 0
+    d_t = -l * (m + 4.0 * M)  # eq. (7) denominator of theta_ddot at theta = 0
+    A = np.array(
+        [
+            [0.0, 1.0, 0.0, 0.0],
+            [0.0, -8.0 * c2 / d_x, -6.0 * g * m / d_x, 0.0],
+            [0.0, 0.0, 0.0, 1.0],
+            [0.0, -6.0 * c2 / d_t, -6.0 * g * (m + M) / d_t, 0.0],
+        ]
+    )
     B = np.array([[0.0], [8.0 * c1 / d_x], [0.0], [6.0 * c1 / d_t]])
     return A, B
 
@@ -49,7 +51,7 @@ def continuous_gains(A: np.ndarray, B: np.ndarray, params: Params) -> np.ndarray
 
 
 def _continuous(A, B, Q, R) -> np.ndarray:
-    import control                      # here, not at the top: scripts start fast
+    import control  # here, not at the top: scripts start fast
 
     K, _, _ = control.lqr(A, B, Q, R)
     return np.asarray(K, dtype=float).ravel()
@@ -108,14 +110,17 @@ def _control_version() -> str:
         return "none"
 
 
-def design_gains(params: Params, linearisation: tuple[np.ndarray, np.ndarray] | None = None
-                 ) -> np.ndarray:
+def design_gains(
+    params: Params, linearisation: tuple[np.ndarray, np.ndarray] | None = None
+) -> np.ndarray:
     """K for ``params.lqr_design``: ``analytic`` and ``discrete`` use eq. (7)+(9); ``mujoco``
     needs the MuJoCo model's (A, B), passed as ``linearisation`` (see twin.linearise)."""
     if params.lqr_design == "mujoco":
         if linearisation is None:
-            raise ValueError("lqr_design = 'mujoco' needs the MuJoCo linearisation; "
-                             "build the controller with twin.linearise.mujoco_linearisation")
+            raise ValueError(
+                "lqr_design = 'mujoco' needs the MuJoCo linearisation; "
+                "build the controller with twin.linearise.mujoco_linearisation"
+            )
         return continuous_gains(*linearisation, params)
     key = tuple(getattr(params, name) for name in DESIGN_INPUTS)
     return _analytic_design(key).copy()
@@ -123,9 +128,21 @@ def design_gains(params: Params, linearisation: tuple[np.ndarray, np.ndarray] | 
 
 #: The parameters an analytic design depends on (and nothing else: the dither, swing-up and
 #: braking settings do not change K).
-DESIGN_INPUTS = ("cart_mass", "rod_mass", "rod_length", "gravity", "motor_gain",
-                 "motor_damping", "bryson_x", "bryson_x_dot", "bryson_theta",
-                 "bryson_theta_dot", "bryson_u", "lqr_design", "control_rate")
+DESIGN_INPUTS = (
+    "cart_mass",
+    "rod_mass",
+    "rod_length",
+    "gravity",
+    "motor_gain",
+    "motor_damping",
+    "bryson_x",
+    "bryson_x_dot",
+    "bryson_theta",
+    "bryson_theta_dot",
+    "bryson_u",
+    "lqr_design",
+    "control_rate",
+)
 
 
 @lru_cache(maxsize=256)

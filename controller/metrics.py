@@ -64,8 +64,9 @@ def caught_at(t: np.ndarray, mode: np.ndarray, params: Params) -> Any:
     total = np.concatenate([np.zeros((1, *lqr.shape[1:]), int), np.cumsum(lqr, axis=0)])
     held = (total[n:] - total[:-n]) == n
     first = held.argmax(axis=0)
-    return np.where(held.any(axis=0), np.take_along_axis(t, first[None], 0)[0] if t.ndim > 1
-                    else t[first], None).astype(object)
+    return np.where(
+        held.any(axis=0), np.take_along_axis(t, first[None], 0)[0] if t.ndim > 1 else t[first], None
+    ).astype(object)
 
 
 def endstop_hits(x: np.ndarray, params: Params) -> np.ndarray:
@@ -78,20 +79,24 @@ def settle_time(t: np.ndarray, theta: np.ndarray, band: float = SETTLE_BAND) -> 
     """The time (s) after which |theta| stays below ``band`` rad, or None if it never does."""
     outside = np.abs(theta) >= band
     n = len(theta)
-    last = n - 1 - outside[::-1].argmax(axis=0)            # the last sample outside the band
+    last = n - 1 - outside[::-1].argmax(axis=0)  # the last sample outside the band
     after = np.where(outside.any(axis=0), last + 1, 0)
-    times = np.take_along_axis(t, np.minimum(after, n - 1)[None], 0)[0] if t.ndim > 1 \
+    times = (
+        np.take_along_axis(t, np.minimum(after, n - 1)[None], 0)[0]
+        if t.ndim > 1
         else t[min(int(after), n - 1)]
+    )
     return np.where(after < n, times, None).astype(object)
 
 
-def compute_metrics(log: dict[str, np.ndarray], params: Params,
-                    K: tuple[float, ...] | None = None) -> dict:
+def compute_metrics(
+    log: dict[str, np.ndarray], params: Params, K: tuple[float, ...] | None = None
+) -> dict:
     """The metrics of a run (SI units) from what every rig logs: JSON-ready for one rig."""
     t, x, mode, u = log["t"], log["x_meas"], log["mode"], log["u"]
     theta = wrap_angles(log["theta_meas"])
     balanced = (mode == LQR).any(axis=0)
-    fell = np.abs(theta[-_rows(FALL_WINDOW, params):]).max(axis=0) >= params.switch_angle
+    fell = np.abs(theta[-_rows(FALL_WINDOW, params) :]).max(axis=0) >= params.switch_angle
     out = {
         "duration": t[-1] + params.control_period,
         "caught_at": caught_at(t, mode, params),
@@ -113,8 +118,9 @@ def compute_metrics(log: dict[str, np.ndarray], params: Params,
 def truth_metrics(log: dict[str, np.ndarray], params: Params) -> dict:
     """The twin's extras: the position metrics of the true state, as ``true_<name>``."""
     theta = wrap_angles(log["theta"])
-    return {f"true_{name}": _value(v)
-            for name, v in _position_metrics(log["x"], theta, params).items()}
+    return {
+        f"true_{name}": _value(v) for name, v in _position_metrics(log["x"], theta, params).items()
+    }
 
 
 def _position_metrics(x: np.ndarray, theta: np.ndarray, params: Params) -> dict:
@@ -125,5 +131,5 @@ def _position_metrics(x: np.ndarray, theta: np.ndarray, params: Params) -> dict:
         "theta_pp": turning.max(axis=0) - turning.min(axis=0),
         "max_abs_x": np.abs(x).max(axis=0),
         "endstop_hits": endstop_hits(x, params),
-        "theta_late_max": np.abs(theta[-_rows(LATE_WINDOW, params):]).max(axis=0),
+        "theta_late_max": np.abs(theta[-_rows(LATE_WINDOW, params) :]).max(axis=0),
     }

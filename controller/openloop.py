@@ -28,8 +28,14 @@ class Chirp:
     different but reproducible excitations.
     """
 
-    def __init__(self, amplitude: float = 3.0, f0: float = 0.3, f1: float = 3.0,
-                 duration: float = 10.0, seed: int = 0) -> None:
+    def __init__(
+        self,
+        amplitude: float = 3.0,
+        f0: float = 0.3,
+        f1: float = 3.0,
+        duration: float = 10.0,
+        seed: int = 0,
+    ) -> None:
         rng = np.random.default_rng(seed)
         self.amplitude = amplitude * float(rng.uniform(0.8, 1.2))
         self.phase = float(rng.uniform(0.0, 2.0 * math.pi))

@@ -24,12 +24,16 @@ def _convert(f: dataclasses.Field, value: Any) -> Any:
         try:
             value = float(value)
         except ValueError:
-            raise ParamError(f"{f.name} = {value!r} is not a number; allowed range "
-                             f"{range_text(f.metadata)} {f.metadata['unit']}") from None
+            raise ParamError(
+                f"{f.name} = {value!r} is not a number; allowed range "
+                f"{range_text(f.metadata)} {f.metadata['unit']}"
+            ) from None
     if f.type in ("int", int) and isinstance(value, float):
         if not value.is_integer():
-            raise ParamError(f"{f.name} = {value!r} must be a whole number; allowed range "
-                             f"{range_text(f.metadata)}")
+            raise ParamError(
+                f"{f.name} = {value!r} must be a whole number; allowed range "
+                f"{range_text(f.metadata)}"
+            )
         value = int(value)
     return value
 
@@ -53,8 +57,9 @@ def parse_set_args(items: Iterable[str]) -> dict[str, str]:
     for item in items:
         key, sep, value = item.partition("=")
         if not sep or not key.strip():
-            raise ParamError(f"--set {item!r} is not of the form key=value, "
-                             "e.g. --set cart_friction=0.4")
+            raise ParamError(
+                f"--set {item!r} is not of the form key=value, e.g. --set cart_friction=0.4"
+            )
         out[key.strip()] = value.strip()
     return out
 
@@ -78,8 +83,9 @@ def read_params_file(path: str | Path) -> dict[str, Any]:
     return flat
 
 
-def load_params(params_file: str | Path | None = None, sets: Iterable[str] = (),
-                base: Params | None = None) -> Params:
+def load_params(
+    params_file: str | Path | None = None, sets: Iterable[str] = (), base: Params | None = None
+) -> Params:
     """Defaults, then the TOML file, then ``--set`` items; validated. Raises ParamError."""
     params = base or Params()
     if params_file is not None:

@@ -76,7 +76,7 @@ class RealTimePacer:
         now = self.clock.now()
         if now > self._next:
             self.overruns += 1
-            self._next = now             # re-anchor: start the next period at once, no burst
+            self._next = now  # re-anchor: start the next period at once, no burst
         else:
             self.clock.sleep_until(self._next)
         now = self.clock.now()
@@ -96,9 +96,14 @@ def timing_stats(periods_s: Sequence[float], rtt_ms: Sequence[float], period: fl
     def pct(a: np.ndarray, q: float) -> float | None:
         return float(np.percentile(a, q)) if len(a) else None
 
-    return {"period_ms_p50": pct(periods, 50), "period_err_ms_p50": pct(err, 50),
-            "period_err_ms_p99": pct(err, 99), "period_err_ms_max": pct(err, 100),
-            "rtt_ms_p50": pct(rtt, 50), "rtt_ms_p99": pct(rtt, 99)}
+    return {
+        "period_ms_p50": pct(periods, 50),
+        "period_err_ms_p50": pct(err, 50),
+        "period_err_ms_p99": pct(err, 99),
+        "period_err_ms_max": pct(err, 100),
+        "rtt_ms_p50": pct(rtt, 50),
+        "rtt_ms_p99": pct(rtt, 99),
+    }
 
 
 #: SCHED_FIFO priority of the PC's control loop (the emulator, playing the MCU, takes more).
@@ -108,7 +113,8 @@ REALTIME_FIX = (
     "to allow it, run as root, or give your user an rtprio and memlock limit "
     "(/etc/security/limits.d/rig.conf: '@dialout - rtprio 60' and '@dialout - memlock "
     "unlimited', then log in again), or grant the interpreter the capabilities: sudo setcap "
-    "cap_sys_nice,cap_ipc_lock+ep $(readlink -f $(which python3))")
+    "cap_sys_nice,cap_ipc_lock+ep $(readlink -f $(which python3))"
+)
 
 
 def enter_realtime(priority: int = LOOP_PRIORITY) -> list[str]:
@@ -121,21 +127,27 @@ def enter_realtime(priority: int = LOOP_PRIORITY) -> list[str]:
     """
     warnings = []
     if not hasattr(os, "sched_setscheduler"):
-        return ["real-time scheduling is not available on this OS; the loop runs at normal "
-                "priority and may miss periods when the PC is busy"]
+        return [
+            "real-time scheduling is not available on this OS; the loop runs at normal "
+            "priority and may miss periods when the PC is busy"
+        ]
     try:
         # Children (a viewer, a meshcat server) start at normal priority.
         policy = os.SCHED_FIFO | getattr(os, "SCHED_RESET_ON_FORK", 0)
         os.sched_setscheduler(0, policy, os.sched_param(priority))
     except (OSError, ValueError) as exc:
-        warnings.append(f"could not switch to real-time scheduling (SCHED_FIFO {priority}: "
-                        f"{exc.strerror if isinstance(exc, OSError) else exc}); the loop may "
-                        f"miss periods when the PC is busy; {REALTIME_FIX}")
+        warnings.append(
+            f"could not switch to real-time scheduling (SCHED_FIFO {priority}: "
+            f"{exc.strerror if isinstance(exc, OSError) else exc}); the loop may "
+            f"miss periods when the PC is busy; {REALTIME_FIX}"
+        )
     libc = ctypes.CDLL(ctypes.util.find_library("c"), use_errno=True)
     if libc.mlockall(_MCL_CURRENT | _MCL_FUTURE) != 0:
         err = ctypes.get_errno()
-        warnings.append(f"could not lock the loop's memory (mlockall: {os.strerror(err)}); "
-                        f"a page fault may stall a period; {REALTIME_FIX}")
+        warnings.append(
+            f"could not lock the loop's memory (mlockall: {os.strerror(err)}); "
+            f"a page fault may stall a period; {REALTIME_FIX}"
+        )
     return warnings
 
 

@@ -23,11 +23,24 @@ class ParamError(ValueError):
     """A parameter override or combination is invalid; the message says which and why."""
 
 
-def _p(default: Any, unit: str, source: str, lo: float | None = None, hi: float | None = None,
-       choices: tuple[str, ...] | None = None, lo_open: bool = False) -> Any:
+def _p(
+    default: Any,
+    unit: str,
+    source: str,
+    lo: float | None = None,
+    hi: float | None = None,
+    choices: tuple[str, ...] | None = None,
+    lo_open: bool = False,
+) -> Any:
     """A dataclass field with its unit, source and allowed range as metadata."""
-    meta = {"unit": unit, "source": source, "lo": lo, "hi": hi, "choices": choices,
-            "lo_open": lo_open}
+    meta = {
+        "unit": unit,
+        "source": source,
+        "lo": lo,
+        "hi": hi,
+        "choices": choices,
+        "lo_open": lo_open,
+    }
     return field(default=default, metadata=meta)
 
 
@@ -45,59 +58,100 @@ class Params:
     gravity: float = _p(9.81, "m/s^2", "paper: its gains are reproduced with 9.81", **POSITIVE)
     rail_length: float = _p(0.972, "m", "paper, section 3.1: the toothed rack", **POSITIVE)
     cart_length: float = _p(
-        0.0, "m", "assumption: the end stops act on the pinion, so the pinion's centre travels "
+        0.0,
+        "m",
+        "assumption: the end stops act on the pinion, so the pinion's centre travels "
         "the whole rack; give the cart a length to shorten the travel to rail_length - "
-        "cart_length", 0.0, 0.5)
-    pinion_radius: float = _p(0.01, "m", "assumption: visual only (the pinion angle is -x/r)",
-                              **POSITIVE)
+        "cart_length",
+        0.0,
+        0.5,
+    )
+    pinion_radius: float = _p(
+        0.01, "m", "assumption: visual only (the pinion angle is -x/r)", **POSITIVE
+    )
     endstop_timeconst: float = _p(
-        0.004, "s", "assumption: stiff, critically damped end stops (MuJoCo solreflimit)",
-        **POSITIVE)
+        0.004,
+        "s",
+        "assumption: stiff, critically damped end stops (MuJoCo solreflimit)",
+        **POSITIVE,
+    )
 
     # --- motor and drive (paper section 4, eq. 9) ----------------------------------------
     motor_gain: float = _p(0.625, "N/V", "paper, eq. (9): C1", **POSITIVE)
-    motor_damping: float = _p(2.812, "N*s/m", "paper, eq. (9): C2 (includes the rack's "
-                              "viscous friction)", 0.0)
+    motor_damping: float = _p(
+        2.812, "N*s/m", "paper, eq. (9): C2 (includes the rack's viscous friction)", 0.0
+    )
     cart_friction: float = _p(
-        1.22, "N", "calibrated: dry (Coulomb) friction between pinion and rack. Found with "
+        1.22,
+        "N",
+        "calibrated: dry (Coulomb) friction between pinion and rack. Found with "
         "scripts/calibrate_friction.py, a scan of `hold` (all other parameters default, seeds "
         "0-4): hunting_amplitude rises with friction (1.20 N: 0.067 m, 1.22 N: 0.076 m, "
         "1.25 N: 0.085 m, 1.30 N: 0.102 m). The paper's ~10 cm hunting (Fig. 7) needs at "
         "least 1.20 N for 0.07 m; the paper's settled release (Fig. 8, |theta| < 0.035 rad in "
-        "the last 5 s) allows at most ~1.25 N; 1.22 N sits inside both", 0.0, 50.0)
-    voltage_limit: float = _p(24.0, "V", "assumption: 24 V supply to the VNH3SP30 (the "
-                              "driver's supply range ends at 40 V; the motor is rated 30 V)",
-                              0.0, 40.0, lo_open=True)
+        "the last 5 s) allows at most ~1.25 N; 1.22 N sits inside both",
+        0.0,
+        50.0,
+    )
+    voltage_limit: float = _p(
+        24.0,
+        "V",
+        "assumption: 24 V supply to the VNH3SP30 (the "
+        "driver's supply range ends at 40 V; the motor is rated 30 V)",
+        0.0,
+        40.0,
+        lo_open=True,
+    )
     pwm_levels: int = _p(255, "count", "assumption: 8-bit PWM duty, +/-255 steps", 1, 65535)
 
     # --- sensing and timing (paper section 3.2) ------------------------------------------
-    x_resolution: float = _p(0.1091e-3, "m/count", "paper, section 3.2: motor encoder",
-                             **POSITIVE)
-    theta_resolution: float = _p(math.radians(0.1), "rad/count",
-                                 "paper, section 3.2: SM23-1800-50/5, 0.1 deg a count",
-                                 **POSITIVE)
-    control_rate: float = _p(50.0, "Hz", "paper, section 3.2: the PC polls 50 times a second",
-                             **POSITIVE)
-    latency: float = _p(0.004, "s", "assumption: request, reply and command at 115200 baud "
-                        "take about 4 ms, so a command acts 4 ms after its sample", 0.0, 1.0)
-    x_noise: float = _p(0.0, "m", "assumption: std of noise added to x before quantisation",
-                        0.0, 0.1)
-    theta_noise: float = _p(0.0, "rad", "assumption: std of noise added to theta before "
-                            "quantisation", 0.0, 0.1)
+    x_resolution: float = _p(0.1091e-3, "m/count", "paper, section 3.2: motor encoder", **POSITIVE)
+    theta_resolution: float = _p(
+        math.radians(0.1),
+        "rad/count",
+        "paper, section 3.2: SM23-1800-50/5, 0.1 deg a count",
+        **POSITIVE,
+    )
+    control_rate: float = _p(
+        50.0, "Hz", "paper, section 3.2: the PC polls 50 times a second", **POSITIVE
+    )
+    latency: float = _p(
+        0.004,
+        "s",
+        "assumption: request, reply and command at 115200 baud "
+        "take about 4 ms, so a command acts 4 ms after its sample",
+        0.0,
+        1.0,
+    )
+    x_noise: float = _p(
+        0.0, "m", "assumption: std of noise added to x before quantisation", 0.0, 0.1
+    )
+    theta_noise: float = _p(
+        0.0, "rad", "assumption: std of noise added to theta before quantisation", 0.0, 0.1
+    )
 
     # --- simulation ----------------------------------------------------------------------
-    physics_timestep: float = _p(0.001, "s", "assumption: 20 MuJoCo steps a control period",
-                                 **POSITIVE)
-    noslip_iterations: int = _p(20, "count", "assumption: MuJoCo noslip sweeps that make "
-                                "dry friction hold without creep", 0, 1000)
+    physics_timestep: float = _p(
+        0.001, "s", "assumption: 20 MuJoCo steps a control period", **POSITIVE
+    )
+    noslip_iterations: int = _p(
+        20,
+        "count",
+        "assumption: MuJoCo noslip sweeps that make dry friction hold without creep",
+        0,
+        1000,
+    )
 
     # --- LQR (paper section 4.1, eq. 10-12) ----------------------------------------------
-    lqr_design: str = _p("analytic", "-", "analytic: eq. (7)+(9) linearised (the paper's); "
-                         "mujoco: the MJCF linearised by finite differences; discrete: "
-                         "control.dlqr at control_rate", choices=("analytic", "mujoco",
-                                                                  "discrete"))
-    bryson_x: float = _p(0.1, "m", "paper, section 4.1: Bryson's rule, Q11 = 1/0.1^2",
-                         **POSITIVE)
+    lqr_design: str = _p(
+        "analytic",
+        "-",
+        "analytic: eq. (7)+(9) linearised (the paper's); "
+        "mujoco: the MJCF linearised by finite differences; discrete: "
+        "control.dlqr at control_rate",
+        choices=("analytic", "mujoco", "discrete"),
+    )
+    bryson_x: float = _p(0.1, "m", "paper, section 4.1: Bryson's rule, Q11 = 1/0.1^2", **POSITIVE)
     bryson_x_dot: float = _p(1.5, "m/s", "paper: Q22 = 1/1.5^2", **POSITIVE)
     bryson_theta: float = _p(0.7, "rad", "paper: Q33 = 1/0.7^2", **POSITIVE)
     bryson_theta_dot: float = _p(2.0, "rad/s", "paper: Q44 = 1/2^2", **POSITIVE)
@@ -106,44 +160,83 @@ class Params:
     # --- stiction compensation, eq. (13) -------------------------------------------------
     dither_amplitude: float = _p(1.5, "V", "paper, eq. (13); 0 turns it off", 0.0, 24.0)
     dither_width: float = _p(20.0, "s^2/m^2", "paper, eq. (13)", 0.0, 1e6)
-    compensation: str = _p("dither", "-", "dither: eq. (13), sign of the measured velocity; "
-                           "feedforward: the same shape with the sign of the LQR command, so "
-                           "it also pushes while the cart sticks (this project, issue #6)",
-                           choices=("dither", "feedforward"))
+    compensation: str = _p(
+        "dither",
+        "-",
+        "dither: eq. (13), sign of the measured velocity; "
+        "feedforward: the same shape with the sign of the LQR command, so "
+        "it also pushes while the cart sticks (this project, issue #6)",
+        choices=("dither", "feedforward"),
+    )
 
     # --- swing-up, eq. (14) --------------------------------------------------------------
-    swingup_law: str = _p("centred", "-", "paper: eq. (14) unchanged (K' = swingup_gain, no "
-                          "extra terms); centred: eq. (14)'s form with K' = centred_gain plus "
-                          "friction feed-forward, a centring term and a voltage cap, because "
-                          "the paper's law does not swing up the calibrated twin (docs/swingup.md)",
-                          choices=("paper", "centred"))
+    swingup_law: str = _p(
+        "centred",
+        "-",
+        "paper: eq. (14) unchanged (K' = swingup_gain, no "
+        "extra terms); centred: eq. (14)'s form with K' = centred_gain plus "
+        "friction feed-forward, a centring term and a voltage cap, because "
+        "the paper's law does not swing up the calibrated twin (docs/swingup.md)",
+        choices=("paper", "centred"),
+    )
     swingup_gain: float = _p(9.0, "V/J", "paper, eq. (14): K' found by trial", 0.0, 1000.0)
-    swingup_damping: float = _p(4.5, "V*s/m", "paper, eq. (14): about C2/C1, cancels the "
-                                "back-EMF (both laws)", -100.0, 100.0)
-    centred_gain: float = _p(20.0, "V/J", "this project: K' of the `centred` law, chosen by a "
-                             "sweep in the calibrated twin (docs/swingup.md)", 0.0, 1000.0)
-    centred_friction_ff: float = _p(3.2, "V", "this project, same sweep: the `centred` law adds "
-                                    "this in the direction of its energy term, to overcome the "
-                                    "rack's dry friction", 0.0, 24.0)
-    centred_x_gain: float = _p(5.0, "V/m", "this project, same sweep: the `centred` law's "
-                               "centring term -k x", 0.0, 1000.0)
-    centred_x_damping: float = _p(0.0, "V*s/m", "this project: the `centred` law's centring "
-                                  "term -k x_dot", 0.0, 1000.0)
-    centred_voltage: float = _p(10.0, "V", "this project, same sweep: the `centred` law's "
-                                "output is clipped to +/-centred_voltage", **POSITIVE)
-    fallback: str = _p("swingup", "-", "what acts when |theta| >= switch_angle: the swing-up, or "
-                       "off (0 V, e.g. hardware.py hold: lift the rod by hand into the LQR "
-                       "region)", choices=("swingup", "off"))
-    switch_angle: float = _p(0.4, "rad", "paper, section 5: LQR when |theta| < 0.4",
-                             **POSITIVE)
+    swingup_damping: float = _p(
+        4.5,
+        "V*s/m",
+        "paper, eq. (14): about C2/C1, cancels the back-EMF (both laws)",
+        -100.0,
+        100.0,
+    )
+    centred_gain: float = _p(
+        20.0,
+        "V/J",
+        "this project: K' of the `centred` law, chosen by a "
+        "sweep in the calibrated twin (docs/swingup.md)",
+        0.0,
+        1000.0,
+    )
+    centred_friction_ff: float = _p(
+        3.2,
+        "V",
+        "this project, same sweep: the `centred` law adds "
+        "this in the direction of its energy term, to overcome the "
+        "rack's dry friction",
+        0.0,
+        24.0,
+    )
+    centred_x_gain: float = _p(
+        5.0, "V/m", "this project, same sweep: the `centred` law's centring term -k x", 0.0, 1000.0
+    )
+    centred_x_damping: float = _p(
+        0.0, "V*s/m", "this project: the `centred` law's centring term -k x_dot", 0.0, 1000.0
+    )
+    centred_voltage: float = _p(
+        10.0,
+        "V",
+        "this project, same sweep: the `centred` law's output is clipped to +/-centred_voltage",
+        **POSITIVE,
+    )
+    fallback: str = _p(
+        "swingup",
+        "-",
+        "what acts when |theta| >= switch_angle: the swing-up, or "
+        "off (0 V, e.g. hardware.py hold: lift the rod by hand into the LQR "
+        "region)",
+        choices=("swingup", "off"),
+    )
+    switch_angle: float = _p(0.4, "rad", "paper, section 5: LQR when |theta| < 0.4", **POSITIVE)
 
     # --- rail-end protection (paper section 5) -------------------------------------------
-    brake_zone: float = _p(0.1, "m", "assumption: the last 0.1 m of travel at each end",
-                           0.0, 0.486)
-    brake_decel: float = _p(8.0, "m/s^2", "this project: the brake zone grows to the stopping "
-                            "distance v^2 / (2 brake_decel) + v / control_rate when the cart "
-                            "runs out fast (24 V brakes at about 13 m/s^2); 1e6 gives the "
-                            "paper's fixed zone", **POSITIVE)
+    brake_zone: float = _p(0.1, "m", "assumption: the last 0.1 m of travel at each end", 0.0, 0.486)
+    brake_decel: float = _p(
+        8.0,
+        "m/s^2",
+        "this project: the brake zone grows to the stopping "
+        "distance v^2 / (2 brake_decel) + v / control_rate when the cart "
+        "runs out fast (24 V brakes at about 13 m/s^2); 1e6 gives the "
+        "paper's fixed zone",
+        **POSITIVE,
+    )
     brake_gain: float = _p(30.0, "V*s/m", "paper, section 5: u = -30 Xdot", 0.0, 1000.0)
 
     def __post_init__(self) -> None:
@@ -157,22 +250,29 @@ class Params:
             raise ParamError(
                 f"control period 1/control_rate = {1.0 / self.control_rate:g} s is not a whole "
                 f"number of physics steps of physics_timestep = {self.physics_timestep:g} s "
-                f"(ratio {ratio:g}); choose values whose ratio is an integer")
+                f"(ratio {ratio:g}); choose values whose ratio is an integer"
+            )
         lat_steps = self.latency / self.physics_timestep
         if abs(lat_steps - round(lat_steps)) > 1e-6:
             raise ParamError(
                 f"latency = {self.latency:g} s is not a whole number of physics steps of "
-                f"{self.physics_timestep:g} s; use a multiple of physics_timestep")
+                f"{self.physics_timestep:g} s; use a multiple of physics_timestep"
+            )
         if round(lat_steps) > round(ratio):
             raise ParamError(
                 f"latency = {self.latency:g} s exceeds one control period "
-                f"({1.0 / self.control_rate:g} s); allowed range is 0 .. one period")
+                f"({1.0 / self.control_rate:g} s); allowed range is 0 .. one period"
+            )
         if self.cart_length >= self.rail_length:
-            raise ParamError(f"cart_length = {self.cart_length:g} m must be shorter than "
-                             f"rail_length = {self.rail_length:g} m")
+            raise ParamError(
+                f"cart_length = {self.cart_length:g} m must be shorter than "
+                f"rail_length = {self.rail_length:g} m"
+            )
         if 2 * self.brake_zone >= self.travel:
-            raise ParamError(f"brake_zone = {self.brake_zone:g} m leaves no free travel in "
-                             f"{self.travel:g} m; allowed range is 0 .. {self.travel / 2:g}")
+            raise ParamError(
+                f"brake_zone = {self.brake_zone:g} m leaves no free travel in "
+                f"{self.travel:g} m; allowed range is 0 .. {self.travel / 2:g}"
+            )
 
     # --- derived quantities (never stored twice) -------------------------------------------
     @property
@@ -220,14 +320,17 @@ def _check_field(f: dataclasses.Field, value: Any) -> None:
             raise ParamError(f"{f.name} = {value!r} is not allowed; allowed: {range_text(meta)}")
         return
     if isinstance(value, bool) or not isinstance(value, (int, float)) or math.isnan(value):
-        raise ParamError(f"{f.name} = {value!r} is not a number; allowed range "
-                         f"{range_text(meta)} {meta['unit']}")
+        raise ParamError(
+            f"{f.name} = {value!r} is not a number; allowed range {range_text(meta)} {meta['unit']}"
+        )
     lo, hi = meta["lo"], meta["hi"]
     bad_lo = lo is not None and (value <= lo if meta["lo_open"] else value < lo)
     bad_hi = hi is not None and value > hi
     if bad_lo or bad_hi or math.isinf(value):
-        raise ParamError(f"{f.name} = {value!r} {meta['unit']} is out of range; allowed range "
-                         f"{range_text(meta)} {meta['unit']}")
+        raise ParamError(
+            f"{f.name} = {value!r} {meta['unit']} is out of range; allowed range "
+            f"{range_text(meta)} {meta['unit']}"
+        )
 
 
 def param_fields() -> dict[str, dataclasses.Field]:

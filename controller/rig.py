@@ -64,13 +64,17 @@ def check_state(state: Sequence[float], params: Params) -> tuple[float, float, f
     says what is wrong with it: not 4 values, not finite, or x beyond the end stops."""
     values = tuple(float(v) for v in state)
     if len(values) != 4:
-        raise ValueError(f"initial state {tuple(state)!r} must have 4 values: x, x_dot, theta, "
-                         "theta_dot (m, m/s, rad, rad/s)")
+        raise ValueError(
+            f"initial state {tuple(state)!r} must have 4 values: x, x_dot, theta, "
+            "theta_dot (m, m/s, rad, rad/s)"
+        )
     if not all(math.isfinite(v) for v in values):
         raise ValueError(f"initial state {values!r} contains NaN or inf")
     if abs(values[0]) > params.x_limit:
-        raise ValueError(f"initial x = {values[0]:g} m is beyond the end stops at "
-                         f"+/-{params.x_limit:g} m; give |x| <= {params.x_limit:g}")
+        raise ValueError(
+            f"initial x = {values[0]:g} m is beyond the end stops at "
+            f"+/-{params.x_limit:g} m; give |x| <= {params.x_limit:g}"
+        )
     return values  # type: ignore[return-value]
 
 

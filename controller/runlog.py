@@ -26,6 +26,7 @@ from typing import IO, Any, NamedTuple
 
 import numpy as np
 
+
 class Row(NamedTuple):
     """One logged period; the fields are the columns above, then the rig's own values.
 
@@ -106,7 +107,7 @@ class RunLog:
     def close(self) -> None:
         """Flush and close the CSV file (the rows stay in memory)."""
         if self._writer is not None and not self.rows and not self._fh.closed:
-            self._writer.writerow(self.columns)          # an empty run still has a header
+            self._writer.writerow(self.columns)  # an empty run still has a header
         if self._fh is not None and not self._fh.closed:
             self._fh.flush()
             self._fh.close()
@@ -156,19 +157,24 @@ def read_log(path: str | Path, drop_truncated: bool = False) -> dict[str, np.nda
     out: dict[str, np.ndarray] = {}
     if rows and len(rows[-1]) != len(header):
         if not drop_truncated:
-            raise ValueError(f"log {name!r} line {len(rows) + 1} is cut short (the run was "
-                             "stopped while writing it); add --drop-truncated to use the "
-                             "complete rows before it")
+            raise ValueError(
+                f"log {name!r} line {len(rows) + 1} is cut short (the run was "
+                "stopped while writing it); add --drop-truncated to use the "
+                "complete rows before it"
+            )
         rows.pop()
         out = TruncatedLog()
         out.dropped_line = len(rows) + 2
     if not rows:
-        raise ValueError(f"log {name!r} has a header but no complete row; the run logged "
-                         "nothing to replay")
+        raise ValueError(
+            f"log {name!r} has a header but no complete row; the run logged nothing to replay"
+        )
     for k, row in enumerate(rows):
         if len(row) != len(header):
-            raise ValueError(f"log {name!r} line {k + 2} has {len(row)} fields, the header "
-                             f"{len(header)}; the file is damaged")
+            raise ValueError(
+                f"log {name!r} line {k + 2} has {len(row)} fields, the header "
+                f"{len(header)}; the file is damaged"
+            )
     for i, column in enumerate(header):
         values = [r[i] for r in rows]
         if column == "mode":
@@ -177,6 +183,7 @@ def read_log(path: str | Path, drop_truncated: bool = False) -> dict[str, np.nda
         try:
             out[column] = np.array([float(v) if v != "" else NAN for v in values])
         except ValueError as exc:
-            raise ValueError(f"log {name!r} column {column!r} has a value that is not a "
-                             f"number ({exc})") from None
+            raise ValueError(
+                f"log {name!r} column {column!r} has a value that is not a number ({exc})"
+            ) from None
     return out

@@ -57,19 +57,39 @@ class Scenario:
         return params if self.fallback is None else params.replace(fallback=self.fallback)
 
 
-SCENARIOS: dict[str, Scenario] = {s.name: s for s in (
-    Scenario("swingup", "paper Fig. 6: swing-up from hanging at rest, then the catch", 30.0),
-    Scenario("hold", "paper Fig. 7: held upright; the cart hunts about 10 cm (on the rig: lift "
-             "the rod into the LQR region by hand)", 60.0, fallback="off"),
-    Scenario("release", "paper Fig. 8: released from theta = -0.23 rad at rest", 10.0,
-             rig=False),
-    Scenario("kick", "paper Fig. 9: balanced, then theta_dot = -2 rad/s at t = 5 s", 20.0,
-             rig=False),
-    Scenario("free", "open loop: 0 V, rod released 0.3 rad from hanging", 10.0,
-             controller="zero", rig=False),
-    Scenario("chirp", "open loop: a seeded voltage chirp on the hanging rod", 10.0,
-             controller="chirp", rig=False),
-)}
+SCENARIOS: dict[str, Scenario] = {
+    s.name: s
+    for s in (
+        Scenario("swingup", "paper Fig. 6: swing-up from hanging at rest, then the catch", 30.0),
+        Scenario(
+            "hold",
+            "paper Fig. 7: held upright; the cart hunts about 10 cm (on the rig: lift "
+            "the rod into the LQR region by hand)",
+            60.0,
+            fallback="off",
+        ),
+        Scenario(
+            "release", "paper Fig. 8: released from theta = -0.23 rad at rest", 10.0, rig=False
+        ),
+        Scenario(
+            "kick", "paper Fig. 9: balanced, then theta_dot = -2 rad/s at t = 5 s", 20.0, rig=False
+        ),
+        Scenario(
+            "free",
+            "open loop: 0 V, rod released 0.3 rad from hanging",
+            10.0,
+            controller="zero",
+            rig=False,
+        ),
+        Scenario(
+            "chirp",
+            "open loop: a seeded voltage chirp on the hanging rod",
+            10.0,
+            controller="chirp",
+            rig=False,
+        ),
+    )
+}
 DEFAULT_SCENARIO = "swingup"
 CLOSED_LOOP = tuple(name for name, s in SCENARIOS.items() if s.controller == "supervisor")
 RIG_SCENARIOS = tuple(name for name, s in SCENARIOS.items() if s.rig)
@@ -80,14 +100,20 @@ def get_scenario(name: str) -> Scenario:
     try:
         return SCENARIOS[name]
     except KeyError:
-        raise ValueError(f"unknown scenario {name!r}; choose one of "
-                         f"{', '.join(SCENARIOS)}") from None
+        raise ValueError(
+            f"unknown scenario {name!r}; choose one of {', '.join(SCENARIOS)}"
+        ) from None
 
 
-def build_controller(scenario: Scenario, params: Params, seed: int = 0,
-                     duration: float | None = None,
-                     linearisation: tuple[np.ndarray, np.ndarray] | None = None,
-                     amplitude=None, width=None) -> Controller:
+def build_controller(
+    scenario: Scenario,
+    params: Params,
+    seed: int = 0,
+    duration: float | None = None,
+    linearisation: tuple[np.ndarray, np.ndarray] | None = None,
+    amplitude=None,
+    width=None,
+) -> Controller:
     """The scenario's controller. ``linearisation`` is the model's (A, B) for
     ``lqr_design = mujoco``; ``amplitude`` and ``width`` may give the compensation per element
     of a batch (see Supervisor)."""
@@ -108,18 +134,19 @@ def paper_failures(name: str, m: dict) -> list[str]:
     if name == "swingup" and (m["caught_at"] is None or m["caught_at"] > CATCH_WITHIN):
         failed.append(f"caught_at {m['caught_at']} (must be <= {CATCH_WITHIN:g} s)")
     if name == "release" and not m["theta_late_max"] < RELEASE_SETTLED:
-        failed.append(f"theta_late_max {m['theta_late_max']:.4f} (must be < "
-                      f"{RELEASE_SETTLED} rad)")
+        failed.append(f"theta_late_max {m['theta_late_max']:.4f} (must be < {RELEASE_SETTLED} rad)")
     if name == "kick":
         if m["mode_switches"] < 2:
             failed.append(f"{m['mode_switches']} mode switches (must be >= 2)")
         if not m["theta_late_max"] < KICK_SETTLED:
-            failed.append(f"theta_late_max {m['theta_late_max']:.4f} (must be < "
-                          f"{KICK_SETTLED} rad)")
+            failed.append(
+                f"theta_late_max {m['theta_late_max']:.4f} (must be < {KICK_SETTLED} rad)"
+            )
     lo, hi = HUNTING_BAND
     if name == "hold" and not lo <= m["hunting_amplitude"] <= hi:
-        failed.append(f"hunting_amplitude {m['hunting_amplitude']:.4f} (paper: ~0.1, must be "
-                      f"{lo}..{hi} m)")
+        failed.append(
+            f"hunting_amplitude {m['hunting_amplitude']:.4f} (paper: ~0.1, must be {lo}..{hi} m)"
+        )
     return failed
 
 

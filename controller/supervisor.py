@@ -47,9 +47,14 @@ class Supervisor:
             per element of a batch; ``params.dither_amplitude`` and ``dither_width`` by default.
     """
 
-    def __init__(self, params: Params, K: Sequence[float] | None = None,
-                 linearisation: tuple[np.ndarray, np.ndarray] | None = None,
-                 amplitude: Any = None, width: Any = None) -> None:
+    def __init__(
+        self,
+        params: Params,
+        K: Sequence[float] | None = None,
+        linearisation: tuple[np.ndarray, np.ndarray] | None = None,
+        amplitude: Any = None,
+        width: Any = None,
+    ) -> None:
         self.params = params
         gains = design_gains(params, linearisation) if K is None else np.asarray(K, float)
         self.K = tuple(float(k) for k in gains)
@@ -101,10 +106,19 @@ class Supervisor:
         if self._fallback_code == CODE[OFF]:
             return 0.0
         if not self._centred:
-            return laws.swingup(theta, theta_dot, x_dot, p.swingup_gain, p.swingup_damping,
-                                p.rod_mass, p.rod_length, p.gravity)
-        energy = laws.swingup(theta, theta_dot, 0.0, p.centred_gain, 0.0, p.rod_mass,
-                              p.rod_length, p.gravity)
+            return laws.swingup(
+                theta,
+                theta_dot,
+                x_dot,
+                p.swingup_gain,
+                p.swingup_damping,
+                p.rod_mass,
+                p.rod_length,
+                p.gravity,
+            )
+        energy = laws.swingup(
+            theta, theta_dot, 0.0, p.centred_gain, 0.0, p.rod_mass, p.rod_length, p.gravity
+        )
         u = energy + p.centred_friction_ff * laws.sgn(energy) + p.swingup_damping * x_dot
         u = u - (p.centred_x_gain * x + p.centred_x_damping * x_dot)
         return clip(u, -p.centred_voltage, p.centred_voltage)

@@ -29,9 +29,13 @@ class Firmware:
         on_event: called with (time s, a short text) on every change (arm, disarm, fault...).
     """
 
-    def __init__(self, pwm_levels: int, x_limit_counts: int,
-                 sample: Callable[[], tuple[int, int]],
-                 on_event: Callable[[float, str], None] = lambda t, text: None) -> None:
+    def __init__(
+        self,
+        pwm_levels: int,
+        x_limit_counts: int,
+        sample: Callable[[], tuple[int, int]],
+        on_event: Callable[[float, str], None] = lambda t, text: None,
+    ) -> None:
         self.pwm_levels = pwm_levels
         self.x_limit_counts = x_limit_counts
         self.sample = sample
@@ -65,7 +69,7 @@ class Firmware:
         if frame.type == MsgType.MOTOR_COMMAND:
             (duty,) = frame.fields()
             if abs(duty) > self.pwm_levels:
-                self.bad_frame(now)          # rejected, never clipped
+                self.bad_frame(now)  # rejected, never clipped
                 return None
             if self.armed:
                 self.duty = duty
@@ -81,8 +85,7 @@ class Firmware:
         self._bad_times.append(now)
         while len(self._bad_times) > STORM_FRAMES + 1:
             self._bad_times.popleft()
-        if (len(self._bad_times) > STORM_FRAMES
-                and now - self._bad_times[0] < STORM_WINDOW_S):
+        if len(self._bad_times) > STORM_FRAMES and now - self._bad_times[0] < STORM_WINDOW_S:
             self.latch(Fault.FRAMING_STORM, now)
 
     def tick(self, now: float, x_counts: int) -> None:
@@ -116,19 +119,19 @@ class Firmware:
 
     def _arm(self, now: float) -> None:
         if self.armed:
-            return                           # ARM while armed changes nothing
+            return  # ARM while armed changes nothing
         x, _ = self.sample()
         if abs(x) > self.x_limit_counts:
-            self.faults |= Fault.END_OF_TRAVEL     # refused: nothing is cleared
+            self.faults |= Fault.END_OF_TRAVEL  # refused: nothing is cleared
             self.on_event(now, "arm refused: cart beyond the rail")
             return
         cleared = self.faults
         self.faults = Fault(0)
         self.booted = False
         self.armed = True
-        self.duty = 0                        # nothing runs until the next MOTOR_COMMAND
-        self.last_command_t = now            # the watchdog starts at ARM
-        self._bad_times.clear()              # a fresh storm window
+        self.duty = 0  # nothing runs until the next MOTOR_COMMAND
+        self.last_command_t = now  # the watchdog starts at ARM
+        self._bad_times.clear()  # a fresh storm window
         self.on_event(now, f"armed (cleared {cleared.name})" if cleared else "armed")
 
     def _disarm(self, now: float, why: str) -> None:

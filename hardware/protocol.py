@@ -51,27 +51,27 @@ class Status(IntFlag):
     ARMED = 0x01
     MOTOR_ON = 0x02
     FAULT = 0x04
-    BOOTED = 0x08        # set at every reset, cleared by the first successful ARM
+    BOOTED = 0x08  # set at every reset, cleared by the first successful ARM
 
 
 class Fault(IntFlag):
     """Latched faults; they stay set until an ARM clears them."""
 
-    WATCHDOG = 0x01        # no valid MOTOR_COMMAND for 100 ms while armed
-    END_OF_TRAVEL = 0x02   # cart count beyond the rail
-    FRAMING_STORM = 0x04   # more than 10 bad frames within 1 s
+    WATCHDOG = 0x01  # no valid MOTOR_COMMAND for 100 ms while armed
+    END_OF_TRAVEL = 0x02  # cart count beyond the rail
+    FRAMING_STORM = 0x04  # more than 10 bad frames within 1 s
 
 
 #: Payload layouts (little-endian) and their exact lengths.
 PAYLOAD = {
     MsgType.STATE_REQUEST: struct.Struct("<"),
-    MsgType.MOTOR_COMMAND: struct.Struct("<h"),          # signed duty
+    MsgType.MOTOR_COMMAND: struct.Struct("<h"),  # signed duty
     MsgType.ARM: struct.Struct("<"),
     MsgType.DISARM: struct.Struct("<"),
     MsgType.VERSION_REQUEST: struct.Struct("<"),
-    MsgType.STATE_REPLY: struct.Struct("<iiIBB"),        # x, theta, t_us, status, faults
-    MsgType.ACK: struct.Struct("<BBh"),                  # status, faults, applied duty
-    MsgType.VERSION_REPLY: struct.Struct("<BBH"),        # major, minor, pwm_levels
+    MsgType.STATE_REPLY: struct.Struct("<iiIBB"),  # x, theta, t_us, status, faults
+    MsgType.ACK: struct.Struct("<BBh"),  # status, faults, applied duty
+    MsgType.VERSION_REPLY: struct.Struct("<BBH"),  # major, minor, pwm_levels
 }
 #: Types only the MCU sends; an MCU that receives one ignores it (no reply).
 REPLY_TYPES = (MsgType.STATE_REPLY, MsgType.ACK, MsgType.VERSION_REPLY)
@@ -126,8 +126,9 @@ def decode_frame(encoded: bytes) -> Frame:
         raise ProtocolError(f"unknown message type 0x{body[1]:02x}") from None
     payload = body[3:]
     if len(payload) != PAYLOAD[msg_type].size:
-        raise ProtocolError(f"{msg_type.name} payload of {len(payload)} bytes, expected "
-                            f"{PAYLOAD[msg_type].size}")
+        raise ProtocolError(
+            f"{msg_type.name} payload of {len(payload)} bytes, expected {PAYLOAD[msg_type].size}"
+        )
     return Frame(msg_type, body[2], payload)
 
 
@@ -221,18 +222,24 @@ def version_request(seq: int) -> bytes:
 
 def version_reply(seq: int, major: int, minor: int, pwm_levels: int) -> bytes:
     """MCU -> PC: the protocol version (1, 1) and the largest |duty| it accepts."""
-    return encode_frame(MsgType.VERSION_REPLY, seq,
-                        PAYLOAD[MsgType.VERSION_REPLY].pack(major, minor, pwm_levels))
+    return encode_frame(
+        MsgType.VERSION_REPLY, seq, PAYLOAD[MsgType.VERSION_REPLY].pack(major, minor, pwm_levels)
+    )
 
 
-def state_reply(seq: int, x_counts: int, theta_counts: int, t_us: int, status: int,
-                faults: int) -> bytes:
+def state_reply(
+    seq: int, x_counts: int, theta_counts: int, t_us: int, status: int, faults: int
+) -> bytes:
     """MCU -> PC: the counts (signed 32-bit), the MCU time (us, wraps at 2^32), flags."""
-    return encode_frame(MsgType.STATE_REPLY, seq, PAYLOAD[MsgType.STATE_REPLY].pack(
-        x_counts, theta_counts, t_us & 0xFFFFFFFF, status, faults))
+    return encode_frame(
+        MsgType.STATE_REPLY,
+        seq,
+        PAYLOAD[MsgType.STATE_REPLY].pack(
+            x_counts, theta_counts, t_us & 0xFFFFFFFF, status, faults
+        ),
+    )
 
 
 def ack(seq: int, status: int, faults: int, duty: int) -> bytes:
     """MCU -> PC: a command was handled; ``duty`` is the one now applied."""
     return encode_frame(MsgType.ACK, seq, PAYLOAD[MsgType.ACK].pack(status, faults, duty))
-

@@ -49,8 +49,10 @@ def latency_warning(port: str, sysfs: Path = Path("/sys/bus/usb-serial/devices")
     if timer is None or timer <= 1:
         return None
     name = os.path.basename(os.path.realpath(port))
-    return (f"{port}: USB-serial latency_timer is {timer} ms, which delays every reply; set it "
-            f"to 1 ms: echo 1 | sudo tee /sys/bus/usb-serial/devices/{name}/latency_timer")
+    return (
+        f"{port}: USB-serial latency_timer is {timer} ms, which delays every reply; set it "
+        f"to 1 ms: echo 1 | sudo tee /sys/bus/usb-serial/devices/{name}/latency_timer"
+    )
 
 
 class SerialRig(Rig):
@@ -72,9 +74,15 @@ class SerialRig(Rig):
     is needed to drive the motor again.
     """
 
-    def __init__(self, port, params: Params, baud: int = 115200,
-                 reply_timeout: float = REPLY_TIMEOUT, max_misses: int = 3,
-                 clock: Clock = SYSTEM_CLOCK) -> None:
+    def __init__(
+        self,
+        port,
+        params: Params,
+        baud: int = 115200,
+        reply_timeout: float = REPLY_TIMEOUT,
+        max_misses: int = 3,
+        clock: Clock = SYSTEM_CLOCK,
+    ) -> None:
         if isinstance(port, str):
             self.port_name, self._port_object = port, None
         else:
@@ -105,12 +113,17 @@ class SerialRig(Rig):
             self.ser = self._port_object
         else:
             try:
-                self.ser = serial.serial_for_url(self.port_name, baudrate=self.baud,
-                                                 timeout=0.001, write_timeout=0.05,
-                                                 exclusive=True)
+                self.ser = serial.serial_for_url(
+                    self.port_name,
+                    baudrate=self.baud,
+                    timeout=0.001,
+                    write_timeout=0.05,
+                    exclusive=True,
+                )
             except (serial.SerialException, ValueError, OSError) as exc:
-                raise RigFault(f"cannot open serial port {self.port_name!r}: {exc}; "
-                               f"{LIST_PORTS_HINT}") from None
+                raise RigFault(
+                    f"cannot open serial port {self.port_name!r}: {exc}; {LIST_PORTS_HINT}"
+                ) from None
             text = latency_warning(self.port_name)
             if text:
                 warnings.warn(text, LatencyTimerWarning, stacklevel=2)
@@ -125,29 +138,37 @@ class SerialRig(Rig):
         try:
             reply = self._transact(P.version_request, MsgType.VERSION_REPLY)
         except RigFault:
-            raise RigFault(f"the MCU on {self.port_name!r} answers but not VERSION_REQUEST: "
-                           "its firmware predates protocol v1.1; flash hardware/firmware "
-                           "(README, 'Flashing the firmware')") from None
+            raise RigFault(
+                f"the MCU on {self.port_name!r} answers but not VERSION_REQUEST: "
+                "its firmware predates protocol v1.1; flash hardware/firmware "
+                "(README, 'Flashing the firmware')"
+            ) from None
         major, minor, levels = reply.fields()
         if major != P.VERSION or minor < P.MINOR:
             self._safe_stop()
-            raise RigFault(f"the MCU speaks protocol v{major}.{minor}, this PC v{P.VERSION}."
-                           f"{P.MINOR}; flash the firmware of this version")
+            raise RigFault(
+                f"the MCU speaks protocol v{major}.{minor}, this PC v{P.VERSION}."
+                f"{P.MINOR}; flash the firmware of this version"
+            )
         if levels != self.params.pwm_levels:
             self._safe_stop()
-            raise RigFault(f"the MCU's PWM range is +/-{levels}, the parameters say "
-                           f"pwm_levels = {self.params.pwm_levels}; set --set "
-                           f"pwm_levels={levels} or flash matching firmware")
+            raise RigFault(
+                f"the MCU's PWM range is +/-{levels}, the parameters say "
+                f"pwm_levels = {self.params.pwm_levels}; set --set "
+                f"pwm_levels={levels} or flash matching firmware"
+            )
         self.version = (major, minor)
 
     def _arm(self) -> None:
-        self._may_arm = False                  # one ARM a session, whatever its outcome
+        self._may_arm = False  # one ARM a session, whatever its outcome
         ack = self._transact(P.arm, MsgType.ACK)
         status, faults, _ = ack.fields()
         if not status & Status.ARMED:
             self._safe_stop()
-            raise RigFault(f"the rig refused to arm (faults: {Fault(faults)!r}); "
-                           "check the cart is within the rail and try again")
+            raise RigFault(
+                f"the rig refused to arm (faults: {Fault(faults)!r}); "
+                "check the cart is within the rail and try again"
+            )
         self._armed = True
 
     def read(self) -> Reading:
@@ -160,8 +181,13 @@ class SerialRig(Rig):
         self._check_clock(t_us)
         period = 0.0 if self._last_read_t is None else t0 - self._last_read_t
         self._last_read_t = t0
-        return Reading(x, theta, t_us, flags=status | (faults << 8),
-                       extra={"rtt_ms": rtt * 1e3, "period_ms": period * 1e3})
+        return Reading(
+            x,
+            theta,
+            t_us,
+            flags=status | (faults << 8),
+            extra={"rtt_ms": rtt * 1e3, "period_ms": period * 1e3},
+        )
 
     def write(self, volts: float) -> float:
         """Send the PWM duty for ``volts``; return the volts the MCU reports it applied."""
@@ -171,15 +197,18 @@ class SerialRig(Rig):
             if self._may_arm:
                 self._arm()
             elif duty == 0:
-                return 0.0                     # stopped: 0 V and DISARM were already sent
+                return 0.0  # stopped: 0 V and DISARM were already sent
             else:
-                raise RigFault(f"{volts:.3g} V commanded but the rig is disarmed after a "
-                               "stop; it is re-armed only by a new run")
+                raise RigFault(
+                    f"{volts:.3g} V commanded but the rig is disarmed after a "
+                    "stop; it is re-armed only by a new run"
+                )
         ack = self._transact(lambda seq: P.motor_command(seq, duty), MsgType.ACK)
         now = self.clock.now()
         if self._last_command_sent is not None:
-            self._largest_command_gap = max(self._largest_command_gap,
-                                            now - self._last_command_sent)
+            self._largest_command_gap = max(
+                self._largest_command_gap, now - self._last_command_sent
+            )
         self._last_command_sent = now
         status, faults, applied = ack.fields()
         self._check_faults(status, faults)
@@ -220,14 +249,17 @@ class SerialRig(Rig):
                     f"requests (last: {expected.name} seq {seq}, each given "
                     f"{self.reply_timeout * 1e3:g} ms; {self._timing_text()}); safe stop: "
                     "0 V commanded and disarmed. Check the cable, the baud rate and that the "
-                    "firmware speaks protocol v1 (hardware/PROTOCOL.md)")
+                    "firmware speaks protocol v1 (hardware/PROTOCOL.md)"
+                )
 
     def _send(self, data: bytes) -> None:
         try:
             self.ser.write(data)
         except (serial.SerialException, OSError) as exc:
-            raise RigFault(f"serial port {self.port_name!r} vanished while writing ({exc}); "
-                           "check the USB cable and the rig's power") from None
+            raise RigFault(
+                f"serial port {self.port_name!r} vanished while writing ({exc}); "
+                "check the USB cable and the rig's power"
+            ) from None
 
     def _await(self, seq: int, expected: MsgType) -> P.Frame | None:
         """The reply to ``seq``, or None after ``reply_timeout``. The buffer is read once more
@@ -237,11 +269,13 @@ class SerialRig(Rig):
             try:
                 data = self.ser.read(max(1, self.ser.in_waiting))
             except (serial.SerialException, OSError) as exc:
-                raise RigFault(f"serial port {self.port_name!r} vanished while reading "
-                               f"({exc}); check the USB cable and the rig's power") from None
+                raise RigFault(
+                    f"serial port {self.port_name!r} vanished while reading "
+                    f"({exc}); check the USB cable and the rig's power"
+                ) from None
             for frame in self.decoder.feed(data):
                 if frame.seq == seq and frame.type == expected:
-                    return frame            # anything else (stale, duplicate) is discarded
+                    return frame  # anything else (stale, duplicate) is discarded
             if self.clock.now() >= deadline:
                 return None
 
@@ -251,16 +285,20 @@ class SerialRig(Rig):
             self._safe_stop()
             fault = Fault(faults)
             hint = self._timing_text() if fault & Fault.WATCHDOG else ""
-            raise RigFault(f"the rig reports fault {fault!r} (status {Status(status)!r}); "
-                           f"the motor is off and disarmed. {_hint(fault)}"
-                           f"{'; ' + hint if hint else ''}. Then re-run to re-arm")
+            raise RigFault(
+                f"the rig reports fault {fault!r} (status {Status(status)!r}); "
+                f"the motor is off and disarmed. {_hint(fault)}"
+                f"{'; ' + hint if hint else ''}. Then re-run to re-arm"
+            )
         if self._armed and (not status & Status.ARMED or status & Status.BOOTED):
             self._safe_stop()
-            raise RigFault(f"the MCU reset during the run: it reports disarmed with no fault "
-                           f"(status {Status(status)!r}), as after power-on; its encoder "
-                           "counts re-zeroed where the cart and rod stood. Check the rig's "
-                           "power supply and reset line, re-centre the cart, hang the rod "
-                           "still, then re-run")
+            raise RigFault(
+                f"the MCU reset during the run: it reports disarmed with no fault "
+                f"(status {Status(status)!r}), as after power-on; its encoder "
+                "counts re-zeroed where the cart and rod stood. Check the rig's "
+                "power supply and reset line, re-centre the cart, hang the rod "
+                "still, then re-run"
+            )
 
     def _check_clock(self, t_us: int) -> None:
         """The MCU's clock only moves forward (modulo its 2^32 us wrap): a step back is a
@@ -268,9 +306,11 @@ class SerialRig(Rig):
         last, self._last_t_us = self._last_t_us, t_us
         if last is not None and (t_us - last) % (1 << 32) >= 1 << 31:
             self._safe_stop()
-            raise RigFault(f"the MCU reset during the run: its clock went back from {last} us "
-                           f"to {t_us} us. Check the rig's power supply and reset line, "
-                           "re-centre the cart, then re-run")
+            raise RigFault(
+                f"the MCU reset during the run: its clock went back from {last} us "
+                f"to {t_us} us. Check the rig's power supply and reset line, "
+                "re-centre the cart, then re-run"
+            )
 
     def _timing_text(self) -> str:
         """What the PC measured of its own timing, for fault messages (ms)."""
@@ -279,9 +319,11 @@ class SerialRig(Rig):
         def ago(t):
             return "never" if t is None else f"{(now - t) * 1e3:.1f} ms ago"
 
-        return (f"the PC sent its last motor command {ago(self._last_command_sent)} and saw "
-                f"its last reply {ago(self._last_reply_seen)}; the largest gap between its "
-                f"commands was {self._largest_command_gap * 1e3:.1f} ms")
+        return (
+            f"the PC sent its last motor command {ago(self._last_command_sent)} and saw "
+            f"its last reply {ago(self._last_reply_seen)}; the largest gap between its "
+            f"commands was {self._largest_command_gap * 1e3:.1f} ms"
+        )
 
     def _safe_stop(self) -> None:
         """0 V and DISARM without waiting for replies (they may never come)."""
@@ -301,8 +343,8 @@ def _hint(fault: Fault) -> str:
 
 _FAULT_HINTS = {
     Fault.WATCHDOG: "The MCU saw no motor command for 100 ms: check the PC's load, the cable "
-                    "and the USB adapter's latency",
+    "and the USB adapter's latency",
     Fault.END_OF_TRAVEL: "The cart count went beyond the rail: re-centre the cart by hand and "
-                         "restart the MCU to zero the encoder",
+    "restart the MCU to zero the encoder",
     Fault.FRAMING_STORM: "Many corrupt frames arrived: check the cable, ground and baud rate",
 }

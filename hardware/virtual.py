@@ -17,7 +17,7 @@ from typing import TYPE_CHECKING
 
 import serial
 
-if TYPE_CHECKING:                 # only for the annotations: no twin import at run time
+if TYPE_CHECKING:  # only for the annotations: no twin import at run time
     from hardware.emulator import Mcu
 
 #: The MCU's periodic tick in virtual time, s (the real-time emulator polls at 0.5 ms too).
@@ -43,9 +43,9 @@ class VirtualLink:
         self.is_open = True
         self._now = 0.0
         self._next_tick = 0.0
-        self._to_mcu: list[tuple[float, bytes]] = []   # (arrival time, bytes)
+        self._to_mcu: list[tuple[float, bytes]] = []  # (arrival time, bytes)
         self._to_pc: list[tuple[float, bytes]] = []
-        self._line_free_pc = 0.0                        # when each direction's line is idle
+        self._line_free_pc = 0.0  # when each direction's line is idle
         self._line_free_mcu = 0.0
 
     # --- the clock (for SerialRig and the pacer) -------------------------------------------

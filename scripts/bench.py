@@ -92,24 +92,41 @@ def batch(params: Params, seconds: float, size: int, nthread: int) -> float:
     from twin.batch import Case, run_batch
 
     t0 = time.perf_counter()
-    run_batch(params, [params.dither_amplitude] * size, [params.dither_width] * size,
-              [Case("hold", params.cart_friction, 0)], duration=seconds, nthread=nthread)
+    run_batch(
+        params,
+        [params.dither_amplitude] * size,
+        [params.dither_width] * size,
+        [Case("hold", params.cart_friction, 0)],
+        duration=seconds,
+        nthread=nthread,
+    )
     return size * seconds / (time.perf_counter() - t0)
 
 
-ROWS = ("physics alone (reference model)", "closed loop hold, full pipeline",
-        "closed loop hold, dm_control Environment", "batch, 1 thread", "batch, 2 threads")
-RATIOS = (("closed loop / physics alone", 1, 0, 0.9),
-          ("single loop / dm_control loop", 1, 2, 2.0),
-          ("batch 2 threads / 1 thread", 4, 3, 1.75))
+ROWS = (
+    "physics alone (reference model)",
+    "closed loop hold, full pipeline",
+    "closed loop hold, dm_control Environment",
+    "batch, 1 thread",
+    "batch, 2 threads",
+)
+RATIOS = (
+    ("closed loop / physics alone", 1, 0, 0.9),
+    ("single loop / dm_control loop", 1, 2, 2.0),
+    ("batch 2 threads / 1 thread", 4, 3, 1.75),
+)
 
 
 def one_round(params: Params, seconds: float, size: int, first: bool) -> list[float]:
     """Every row once, interleaved."""
     loop_rate, log = closed_loop(params, seconds)
-    return [physics_alone(params, log, check=first), loop_rate,
-            dm_control_loop(params, seconds), batch(params, seconds / 4, size, 1),
-            batch(params, seconds / 4, size, 2)]
+    return [
+        physics_alone(params, log, check=first),
+        loop_rate,
+        dm_control_loop(params, seconds),
+        batch(params, seconds / 4, size, 1),
+        batch(params, seconds / 4, size, 2),
+    ]
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -125,15 +142,18 @@ def main(argv: list[str] | None = None) -> int:
     print(f"{'row':44s} {'sim s / wall s: median':>23s} {'min':>8s} {'max':>8s}")
     for i, name in enumerate(ROWS):
         rates = [r[i] for r in rounds]
-        print(f"{name:44s} {statistics.median(rates):23.1f} {min(rates):8.1f} "
-              f"{max(rates):8.1f}")
-    print(f"{'ratio (paired within each round)':44s} {'median':>23s} {'min':>8s} {'max':>8s}"
-          f"  {'bar':>5s}")
+        print(f"{name:44s} {statistics.median(rates):23.1f} {min(rates):8.1f} {max(rates):8.1f}")
+    print(
+        f"{'ratio (paired within each round)':44s} {'median':>23s} {'min':>8s} {'max':>8s}"
+        f"  {'bar':>5s}"
+    )
     for name, top, bottom, bar in RATIOS:
         ratios = [r[top] / r[bottom] for r in rounds]
         median = statistics.median(ratios)
-        print(f"{name:44s} {median:23.2f} {min(ratios):8.2f} {max(ratios):8.2f}  "
-              f">={bar:g} {'ok' if median >= bar else 'BELOW'}")
+        print(
+            f"{name:44s} {median:23.2f} {min(ratios):8.2f} {max(ratios):8.2f}  "
+            f">={bar:g} {'ok' if median >= bar else 'BELOW'}"
+        )
     return 0
 
 

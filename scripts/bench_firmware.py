@@ -16,7 +16,7 @@ import sys
 import time
 from pathlib import Path
 
-sys.path[0] = str(Path(__file__).resolve().parent.parent)   # the packages, not scripts/
+sys.path[0] = str(Path(__file__).resolve().parent.parent)  # the packages, not scripts/
 
 from controller.loop import run
 from controller.pacing import RealTimePacer
@@ -44,8 +44,13 @@ def in_the_loop(seconds: float) -> float:
     rig = SerialRig(link, params, clock=link)
     t0 = time.perf_counter()
     with rig:
-        run(rig, Supervisor(params), seconds, params,
-            pacer=RealTimePacer(params.control_period, clock=link))
+        run(
+            rig,
+            Supervisor(params),
+            seconds,
+            params,
+            pacer=RealTimePacer(params.control_period, clock=link),
+        )
     return seconds / (time.perf_counter() - t0)
 
 
@@ -54,8 +59,10 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seconds", type=float, default=10.0, help="AVR seconds per case")
     args = parser.parse_args(argv)
     avr.build()
-    rows = {"simavr alone (idle firmware)": simavr_alone(args.seconds),
-            "firmware + twin + SerialRig, swing-up": in_the_loop(args.seconds)}
+    rows = {
+        "simavr alone (idle firmware)": simavr_alone(args.seconds),
+        "firmware + twin + SerialRig, swing-up": in_the_loop(args.seconds),
+    }
     print(f"ATmega16 at {avr.F_CPU / 1e6:g} MHz, {args.seconds:g} AVR s each")
     for name, factor in rows.items():
         print(f"  {name:40s} {factor:6.2f} AVR s / wall s")

@@ -15,7 +15,7 @@ import sys
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
-sys.path[0] = str(ROOT)      # `hardware` is the package, not scripts/hardware.py
+sys.path[0] = str(ROOT)  # `hardware` is the package, not scripts/hardware.py
 
 from controller.cli import add_param_args, params_from_args  # noqa: E402
 from controller.loop import run  # noqa: E402
@@ -27,15 +27,18 @@ from hardware.serial_rig import SerialRig  # noqa: E402
 
 def measure(params, seconds: float, observers=()) -> dict:
     """Run the loop against a fresh emulator; return the timing statistics."""
-    emu = subprocess.Popen([sys.executable, "scripts/emulate_rig.py", "--init", "0,0,0.02,0"],
-                           cwd=ROOT, stdout=subprocess.PIPE, text=True)
+    emu = subprocess.Popen(
+        [sys.executable, "scripts/emulate_rig.py", "--init", "0,0,0.02,0"],
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        text=True,
+    )
     try:
         port = emu.stdout.readline().split()[1]
         pacer = RealTimePacer(params.control_period)
         log = RunLog()
         with SerialRig(port, params) as rig:
-            run(rig, Supervisor(params), seconds, params, log, pacer=pacer,
-                observers=observers)
+            run(rig, Supervisor(params), seconds, params, log, pacer=pacer, observers=observers)
         stats = timing_stats(pacer.periods, log.column("rtt_ms"), params.control_period)
         return {**stats, "overruns": pacer.overruns, "periods": len(pacer.periods)}
     finally:
@@ -46,10 +49,16 @@ def measure(params, seconds: float, observers=()) -> dict:
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seconds", type=float, default=20.0)
-    parser.add_argument("--viewer", action="store_true",
-                        help="also measure with the meshcat viewer and shadow twin attached")
-    parser.add_argument("--no-realtime", action="store_true",
-                        help="measure the loop at normal priority (as hardware.py --no-realtime)")
+    parser.add_argument(
+        "--viewer",
+        action="store_true",
+        help="also measure with the meshcat viewer and shadow twin attached",
+    )
+    parser.add_argument(
+        "--no-realtime",
+        action="store_true",
+        help="measure the loop at normal priority (as hardware.py --no-realtime)",
+    )
     add_param_args(parser)
     args = parser.parse_args(argv)
     params = params_from_args(args)
@@ -60,8 +69,10 @@ def main(argv: list[str] | None = None) -> int:
     runs = {"no viewer": measure(params, args.seconds)}
     if args.viewer:
         runs["meshcat viewer + shadow"] = measure(params, args.seconds, viewer_observers(params))
-    print(f"emulator over a pty, {args.seconds:g} s of {params.control_period * 1e3:.0f} ms "
-          "periods (ms unless stated):")
+    print(
+        f"emulator over a pty, {args.seconds:g} s of {params.control_period * 1e3:.0f} ms "
+        "periods (ms unless stated):"
+    )
     names = list(runs)
     print(f"  {'':18s} " + " ".join(f"{n:>24s}" for n in names))
     for key in runs[names[0]]:

@@ -27,14 +27,21 @@ def _job(args):
     p = params.replace(cart_friction=friction)
     hold, _ = run_scenario("hold", get_scenario("hold").base_params(p), seed)
     release, _ = run_scenario("release", get_scenario("release").base_params(p), seed)
-    return friction, seed, hold["hunting_amplitude"], hold["theta_late_max"], \
-        release["theta_late_max"], hold["fell"] or release["fell"]
+    return (
+        friction,
+        seed,
+        hold["hunting_amplitude"],
+        hold["theta_late_max"],
+        release["theta_late_max"],
+        hold["fell"] or release["fell"],
+    )
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--frictions", type=float, nargs="+",
-                        default=[1.1, 1.15, 1.2, 1.22, 1.25, 1.3, 1.4])
+    parser.add_argument(
+        "--frictions", type=float, nargs="+", default=[1.1, 1.15, 1.2, 1.22, 1.25, 1.3, 1.4]
+    )
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2, 3, 4])
     add_param_args(parser)
     args = parser.parse_args(argv)
@@ -42,20 +49,28 @@ def main(argv: list[str] | None = None) -> int:
     jobs = [(params, f, s) for f in args.frictions for s in args.seeds]
     with ProcessPoolExecutor(2) as pool:
         results = list(tqdm(pool.map(_job, jobs), total=len(jobs), desc="hold+release"))
-    print(f"{'friction N':>10s} {'hunt min':>9s} {'hunt max':>9s} {'hold th':>8s} "
-          f"{'release th':>10s}  ok")
+    print(
+        f"{'friction N':>10s} {'hunt min':>9s} {'hunt max':>9s} {'hold th':>8s} "
+        f"{'release th':>10s}  ok"
+    )
     feasible = []
     for f in args.frictions:
         rows = [r for r in results if r[0] == f]
         hunt = [r[2] for r in rows]
         hold_th = max(r[3] for r in rows)
         rel_th = max(r[4] for r in rows)
-        ok = (HUNT_BAND[0] <= min(hunt) and max(hunt) <= HUNT_BAND[1] and rel_th < RELEASE_BAR
-              and not any(r[5] for r in rows))
+        ok = (
+            HUNT_BAND[0] <= min(hunt)
+            and max(hunt) <= HUNT_BAND[1]
+            and rel_th < RELEASE_BAR
+            and not any(r[5] for r in rows)
+        )
         if ok:
             feasible.append(f)
-        print(f"{f:10.3f} {min(hunt):9.4f} {max(hunt):9.4f} {hold_th:8.4f} {rel_th:10.4f}  "
-              f"{'yes' if ok else 'no'}")
+        print(
+            f"{f:10.3f} {min(hunt):9.4f} {max(hunt):9.4f} {hold_th:8.4f} {rel_th:10.4f}  "
+            f"{'yes' if ok else 'no'}"
+        )
     if not feasible:
         print("no friction level meets both bars; widen --frictions")
         return 1

@@ -33,20 +33,30 @@ from twin.simrig import HANGING_AT_REST
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--tcp", type=int, metavar="PORT",
-                        help="serve on socket://127.0.0.1:PORT instead of a pty (0: any)")
-    parser.add_argument("--init", help="initial true state X,XDOT,THETA,THETADOT "
-                                       "(default: hanging at rest)")
+    parser.add_argument(
+        "--tcp",
+        type=int,
+        metavar="PORT",
+        help="serve on socket://127.0.0.1:PORT instead of a pty (0: any)",
+    )
+    parser.add_argument(
+        "--init", help="initial true state X,XDOT,THETA,THETADOT (default: hanging at rest)"
+    )
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--faults", help="faults to inject, e.g. drop=0.01,flip=0.01")
     parser.add_argument("--duration", type=float, help="stop after this many seconds")
-    parser.add_argument("--trace", action="store_true",
-                        help="print an EVENT line for every motor command")
-    parser.add_argument("--firmware", metavar="PATH.elf",
-                        help="run this build of the rig's firmware under simavr instead of "
-                             "the Python model (make -C hardware/firmware all sim)")
-    parser.add_argument("--no-realtime", action="store_true",
-                        help="do not ask for real-time scheduling")
+    parser.add_argument(
+        "--trace", action="store_true", help="print an EVENT line for every motor command"
+    )
+    parser.add_argument(
+        "--firmware",
+        metavar="PATH.elf",
+        help="run this build of the rig's firmware under simavr instead of "
+        "the Python model (make -C hardware/firmware all sim)",
+    )
+    parser.add_argument(
+        "--no-realtime", action="store_true", help="do not ask for real-time scheduling"
+    )
     add_param_args(parser)
     args = parser.parse_args(argv)
     params = params_from_args(args)
@@ -55,28 +65,36 @@ def main(argv: list[str] | None = None) -> int:
     except ValueError as exc:
         fail(str(exc), code=2)
     if args.duration is not None and not args.duration > 0:
-        fail(f"--duration {args.duration} s must be positive (or leave it out to run until "
-             "stopped)", code=2)
+        fail(
+            f"--duration {args.duration} s must be positive (or leave it out to run until stopped)",
+            code=2,
+        )
     init = parse_state(args.init, params) if args.init else HANGING_AT_REST
     try:
-        emulator = Emulator(params, init, args.seed, faults, args.tcp, trace=args.trace,
-                            firmware=args.firmware)
+        emulator = Emulator(
+            params, init, args.seed, faults, args.tcp, trace=args.trace, firmware=args.firmware
+        )
     except (OSError, RuntimeError, ValueError) as exc:
         fail(f"cannot start the emulator: {exc}", code=2)
     signal.signal(signal.SIGTERM, lambda *_: sys.exit(0))
     try:
         port = emulator.open()
     except OSError as exc:
-        fail(f"cannot open the emulator's port ({exc}); for --tcp pick a free port, or 0 for "
-             "any", code=2)
+        fail(
+            f"cannot open the emulator's port ({exc}); for --tcp pick a free port, or 0 for any",
+            code=2,
+        )
     if not args.no_realtime:
         for text in enter_realtime(LOOP_PRIORITY + 10):
             print(f"warning: {text}", file=sys.stderr, flush=True)
     print(f"PORT {port}", flush=True)
     if args.firmware:
-        print("note: the simulated firmware answers in 5-9 ms (its UART at 115200 baud plus "
-              "the simulation); run hardware.py with --reply-timeout 0.02", file=sys.stderr,
-              flush=True)
+        print(
+            "note: the simulated firmware answers in 5-9 ms (its UART at 115200 baud plus "
+            "the simulation); run hardware.py with --reply-timeout 0.02",
+            file=sys.stderr,
+            flush=True,
+        )
     normal_interrupts()
     try:
         emulator.serve(args.duration)

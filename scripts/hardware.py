@@ -25,8 +25,16 @@ from controller.cli import quiet_startup_interrupts
 
 quiet_startup_interrupts("the port was not opened and the motor was not driven")
 
-from controller.cli import (add_param_args, add_viewer_args, check_writable, fail,
-                            format_table, params_from_args, print_json, run_main)
+from controller.cli import (
+    add_param_args,
+    add_viewer_args,
+    check_writable,
+    fail,
+    format_table,
+    params_from_args,
+    print_json,
+    run_main,
+)
 from controller.loop import RunAborted, run
 from controller.metrics import compute_metrics
 from controller.pacing import RealTimePacer, enter_realtime, is_realtime, timing_stats
@@ -56,44 +64,74 @@ class DrillFault:
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--port", required=True,
-                        help="serial device or pyserial URL, e.g. /dev/ttyUSB0, "
-                             "socket://127.0.0.1:5555")
+    parser.add_argument(
+        "--port",
+        required=True,
+        help="serial device or pyserial URL, e.g. /dev/ttyUSB0, socket://127.0.0.1:5555",
+    )
     parser.add_argument("--baud", type=int, default=115200)
-    parser.add_argument("--reply-timeout", type=float, default=REPLY_TIMEOUT, metavar="S",
-                        help=f"wait this long for each reply (default {REPLY_TIMEOUT} s)")
+    parser.add_argument(
+        "--reply-timeout",
+        type=float,
+        default=REPLY_TIMEOUT,
+        metavar="S",
+        help=f"wait this long for each reply (default {REPLY_TIMEOUT} s)",
+    )
     parser.add_argument("--scenario", choices=RIG_SCENARIOS, default="hold")
-    parser.add_argument("--duration", type=float, help="s (default: the scenario's, " + ", ".join(
-        f"{name} {get_scenario(name).duration:g}" for name in RIG_SCENARIOS) + ")")
+    parser.add_argument(
+        "--duration",
+        type=float,
+        help="s (default: the scenario's, "
+        + ", ".join(f"{name} {get_scenario(name).duration:g}" for name in RIG_SCENARIOS)
+        + ")",
+    )
     parser.add_argument("--log", metavar="PATH.csv", help="write the run log as CSV")
     parser.add_argument("--json", action="store_true", help="last line: metrics as JSON")
-    parser.add_argument("--drill-fault-at", type=float, metavar="S",
-                        help="raise an error in the controller at S s (safety drill)")
-    parser.add_argument("--no-realtime", action="store_true",
-                        help="do not ask for real-time scheduling (SCHED_FIFO, locked memory)")
+    parser.add_argument(
+        "--drill-fault-at",
+        type=float,
+        metavar="S",
+        help="raise an error in the controller at S s (safety drill)",
+    )
+    parser.add_argument(
+        "--no-realtime",
+        action="store_true",
+        help="do not ask for real-time scheduling (SCHED_FIFO, locked memory)",
+    )
     add_viewer_args(parser, what="the measured state live")
-    parser.add_argument("--shadow", action="store_true",
-                        help="with --viewer: add a translucent twin run from the same commands")
+    parser.add_argument(
+        "--shadow",
+        action="store_true",
+        help="with --viewer: add a translucent twin run from the same commands",
+    )
     add_param_args(parser)
     args = parser.parse_args(argv)
-    return run_main(_run, args, "before the run started; the motor was not driven "
-                                "(0 V, disarmed)")
+    return run_main(_run, args, "before the run started; the motor was not driven (0 V, disarmed)")
 
 
 def _run(args) -> int:
     scenario = get_scenario(args.scenario)
-    params = params_from_args(args, scenario)          # hold: fallback off, lift the rod by hand
+    params = params_from_args(args, scenario)  # hold: fallback off, lift the rod by hand
     duration = args.duration if args.duration is not None else scenario.duration
     if not (duration > 0 and math.isfinite(duration)):
-        fail(f"--duration {args.duration} s must be a positive number of seconds, e.g. "
-             f"--duration 30 (or leave it out: {args.scenario} runs "
-             f"{scenario.duration:g} s)", code=2)
+        fail(
+            f"--duration {args.duration} s must be a positive number of seconds, e.g. "
+            f"--duration 30 (or leave it out: {args.scenario} runs "
+            f"{scenario.duration:g} s)",
+            code=2,
+        )
     if not 0 < args.baud <= MAX_BAUD:
-        fail(f"--baud {args.baud} is not a line rate; give the rate the firmware uses, "
-             f"e.g. --baud 115200 (1 .. {MAX_BAUD})", code=2)
+        fail(
+            f"--baud {args.baud} is not a line rate; give the rate the firmware uses, "
+            f"e.g. --baud 115200 (1 .. {MAX_BAUD})",
+            code=2,
+        )
     if not 0.001 <= args.reply_timeout <= params.control_period:
-        fail(f"--reply-timeout {args.reply_timeout} s must be between 0.001 s and one control "
-             f"period ({params.control_period} s)", code=2)
+        fail(
+            f"--reply-timeout {args.reply_timeout} s must be between 0.001 s and one control "
+            f"period ({params.control_period} s)",
+            code=2,
+        )
     check_writable(args.log, "--log")
     controller = build_controller(scenario, params)
     if args.drill_fault_at is not None:
@@ -102,7 +140,7 @@ def _run(args) -> int:
     rig = SerialRig(args.port, params, baud=args.baud, reply_timeout=args.reply_timeout)
     log = RunLog(args.log)
     observers = start_viewer(args, params) if args.viewer == "meshcat" else []
-    if not args.no_realtime:             # after the viewer: its processes stay at normal priority
+    if not args.no_realtime:  # after the viewer: its processes stay at normal priority
         for text in enter_realtime():
             print(f"warning: {text}", file=sys.stderr, flush=True)
     try:
@@ -119,9 +157,14 @@ def _run(args) -> int:
         for observer in observers:
             getattr(observer, "stop", lambda: None)()
     metrics = compute_metrics(log.arrays(), params, controller.K)
-    metrics = {"scenario": args.scenario, "port": args.port, **metrics,
-               **timing_stats(pacer.periods, log.column("rtt_ms"), params.control_period),
-               "overruns": pacer.overruns, "realtime": is_realtime()}
+    metrics = {
+        "scenario": args.scenario,
+        "port": args.port,
+        **metrics,
+        **timing_stats(pacer.periods, log.column("rtt_ms"), params.control_period),
+        "overruns": pacer.overruns,
+        "realtime": is_realtime(),
+    }
     print(format_table(metrics))
     print(_summary(log, args))
     if args.json:

@@ -24,8 +24,9 @@ def _fmt(v) -> str:
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seeds", type=int, nargs="+", default=list(regress.SEEDS))
-    parser.add_argument("--update", action="store_true",
-                        help="write the results as the new baselines")
+    parser.add_argument(
+        "--update", action="store_true", help="write the results as the new baselines"
+    )
     parser.add_argument("--workers", type=int, default=2, help="processes (2 cores here)")
     parser.add_argument("--verbose", action="store_true", help="print every metric")
     add_param_args(parser)
@@ -40,11 +41,15 @@ def main(argv: list[str] | None = None) -> int:
     print(f"{'scenario':9s} {'seed':>4s} {'metric':18s} {'now':>10s} {'baseline':>10s}  verdict")
     for r in rows:
         if args.verbose or r.verdict in ("worse", "better"):
-            print(f"{r.scenario:9s} {r.seed:4d} {r.metric:18s} {_fmt(r.now):>10s} "
-                  f"{_fmt(r.base):>10s}  {r.verdict}")
+            print(
+                f"{r.scenario:9s} {r.seed:4d} {r.metric:18s} {_fmt(r.now):>10s} "
+                f"{_fmt(r.base):>10s}  {r.verdict}"
+            )
     counts = {v: sum(r.verdict == v for r in rows) for v in ("same", "better", "worse")}
-    print(f"{len(results)} runs, {len(rows)} metrics: {counts['same']} same, "
-          f"{counts['better']} better, {counts['worse']} worse")
+    print(
+        f"{len(results)} runs, {len(rows)} metrics: {counts['same']} same, "
+        f"{counts['better']} better, {counts['worse']} worse"
+    )
     if regressions:
         print("REGRESSIONS:")
         for line in regressions:

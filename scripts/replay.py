@@ -1,7 +1,7 @@
 """Replay a run log from sim.py or hardware.py in the meshcat viewer, or export it as HTML.
 
-    python scripts/replay.py runs/hold.csv --viewer meshcat [--speed 2]
-    python scripts/replay.py runs/rig.csv --record runs/rig.html
+python scripts/replay.py runs/hold.csv --viewer meshcat [--speed 2]
+python scripts/replay.py runs/rig.csv --record runs/rig.html
 """
 
 from __future__ import annotations
@@ -11,14 +11,20 @@ import sys
 import time
 from pathlib import Path
 
-sys.path[0] = str(Path(__file__).resolve().parent.parent)   # the packages, not scripts/
+sys.path[0] = str(Path(__file__).resolve().parent.parent)  # the packages, not scripts/
 
 from controller.cli import normal_interrupts, quiet_startup_interrupts
 
 quiet_startup_interrupts("nothing was replayed or written")
 
-from controller.cli import (add_param_args, add_viewer_args, check_writable,
-                            exit_cleanly_on_sigterm, fail, params_from_args)
+from controller.cli import (
+    add_param_args,
+    add_viewer_args,
+    check_writable,
+    exit_cleanly_on_sigterm,
+    fail,
+    params_from_args,
+)
 from controller.runlog import read_log
 
 
@@ -28,8 +34,11 @@ def main(argv: list[str] | None = None) -> int:
     add_viewer_args(parser, default="meshcat", what="the replay")
     parser.add_argument("--speed", type=float, default=1.0, help="F times real time")
     parser.add_argument("--record", metavar="PATH.html", help="write an HTML animation")
-    parser.add_argument("--drop-truncated", action="store_true",
-                        help="replay a log whose last row was cut short, without that row")
+    parser.add_argument(
+        "--drop-truncated",
+        action="store_true",
+        help="replay a log whose last row was cut short, without that row",
+    )
     add_param_args(parser)
     args = parser.parse_args(argv)
     exit_cleanly_on_sigterm()
@@ -42,8 +51,11 @@ def main(argv: list[str] | None = None) -> int:
     except (OSError, ValueError) as exc:
         fail(f"cannot replay {args.log!r}: {exc}", code=2)
     if getattr(log, "dropped_line", None):
-        print(f"warning: {args.log}: the last row (line {log.dropped_line}) was cut short and "
-              "is left out", file=sys.stderr)
+        print(
+            f"warning: {args.log}: the last row (line {log.dropped_line}) was cut short and "
+            "is left out",
+            file=sys.stderr,
+        )
     from twin.viewer import RigScene, export_html, log_states, open_visualizer
 
     if args.record:

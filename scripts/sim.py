@@ -1,10 +1,10 @@
 """Run a scenario on the MuJoCo twin, headless by default, and print its metrics.
 
-    python scripts/sim.py                       # swingup, metrics table, plot under runs/
-    python scripts/sim.py --scenario hold --json --log runs/hold.csv
-    python scripts/sim.py --scenario free --init 0,0,2.6,0 --set cart_friction=0
-    python scripts/sim.py --viewer meshcat --scenario kick --speed 0.5
-    python scripts/sim.py --scenario swingup --record runs/swingup.html
+python scripts/sim.py                       # swingup, metrics table, plot under runs/
+python scripts/sim.py --scenario hold --json --log runs/hold.csv
+python scripts/sim.py --scenario free --init 0,0,2.6,0 --set cart_friction=0
+python scripts/sim.py --viewer meshcat --scenario kick --speed 0.5
+python scripts/sim.py --scenario swingup --record runs/swingup.html
 """
 
 from __future__ import annotations
@@ -17,8 +17,17 @@ from controller.cli import quiet_startup_interrupts
 
 quiet_startup_interrupts("the run had not started; nothing was written")
 
-from controller.cli import (add_param_args, add_viewer_args, check_writable, fail,
-                            format_table, params_from_args, parse_state, print_json, run_main)
+from controller.cli import (
+    add_param_args,
+    add_viewer_args,
+    check_writable,
+    fail,
+    format_table,
+    params_from_args,
+    parse_state,
+    print_json,
+    run_main,
+)
 from controller.loop import RunAborted
 from controller.pacing import RealTimePacer
 from controller.runlog import RunLog
@@ -39,22 +48,32 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--init", help="initial true state X,XDOT,THETA,THETADOT (SI)")
     parser.add_argument("--seed", type=int, default=0, help="seed of noise and perturbation")
     parser.add_argument("--log", metavar="PATH.csv", help="write the run log as CSV")
-    parser.add_argument("--plot", metavar="PATH.png",
-                        help="plot x, theta, u, mode vs t (default runs/SCENARIO.png)")
+    parser.add_argument(
+        "--plot", metavar="PATH.png", help="plot x, theta, u, mode vs t (default runs/SCENARIO.png)"
+    )
     parser.add_argument("--no-plot", action="store_true", help="do not write a plot")
     parser.add_argument("--json", action="store_true", help="last line: metrics as JSON")
     add_viewer_args(parser, what="the run, paced to real time")
-    parser.add_argument("--speed", type=float, default=1.0,
-                        help="with a viewer: F times faster (or slower) than real time")
-    parser.add_argument("--record", metavar="PATH.html",
-                        help="write a self-contained HTML animation of the run")
+    parser.add_argument(
+        "--speed",
+        type=float,
+        default=1.0,
+        help="with a viewer: F times faster (or slower) than real time",
+    )
+    parser.add_argument(
+        "--record", metavar="PATH.html", help="write a self-contained HTML animation of the run"
+    )
     add_param_args(parser)
     args = parser.parse_args(argv)
+    # The physics engine after --help (which does not need it), still under the quiet start-up:
+    # a Ctrl-C inside MuJoCo's import would otherwise surface as its ImportError.
+    import twin.scenarios  # noqa: F401
+
     return run_main(_main, args, "outside the run (before or after it); nothing was lost")
 
 
 def _main(args) -> int:
-    from twin.scenarios import run_scenario       # MuJoCo: not needed for --help
+    from twin.scenarios import run_scenario  # MuJoCo: not needed for --help
 
     scenario = get_scenario(args.scenario)
     params = params_from_args(args, scenario)
@@ -72,8 +91,16 @@ def _main(args) -> int:
     viewer = start_viewer(args, params) if args.viewer == "meshcat" else None
     pacer = RealTimePacer(params.control_period, args.speed) if viewer else None
     try:
-        metrics, _ = run_scenario(scenario.name, params, args.seed, duration, init, log,
-                                  observers=[viewer] if viewer else [], pacer=pacer)
+        metrics, _ = run_scenario(
+            scenario.name,
+            params,
+            args.seed,
+            duration,
+            init,
+            log,
+            observers=[viewer] if viewer else [],
+            pacer=pacer,
+        )
     except RunAborted as exc:
         fail(str(exc), code=130 if exc.interrupted else 1)
     finally:
@@ -85,10 +112,14 @@ def _main(args) -> int:
     if args.log:
         print(f"log: {args.log}")
     if not args.no_plot:
-        from twin.plots import plot_run     # matplotlib: imported only when a plot is made
+        from twin.plots import plot_run  # matplotlib: imported only when a plot is made
 
-        plot = plot_run(log.arrays(), params, args.plot or f"runs/{scenario.name}.png",
-                        f"{scenario.name}: {scenario.description}")
+        plot = plot_run(
+            log.arrays(),
+            params,
+            args.plot or f"runs/{scenario.name}.png",
+            f"{scenario.name}: {scenario.description}",
+        )
         print(f"plot: {plot}")
     if args.record:
         path = export_html(log.arrays(), params, args.record, None)

@@ -36,9 +36,13 @@ def _case(args):
     s, _ = run_scenario("swingup", p)
     k, _ = run_scenario("kick", p)
     clear = p.x_limit - 0.01
-    ok = (s["caught_at"] is not None and s["caught_at"] <= CATCH_WITHIN
-          and s["theta_late_max"] < KICK_SETTLED and k["theta_late_max"] < KICK_SETTLED
-          and max(s["max_abs_x"], k["max_abs_x"]) < clear)
+    ok = (
+        s["caught_at"] is not None
+        and s["caught_at"] <= CATCH_WITHIN
+        and s["theta_late_max"] < KICK_SETTLED
+        and k["theta_late_max"] < KICK_SETTLED
+        and max(s["max_abs_x"], k["max_abs_x"]) < clear
+    )
     return ok, s["caught_at"]
 
 
@@ -47,22 +51,25 @@ def main(argv: list[str] | None = None) -> int:
     add_param_args(parser)
     params = params_from_args(parser.parse_args(argv))
     candidates = [dict(zip(GRID, values)) for values in itertools.product(*GRID.values())]
-    jobs = [(params.replace(swingup_law="centred", **c), f) for c in candidates
-            for f in FRICTIONS]
+    jobs = [(params.replace(swingup_law="centred", **c), f) for c in candidates for f in FRICTIONS]
     with ProcessPoolExecutor(2) as pool:
         results = list(tqdm(pool.map(_case, jobs), total=len(jobs), desc="candidates x cases"))
     ranked = []
     for i, c in enumerate(candidates):
-        cases = results[i * len(FRICTIONS):(i + 1) * len(FRICTIONS)]
+        cases = results[i * len(FRICTIONS) : (i + 1) * len(FRICTIONS)]
         passed = sum(ok for ok, _ in cases)
         worst = max((t if t is not None else 99.0) for _, t in cases)
         ranked.append((-passed, worst, c))
     ranked.sort(key=lambda r: (r[0], r[1]))
-    print(f"objective: cases passed out of {len(FRICTIONS)} (frictions {FRICTIONS} N), "
-          "then worst catch time")
+    print(
+        f"objective: cases passed out of {len(FRICTIONS)} (frictions {FRICTIONS} N), "
+        "then worst catch time"
+    )
     for neg, worst, c in ranked[:10]:
-        print(f"{-neg}/{len(FRICTIONS)}  worst catch {worst:5.2f} s  " +
-              " ".join(f"--set {k}={v:g}" for k, v in c.items()))
+        print(
+            f"{-neg}/{len(FRICTIONS)}  worst catch {worst:5.2f} s  "
+            + " ".join(f"--set {k}={v:g}" for k, v in c.items())
+        )
     return 0
 
 

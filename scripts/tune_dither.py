@@ -43,8 +43,11 @@ def require_optuna():
     try:
         import optuna
     except ImportError:
-        fail("--optimise needs optuna, which is not installed: pip install -e '.[tune]' "
-             "(or run without --optimise)", code=2)
+        fail(
+            "--optimise needs optuna, which is not installed: pip install -e '.[tune]' "
+            "(or run without --optimise)",
+            code=2,
+        )
     return optuna
 
 
@@ -68,18 +71,36 @@ def optimise(params, cases, trials: int, seed: int, amp_range, width_range, thre
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--grid", default="10x10", help="amplitudes x widths (default 10x10)")
-    parser.add_argument("--amplitude", type=float, nargs=2, default=[0.0, 5.0],
-                        metavar=("LO", "HI"), help="V, linear (default 0 5)")
-    parser.add_argument("--width", type=float, nargs=2, default=[1.0, 300.0],
-                        metavar=("LO", "HI"), help="s^2/m^2, logarithmic (default 1 300)")
+    parser.add_argument(
+        "--amplitude",
+        type=float,
+        nargs=2,
+        default=[0.0, 5.0],
+        metavar=("LO", "HI"),
+        help="V, linear (default 0 5)",
+    )
+    parser.add_argument(
+        "--width",
+        type=float,
+        nargs=2,
+        default=[1.0, 300.0],
+        metavar=("LO", "HI"),
+        help="s^2/m^2, logarithmic (default 1 300)",
+    )
     parser.add_argument("--spread", type=float, default=0.3, help="friction +-fraction")
     parser.add_argument("--levels", type=int, default=4, help="friction levels")
     parser.add_argument("--seeds", type=int, default=3, help="hold seeds a friction level")
     parser.add_argument("--no-kick", action="store_true", help="score hold only")
-    parser.add_argument("--duration", type=float,
-                        help=f"hold length, s (default {HOLD.duration:g})")
-    parser.add_argument("--optimise", type=int, default=0, metavar="N",
-                        help="after the grid, N optuna trials (batched)")
+    parser.add_argument(
+        "--duration", type=float, help=f"hold length, s (default {HOLD.duration:g})"
+    )
+    parser.add_argument(
+        "--optimise",
+        type=int,
+        default=0,
+        metavar="N",
+        help="after the grid, N optuna trials (batched)",
+    )
     parser.add_argument("--seed", type=int, default=0, help="seeds the cases and optuna")
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--out", default="runs/tune", help="folder for the CSV and PNG")
@@ -88,47 +109,81 @@ def main(argv: list[str] | None = None) -> int:
     params = tuning.scoring_params(params_from_args(args, HOLD))
     hold_s = HOLD.duration if args.duration is None else args.duration
     if args.optimise:
-        require_optuna()                 # before the grid: fail in a second, not in minutes
+        require_optuna()  # before the grid: fail in a second, not in minutes
     n_amp, n_width = parse_grid(args.grid)
     amps, widths = tuning.grid(tuple(args.amplitude), tuple(args.width), n_amp, n_width)
     paper_in_batch = params.compensation == "dither"
-    if paper_in_batch:                   # the paper's eq. (13) setting, scored alongside
+    if paper_in_batch:  # the paper's eq. (13) setting, scored alongside
         amps = np.append(amps, tuning.PAPER[0])
         widths = np.append(widths, tuning.PAPER[1])
-    cases = [tuning.Case(c.scenario, c.friction, c.seed + args.seed) for c in
-             tuning.make_cases(params, args.spread, args.levels, args.seeds, not args.no_kick)]
+    cases = [
+        tuning.Case(c.scenario, c.friction, c.seed + args.seed)
+        for c in tuning.make_cases(params, args.spread, args.levels, args.seeds, not args.no_kick)
+    ]
 
-    seconds = {name: hold_s if name == "hold" else get_scenario(name).duration
-               for name in dict.fromkeys(k.scenario for k in cases)}
+    seconds = {
+        name: hold_s if name == "hold" else get_scenario(name).duration
+        for name in dict.fromkeys(k.scenario for k in cases)
+    }
     periods = sum(round(d * params.control_rate) for d in seconds.values())
     total = periods * (1 + -(-args.optimise // 10) + (not paper_in_batch))
     hold_cases = sum(c.scenario == "hold" for c in cases)
-    print(f"compensation: {params.compensation}; {len(amps)} candidates x {len(cases)} cases "
-          f"({hold_cases} hold x {hold_s:g} s, {len(cases) - hold_cases} kick x "
-          f"{get_scenario('kick').duration:g} s); "
-          f"x_noise {params.x_noise:.3g} m, theta_noise {params.theta_noise:.3g} rad, "
-          f"latency {params.latency * 1e3:g} ms; frictions "
-          f"{sorted({round(c.friction, 3) for c in cases})} N")
+    print(
+        f"compensation: {params.compensation}; {len(amps)} candidates x {len(cases)} cases "
+        f"({hold_cases} hold x {hold_s:g} s, {len(cases) - hold_cases} kick x "
+        f"{get_scenario('kick').duration:g} s); "
+        f"x_noise {params.x_noise:.3g} m, theta_noise {params.theta_noise:.3g} rad, "
+        f"latency {params.latency * 1e3:g} ms; frictions "
+        f"{sorted({round(c.friction, 3) for c in cases})} N"
+    )
     print(f"objective: {tuning.OBJECTIVE}")
     t0 = time.perf_counter()
     with tqdm(total=total, desc="control periods (all candidates at once)") as bar:
         scores = tuning.score(params, amps, widths, cases, args.threads, bar.update, hold_s)
-        extra = optimise(params, cases, args.optimise, args.seed, tuple(args.amplitude),
-                         tuple(args.width), args.threads, bar) if args.optimise else []
-        paper_scores = scores if paper_in_batch else tuning.score(
-            params.replace(compensation="dither"), [tuning.PAPER[0]], [tuning.PAPER[1]],
-            cases, args.threads, bar.update, hold_s)
+        extra = (
+            optimise(
+                params,
+                cases,
+                args.optimise,
+                args.seed,
+                tuple(args.amplitude),
+                tuple(args.width),
+                args.threads,
+                bar,
+            )
+            if args.optimise
+            else []
+        )
+        paper_scores = (
+            scores
+            if paper_in_batch
+            else tuning.score(
+                params.replace(compensation="dither"),
+                [tuning.PAPER[0]],
+                [tuning.PAPER[1]],
+                cases,
+                args.threads,
+                bar.update,
+                hold_s,
+            )
+        )
     wall = time.perf_counter() - t0
     out = Path(args.out)
     scores.write_csv(out / f"{params.compensation}.csv", params.compensation)
-    png = tuning.heatmap(scores, n_amp, n_width, out / f"{params.compensation}_heatmap.png",
-                         f"{params.compensation}: worst-case hold hunting over "
-                         f"{hold_cases} cases")
+    png = tuning.heatmap(
+        scores,
+        n_amp,
+        n_width,
+        out / f"{params.compensation}_heatmap.png",
+        f"{params.compensation}: worst-case hold hunting over {hold_cases} cases",
+    )
     every = sum(extra, scores)
     sim_s = len(every.amplitude) * sum(seconds[c.scenario] for c in cases)
-    print(f"scored {len(every.amplitude)} candidates in {wall:.1f} s wall "
-          f"({sim_s / wall:.0f} simulated s per wall s); CSV {out}/{params.compensation}.csv; "
-          f"heatmap {png}")
+    print(
+        f"scored {len(every.amplitude)} candidates in {wall:.1f} s wall "
+        f"({sim_s / wall:.0f} simulated s per wall s); CSV {out}/{params.compensation}.csv; "
+        f"heatmap {png}"
+    )
     paper = paper_scores.summary(len(paper_scores.amplitude) - 1)
     _print_summary("paper eq. (13)", paper)
     try:
@@ -139,19 +194,23 @@ def main(argv: list[str] | None = None) -> int:
     _print_summary("best", best)
     ratio = best["hunting_amplitude_worst"] / paper["hunting_amplitude_worst"]
     print(f"worst-case hunting: best / paper = {ratio:.3f}")
-    print(f"recommendation: --set compensation={params.compensation} "
-          f"--set dither_amplitude={best['amplitude']:.3g} "
-          f"--set dither_width={best['width']:.3g}")
+    print(
+        f"recommendation: --set compensation={params.compensation} "
+        f"--set dither_amplitude={best['amplitude']:.3g} "
+        f"--set dither_width={best['width']:.3g}"
+    )
     return 0
 
 
 def _print_summary(label: str, s: dict) -> None:
     state = "REJECTED" if s["rejected"] else "ok"
-    print(f"{label:18s} amplitude {s['amplitude']:.3g} V width {s['width']:.3g}: "
-          f"hunting worst {s['hunting_amplitude_worst'] * 100:.2f} cm mean "
-          f"{s['hunting_amplitude_mean'] * 100:.2f} cm; theta_pp worst "
-          f"{s['theta_pp_worst']:.4f} rad; u_rms worst {s['u_rms_worst']:.2f} V; "
-          f"falls {s['falls']}; endstop hits {s['endstop_hits']} [{state}]")
+    print(
+        f"{label:18s} amplitude {s['amplitude']:.3g} V width {s['width']:.3g}: "
+        f"hunting worst {s['hunting_amplitude_worst'] * 100:.2f} cm mean "
+        f"{s['hunting_amplitude_mean'] * 100:.2f} cm; theta_pp worst "
+        f"{s['theta_pp_worst']:.4f} rad; u_rms worst {s['u_rms_worst']:.2f} V; "
+        f"falls {s['falls']}; endstop hits {s['endstop_hits']} [{state}]"
+    )
 
 
 if __name__ == "__main__":

@@ -10,9 +10,17 @@ import numpy as np
 import pytest
 
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
-FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--no-first-run",
-         "--disable-background-networking", "--disable-component-update", "--disable-sync",
-         "--use-gl=swiftshader", "--enable-unsafe-swiftshader"]
+FLAGS = [
+    "--headless",
+    "--no-sandbox",
+    "--disable-gpu",
+    "--no-first-run",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+    "--use-gl=swiftshader",
+    "--enable-unsafe-swiftshader",
+]
 
 
 def require_browser():
@@ -57,5 +65,5 @@ def screenshots(url: str, times: list[float], path_prefix) -> list[np.ndarray]:
 
 def foreground_pixels(image: np.ndarray) -> int:
     """Pixels that differ clearly from the background gradient (the rig's parts)."""
-    background = np.median(image, axis=1, keepdims=True)     # per-row gradient colour
+    background = np.median(image, axis=1, keepdims=True)  # per-row gradient colour
     return int((np.abs(image - background).sum(axis=2) > 60).sum())

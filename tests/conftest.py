@@ -6,12 +6,15 @@ import pytest
 
 
 def pytest_addoption(parser: pytest.Parser) -> None:
-    parser.addoption("--rig-port", default=None,
-                     help="serial port of a real rig; tests marked 'rig' run only with it")
+    parser.addoption(
+        "--rig-port",
+        default=None,
+        help="serial port of a real rig; tests marked 'rig' run only with it",
+    )
 
 
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
-    for item in items:              # one port, one test at a time: all on one test worker
+    for item in items:  # one port, one test at a time: all on one test worker
         if "rig" in item.keywords:
             item.add_marker(pytest.mark.xdist_group("rig"))
     if config.getoption("--rig-port"):

@@ -21,9 +21,13 @@ class EmulatorProcess:
         self.port = ""
 
     def __enter__(self) -> EmulatorProcess:
-        self.proc = subprocess.Popen([sys.executable, "scripts/emulate_rig.py", *self.args],
-                                     cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                                     text=True)
+        self.proc = subprocess.Popen(
+            [sys.executable, "scripts/emulate_rig.py", *self.args],
+            cwd=ROOT,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
         first = self.proc.stdout.readline()
         if not first.startswith("PORT "):
             self.proc.kill()

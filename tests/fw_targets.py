@@ -26,10 +26,11 @@ from hardware.emulator import Mcu
 from hardware.firmware import Firmware
 
 PARAMS = Params()
-X_LIMIT = math.ceil(PARAMS.x_limit / PARAMS.x_resolution) + 20       # 4475 counts
+X_LIMIT = math.ceil(PARAMS.x_limit / PARAMS.x_resolution) + 20  # 4475 counts
 TICK_S = 0.0005
-FIRMWARE = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))),
-                        "hardware", "firmware")
+FIRMWARE = os.path.join(
+    os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "hardware", "firmware"
+)
 BUILD = os.path.join(FIRMWARE, "build")
 
 
@@ -37,8 +38,8 @@ class Target:
     """Bytes in at ``now``, time passing in ticks, reply frames out."""
 
     name = "?"
-    decodes_encoders = False     # True where counts come from quadrature edges
-    reply_s = 0.0                # the longest time a reply takes to come out, s
+    decodes_encoders = False  # True where counts come from quadrature edges
+    reply_s = 0.0  # the longest time a reply takes to come out, s
 
     def __init__(self) -> None:
         self.now = 0.0
@@ -154,21 +155,26 @@ def make(args: list[str]) -> None:
     need = ["make", "gcc"] + (["avr-gcc"] if "all" in args or "sim" in args else [])
     missing = [tool for tool in need if shutil.which(tool) is None]
     if missing:
-        text = (f"needs {', '.join(missing)}: apt-get install gcc-avr avr-libc simavr "
-                "libsimavr-dev libelf-dev (.ci/run does)")
+        text = (
+            f"needs {', '.join(missing)}: apt-get install gcc-avr avr-libc simavr "
+            "libsimavr-dev libelf-dev (.ci/run does)"
+        )
         if os.environ.get("CI"):
             pytest.fail(f"CI must run the firmware tests: {text}")
         pytest.skip(text)
     os.makedirs(BUILD, exist_ok=True)
-    with open(os.path.join(BUILD, ".make.lock"), "w") as lock:   # one make at a time across
-        fcntl.flock(lock, fcntl.LOCK_EX)                            # the test workers
-        r = subprocess.run(["make", "-s", "-C", FIRMWARE, *args], capture_output=True,
-                           text=True)
+    with open(os.path.join(BUILD, ".make.lock"), "w") as lock:  # one make at a time across
+        fcntl.flock(lock, fcntl.LOCK_EX)  # the test workers
+        r = subprocess.run(["make", "-s", "-C", FIRMWARE, *args], capture_output=True, text=True)
     assert r.returncode == 0, r.stderr + r.stdout
 
 
-_SAMPLE = ctypes.CFUNCTYPE(None, ctypes.POINTER(ctypes.c_int32), ctypes.POINTER(ctypes.c_int32),
-                           ctypes.POINTER(ctypes.c_uint32))
+_SAMPLE = ctypes.CFUNCTYPE(
+    None,
+    ctypes.POINTER(ctypes.c_int32),
+    ctypes.POINTER(ctypes.c_int32),
+    ctypes.POINTER(ctypes.c_uint32),
+)
 
 
 def core_library() -> ctypes.CDLL:
@@ -177,8 +183,7 @@ def core_library() -> ctypes.CDLL:
     lib = ctypes.CDLL(os.path.join(BUILD, "libfwcore.so"))
     lib.fw_state_size.restype = ctypes.c_uint16
     lib.fw_init.argtypes = [ctypes.c_void_p, ctypes.c_int32, ctypes.c_int16, _SAMPLE]
-    lib.fw_rx_byte.argtypes = [ctypes.c_void_p, ctypes.c_uint8, ctypes.c_uint32,
-                               ctypes.c_void_p]
+    lib.fw_rx_byte.argtypes = [ctypes.c_void_p, ctypes.c_uint8, ctypes.c_uint32, ctypes.c_void_p]
     lib.fw_rx_byte.restype = ctypes.c_uint8
     lib.fw_tick.argtypes = [ctypes.c_void_p, ctypes.c_uint32, ctypes.c_int32]
     lib.fw_duty.argtypes = [ctypes.c_void_p]
@@ -208,7 +213,7 @@ class CoreTarget(Target):
         def sample(x, theta, t_us):
             x[0], theta[0], t_us[0] = self.counts[0], self.counts[1], self._us()
 
-        self._sample = _SAMPLE(sample)            # kept alive as long as the state
+        self._sample = _SAMPLE(sample)  # kept alive as long as the state
         self.lib.fw_init(self.state, X_LIMIT, PARAMS.pwm_levels, self._sample)
         self._out = ctypes.create_string_buffer(32)
 
@@ -241,7 +246,7 @@ class AvrTarget(Target):
 
     name = "avr"
     decodes_encoders = True
-    reply_s = 0.004              # 7-byte request in, 21-byte reply out at 115200 baud
+    reply_s = 0.004  # 7-byte request in, 21-byte reply out at 115200 baud
 
     def __init__(self) -> None:
         super().__init__()
@@ -251,14 +256,15 @@ class AvrTarget(Target):
         self.avr = avr
         self.lib = avr._library()
         with avr._quiet_stdout():
-            self.sim = self.lib.fwsim_new(os.path.join(BUILD, "rig.elf").encode(), avr.F_CPU,
-                                          115200)
+            self.sim = self.lib.fwsim_new(
+                os.path.join(BUILD, "rig.elf").encode(), avr.F_CPU, 115200
+            )
         assert self.sim
         self._buf = (ctypes.c_uint8 * 4096)()
         self._cycles = (ctypes.c_uint64 * 4096)()
-        self.sent_at: list[float] = []           # when each byte came out, s
-        self._rx_free = 0.0                       # when the RX queue will be empty, s
-        self.wait(0.005)                          # the firmware's set-up
+        self.sent_at: list[float] = []  # when each byte came out, s
+        self._rx_free = 0.0  # when the RX queue will be empty, s
+        self.wait(0.005)  # the firmware's set-up
 
     def __del__(self) -> None:
         if getattr(self, "sim", None):

@@ -37,7 +37,7 @@ def _address(hex_addr: str) -> str:
     ip_hex, port_hex = hex_addr.split(":")
     raw = bytes.fromhex(ip_hex)
     # /proc/net/tcp{,6} print each 32-bit word in host (little-endian) order.
-    raw = b"".join(raw[i:i + 4][::-1] for i in range(0, len(raw), 4))
+    raw = b"".join(raw[i : i + 4][::-1] for i in range(0, len(raw), 4))
     return f"{ipaddress.ip_address(raw)}:{int(port_hex, 16)}"
 
 
@@ -48,7 +48,7 @@ def listening(pid: int) -> list[str]:
     for table in ("/proc/net/tcp", "/proc/net/tcp6"):
         for line in Path(table).read_text().splitlines()[1:]:
             fields = line.split()
-            if fields[3] == "0A" and int(fields[9]) in inodes:       # 0A: LISTEN
+            if fields[3] == "0A" and int(fields[9]) in inodes:  # 0A: LISTEN
                 found.append(_address(fields[1]))
     return found
 

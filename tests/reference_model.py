@@ -18,10 +18,13 @@ def eq7_rhs(params, u: float):
         x, xd, th, thd = s
         F = c1 * u - c2 * xd
         xdd = (8 * F - 3 * g * m * math.sin(2 * th) + 4 * thd**2 * l * m * math.sin(th)) / (
-            -3 * m * math.cos(2 * th) + 5 * m + 8 * M)
-        thdd = (6 * F * math.cos(th) - 6 * g * math.sin(th) * (m + M)
-                + 3 * thd**2 * l * m * math.sin(th) * math.cos(th)) / (
-            3 * l * m * math.cos(th) ** 2 - 4 * l * (m + M))
+            -3 * m * math.cos(2 * th) + 5 * m + 8 * M
+        )
+        thdd = (
+            6 * F * math.cos(th)
+            - 6 * g * math.sin(th) * (m + M)
+            + 3 * thd**2 * l * m * math.sin(th) * math.cos(th)
+        ) / (3 * l * m * math.cos(th) ** 2 - 4 * l * (m + M))
         return [xd, xdd, thd, thdd]
 
     return rhs
@@ -43,12 +46,11 @@ def replay(params, state0, t_rows, u_rows, t_end: float) -> tuple[np.ndarray, np
         if te > t_end + 1e-12:
             break
         if te > t:
-            sol = solve_ivp(eq7_rhs(params, u), (t, te), s, method="DOP853", rtol=1e-11,
-                            atol=1e-12)
+            sol = solve_ivp(eq7_rhs(params, u), (t, te), s, method="DOP853", rtol=1e-11, atol=1e-12)
             s, t = sol.y[:, -1], te
         while ui < len(switch_t) and switch_t[ui] <= t + 1e-12:
             u = u_rows[ui]
             ui += 1
         if any(abs(t - o) < 1e-12 for o in out_t):
             states.append(s.copy())
-    return np.array(out_t[:len(states)]), np.array(states)
+    return np.array(out_t[: len(states)]), np.array(states)

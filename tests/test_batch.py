@@ -20,22 +20,32 @@ from twin.batch import Case, run_batch
 from twin.scenarios import run_scenario
 
 
-@pytest.mark.parametrize("overrides", [
-    {}, {"compensation": "feedforward"}, {"swingup_law": "paper"},
-    {"brake_decel": 1e6, "dither_amplitude": 0.0}, {"fallback": "off"},
-])
+@pytest.mark.parametrize(
+    "overrides",
+    [
+        {},
+        {"compensation": "feedforward"},
+        {"swingup_law": "paper"},
+        {"brake_decel": 1e6, "dither_amplitude": 0.0},
+        {"fallback": "off"},
+    ],
+)
 def test_supervisor_over_arrays_gives_each_elements_scalar_volts(overrides):
     p = Params(**overrides)
     rng = np.random.default_rng(1)
     n = 3000
     x = rng.uniform(-0.48, 0.48, n)
-    x_dot = rng.choice([0.0, 1.0], n) * rng.normal(0, 1.0, n)        # many exact zeros
+    x_dot = rng.choice([0.0, 1.0], n) * rng.normal(0, 1.0, n)  # many exact zeros
     theta = rng.uniform(-math.pi, math.pi, n) * rng.choice([0.1, 1.0], n)
     theta_dot = rng.normal(0, 3.0, n) * rng.choice([0.0, 1.0], n, p=[0.1, 0.9])
     amp, width = rng.uniform(0, 5, n), rng.uniform(0, 100, n)
     u_batch, codes = Supervisor(p, amplitude=amp, width=width).decide(x, x_dot, theta, theta_dot)
-    scalar = [Supervisor(p, amplitude=float(amp[i]), width=float(width[i])).decide(
-        float(x[i]), float(x_dot[i]), float(theta[i]), float(theta_dot[i])) for i in range(n)]
+    scalar = [
+        Supervisor(p, amplitude=float(amp[i]), width=float(width[i])).decide(
+            float(x[i]), float(x_dot[i]), float(theta[i]), float(theta_dot[i])
+        )
+        for i in range(n)
+    ]
     assert u_batch.tolist() == [u for u, _ in scalar]
     assert codes.tolist() == [c for _, c in scalar]
     fallback = CODE["off"] if p.fallback == "off" else CODE["swingup"]
@@ -47,16 +57,20 @@ def test_estimator_over_arrays_gives_each_elements_scalar_estimate():
     rng = np.random.default_rng(2)
     counts = rng.integers(-4000, 4000, size=(6, 2, 30))
     # late, early, repeated and wrapping MCU timestamps
-    t_us = (np.arange(6)[:, None] * 20_000 + rng.integers(-900, 900, size=(6, 30))
-            + (1 << 32) - 50_000) % (1 << 32)
+    t_us = (
+        np.arange(6)[:, None] * 20_000 + rng.integers(-900, 900, size=(6, 30)) + (1 << 32) - 50_000
+    ) % (1 << 32)
     t_us[3, :5] = t_us[2, :5]
     batch = Estimator(p)
     scalars = [Estimator(p) for _ in range(30)]
     for k in range(6):
-        got = batch.update(Reading(counts[k, 0].astype(float), counts[k, 1].astype(float),
-                                   t_us[k].astype(float)))
-        want = [est.update(Reading(int(counts[k, 0, i]), int(counts[k, 1, i]), int(t_us[k, i])))
-                for i, est in enumerate(scalars)]
+        got = batch.update(
+            Reading(counts[k, 0].astype(float), counts[k, 1].astype(float), t_us[k].astype(float))
+        )
+        want = [
+            est.update(Reading(int(counts[k, 0, i]), int(counts[k, 1, i]), int(t_us[k, i])))
+            for i, est in enumerate(scalars)
+        ]
         for name in ("t", "x", "x_dot", "theta", "theta_dot"):
             assert getattr(got, name).tolist() == [getattr(o, name) for o in want], name
 

@@ -46,12 +46,12 @@ def test_F1_documented_examples_are_answered_byte_for_byte(mcu):
 
 def test_F2_an_over_long_run_is_one_rejected_frame_and_the_next_decodes(mcu):
     armed(mcu)
-    mcu.send(b"\x11" * 45 + b"\x00")                # 45 bytes without a delimiter
+    mcu.send(b"\x11" * 45 + b"\x00")  # 45 bytes without a delimiter
     reply = mcu.request(P.state_request(5))
     assert reply is not None and reply.seq == 5
-    mcu.send(bad_frames(9))                          # 1 + 9 = 10 rejected: no storm yet
+    mcu.send(bad_frames(9))  # 1 + 9 = 10 rejected: no storm yet
     assert not mcu.request(P.state_request(6)).fields()[4] & Fault.FRAMING_STORM
-    mcu.send(bad_frames(1))                          # the 11th
+    mcu.send(bad_frames(1))  # the 11th
     assert mcu.request(P.state_request(7)).fields()[4] & Fault.FRAMING_STORM
 
 
@@ -62,10 +62,14 @@ def test_F3_empty_frames_are_nothing(mcu):
     assert reply.fields()[4] == 0 and reply.fields()[3] & Status.ARMED
 
 
-@pytest.mark.parametrize("body", [b"\x02\x01\x07", b"\x01\x55\x07", b"\x01\x02\x07\x05"],
-                         ids=["version-2", "unknown-type", "wrong-length"])
+@pytest.mark.parametrize(
+    "body",
+    [b"\x02\x01\x07", b"\x01\x55\x07", b"\x01\x02\x07\x05"],
+    ids=["version-2", "unknown-type", "wrong-length"],
+)
 def test_F4_rejected_frames_get_no_reply(mcu, body):
     from cobs import cobs
+
     frame = cobs.encode(body + P.crc16(body).to_bytes(2, "little")) + b"\x00"
     assert mcu.request(frame) is None
     assert mcu.request(bad_frames(1)) is None
@@ -92,14 +96,14 @@ def test_M2_duty_range_is_checked_not_clipped(mcu):
     assert mcu.request(P.motor_command(3, -255)).fields()[2] == -255
     assert mcu.request(P.motor_command(4, 256)) is None, "out of range must be rejected"
     assert mcu.duty == -255, "a rejected command changes nothing"
-    mcu.send(bad_frames(10))                         # 256 counted as the 1st rejected frame
+    mcu.send(bad_frames(10))  # 256 counted as the 1st rejected frame
     assert mcu.request(P.state_request(5)).fields()[4] & Fault.FRAMING_STORM
 
 
 def test_M3_reply_types_sent_to_the_mcu_are_ignored(mcu):
     armed(mcu)
-    for k in range(12):                              # not answered, and not counted as bad
-        mcu.request(P.motor_command(100 + k, 0))     # (the watchdog fed meanwhile)
+    for k in range(12):  # not answered, and not counted as bad
+        mcu.request(P.motor_command(100 + k, 0))  # (the watchdog fed meanwhile)
         assert mcu.request(P.ack(k, 3, 0, 10)) is None
         assert mcu.request(P.state_reply(k, 1, 2, 3, 1, 0)) is None
     assert mcu.request(P.state_request(1)).fields()[4] == 0
@@ -130,7 +134,7 @@ def test_D3_the_first_arm_clears_booted(mcu):
 def test_D4_watchdog_fires_100_ms_after_the_last_command(mcu):
     armed(mcu)
     command = P.motor_command(2, 100)
-    t_cmd = mcu.now + mcu.wire_s(len(command))       # when its last byte is in
+    t_cmd = mcu.now + mcu.wire_s(len(command))  # when its last byte is in
     mcu.request(command)
     mcu.wait(t_cmd + 0.099 - mcu.now)
     assert mcu.duty == 100, "still driving before 100 ms"
@@ -169,16 +173,16 @@ def test_D7_state_requests_do_not_feed_the_watchdog(mcu):
 
 def test_D8_storm_window_slides_and_arm_empties_it(mcu):
     armed(mcu)
-    for _ in range(15):                              # 15 rejected frames, over 100 ms apart
+    for _ in range(15):  # 15 rejected frames, over 100 ms apart
         mcu.request(P.motor_command(1, 0))
         mcu.send(bad_frames(1))
         mcu.wait(0.055)
-        mcu.request(P.motor_command(1, 0))           # (the watchdog fed meanwhile)
+        mcu.request(P.motor_command(1, 0))  # (the watchdog fed meanwhile)
         mcu.wait(0.05)
     assert mcu.request(P.state_request(2)).fields()[4] == 0
     mcu.send(bad_frames(10))
     mcu.request(P.disarm(3))
-    mcu.request(P.arm(4))                            # a fresh window
+    mcu.request(P.arm(4))  # a fresh window
     mcu.request(P.motor_command(5, 0))
     mcu.send(bad_frames(10))
     assert mcu.request(P.state_request(6)).fields()[4] == 0
@@ -199,7 +203,7 @@ def test_D9_end_of_travel_latches_armed_or_not_and_a_refused_arm_clears_nothing(
 
 def test_D10_faults_stay_latched_until_arm_and_disarm_clears_none(mcu):
     armed(mcu)
-    mcu.wait(0.11)                                   # WATCHDOG
+    mcu.wait(0.11)  # WATCHDOG
     _, faults, _ = mcu.request(P.disarm(2)).fields()
     assert faults == Fault.WATCHDOG
     assert mcu.request(P.motor_command(3, 80)).fields()[1:] == (Fault.WATCHDOG, 0)
@@ -224,7 +228,7 @@ def test_T2_the_reply_starts_within_1_ms_of_the_request(name):
     mcu = TARGETS[name]()
     request = P.state_request(1)
     mcu.send(request)
-    delivered = mcu.now + len(request) * 10 / 115200       # the request's last byte is in
+    delivered = mcu.now + len(request) * 10 / 115200  # the request's last byte is in
     mcu.wait(0.005)
     assert mcu.replies()
     assert mcu.sent_at[0] - delivered <= 0.001
@@ -234,8 +238,8 @@ def test_T2_the_reply_starts_within_1_ms_of_the_request(name):
 @pytest.mark.parametrize("name", [n for n, t in TARGETS.items() if t.decodes_encoders])
 def test_E1_encoder_sign_and_x2_decoding(name):
     mcu = TARGETS[name]()
-    mcu.move(0, 400)                                  # cart: 400 quarter steps toward +X
-    mcu.move(1, -60)                                  # rod: 60 quarter steps, theta down
+    mcu.move(0, 400)  # cart: 400 quarter steps toward +X
+    mcu.move(1, -60)  # rod: 60 quarter steps, theta down
     x, theta = mcu.request(P.state_request(1)).fields()[:2]
     assert (x, theta) == (200, -30)
 
@@ -243,7 +247,7 @@ def test_E1_encoder_sign_and_x2_decoding(name):
 @pytest.mark.parametrize("name", [n for n, t in TARGETS.items() if t.decodes_encoders])
 def test_E2_the_rod_counts_on_across_turns_without_wrapping(name):
     mcu = TARGETS[name]()
-    mcu.move(1, 2 * 4000)                             # more than a turn (3600 counts)
+    mcu.move(1, 2 * 4000)  # more than a turn (3600 counts)
     assert mcu.request(P.state_request(1)).fields()[1] == 4000
-    mcu.move(1, -2 * 1900)                            # the other way past -1800
+    mcu.move(1, -2 * 1900)  # the other way past -1800
     assert mcu.request(P.state_request(2)).fields()[1] == -1900

@@ -46,6 +46,7 @@ def reference_replies(stream: bytes, sample) -> tuple[bytes, Firmware]:
 
 def _x_limit() -> int:
     import math
+
     return math.ceil(PARAMS.x_limit / PARAMS.x_resolution) + 20
 
 
@@ -66,15 +67,19 @@ def _agree(stream: bytes) -> None:
     got, mcu = emulator_replies(stream)
     want, fw = reference_replies(stream, _sample_of(mcu))
     assert got == want
-    assert (mcu.firmware.armed, mcu.firmware.duty, mcu.firmware.faults) == \
-        (fw.armed, fw.duty, fw.faults)
+    assert (mcu.firmware.armed, mcu.firmware.duty, mcu.firmware.faults) == (
+        fw.armed,
+        fw.duty,
+        fw.faults,
+    )
 
 
 def test_the_reproducer_of_the_batched_bad_frames():
     """ARM, 11 bad frames, then a command, in one write: frame by frame the storm latches
     after the ARM, so the command must be refused (duty 0)."""
-    stream = bytes.fromhex("06 01 03 03 9c 9e 00" + " 04 01 01 90 01 01 00" * 11
-                           + " 05 01 02 04 64 03 1b 4d 00")
+    stream = bytes.fromhex(
+        "06 01 03 03 9c 9e 00" + " 04 01 01 90 01 01 00" * 11 + " 05 01 02 04 64 03 1b 4d 00"
+    )
     got, mcu = emulator_replies(stream)
     assert mcu.firmware.faults == P.Fault.FRAMING_STORM
     assert not mcu.firmware.armed and mcu.firmware.duty == 0
@@ -86,8 +91,9 @@ _valid = st.one_of(
     st.builds(P.disarm, st.integers(0, 255)),
     st.builds(P.state_request, st.integers(0, 255)),
     st.builds(P.motor_command, st.integers(0, 255), st.integers(-400, 400)),
-    st.builds(P.ack, st.integers(0, 255), st.integers(0, 7), st.integers(0, 7),
-              st.integers(-255, 255)),
+    st.builds(
+        P.ack, st.integers(0, 255), st.integers(0, 7), st.integers(0, 7), st.integers(-255, 255)
+    ),
 )
 
 
@@ -100,15 +106,19 @@ def _mutated(draw):
         i = draw(st.integers(0, len(frame) - 1))
         frame[i] ^= 1 << draw(st.integers(0, 7))
     elif how == "cut":
-        frame = frame[:draw(st.integers(0, len(frame) - 1))] + b"\x00"
+        frame = frame[: draw(st.integers(0, len(frame) - 1))] + b"\x00"
     else:
         del frame[draw(st.integers(0, len(frame) - 2))]
     return bytes(frame)
 
 
-_pieces = st.one_of(_valid, _mutated(), st.binary(min_size=1, max_size=40),
-                    st.just(b"\x00"), st.binary(min_size=34, max_size=80).map(
-                        lambda b: b.replace(b"\x00", b"\x01") + b"\x00"))
+_pieces = st.one_of(
+    _valid,
+    _mutated(),
+    st.binary(min_size=1, max_size=40),
+    st.just(b"\x00"),
+    st.binary(min_size=34, max_size=80).map(lambda b: b.replace(b"\x00", b"\x01") + b"\x00"),
+)
 
 
 @settings(max_examples=200, deadline=None, derandomize=True)
@@ -146,7 +156,7 @@ def test_a_tcp_client_that_stops_reading_does_not_freeze_the_mcu():
         flood = b"".join(P.state_request(k % 256) for k in range(3000))
         deadline = time.monotonic() + 1.0
         s.setblocking(False)
-        while time.monotonic() < deadline:          # the replies pile up unread
+        while time.monotonic() < deadline:  # the replies pile up unread
             try:
                 s.send(flood)
             except BlockingIOError:
@@ -155,6 +165,6 @@ def test_a_tcp_client_that_stops_reading_does_not_freeze_the_mcu():
         s.close()
     assert line, "the emulator froze: its watchdog never fired"
     assert emu.events("tx overflow")
-    (t_cmd, _), = emu.events(r"^command seq=2 ")
-    (t_off, _), = emu.events("fault WATCHDOG")
+    ((t_cmd, _),) = emu.events(r"^command seq=2 ")
+    ((t_off, _),) = emu.events("fault WATCHDOG")
     assert t_off - t_cmd < 1.0, "the watchdog fired, but only after a stall"

@@ -11,9 +11,18 @@ from controller.params import Params
 from controller.rig import Reading, quantise_volts
 
 
-@pytest.mark.parametrize("angle, wrapped", [
-    (0.0, 0.0), (math.pi, math.pi), (-math.pi, math.pi), (3 * math.pi, math.pi),
-    (2 * math.pi + 0.1, 0.1), (-0.1, -0.1), (-2 * math.pi - 0.1, -0.1)])
+@pytest.mark.parametrize(
+    "angle, wrapped",
+    [
+        (0.0, 0.0),
+        (math.pi, math.pi),
+        (-math.pi, math.pi),
+        (3 * math.pi, math.pi),
+        (2 * math.pi + 0.1, 0.1),
+        (-0.1, -0.1),
+        (-2 * math.pi - 0.1, -0.1),
+    ],
+)
 def test_wrap_angle_to_minus_pi_pi(angle, wrapped):
     assert wrap_angle(angle) == pytest.approx(wrapped, abs=1e-12)
 
@@ -36,33 +45,33 @@ def test_counts_to_state_in_the_papers_conventions():
 def test_velocity_uses_the_mcu_timestamps():
     est = Estimator(Params())
     est.update(Reading(0, -1800, 0))
-    late = est.update(Reading(100, -1800, 25_000))       # a late sample: 25 ms, not 20
+    late = est.update(Reading(100, -1800, 25_000))  # a late sample: 25 ms, not 20
     assert late.x_dot == pytest.approx(100 * 0.1091e-3 / 0.025)
     assert late.theta == pytest.approx(0.0, abs=1e-12)
 
 
 def test_velocity_across_the_wrap_is_continuous():
     est = Estimator(Params())
-    est.update(Reading(0, 3595, 0))                      # theta just below +pi
-    obs = est.update(Reading(0, 3605, 20_000))           # just past it, i.e. near -pi
+    est.update(Reading(0, 3595, 0))  # theta just below +pi
+    obs = est.update(Reading(0, 3605, 20_000))  # just past it, i.e. near -pi
     assert obs.theta < 0 and obs.theta_dot == pytest.approx(math.radians(1.0) / 0.02)
 
 
 def test_the_mcu_clock_wrap_at_2_32_us_is_crossed_without_a_jump():
     """PROTOCOL.md: t_us wraps at 2^32. Counts move 10 a sample, 20 ms apart, across it."""
     est = Estimator(Params())
-    start = (1 << 32) - 50_000                           # 50 ms before the wrap
+    start = (1 << 32) - 50_000  # 50 ms before the wrap
     obs = [est.update(Reading(10 * k, 0, (start + 20_000 * k) % (1 << 32))) for k in range(6)]
     assert [o.t for o in obs] == pytest.approx([0.02 * k for k in range(6)], abs=1e-12)
     assert all(o.x_dot == pytest.approx(10 * 0.1091e-3 / 0.02) for o in obs[1:])
-    assert obs[3].t > obs[2].t                           # samples 2 -> 3 straddle the wrap
+    assert obs[3].t > obs[2].t  # samples 2 -> 3 straddle the wrap
 
 
 def test_a_clock_that_goes_back_gives_no_velocity_and_no_time_jump():
     est = Estimator(Params())
     est.update(Reading(0, 0, 5_000_000))
     est.update(Reading(100, 0, 5_020_000))
-    back = est.update(Reading(200, 0, 1_000))           # an MCU reset restarts its clock
+    back = est.update(Reading(200, 0, 1_000))  # an MCU reset restarts its clock
     assert back.x_dot == 0.0 and back.t == pytest.approx(0.02)
 
 

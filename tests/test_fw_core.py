@@ -11,7 +11,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from tests.fw_targets import core_library
-from tests.test_protocol import crc16_bitwise
+from tests.common import crc16_bitwise
 
 
 @pytest.fixture(scope="module")
@@ -37,7 +37,7 @@ def test_cobs_encode_and_decode_agree_with_the_cobs_package(lib, data):
     assert out.raw[:n] == cobs.encode(data)
     back = ctypes.create_string_buffer(32)
     assert lib.fw_cobs_decode(out.raw[:n], n, back) == len(data)
-    assert back.raw[:len(data)] == data
+    assert back.raw[: len(data)] == data
 
 
 @settings(max_examples=300, deadline=None, derandomize=True)

@@ -24,8 +24,13 @@ pytestmark = pytest.mark.xdist_group("realtime")
 
 
 def hardware(port: str, *args: str, timeout: float = 90) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "scripts/hardware.py", "--port", port, *args],
-                          cwd=ROOT, capture_output=True, text=True, timeout=timeout)
+    return subprocess.run(
+        [sys.executable, "scripts/hardware.py", "--port", port, *args],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+    )
 
 
 def wait_until(condition, timeout: float) -> bool:
@@ -105,7 +110,7 @@ def _faulty_run(tmp_path, faults: str, event: str, words: str):
 def test_a_latched_fault_stops_safely_and_nothing_re_arms(tmp_path):
     emu, r, rows = _faulty_run(tmp_path, "latch=1", "disarmed by fault", "END_OF_TRAVEL")
     assert "0 V" in r.stderr and "disarmed" in r.stderr
-    (t_fault, _), = emu.events("^fault ")
+    ((t_fault, _),) = emu.events("^fault ")
     assert not [t for t, _ in emu.events("^armed") if t > t_fault], emu.lines
     assert 40 <= len(rows) <= 60
 
@@ -119,9 +124,22 @@ def test_an_unplug_is_a_clear_error_and_the_mcu_watchdog_stops_the_motor(tmp_pat
 def test_ctrl_c_stops_safely(tmp_path):
     log = tmp_path / "run.csv"
     with EmulatorProcess("--init", "0,0,0.02,0", "--trace") as emu:
-        proc = subprocess.Popen([sys.executable, "scripts/hardware.py", "--port", emu.port,
-                                 "--duration", "30", "--log", str(log)], cwd=ROOT,
-                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        proc = subprocess.Popen(
+            [
+                sys.executable,
+                "scripts/hardware.py",
+                "--port",
+                emu.port,
+                "--duration",
+                "30",
+                "--log",
+                str(log),
+            ],
+            cwd=ROOT,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
         assert emu.wait_for("armed", timeout=60)
         assert emu.wait_for(r"^EVENT t=\S+ command seq=\d+ ", timeout=10)
         assert wait_until(lambda: len(emu.applied_duties()) >= 50, 60)  # 1 s of commands
@@ -144,7 +162,7 @@ def test_a_controller_error_stops_safely(tmp_path):
     assert r.returncode == 1 and "drill: controller error" in r.stderr
     assert "Traceback" not in r.stderr
     rows = read_csv(log)
-    assert 45 <= len(rows) <= 52 and float(rows[-1]["t"]) < 1.0     # every cycle before it
+    assert 45 <= len(rows) <= 52 and float(rows[-1]["t"]) < 1.0  # every cycle before it
     assert [int(row["period"]) for row in rows] == list(range(len(rows)))
     assert emu.applied_duties()[-1][2] == 0
 
@@ -155,10 +173,12 @@ def test_hardware_py_runs_unchanged_against_the_firmware_under_simavr(tmp_path):
 
     make(["all", "sim"])
     log = tmp_path / "run.csv"
-    with EmulatorProcess("--firmware", f"{BUILD}/rig.elf", "--init", "0,0,0.02,0",
-                         "--trace") as emu:
-        r = hardware(emu.port, "--duration", "3", "--log", str(log), "--reply-timeout", "0.02",
-                     "--json")
+    with EmulatorProcess(
+        "--firmware", f"{BUILD}/rig.elf", "--init", "0,0,0.02,0", "--trace"
+    ) as emu:
+        r = hardware(
+            emu.port, "--duration", "3", "--log", str(log), "--reply-timeout", "0.02", "--json"
+        )
         assert emu.wait_for("disarmed", timeout=10)
     assert r.returncode == 0, r.stderr
     rows = read_csv(log)
@@ -170,7 +190,7 @@ def test_hardware_py_runs_unchanged_against_the_firmware_under_simavr(tmp_path):
 
 def test_hardware_hold_waits_for_the_rod_instead_of_swinging_up(tmp_path):
     log = tmp_path / "run.csv"
-    with EmulatorProcess() as emu:                       # the rod hangs at rest
+    with EmulatorProcess() as emu:  # the rod hangs at rest
         r = hardware(emu.port, "--duration", "2", "--log", str(log))
     assert r.returncode == 0, r.stderr
     rows = read_csv(log)

@@ -23,8 +23,8 @@ def obs(x=0.0, x_dot=0.0, theta=0.0, theta_dot=0.0):
 def test_dither_is_eq13():
     assert laws.dither(0.1, 1.5, 20.0) == pytest.approx(1.5 * math.exp(-0.2))
     assert laws.dither(-0.1, 1.5, 20.0) == pytest.approx(-1.5 * math.exp(-0.2))
-    assert laws.dither(0.0, 1.5, 20.0) == 0.0             # sgn(0) = 0
-    assert laws.dither(0.3, 0.0, 20.0) == 0.0             # amplitude 0 turns it off
+    assert laws.dither(0.0, 1.5, 20.0) == 0.0  # sgn(0) = 0
+    assert laws.dither(0.3, 0.0, 20.0) == 0.0  # amplitude 0 turns it off
     assert laws.dither(1e-6, 1.5, 20.0) == pytest.approx(1.5)
 
 
@@ -37,8 +37,9 @@ def test_energy_error_closed_forms():
     assert laws.rod_energy_error(math.pi, w, **ENERGY) == pytest.approx(0.0, abs=1e-12)
 
 
-@pytest.mark.parametrize("theta, theta_dot", [(2.5, 1.0), (-2.0, 3.0), (1.5, -2.0),
-                                              (-0.8, -1.0), (3.0, 0.5)])
+@pytest.mark.parametrize(
+    "theta, theta_dot", [(2.5, 1.0), (-2.0, 3.0), (1.5, -2.0), (-0.8, -1.0), (3.0, 0.5)]
+)
 def test_swingup_pumps_energy_in_eq7(theta, theta_dot):
     """Below the upright energy, the commanded force makes dE/dt > 0 in the independent
     model of eq. (7)."""
@@ -57,8 +58,9 @@ def test_swingup_pushes_from_rest_at_the_bottom():
 
 
 def test_swingup_cancels_back_emf():
-    assert laws.swingup(2.0, 1.0, 0.5, 9.0, 4.5, **ENERGY) - \
-        laws.swingup(2.0, 1.0, 0.0, 9.0, 4.5, **ENERGY) == pytest.approx(2.25)
+    assert laws.swingup(2.0, 1.0, 0.5, 9.0, 4.5, **ENERGY) - laws.swingup(
+        2.0, 1.0, 0.0, 9.0, 4.5, **ENERGY
+    ) == pytest.approx(2.25)
 
 
 def test_supervisor_modes_and_saturation():
@@ -70,27 +72,27 @@ def test_supervisor_modes_and_saturation():
     u, mode = sup(obs(x=0.1, x_dot=0.2, theta=0.05))
     expected = laws.lqr(sup.K, 0.1, 0.2, 0.05, 0.0) + 1.5 * math.exp(-20 * 0.04)
     assert u == pytest.approx(expected)
-    assert sup(obs(theta=0.39, theta_dot=3))[0] == 24.0    # saturated
+    assert sup(obs(theta=0.39, theta_dot=3))[0] == 24.0  # saturated
     assert sup(obs(theta=-0.39, theta_dot=-3))[0] == -24.0
 
 
 def test_supervisor_brakes_near_the_ends():
     sup = Supervisor(Params())
-    u, mode = sup(obs(x=0.40, x_dot=0.5, theta=3.0))     # in the zone, moving out
+    u, mode = sup(obs(x=0.40, x_dot=0.5, theta=3.0))  # in the zone, moving out
     assert mode == BRAKE and u == pytest.approx(-15.0)
     u, mode = sup(obs(x=-0.40, x_dot=-1.0, theta=0.0))
-    assert mode == BRAKE and u == 24.0                    # -30 * -1 saturates at 24
+    assert mode == BRAKE and u == 24.0  # -30 * -1 saturates at 24
     # In the zone, stopped, a law that would push further out is replaced by the brake (0 V).
     u, mode = sup(obs(x=0.45, x_dot=0.0, theta=0.2))
     assert mode == BRAKE and u == 0.0
     # Moving back toward the middle: the law acts.
     assert sup(obs(x=0.45, x_dot=-0.3, theta=-0.05))[1] == LQR
-    assert sup(obs(x=0.30, x_dot=1.0, theta=0.0))[1] == LQR   # outside the zone
+    assert sup(obs(x=0.30, x_dot=1.0, theta=0.0))[1] == LQR  # outside the zone
     # Running out at 2 m/s, the zone grows to the stopping distance at brake_decel (8 m/s^2):
     # 2^2 / 16 + 2 * 0.02 = 0.29 m.
     assert sup(obs(x=0.20, x_dot=2.0, theta=0.0))[1] == BRAKE
     assert sup(obs(x=0.19, x_dot=2.0, theta=0.0))[1] == LQR
-    assert Supervisor(Params(brake_decel=1e6))(obs(x=0.20, x_dot=2.0))[1] == LQR   # paper
+    assert Supervisor(Params(brake_decel=1e6))(obs(x=0.20, x_dot=2.0))[1] == LQR  # paper
 
 
 def test_paper_law_is_eq14_unchanged():

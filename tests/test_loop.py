@@ -53,8 +53,19 @@ def test_one_row_per_period_with_the_documented_columns(tmp_path):
     log.close()
     assert len(log) == 50
     data = read_log(path)
-    assert list(data)[:11] == ["t", "x", "x_dot", "theta", "theta_dot", "x_meas",
-                              "theta_meas", "x_dot_est", "theta_dot_est", "u_cmd", "u"]
+    assert list(data)[:11] == [
+        "t",
+        "x",
+        "x_dot",
+        "theta",
+        "theta_dot",
+        "x_meas",
+        "theta_meas",
+        "x_dot_est",
+        "theta_dot_est",
+        "u_cmd",
+        "u",
+    ]
     assert data["t"][1] == pytest.approx(0.02) and data["t"][-1] == pytest.approx(0.98)
     assert set(data["mode"]) == {"off"}
 
@@ -70,7 +81,7 @@ def test_fault_commands_zero_and_flushes_the_log(tmp_path, exc):
     assert rig.written[-1] == 0.0 and rig.written[-2] == 5.0
     assert "0 V" in str(err.value) and str(path) in str(err.value)
     assert err.value.interrupted == isinstance(exc, KeyboardInterrupt)
-    with path.open() as fh:                            # flushed: readable before close()
+    with path.open() as fh:  # flushed: readable before close()
         rows = list(csv.reader(fh))
     assert len(rows) == 1 + 30
     log.close()
@@ -122,6 +133,6 @@ def test_the_loop_does_not_know_what_rig_it_drives():
         log = run(rig, Failing(at=10**9), 0.2, p)
     assert rig.closed and rig.u == 0.0
     data = log.arrays()
-    assert math.isnan(data["x"][0])                    # no truth on this rig
-    assert data["x_counts"][-1] == 45                  # 5 V -> 5 counts a period, 9 periods
+    assert math.isnan(data["x"][0])  # no truth on this rig
+    assert data["x_counts"][-1] == 45  # 5 V -> 5 counts a period, 9 periods
     assert data["x_dot_est"][-1] == pytest.approx(5 * p.x_resolution / 0.02)

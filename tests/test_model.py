@@ -32,8 +32,13 @@ def test_plain_mujoco_loads_and_steps_without_warnings(path):
 
 def test_every_element_is_named():
     model = mujoco.MjModel.from_xml_path(str(SCENE_XML))
-    for kind, count in [("body", model.nbody), ("joint", model.njnt), ("geom", model.ngeom),
-                        ("actuator", model.nu), ("sensor", model.nsensor)]:
+    for kind, count in [
+        ("body", model.nbody),
+        ("joint", model.njnt),
+        ("geom", model.ngeom),
+        ("actuator", model.nu),
+        ("sensor", model.nsensor),
+    ]:
         for i in range(1 if kind == "body" else 0, count):
             assert getattr(model, kind)(i).name, f"{kind} {i} has no name"
 
@@ -42,10 +47,20 @@ def test_shipped_xml_agrees_with_the_default_parameters():
     """The standalone XML and Params must not drift apart (Params is the one authority)."""
     plain = mujoco.MjModel.from_xml_path(str(RIG_XML))
     built = build_model(Params())
-    for field in ["body_mass", "body_ipos", "body_inertia", "jnt_range", "dof_frictionloss",
-                  "actuator_gainprm", "actuator_biasprm", "actuator_ctrlrange", "jnt_solref"]:
-        np.testing.assert_allclose(getattr(plain, field), getattr(built, field), rtol=1e-12,
-                                   atol=1e-15, err_msg=field)
+    for field in [
+        "body_mass",
+        "body_ipos",
+        "body_inertia",
+        "jnt_range",
+        "dof_frictionloss",
+        "actuator_gainprm",
+        "actuator_biasprm",
+        "actuator_ctrlrange",
+        "jnt_solref",
+    ]:
+        np.testing.assert_allclose(
+            getattr(plain, field), getattr(built, field), rtol=1e-12, atol=1e-15, err_msg=field
+        )
     assert plain.opt.timestep == built.opt.timestep
     assert plain.opt.noslip_iterations == built.opt.noslip_iterations
 
@@ -71,9 +86,17 @@ def test_positive_theta_leans_toward_plus_x():
 
 
 def test_overrides_reach_the_compiled_model():
-    p = Params(cart_friction=0.4, cart_mass=1.5, rod_length=0.5, motor_gain=0.7,
-               motor_damping=3.0, voltage_limit=12.0, rail_length=0.8, physics_timestep=0.0005,
-               gravity=9.80665)
+    p = Params(
+        cart_friction=0.4,
+        cart_mass=1.5,
+        rod_length=0.5,
+        motor_gain=0.7,
+        motor_damping=3.0,
+        voltage_limit=12.0,
+        rail_length=0.8,
+        physics_timestep=0.0005,
+        gravity=9.80665,
+    )
     model = build_model(p)
     assert model.dof_frictionloss[CART] == 0.4
     assert model.body("cart").mass[0] == 1.5
@@ -181,9 +204,11 @@ def test_stops_and_rack_follow_the_rail_length(rail_length, cart_length):
         inner = stop.pos[0] - side * stop.size[0]
         assert inner == pytest.approx(side * rail_length / 2, abs=1e-12)
     assert model.geom("rack").size[0] == pytest.approx(rail_length / 2, abs=1e-12)
-    np.testing.assert_allclose(model.joint("cart_slide").range,
-                               [-(rail_length - cart_length) / 2, (rail_length - cart_length) / 2],
-                               atol=1e-12)
+    np.testing.assert_allclose(
+        model.joint("cart_slide").range,
+        [-(rail_length - cart_length) / 2, (rail_length - cart_length) / 2],
+        atol=1e-12,
+    )
 
 
 @pytest.mark.parametrize("rod_length", [0.6, 0.9])

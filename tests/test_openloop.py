@@ -15,22 +15,35 @@ def _twin_run(name: str, init, params: Params, seconds: float = 2.0):
     scenario = get_scenario(name)
     rig = make_rig(scenario, params, seed=3, init=init)
     with rig:
-        log = run(rig, build_controller(scenario, params, seed=3, duration=seconds), seconds,
-                  params)
+        log = run(
+            rig, build_controller(scenario, params, seed=3, duration=seconds), seconds, params
+        )
     return log.arrays(), rig.init
 
 
-@pytest.mark.parametrize("name, init", [("free", (0.0, 0.0, 2.6, 0.0)), ("chirp", None)])
-def test_twin_matches_eq7_replay(name, init):
-    params = Params(cart_friction=0.0)
+def _errors(name: str, init, h: float) -> tuple[float, float, float]:
+    """Max |x| and |theta| differences (m, rad) from eq. (7), and the cart's travel, at the
+    physics step ``h`` (s)."""
+    params = Params(cart_friction=0.0, physics_timestep=h)
     a, state0 = _twin_run(name, init, params)
     if name == "chirp":
         assert np.abs(a["u"]).max() > 1.0, "the chirp should excite the rig with volts"
     t_ref, ref = replay(params, state0, list(a["t"]), list(a["u"]), t_end=2.0)
     n = len(t_ref)
     assert n >= 99
-    x_err = np.abs(a["x"][:n] - ref[:, 0]).max()
-    th_err = np.abs(a["theta"][:n] - ref[:, 2]).max()
-    assert np.abs(ref[:, 0]).max() > 2e-3, "the cart should move enough to make this a test"
-    assert x_err < 1e-3, f"x differs from eq. (7) by {x_err * 1e3:.3f} mm"
-    assert th_err < 2e-3, f"theta differs from eq. (7) by {th_err * 1e3:.3f} mrad"
+    return (
+        np.abs(a["x"][:n] - ref[:, 0]).max(),
+        np.abs(a["theta"][:n] - ref[:, 2]).max(),
+        np.abs(ref[:, 0]).max(),
+    )
+
+
+@pytest.mark.parametrize("name, init", [("free", (0.0, 0.0, 2.6, 0.0)), ("chirp", None)])
+def test_twin_converges_to_eq7_at_first_order(name, init):
+    """MuJoCo's Euler step against eq. (7) integrated by scipy to 1e-10: halving the step
+    halves the difference (first order), e.g. free's theta 2.69/1.34/0.67 mrad at 2/1/0.5 ms."""
+    errors = [_errors(name, init, h) for h in (0.002, 0.001, 0.0005)]
+    assert errors[1][2] > 2e-3, "the cart should move enough to make this a test"
+    for coarse, fine in zip(errors, errors[1:]):
+        for k in (0, 1):
+            assert 1.9 < coarse[k] / fine[k] < 2.1, (name, errors)

@@ -21,22 +21,25 @@ def test_set_and_toml_overrides(tmp_path):
     f = tmp_path / "rig.toml"
     f.write_text("cart_friction = 0.4\n[motor]\nmotor_gain = 0.7\npwm_levels = 1023\n")
     p = load_params(f, ["cart_friction=0.9", "lqr_design=discrete"])
-    assert p.cart_friction == 0.9          # --set wins over the file
+    assert p.cart_friction == 0.9  # --set wins over the file
     assert p.motor_gain == 0.7 and p.pwm_levels == 1023
     assert p.lqr_design == "discrete"
 
 
-@pytest.mark.parametrize("item, words", [
-    ("cart_fricton=0.4", ["unknown parameter", "cart_fricton", "cart_friction"]),
-    ("cart_mass=heavy", ["cart_mass", "'heavy'", "not a number", "(0.0, inf]"]),
-    ("cart_mass=-1", ["cart_mass", "-1", "out of range", "(0.0, inf]"]),
-    ("rod_length=nan", ["rod_length", "not a number"]),
-    ("pwm_levels=10.5", ["pwm_levels", "whole number"]),
-    ("lqr_design=magic", ["lqr_design", "magic", "analytic"]),
-    ("control_rate=30", ["not a whole number of physics steps", "0.0333"]),
-    ("latency=0.0035", ["latency", "multiple of physics_timestep"]),
-    ("latency=0.05", ["latency", "exceeds one control period"]),
-])
+@pytest.mark.parametrize(
+    "item, words",
+    [
+        ("cart_fricton=0.4", ["unknown parameter", "cart_fricton", "cart_friction"]),
+        ("cart_mass=heavy", ["cart_mass", "'heavy'", "not a number", "(0.0, inf]"]),
+        ("cart_mass=-1", ["cart_mass", "-1", "out of range", "(0.0, inf]"]),
+        ("rod_length=nan", ["rod_length", "not a number"]),
+        ("pwm_levels=10.5", ["pwm_levels", "whole number"]),
+        ("lqr_design=magic", ["lqr_design", "magic", "analytic"]),
+        ("control_rate=30", ["not a whole number of physics steps", "0.0333"]),
+        ("latency=0.0035", ["latency", "multiple of physics_timestep"]),
+        ("latency=0.05", ["latency", "exceeds one control period"]),
+    ],
+)
 def test_bad_overrides_name_key_value_and_range(item, words):
     with pytest.raises(ParamError) as err:
         load_params(None, [item])

@@ -9,17 +9,7 @@ from hypothesis import strategies as st
 
 from hardware import protocol as P
 from hardware.protocol import Frame, MsgType, ProtocolError, StreamDecoder
-
-
-def crc16_bitwise(data: bytes) -> int:
-    """CRC-16/CCITT-FALSE written out bit by bit (independent of binascii)."""
-    crc = 0xFFFF
-    for byte in data:
-        crc ^= byte << 8
-        for _ in range(8):
-            crc = ((crc << 1) ^ 0x1021) if crc & 0x8000 else crc << 1
-            crc &= 0xFFFF
-    return crc
+from tests.common import crc16_bitwise
 
 
 def test_crc_is_ccitt_false():
@@ -29,8 +19,9 @@ def test_crc_is_ccitt_false():
 #: The byte-level examples of hardware/PROTOCOL.md.
 EXAMPLES = {
     "06 01 01 07 7a b8 00": P.state_request(7),
-    "06 01 81 07 d2 04 01 07 f8 f8 ff ff 20 4e 01 02 01 03 3a e3 00":
-        P.state_reply(7, 1234, -1800, 20000, 0x01, 0x00),
+    "06 01 81 07 d2 04 01 07 f8 f8 ff ff 20 4e 01 02 01 03 3a e3 00": P.state_reply(
+        7, 1234, -1800, 20000, 0x01, 0x00
+    ),
     "08 01 02 08 9c ff e2 bc 00": P.motor_command(8, -100),
     "05 01 82 08 03 05 9c ff 48 cc 00": P.ack(8, 0x03, 0x00, -100),
     "06 01 03 01 de be 00": P.arm(1),
@@ -63,13 +54,18 @@ def test_documented_examples(text):
 def test_round_trip_of_every_message():
     d = StreamDecoder()
     frames = d.feed(P.state_reply(200, -5, 2**31 - 1, 2**32 + 5, 3, 4) + P.motor_command(1, 255))
-    assert frames[0].fields() == (-5, 2**31 - 1, 5, 3, 4)     # MCU time wraps at 2^32
+    assert frames[0].fields() == (-5, 2**31 - 1, 5, 3, 4)  # MCU time wraps at 2^32
     assert frames[1] == Frame(MsgType.MOTOR_COMMAND, 1, (255).to_bytes(2, "little"))
 
 
-@pytest.mark.parametrize("raw, words", [
-    (b"\x01", "shorter"), (bytes(40), "exceeds"), (b"\x03\x01\x00", "COBS"),
-])
+@pytest.mark.parametrize(
+    "raw, words",
+    [
+        (b"\x01", "shorter"),
+        (bytes(40), "exceeds"),
+        (b"\x03\x01\x00", "COBS"),
+    ],
+)
 def test_bad_frames_raise_protocol_error(raw, words):
     with pytest.raises(ProtocolError, match=words):
         P.decode_frame(raw)
@@ -78,6 +74,7 @@ def test_bad_frames_raise_protocol_error(raw, words):
 def test_bad_crc_version_type_and_length():
     good = P.state_request(3)[:-1]
     from cobs import cobs
+
     raw = bytearray(cobs.decode(good))
     for i, expect in [(0, "CRC"), (1, "CRC")]:
         bad = bytearray(raw)
@@ -106,19 +103,32 @@ MESSAGES = st.one_of(
     st.builds(P.motor_command, st.integers(0, 255), st.integers(-32768, 32767)),
     st.builds(P.arm, st.integers(0, 255)),
     st.builds(P.disarm, st.integers(0, 255)),
-    st.builds(P.state_reply, st.integers(0, 255), st.integers(-2**31, 2**31 - 1),
-              st.integers(-2**31, 2**31 - 1), st.integers(0, 2**32 - 1), st.integers(0, 255),
-              st.integers(0, 255)),
-    st.builds(P.ack, st.integers(0, 255), st.integers(0, 255), st.integers(0, 255),
-              st.integers(-32768, 32767)),
+    st.builds(
+        P.state_reply,
+        st.integers(0, 255),
+        st.integers(-(2**31), 2**31 - 1),
+        st.integers(-(2**31), 2**31 - 1),
+        st.integers(0, 2**32 - 1),
+        st.integers(0, 255),
+        st.integers(0, 255),
+    ),
+    st.builds(
+        P.ack,
+        st.integers(0, 255),
+        st.integers(0, 255),
+        st.integers(0, 255),
+        st.integers(-32768, 32767),
+    ),
 )
 
 
-@settings(max_examples=800, deadline=None, derandomize=True,
-          suppress_health_check=[HealthCheck.too_slow])
-@given(items=st.lists(st.tuples(MESSAGES, st.binary(max_size=60), st.booleans()),
-                      max_size=8),
-       cuts=st.lists(st.integers(0, 10_000), max_size=12))
+@settings(
+    max_examples=800, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.too_slow]
+)
+@given(
+    items=st.lists(st.tuples(MESSAGES, st.binary(max_size=60), st.booleans()), max_size=8),
+    cuts=st.lists(st.integers(0, 10_000), max_size=12),
+)
 def test_stream_decoder_over_frames_and_garbage(items, cuts):
     """Valid frames mixed with garbage, split at arbitrary points: nothing raises, nothing
     that was not sent is decoded, the buffer stays bounded, and every frame that garbage did

@@ -6,7 +6,7 @@ from __future__ import annotations
 import pytest
 
 from controller.params import Params
-from tests.test_lqr import PAPER_K
+from tests.common import PAPER_K
 from twin.scenarios import run_scenario
 
 P = Params()
@@ -14,8 +14,9 @@ P = Params()
 
 @pytest.fixture(scope="module")
 def default_runs():
-    return {name: run_scenario(name, P, seed=0)[0]
-            for name in ("swingup", "hold", "release", "kick")}
+    return {
+        name: run_scenario(name, P, seed=0)[0] for name in ("swingup", "hold", "release", "kick")
+    }
 
 
 def test_swingup_is_caught_within_20_s_without_touching_the_stops(default_runs):
@@ -30,7 +31,9 @@ def test_release_settles_into_the_steady_regime(default_runs):
     assert m["theta_late_max"] < 0.035 and not m["fell"] and m["endstop_hits"] == 0
 
 
-def test_kick_hands_over_to_swingup_and_back(default_runs, ):
+def test_kick_hands_over_to_swingup_and_back(
+    default_runs,
+):
     m = default_runs["kick"]
     assert m["mode_switches"] >= 2
     assert not m["fell"] and m["theta_late_max"] < 0.05 and m["endstop_hits"] == 0
@@ -38,8 +41,9 @@ def test_kick_hands_over_to_swingup_and_back(default_runs, ):
 
 def test_kick_log_goes_lqr_swingup_lqr():
     _, log = run_scenario("kick", P, seed=0)
-    modes = [m for i, m in enumerate(log.column("mode")) if i == 0 or
-             m != log.column("mode")[i - 1]]
+    modes = [
+        m for i, m in enumerate(log.column("mode")) if i == 0 or m != log.column("mode")[i - 1]
+    ]
     assert modes[0] == "lqr" and "swingup" in modes and modes[-1] == "lqr"
 
 
@@ -50,7 +54,8 @@ def test_calibration_hold_hunts_like_the_papers_rig(default_runs):
     m = default_runs["hold"]
     assert 0.07 <= m["hunting_amplitude"] <= 0.13, (
         f"hold hunts {m['hunting_amplitude']:.3f} m; the paper's rig hunts ~0.1 m. The twin "
-        "no longer matches the paper - recalibrate cart_friction")
+        "no longer matches the paper - recalibrate cart_friction"
+    )
     assert not m["fell"] and m["theta_late_max"] < 0.05
 
 
@@ -82,7 +87,7 @@ def test_the_papers_unmodified_swingup_stays_selectable():
     assert "swingup" in set(log.column("mode"))
     assert m["caught_at"] is None
     m0, _ = run_scenario("swingup", P.replace(swingup_law="paper", cart_friction=0.0), seed=0)
-    assert m0["caught_at"] is not None and m0["caught_at"] <= 20.0   # friction-free, it does
+    assert m0["caught_at"] is not None and m0["caught_at"] <= 20.0  # friction-free, it does
 
 
 @pytest.mark.parametrize("design", ["mujoco", "discrete"])

@@ -11,18 +11,31 @@ from pathlib import Path
 
 import pytest
 
-ROOT = Path(__file__).resolve().parent.parent
+from tests.common import ROOT
 
 
 def sh(*args: str, timeout: float = 120) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, *args], cwd=ROOT, capture_output=True, text=True,
-                          timeout=timeout)
+    return subprocess.run(
+        [sys.executable, *args], cwd=ROOT, capture_output=True, text=True, timeout=timeout
+    )
 
 
 def test_sim_open_loop_json_and_log(tmp_path):
     log = tmp_path / "free.csv"
-    r = sh("scripts/sim.py", "--scenario", "free", "--init", "0,0,2.6,0", "--duration", "2",
-           "--set", "cart_friction=0", "--log", str(log), "--json")
+    r = sh(
+        "scripts/sim.py",
+        "--scenario",
+        "free",
+        "--init",
+        "0,0,2.6,0",
+        "--duration",
+        "2",
+        "--set",
+        "cart_friction=0",
+        "--log",
+        str(log),
+        "--json",
+    )
     assert r.returncode == 0, r.stderr
     metrics = json.loads(r.stdout.strip().splitlines()[-1])
     assert {"max_abs_x", "endstop_hits", "theta_final"} <= set(metrics)
@@ -30,13 +43,16 @@ def test_sim_open_loop_json_and_log(tmp_path):
     assert len(log.read_text().splitlines()) == 1 + 100
 
 
-@pytest.mark.parametrize("args, words", [
-    (["--set", "cart_mass=-1"], ["cart_mass", "-1", "out of range"]),
-    (["--set", "bogus=1"], ["unknown parameter", "bogus"]),
-    (["--set", "control_rate=33"], ["whole number of physics steps"]),
-    (["--init", "0,0,zz,0"], ["--init", "four finite numbers"]),
-    (["--params", "/nonexistent.toml"], ["does not exist"]),
-])
+@pytest.mark.parametrize(
+    "args, words",
+    [
+        (["--set", "cart_mass=-1"], ["cart_mass", "-1", "out of range"]),
+        (["--set", "bogus=1"], ["unknown parameter", "bogus"]),
+        (["--set", "control_rate=33"], ["whole number of physics steps"]),
+        (["--init", "0,0,zz,0"], ["--init", "four finite numbers"]),
+        (["--params", "/nonexistent.toml"], ["does not exist"]),
+    ],
+)
 def test_sim_bad_input_is_one_clear_line(args, words, tmp_path):
     log = tmp_path / "never.csv"
     r = sh("scripts/sim.py", "--scenario", "free", "--log", str(log), *args)
@@ -53,8 +69,9 @@ def truncated_log(tmp_path_factory) -> str:
     """A log cut in the middle of a row, as when a run is killed while writing."""
     folder = tmp_path_factory.mktemp("cut")
     log = folder / "whole.csv"
-    r = sh("scripts/sim.py", "--scenario", "release", "--duration", "1", "--log", str(log),
-           "--no-plot")
+    r = sh(
+        "scripts/sim.py", "--scenario", "release", "--duration", "1", "--log", str(log), "--no-plot"
+    )
     assert r.returncode == 0, r.stderr
     cut = folder / "cut.csv"
     cut.write_bytes(log.read_bytes()[:3000])
@@ -77,16 +94,23 @@ BAD_INPUTS = [
     (["scripts/sim.py", "--record", "{f}/x.html"], ["--record", "cannot be written"]),
     (["scripts/sim.py", "--duration", "0"], ["--duration", "positive"]),
     (["scripts/sim.py", "--set", "voltage_limit=1e9"], ["voltage_limit", "out of range", "40"]),
-    (["scripts/hardware.py", "--port", "/dev/ttyNOPE9", "--duration", "-1"],
-     ["--duration -1", "positive"]),
-    (["scripts/hardware.py", "--port", "/dev/ttyNOPE9", "--duration", "0"],
-     ["--duration 0", "positive"]),
-    (["scripts/hardware.py", "--port", "/dev/ttyNOPE9", "--baud", "0"],
-     ["--baud 0", "115200"]),
-    (["scripts/hardware.py", "--port", "/dev/ttyNOPE9", "--log", "{f}/x.csv"],
-     ["--log", "cannot be written"]),
-    (["scripts/hardware.py", "--port", "/dev/ttyNOPE9", "--set", "voltage_limit=1e9"],
-     ["voltage_limit", "out of range"]),
+    (
+        ["scripts/hardware.py", "--port", "/dev/ttyNOPE9", "--duration", "-1"],
+        ["--duration -1", "positive"],
+    ),
+    (
+        ["scripts/hardware.py", "--port", "/dev/ttyNOPE9", "--duration", "0"],
+        ["--duration 0", "positive"],
+    ),
+    (["scripts/hardware.py", "--port", "/dev/ttyNOPE9", "--baud", "0"], ["--baud 0", "115200"]),
+    (
+        ["scripts/hardware.py", "--port", "/dev/ttyNOPE9", "--log", "{f}/x.csv"],
+        ["--log", "cannot be written"],
+    ),
+    (
+        ["scripts/hardware.py", "--port", "/dev/ttyNOPE9", "--set", "voltage_limit=1e9"],
+        ["voltage_limit", "out of range"],
+    ),
     (["scripts/replay.py", "{cut}", "--record", "{f}.html"], ["cut short", "--drop-truncated"]),
     (["scripts/replay.py", "{cut}", "--viewer", "none"], ["cut short", "--drop-truncated"]),
     (["scripts/emulate_rig.py", "--faults", "reboot=soon"], ["reboot", "needs a number"]),
@@ -94,10 +118,14 @@ BAD_INPUTS = [
 ]
 
 
-@pytest.mark.parametrize("argv, words", BAD_INPUTS, ids=lambda v: " ".join(v)[:60]
-                         if isinstance(v, list) and v and v[0].startswith("scripts") else "")
-def test_bad_input_is_one_line_with_the_fix_and_no_traceback(argv, words, tmp_path,
-                                                            truncated_log):
+@pytest.mark.parametrize(
+    "argv, words",
+    BAD_INPUTS,
+    ids=lambda v: (
+        " ".join(v)[:60] if isinstance(v, list) and v and v[0].startswith("scripts") else ""
+    ),
+)
+def test_bad_input_is_one_line_with_the_fix_and_no_traceback(argv, words, tmp_path, truncated_log):
     values = {"f": _file(tmp_path), "cut": truncated_log}
     r = sh(*(a.format(**values) for a in argv), timeout=60)
     assert r.returncode == 2, (r.returncode, r.stderr)
@@ -112,10 +140,12 @@ def test_bad_input_is_one_line_with_the_fix_and_no_traceback(argv, words, tmp_pa
 
 def test_tune_dither_without_optuna_fails_before_the_grid(tmp_path):
     """--optimise needs optuna: without it the error comes at once, not after the sweep."""
-    code = ("import sys, runpy; sys.modules['optuna'] = None; "
-            "sys.argv = ['scripts/tune_dither.py', '--grid', '2x2', '--optimise', '5', "
-            f"'--out', {str(tmp_path)!r}]; runpy.run_path('scripts/tune_dither.py', "
-            "run_name='__main__')")
+    code = (
+        "import sys, runpy; sys.modules['optuna'] = None; "
+        "sys.argv = ['scripts/tune_dither.py', '--grid', '2x2', '--optimise', '5', "
+        f"'--out', {str(tmp_path)!r}]; runpy.run_path('scripts/tune_dither.py', "
+        "run_name='__main__')"
+    )
     r = sh("-c", code, timeout=60)
     assert r.returncode == 2 and "optuna" in r.stderr and "Traceback" not in r.stderr
     assert "candidates" not in r.stdout, "the grid must not have run"
@@ -138,9 +168,14 @@ def _wait_for_library(pid: int, name: str, timeout: float = 60) -> bool:
 
 @pytest.mark.skipif(not Path("/proc/self/maps").exists(), reason="needs Linux /proc")
 def test_ctrl_c_during_start_up_is_one_line():
-    proc = subprocess.Popen([sys.executable, "scripts/sim.py", "--no-plot"], cwd=ROOT,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    assert _wait_for_library(proc.pid, "mujoco")       # importing the physics engine
+    proc = subprocess.Popen(
+        [sys.executable, "scripts/sim.py", "--no-plot"],
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    assert _wait_for_library(proc.pid, "mujoco")  # importing the physics engine
     proc.send_signal(signal.SIGINT)
     _, err = proc.communicate(timeout=60)
     assert proc.returncode == 130, err

@@ -31,17 +31,36 @@ NEAR_UPRIGHT = (0.0, 0.0, 0.02, 0.0)
 class Bench:
     """An MCU on a virtual line, SerialRig on its far end, the emulator's events collected."""
 
-    def __init__(self, faults: str = "", init=NEAR_UPRIGHT, seed: int = 0,
-                 params: Params = P, target: str = "emulator") -> None:
+    def __init__(
+        self,
+        faults: str = "",
+        init=NEAR_UPRIGHT,
+        seed: int = 0,
+        params: Params = P,
+        target: str = "emulator",
+    ) -> None:
         self.events: list[tuple[float, str]] = []
-        if target == "firmware":                  # the C firmware's ELF under simavr
+        if target == "firmware":  # the C firmware's ELF under simavr
             make(["all", "sim"])
             from hardware.emulator.avr import AvrMcu
-            self.mcu = AvrMcu(params, init=init, seed=seed, faults=parse_faults(faults),
-                              trace=True, on_event=lambda t, text: self.events.append((t, text)))
+
+            self.mcu = AvrMcu(
+                params,
+                init=init,
+                seed=seed,
+                faults=parse_faults(faults),
+                trace=True,
+                on_event=lambda t, text: self.events.append((t, text)),
+            )
         else:
-            self.mcu = Mcu(params, init, seed, parse_faults(faults), trace=True,
-                           on_event=lambda t, text: self.events.append((t, text)))
+            self.mcu = Mcu(
+                params,
+                init,
+                seed,
+                parse_faults(faults),
+                trace=True,
+                on_event=lambda t, text: self.events.append((t, text)),
+            )
         self.link = VirtualLink(self.mcu)
         self.rig = SerialRig(self.link, params, clock=self.link)
         self.params = params
@@ -52,8 +71,14 @@ class Bench:
         pacer = RealTimePacer(self.params.control_period, clock=self.link)
         try:
             with self.rig:
-                run(self.rig, controller or Supervisor(self.params), duration, self.params,
-                    log, pacer=pacer)
+                run(
+                    self.rig,
+                    controller or Supervisor(self.params),
+                    duration,
+                    self.params,
+                    log,
+                    pacer=pacer,
+                )
         except RunAborted as exc:
             return log, exc
         return log, None
@@ -104,7 +129,7 @@ def test_the_watchdog_stops_the_motor_100_ms_after_the_last_command():
     rig, link = bench.rig, bench.link
     rig.connect()
     rig.write(3.0)
-    link.sleep_until(link.now() + 0.4)                    # the PC goes silent
+    link.sleep_until(link.now() + 0.4)  # the PC goes silent
     with pytest.raises(RigFault, match="WATCHDOG") as info:
         rig.read()
     rig.close()
@@ -128,14 +153,14 @@ def _check_safe_stop(bench: Bench, log: RunLog, exc: RunAborted) -> None:
     assert periods == list(range(len(periods)))
     stopped = int(re.search(r"\(period (\d+)\)", str(exc)).group(1))
     assert len(log) in (stopped, stopped + 1)
-    bench.link.sleep_until(bench.link.now() + 0.2)      # the MCU runs on after the PC stops
+    bench.link.sleep_until(bench.link.now() + 0.2)  # the MCU runs on after the PC stops
     assert not bench.mcu.firmware.armed and bench.mcu.firmware.duty == 0
     assert not bench.after_first_stop("^armed"), bench.events
-    if bench.times("unplug"):             # the PC cannot reach the MCU: its watchdog stops it
+    if bench.times("unplug"):  # the PC cannot reach the MCU: its watchdog stops it
         (t_unplug,) = bench.times("unplug")
         (t_fault,) = bench.times("fault WATCHDOG")
         assert t_fault - t_unplug <= WATCHDOG_S + TICK_S + 1e-9
-    elif not bench.times("^reboot"):          # (a reset's timing has its own test)
+    elif not bench.times("^reboot"):  # (a reset's timing has its own test)
         # Last good sample -> (at most one more period) -> 3 reply timeouts to detect the
         # fault -> the safe stop in the same call, so DISARM reaches the MCU within:
         t_stop = bench.times("disarmed")[-1]
@@ -143,29 +168,37 @@ def _check_safe_stop(bench: Bench, log: RunLog, exc: RunAborted) -> None:
         assert t_stop - last_sample <= 2 * PERIOD + 3 * REPLY_TIMEOUT + 0.005
 
 
-@pytest.mark.parametrize("faults, stops, words", [
-    ("drop=0.01,start=1", None, ""),     # None: retries may ride it out, or it safe-stops
-    ("flip=0.01,start=1", None, ""),
-    ("drop=0.05,start=1", True, "no valid reply"),
-    ("delay=0.03,start=1", True, "no valid reply"),
-    ("dup,start=1", False, ""),
-    ("mute=1", True, "no valid reply"),
-    ("close=1", True, "vanished"),
-    ("latch=1", True, "END_OF_TRAVEL"),
-    ("reboot=1", True, "MCU reset"),
-])
+@pytest.mark.parametrize(
+    "faults, stops, words",
+    [
+        # 1 % of bytes lost or corrupted: a reply is lost about one time in five, so within 3 s
+        # three in a row are (or the corrupt frames trip the MCU's FRAMING_STORM): a safe stop
+        ("drop=0.01,start=1", True, "RigFault"),
+        ("flip=0.01,start=1", True, "RigFault"),
+        ("drop=0.05,start=1", True, "no valid reply"),
+        ("delay=0.03,start=1", True, "no valid reply"),
+        ("dup,start=1", False, ""),
+        ("mute=1", True, "no valid reply"),
+        ("close=1", True, "vanished"),
+        ("latch=1", True, "END_OF_TRAVEL"),
+        ("reboot=1", True, "MCU reset"),
+    ],
+)
 @pytest.mark.parametrize("seed", [0, 1])
 def test_fault_injection(faults, stops, words, seed):
     _fault_run(Bench(faults, seed=seed), stops, words)
 
 
-@pytest.mark.parametrize("faults, stops, words", [
-    ("flip=0.01,start=1", None, ""),
-    ("delay=0.03,start=1", True, "no valid reply"),
-    ("mute=1", True, "no valid reply"),
-    ("close=1", True, "vanished"),
-    ("reboot=1", True, "MCU reset"),
-])
+@pytest.mark.parametrize(
+    "faults, stops, words",
+    [
+        ("flip=0.01,start=1", None, ""),
+        ("delay=0.03,start=1", True, "no valid reply"),
+        ("mute=1", True, "no valid reply"),
+        ("close=1", True, "vanished"),
+        ("reboot=1", True, "MCU reset"),
+    ],
+)
 def test_fault_injection_against_the_firmware_under_simavr(faults, stops, words):
     _fault_run(Bench(faults, target="firmware"), stops, words, duration=2.5)
 
@@ -176,6 +209,7 @@ def test_the_firmware_under_simavr_swings_up_over_the_line():
     log, exc = bench.run(14.0, controller)
     assert exc is None, exc
     from controller.metrics import compute_metrics
+
     m = compute_metrics(log.arrays(), P, controller.K)
     assert m["caught_at"] is not None and m["caught_at"] <= 9.0, m
     assert not m["fell"] and m["endstop_hits"] == 0 and m["theta_late_max"] < 0.05
@@ -200,8 +234,9 @@ def test_the_watchdog_of_the_firmware_under_simavr():
 def test_a_pre_v1_1_mcu_is_named_at_connect():
     bench = Bench()
     handle = bench.mcu.firmware.handle
-    bench.mcu.firmware.handle = lambda frame, now, us: None if frame.type == 0x05 else \
-        handle(frame, now, us)
+    bench.mcu.firmware.handle = lambda frame, now, us: (
+        None if frame.type == 0x05 else handle(frame, now, us)
+    )
     with pytest.raises(RigFault, match="predates protocol v1.1"):
         bench.rig.connect()
 
@@ -234,7 +269,7 @@ def _fault_run(bench: Bench, stops, words, duration: float = 4.0) -> None:
 def test_a_reset_ends_the_run_within_two_periods_and_says_so():
     bench = Bench("reboot=1")
     log, exc = bench.run(4.0)
-    t_end = bench.link.now()                          # the run returned after its safe stop
+    t_end = bench.link.now()  # the run returned after its safe stop
     (t_reboot,) = bench.times("^reboot")
     assert "MCU reset" in str(exc) and "re-centre" in str(exc)
     assert t_end - t_reboot <= 2 * PERIOD
@@ -250,7 +285,7 @@ def test_a_reset_before_any_command_is_seen_from_the_clock():
     rig.read()
     link.sleep_until(link.now() + 0.5)
     rig.read()
-    bench.mcu._reboot(link.now())                     # as a reset button would
+    bench.mcu._reboot(link.now())  # as a reset button would
     with pytest.raises(RigFault, match="clock went back"):
         rig.read()
 
@@ -263,7 +298,7 @@ def test_after_a_fault_writes_never_arm_again():
         for _ in range(100):
             rig.write(1.0)
             link.sleep_until(link.now() + PERIOD)
-    assert rig.write(0.0) == 0.0                      # the loop's final zero: a no-op
+    assert rig.write(0.0) == 0.0  # the loop's final zero: a no-op
     with pytest.raises(RigFault, match="disarmed after a stop"):
         rig.write(2.0)
     rig.close()
@@ -275,7 +310,7 @@ def test_a_refused_arm_is_a_clear_error():
     bench = Bench()
     rig = bench.rig
     rig.connect()
-    bench.mcu.firmware.x_limit_counts = -1            # the cart reads as beyond the rail
+    bench.mcu.firmware.x_limit_counts = -1  # the cart reads as beyond the rail
     with pytest.raises(RigFault, match="refused to arm"):
         rig.write(1.0)
     assert not bench.mcu.firmware.armed
@@ -291,5 +326,5 @@ def test_same_seed_same_faulty_run():
 def test_the_reply_time_is_the_wire_time_plus_handling():
     bench = Bench()
     log, _ = bench.run(0.5)
-    wire = (7 + 21) * 10 / 115200                     # STATE_REQUEST + STATE_REPLY, 8N1
+    wire = (7 + 21) * 10 / 115200  # STATE_REQUEST + STATE_REPLY, 8N1
     assert log.column("rtt_ms")[1:] == pytest.approx((wire + HANDLING_S) * 1e3, rel=1e-6)

@@ -4,14 +4,12 @@ from __future__ import annotations
 
 import math
 
-import mujoco
 import numpy as np
 import pytest
 
 from controller.loop import run
 from controller.openloop import Chirp
 from controller.params import Params
-from twin.model import CART, ROD
 from twin.simrig import SimRig
 
 
@@ -38,23 +36,28 @@ def test_reads_are_quantised_counts_of_the_true_state():
 
 
 def test_write_clips_quantises_and_holds_after_the_latency():
-    p = Params(cart_friction=0.0, latency=0.006)
+    p = Params(cart_friction=0.0)
     rig = SimRig(p, init=(0.0, 0.0, math.pi, 0.0))
     rig.connect()
-    applied = rig.write(7.0)
-    assert applied == pytest.approx(round(7 / 24 * 255) * 24 / 255)
-    assert rig.write(100.0) == 24.0
-    rig.write(7.0)
-    # Reference: the same model stepped by hand, 0 V for 6 steps, then the applied voltage.
-    ref = mujoco.MjData(rig.model)
-    ref.qpos[:] = rig.data.qpos
-    mujoco.mj_step(rig.model, ref, 6)
-    ref.ctrl[0] = applied
-    mujoco.mj_step(rig.model, ref, 14)
-    rig.advance()
-    assert rig.data.time == pytest.approx(0.02)
-    assert rig.data.qpos[CART] == ref.qpos[CART] and rig.data.qvel[ROD] == ref.qvel[ROD]
-    assert rig.data.qpos[CART] > 0
+    assert rig.write(7.0) == round(7 / 24 * 255) * 24 / 255  # the 8-bit PWM grid
+    assert rig.write(100.0) == 24.0 and rig.write(-100.0) == -24.0
+
+
+@pytest.mark.parametrize("latency", [0.0, 0.006, 0.02])
+def test_a_command_acts_after_the_latency_for_the_rest_of_the_period(latency):
+    """From rest with the rod hanging, the cart's speed after one period grows with how long
+    the voltage acted: (period - latency) / period of the speed with no latency, to first
+    order (the back-EMF and the rod's sway bend it by < 2 % over 20 ms)."""
+    speeds = []
+    for lat in (0.0, latency):
+        rig = SimRig(Params(cart_friction=0.0, latency=lat), init=(0.0, 0.0, math.pi, 0.0))
+        rig.connect()
+        rig.write(6.0)
+        rig.advance()
+        speeds.append(rig.state()[1])
+    share = (0.02 - latency) / 0.02
+    assert speeds[1] == pytest.approx(share * speeds[0], rel=0.02, abs=1e-12)
+    assert speeds[0] > 0.01
 
 
 def test_close_commands_zero():

@@ -7,16 +7,41 @@ import subprocess
 import sys
 
 from controller.params import Params
-from tests.test_scripts import ROOT
+from tests.common import ROOT
 from twin import tuning
 
 
 def _tune(out, *extra):
-    return subprocess.run([sys.executable, "scripts/tune_dither.py", "--grid", "2x2",
-                           "--amplitude", "1", "3", "--width", "2", "50", "--duration", "2",
-                           "--levels", "2", "--seeds", "1", "--no-kick", "--seed", "5",
-                           "--out", str(out), *extra],
-                          cwd=ROOT, capture_output=True, text=True, timeout=300)
+    return subprocess.run(
+        [
+            sys.executable,
+            "scripts/tune_dither.py",
+            "--grid",
+            "2x2",
+            "--amplitude",
+            "1",
+            "3",
+            "--width",
+            "2",
+            "50",
+            "--duration",
+            "2",
+            "--levels",
+            "2",
+            "--seeds",
+            "1",
+            "--no-kick",
+            "--seed",
+            "5",
+            "--out",
+            str(out),
+            *extra,
+        ],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
 
 
 def test_same_seed_same_sweep(tmp_path):
@@ -25,7 +50,7 @@ def test_same_seed_same_sweep(tmp_path):
     assert _tune(tmp_path / "b").returncode == 0
     csv_a = (tmp_path / "a" / "dither.csv").read_text()
     assert csv_a == (tmp_path / "b" / "dither.csv").read_text()
-    assert len(csv_a.splitlines()) == 1 + 5 * 2              # (2x2 + paper) x 2 cases
+    assert len(csv_a.splitlines()) == 1 + 5 * 2  # (2x2 + paper) x 2 cases
     assert (tmp_path / "a" / "dither_heatmap.png").stat().st_size > 10_000
     rec = [line for line in a.stdout.splitlines() if line.startswith("recommendation:")]
     assert rec and "--set dither_amplitude=" in rec[0] and "--set dither_width=" in rec[0]
@@ -39,8 +64,13 @@ def test_optimiser_option_runs(tmp_path):
 
 
 def test_bad_grid_is_a_clear_error(tmp_path):
-    r = subprocess.run([sys.executable, "scripts/tune_dither.py", "--grid", "ten"], cwd=ROOT,
-                       capture_output=True, text=True, timeout=60)
+    r = subprocess.run(
+        [sys.executable, "scripts/tune_dither.py", "--grid", "ten"],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert r.returncode == 2 and "AxW" in r.stderr and "Traceback" not in r.stderr
 
 
@@ -56,5 +86,5 @@ def test_recommended_dither_cuts_worst_case_hunting_to_a_third():
     s = _robust_scores("dither", [tuning.PAPER, (2.78, 3.55)])
     assert not s.rejected.any()
     assert s.worst_hunting[1] <= s.worst_hunting[0] / 3, s.worst_hunting
-    assert s.worst_hunting[0] > 0.12                     # the paper's setting hunts badly
+    assert s.worst_hunting[0] > 0.12  # the paper's setting hunts badly
     assert s.mean_hunting[1] < s.mean_hunting[0] / 2

@@ -12,7 +12,7 @@ import pytest
 from controller.params import Params
 from tests.browser import foreground_pixels, require_browser, screenshots
 from tests.netcheck import descendants, is_loopback, listening
-from tests.test_scripts import ROOT
+from tests.common import ROOT
 from twin.viewer import RigScene
 
 MIN_RIG_PIXELS = 1500
@@ -36,7 +36,7 @@ def test_scene_poses_follow_the_state():
     tip = rod @ np.array([0, 0, 0.6, 1.0])
     assert np.allclose(tip[[0, 2]], [0.6 * np.sin(0.3), 0.6 * np.cos(0.3)])
     arrow, scale = poses["cart/arrow"]
-    assert scale[0] == 0.12 and arrow[0, 3] < 0          # 12 V toward -X
+    assert scale[0] == 0.12 and arrow[0, 3] < 0  # 12 V toward -X
     lit = [k for k, (m, _) in poses.items() if "lamp" in k and m[2, 3] > 0]
     assert lit == ["cart/lamp/brake"]
 
@@ -61,15 +61,32 @@ def test_the_viewer_draws_the_models_stops_where_the_rack_ends(rail_length):
         assert inner == pytest.approx(side * rail_length / 2, abs=1e-12)
     assert parts["rail/rack/0"][0].lengths[0] == pytest.approx(rail_length)
     assert scene.params.x_limit == pytest.approx(rail_length / 2)
-    assert {p.split("/")[1] for p in parts if p.startswith("cart/")} >= {"rod", "pinion",
-                                                                          "cart_body"}
+    assert {p.split("/")[1] for p in parts if p.startswith("cart/")} >= {
+        "rod",
+        "pinion",
+        "cart_body",
+    }
 
 
 def test_live_viewer_shows_the_rig_and_animates(tmp_path):
     require_browser()
-    proc = subprocess.Popen([sys.executable, "scripts/sim.py", "--viewer", "meshcat",
-                             "--scenario", "swingup", "--duration", "25", "--no-plot"],
-                            cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            "scripts/sim.py",
+            "--viewer",
+            "meshcat",
+            "--scenario",
+            "swingup",
+            "--duration",
+            "25",
+            "--no-plot",
+        ],
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     try:
         url = None
         for line in proc.stdout:
@@ -82,7 +99,7 @@ def test_live_viewer_shows_the_rig_and_animates(tmp_path):
     finally:
         proc.terminate()
         out, _ = proc.communicate(timeout=10)
-    assert len(sockets) >= 2, sockets                     # the web page and ZeroMQ
+    assert len(sockets) >= 2, sockets  # the web page and ZeroMQ
     assert all(is_loopback(s) for s in sockets), f"a server listens beyond loopback: {sockets}"
     assert "http://" not in out, "the URL is printed once"
     assert foreground_pixels(a) > MIN_RIG_PIXELS, "the viewer page shows no rig"
@@ -92,12 +109,26 @@ def test_live_viewer_shows_the_rig_and_animates(tmp_path):
 def test_exported_html_renders_offline(tmp_path):
     require_browser()
     html = tmp_path / "run.html"
-    r = subprocess.run([sys.executable, "scripts/sim.py", "--scenario", "kick", "--duration",
-                        "3", "--no-plot", "--record", str(html)], cwd=ROOT,
-                       capture_output=True, text=True, timeout=120)
+    r = subprocess.run(
+        [
+            sys.executable,
+            "scripts/sim.py",
+            "--scenario",
+            "kick",
+            "--duration",
+            "3",
+            "--no-plot",
+            "--record",
+            str(html),
+        ],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert r.returncode == 0, r.stderr
     text = html.read_text()
-    assert "http://" not in text.split("<script>", 1)[0]          # nothing fetched to start
+    assert "http://" not in text.split("<script>", 1)[0]  # nothing fetched to start
     assert "MeshCat.Viewer" in text
     (shot,) = screenshots(html.as_uri(), [2.0], tmp_path / "html")
     assert foreground_pixels(shot) > MIN_RIG_PIXELS
@@ -105,17 +136,41 @@ def test_exported_html_renders_offline(tmp_path):
 
 def test_replay_exports_a_log_and_rejects_a_bad_one(tmp_path):
     log = tmp_path / "hold.csv"
-    subprocess.run([sys.executable, "scripts/sim.py", "--scenario", "hold", "--duration", "2",
-                    "--no-plot", "--log", str(log)], cwd=ROOT, check=True, capture_output=True)
+    subprocess.run(
+        [
+            sys.executable,
+            "scripts/sim.py",
+            "--scenario",
+            "hold",
+            "--duration",
+            "2",
+            "--no-plot",
+            "--log",
+            str(log),
+        ],
+        cwd=ROOT,
+        check=True,
+        capture_output=True,
+    )
     html = tmp_path / "hold.html"
-    r = subprocess.run([sys.executable, "scripts/replay.py", str(log), "--record", str(html)],
-                       cwd=ROOT, capture_output=True, text=True, timeout=120)
+    r = subprocess.run(
+        [sys.executable, "scripts/replay.py", str(log), "--record", str(html)],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert r.returncode == 0, r.stderr
     assert html.stat().st_size > 100_000 and "set_animation" in html.read_text()
     bad = tmp_path / "bad.csv"
     bad.write_text("a,b\n1,2\n")
-    r = subprocess.run([sys.executable, "scripts/replay.py", str(bad)], cwd=ROOT,
-                       capture_output=True, text=True, timeout=60)
+    r = subprocess.run(
+        [sys.executable, "scripts/replay.py", str(bad)],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert r.returncode == 2 and "is it a run log" in r.stderr and "Traceback" not in r.stderr
 
 
@@ -124,9 +179,24 @@ def test_hardware_viewer_with_shadow_runs_against_the_emulator(tmp_path):
     from tests.emulator_process import EmulatorProcess
 
     with EmulatorProcess("--init", "0,0,0.02,0") as emu:
-        r = subprocess.run([sys.executable, "scripts/hardware.py", "--port", emu.port,
-                            "--duration", "2", "--viewer", "meshcat", "--shadow", "--json"],
-                           cwd=ROOT, capture_output=True, text=True, timeout=120)
+        r = subprocess.run(
+            [
+                sys.executable,
+                "scripts/hardware.py",
+                "--port",
+                emu.port,
+                "--duration",
+                "2",
+                "--viewer",
+                "meshcat",
+                "--shadow",
+                "--json",
+            ],
+            cwd=ROOT,
+            capture_output=True,
+            text=True,
+            timeout=120,
+        )
     assert r.returncode == 0, r.stderr
     assert "viewer: http://127.0.0.1:" in r.stdout
 
@@ -140,9 +210,22 @@ def test_recording_starts_no_server(tmp_path):
     from twin.viewer import export_html
 
     log = tmp_path / "release.csv"
-    subprocess.run([sys.executable, "scripts/sim.py", "--scenario", "release", "--duration",
-                    "1", "--no-plot", "--log", str(log)], cwd=ROOT, check=True,
-                   capture_output=True)
+    subprocess.run(
+        [
+            sys.executable,
+            "scripts/sim.py",
+            "--scenario",
+            "release",
+            "--duration",
+            "1",
+            "--no-plot",
+            "--log",
+            str(log),
+        ],
+        cwd=ROOT,
+        check=True,
+        capture_output=True,
+    )
     before = set(listening(os.getpid())), set(descendants(os.getpid()))
     html = export_html(read_log(log), Params(), tmp_path / "r.html")
     assert set(listening(os.getpid())) == before[0], "a server was started"

@@ -35,10 +35,16 @@ class Case:
     seed: int
 
 
-def run_batch(params: Params, amplitude: Sequence[float], width: Sequence[float],
-              cases: Sequence[Case], duration: float | None = None, nthread: int = 2,
-              progress: Callable[[int], None] | None = None,
-              log: RunLog | None = None) -> dict[str, np.ndarray]:
+def run_batch(
+    params: Params,
+    amplitude: Sequence[float],
+    width: Sequence[float],
+    cases: Sequence[Case],
+    duration: float | None = None,
+    nthread: int = 2,
+    progress: Callable[[int], None] | None = None,
+    log: RunLog | None = None,
+) -> dict[str, np.ndarray]:
     """Run every (amplitude, width) candidate in every case (all of one scenario).
 
     Args:
@@ -61,11 +67,20 @@ def run_batch(params: Params, amplitude: Sequence[float], width: Sequence[float]
     shape = (len(amplitude), len(cases))
     models = {f: build_model(params.replace(cart_friction=f)) for f in {c.friction for c in cases}}
     every = [c for _ in amplitude for c in cases]
-    rig = SimBatch(params, [initial_state(scenario, c.seed) for c in every],
-                   [c.seed for c in every], [models[c.friction] for c in every], nthread)
-    controller = twin_controller(scenario, params, duration=duration,
-                                 amplitude=np.repeat(np.asarray(amplitude, float), len(cases)),
-                                 width=np.repeat(np.asarray(width, float), len(cases)))
+    rig = SimBatch(
+        params,
+        [initial_state(scenario, c.seed) for c in every],
+        [c.seed for c in every],
+        [models[c.friction] for c in every],
+        nthread,
+    )
+    controller = twin_controller(
+        scenario,
+        params,
+        duration=duration,
+        amplitude=np.repeat(np.asarray(amplitude, float), len(cases)),
+        width=np.repeat(np.asarray(width, float), len(cases)),
+    )
     observers = disturbance_observer(scenario, rig)
     if progress is not None:
         observers.append(lambda row, log: progress(1))
@@ -73,5 +88,6 @@ def run_batch(params: Params, amplitude: Sequence[float], width: Sequence[float]
     with rig:
         run(rig, controller, duration, params, log, observers=observers)
     metrics = compute_metrics(log.arrays(), params)
-    return {name: np.asarray(v).reshape(shape) for name, v in metrics.items()
-            if name != "lqr_gains"}
+    return {
+        name: np.asarray(v).reshape(shape) for name, v in metrics.items() if name != "lqr_gains"
+    }

@@ -6,7 +6,7 @@ from __future__ import annotations
 import collections
 import os
 
-os.environ.setdefault("MUJOCO_GL", "egl")    # headless: dm_control must not look for X11
+os.environ.setdefault("MUJOCO_GL", "egl")  # headless: dm_control must not look for X11
 
 import numpy as np  # noqa: E402
 from dm_control import mujoco as dm_mujoco  # noqa: E402
@@ -35,24 +35,28 @@ class CountsTask(control.Task):
 
     def before_step(self, action, physics) -> None:
         p = self.params
-        physics.set_control([quantise_volts(float(action[0]), p.voltage_limit,
-                                            p.pwm_levels)[0]])
+        physics.set_control([quantise_volts(float(action[0]), p.voltage_limit, p.pwm_levels)[0]])
 
     def get_observation(self, physics):
         qpos = physics.data.qpos
-        x_counts, theta_counts, t_us = sense(qpos[CART], qpos[ROD], physics.data.time,
-                                             (0.0, 0.0), self.params)
-        return collections.OrderedDict(x_counts=np.array([x_counts]),
-                                       theta_counts=np.array([theta_counts]),
-                                       t_us=np.array([t_us]))
+        x_counts, theta_counts, t_us = sense(
+            qpos[CART], qpos[ROD], physics.data.time, (0.0, 0.0), self.params
+        )
+        return collections.OrderedDict(
+            x_counts=np.array([x_counts]),
+            theta_counts=np.array([theta_counts]),
+            t_us=np.array([t_us]),
+        )
 
     def get_reward(self, physics) -> float:
         return 0.0
 
     def action_spec(self, physics):
         from dm_env import specs
-        return specs.BoundedArray((1,), float, -self.params.voltage_limit,
-                                  self.params.voltage_limit)
+
+        return specs.BoundedArray(
+            (1,), float, -self.params.voltage_limit, self.params.voltage_limit
+        )
 
 
 def run_dm_control(params: Params, controller, init, seconds: float) -> int:
@@ -60,16 +64,18 @@ def run_dm_control(params: Params, controller, init, seconds: float) -> int:
     spec = build_spec(params)
     spec.compile()
     physics = dm_mujoco.Physics.from_xml_string(spec.to_xml())
-    env = control.Environment(physics, CountsTask(params, init), time_limit=seconds,
-                              n_sub_steps=params.steps_per_period)
+    env = control.Environment(
+        physics, CountsTask(params, init), time_limit=seconds, n_sub_steps=params.steps_per_period
+    )
     estimator = Estimator(params)
     controller.reset()
     ts = env.reset()
     steps = 0
     while not ts.last():
         o = ts.observation
-        obs = estimator.update(Reading(int(o["x_counts"][0]), int(o["theta_counts"][0]),
-                                       int(o["t_us"][0])))
+        obs = estimator.update(
+            Reading(int(o["x_counts"][0]), int(o["theta_counts"][0]), int(o["t_us"][0]))
+        )
         u, _ = controller(obs)
         ts = env.step([u])
         steps += 1

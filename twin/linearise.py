@@ -33,7 +33,7 @@ def mujoco_linearisation(params: Params) -> tuple[np.ndarray, np.ndarray]:
     acc_u = Bd[nv:] / h
     A = np.zeros((4, 4))
     B = np.zeros((4, 1))
-    rows = {CART: 1, ROD: 3}          # state row of each dof's acceleration
+    rows = {CART: 1, ROD: 3}  # state row of each dof's acceleration
     cols_q = {CART: 0, ROD: 2}
     cols_v = {CART: 1, ROD: 3}
     A[0, 1] = A[2, 3] = 1.0

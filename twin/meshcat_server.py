@@ -43,11 +43,18 @@ class LoopbackBridge(ZMQWebSocketBridge):
 def start_server() -> tuple[subprocess.Popen, str, str]:
     """Start a loopback meshcat server process; return it, its ZeroMQ URL and its web URL.
     The server is killed when this process exits."""
-    env = dict(os.environ, PYTHONPATH=os.pathsep.join(
-        [str(ROOT), *filter(None, [os.environ.get("PYTHONPATH")])]))
-    proc = subprocess.Popen([sys.executable, "-u", "-m", "twin.meshcat_server"], env=env,
-                            stdout=subprocess.PIPE, stderr=subprocess.DEVNULL,
-                            start_new_session=True, text=True)
+    env = dict(
+        os.environ,
+        PYTHONPATH=os.pathsep.join([str(ROOT), *filter(None, [os.environ.get("PYTHONPATH")])]),
+    )
+    proc = subprocess.Popen(
+        [sys.executable, "-u", "-m", "twin.meshcat_server"],
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.DEVNULL,
+        start_new_session=True,
+        text=True,
+    )
     urls = {}
     for line in proc.stdout:
         key, _, value = line.strip().partition("=")
@@ -83,7 +90,7 @@ class RecordingWindow:
     self-contained HTML of it. No server, no socket."""
 
     def __init__(self) -> None:
-        bridge = ZMQWebSocketBridge.__new__(ZMQWebSocketBridge)   # no sockets, no listening
+        bridge = ZMQWebSocketBridge.__new__(ZMQWebSocketBridge)  # no sockets, no listening
         bridge.tree = SceneTree()
         bridge.websocket_pool = set()
         bridge.zmq_socket = _Reply()
@@ -93,8 +100,9 @@ class RecordingWindow:
     def send(self, command) -> None:
         """Apply one meshcat command to the scene tree."""
         data = command.lower()
-        self._bridge.handle_zmq([data["type"].encode("utf-8"), data["path"].encode("utf-8"),
-                                 umsgpack.packb(data)])
+        self._bridge.handle_zmq(
+            [data["type"].encode("utf-8"), data["path"].encode("utf-8"), umsgpack.packb(data)]
+        )
 
     def get_scene(self) -> str:
         """The scene as a self-contained HTML page."""

@@ -82,13 +82,12 @@ def _physics(spec: mujoco.MjSpec, params: Params) -> None:
 def _geometry(spec: mujoco.MjSpec, params: Params) -> None:
     half = params.rail_length / 2.0
     if any(g.name == "floor" for g in spec.geoms):
-        spec.geom("floor").pos[2] = spec.body("rail").pos[2] - params.rod_length \
-            - FLOOR_CLEARANCE
+        spec.geom("floor").pos[2] = spec.body("rail").pos[2] - params.rod_length - FLOOR_CLEARANCE
     spec.geom("guide_shaft").size[1] = half + SHAFT_OVERHANG
     spec.geom("rack").size[0] = half
     for name, side in (("stop_left", -1.0), ("stop_right", 1.0)):
         stop = spec.geom(name)
-        stop.pos[0] = side * (half + stop.size[0])     # the inner face where the rack ends
+        stop.pos[0] = side * (half + stop.size[0])  # the inner face where the rack ends
     spec.geom("rod_tube").fromto = [0, 0, 0, 0, 0, params.rod_length]
     spec.site("rod_tip").pos = [0, 0, params.rod_length]
     spec.geom("pinion").size[0] = params.pinion_radius

@@ -25,8 +25,9 @@ def plot_run(log: dict[str, np.ndarray], params: Params, path: str | Path, title
     drawn under it (a real rig's log has NaN there, which draws nothing)."""
     t = log["t"]
     theta = wrap_angles(log["theta_meas"])
-    fig, axes = plt.subplots(4, 1, figsize=(9, 8.5), sharex=True,
-                             gridspec_kw={"height_ratios": [3, 3, 3, 1.3]})
+    fig, axes = plt.subplots(
+        4, 1, figsize=(9, 8.5), sharex=True, gridspec_kw={"height_ratios": [3, 3, 3, 1.3]}
+    )
     ax_x, ax_th, ax_u, ax_m = axes
     ax_x.plot(t, log["x_meas"], color="tab:blue", lw=1.2, label="x (measured)")
     ax_x.plot(t, log["x"], color="tab:cyan", lw=0.8, ls="--", label="x (true, twin only)")

@@ -23,15 +23,15 @@ SEEDS = (0, 1, 2)
 
 #: metric -> (tolerance, +1 if larger is worse / -1 if smaller is worse / 0 informational).
 TOLERANCES: dict[str, tuple[float, int]] = {
-    "caught_at": (3.0, +1),            # s
-    "fell": (0.0, +1),                 # False -> True is worse
-    "hunting_amplitude": (0.02, +1),   # m
-    "theta_pp": (0.02, +1),            # rad
-    "theta_late_max": (0.01, +1),      # rad
-    "max_abs_x": (0.05, +1),           # m
-    "endstop_hits": (0.0, +1),         # count
-    "mode_switches": (4.0, 0),         # count, informational
-    "settle_time": (3.0, +1),          # s
+    "caught_at": (3.0, +1),  # s
+    "fell": (0.0, +1),  # False -> True is worse
+    "hunting_amplitude": (0.02, +1),  # m
+    "theta_pp": (0.02, +1),  # rad
+    "theta_late_max": (0.01, +1),  # rad
+    "max_abs_x": (0.05, +1),  # m
+    "endstop_hits": (0.0, +1),  # count
+    "mode_switches": (4.0, 0),  # count, informational
+    "settle_time": (3.0, +1),  # s
 }
 
 
@@ -46,8 +46,12 @@ def _job(args: tuple[str, Params, int]) -> dict:
     return metrics
 
 
-def evaluate(params: Params, seeds: Iterable[int] = SEEDS,
-             scenarios: Iterable[str] = CLOSED_LOOP, workers: int = 2) -> list[dict]:
+def evaluate(
+    params: Params,
+    seeds: Iterable[int] = SEEDS,
+    scenarios: Iterable[str] = CLOSED_LOOP,
+    workers: int = 2,
+) -> list[dict]:
     """Metrics of every scenario x seed, run on ``workers`` processes."""
     jobs = [(name, params, seed) for name in scenarios for seed in seeds]
     if workers <= 1:
@@ -105,8 +109,10 @@ def compare(results: list[dict], baselines: dict) -> tuple[list[Row], list[str]]
             verdict = compare_metric(name, m[name], base[name])
             rows.append(Row(m["scenario"], m["seed"], name, m[name], base[name], verdict))
             if verdict == "worse":
-                regressions.append(f"{key}: {name} {_fmt(m[name])} vs baseline "
-                                   f"{_fmt(base[name])} (tolerance {TOLERANCES[name][0]:g})")
+                regressions.append(
+                    f"{key}: {name} {_fmt(m[name])} vs baseline "
+                    f"{_fmt(base[name])} (tolerance {TOLERANCES[name][0]:g})"
+                )
     return rows, regressions
 
 

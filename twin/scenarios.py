@@ -17,13 +17,30 @@ from controller.loop import Controller, Observer, run
 from controller.metrics import compute_metrics, truth_metrics
 from controller.params import Params
 from controller.runlog import Row, RunLog
-from controller.scenarios import (CLOSED_LOOP, DEFAULT_SCENARIO, SCENARIOS, Scenario,
-                                  build_controller, get_scenario)
+from controller.scenarios import (
+    CLOSED_LOOP,
+    DEFAULT_SCENARIO,
+    SCENARIOS,
+    Scenario,
+    build_controller,
+    get_scenario,
+)
 from twin.simrig import SimRig
 
-__all__ = ["CLOSED_LOOP", "DEFAULT_SCENARIO", "SCENARIOS", "Scenario", "Disturbance", "START",
-           "get_scenario", "initial_state", "twin_controller", "disturbance_observer",
-           "make_rig", "run_scenario"]
+__all__ = [
+    "CLOSED_LOOP",
+    "DEFAULT_SCENARIO",
+    "SCENARIOS",
+    "Scenario",
+    "Disturbance",
+    "START",
+    "get_scenario",
+    "initial_state",
+    "twin_controller",
+    "disturbance_observer",
+    "make_rig",
+    "run_scenario",
+]
 
 #: Std of the seeded perturbation of the initial state: (m, m/s, rad, rad/s).
 INIT_SPREAD = (0.005, 0.0, 0.005, 0.0)
@@ -58,23 +75,27 @@ START: dict[str, TwinStart] = {
 assert set(START) == set(SCENARIOS), "every scenario needs a start on the twin"
 
 
-def initial_state(scenario: Scenario, seed: int, init: Sequence[float] | None = None
-                  ) -> tuple[float, ...]:
+def initial_state(
+    scenario: Scenario, seed: int, init: Sequence[float] | None = None
+) -> tuple[float, ...]:
     """``init`` if given, else the scenario's start plus a seeded perturbation."""
     if init is not None:
         return tuple(float(v) for v in init)
     rng = np.random.default_rng([seed, 1])
-    return tuple(float(v + s * rng.normal())
-                 for v, s in zip(START[scenario.name].init, INIT_SPREAD))
+    return tuple(
+        float(v + s * rng.normal()) for v, s in zip(START[scenario.name].init, INIT_SPREAD)
+    )
 
 
-def twin_controller(scenario: Scenario, params: Params, seed: int = 0,
-                    duration: float | None = None, **batch) -> Controller:
+def twin_controller(
+    scenario: Scenario, params: Params, seed: int = 0, duration: float | None = None, **batch
+) -> Controller:
     """The scenario's controller; for ``lqr_design = mujoco`` its LQR is designed from this
     twin's linearisation. ``batch``: per-element amplitude and width (Supervisor)."""
     linearisation = None
     if params.lqr_design == "mujoco" and scenario.controller == "supervisor":
         from twin.linearise import mujoco_linearisation
+
         linearisation = mujoco_linearisation(params)
     return build_controller(scenario, params, seed, duration, linearisation, **batch)
 
@@ -95,15 +116,23 @@ def disturbance_observer(scenario: Scenario, rig) -> list[Observer]:
     return [apply]
 
 
-def make_rig(scenario: Scenario, params: Params, seed: int = 0,
-             init: Sequence[float] | None = None) -> SimRig:
+def make_rig(
+    scenario: Scenario, params: Params, seed: int = 0, init: Sequence[float] | None = None
+) -> SimRig:
     """A SimRig placed at the scenario's (perturbed) initial state."""
     return SimRig(params, init=initial_state(scenario, seed, init), seed=seed)
 
 
-def run_scenario(name: str, params: Params, seed: int = 0, duration: float | None = None,
-                 init: Sequence[float] | None = None, log: RunLog | None = None,
-                 observers: Sequence[Observer] = (), pacer=None) -> tuple[dict, RunLog]:
+def run_scenario(
+    name: str,
+    params: Params,
+    seed: int = 0,
+    duration: float | None = None,
+    init: Sequence[float] | None = None,
+    log: RunLog | None = None,
+    observers: Sequence[Observer] = (),
+    pacer=None,
+) -> tuple[dict, RunLog]:
     """Run scenario ``name`` on a fresh twin; return (metrics dict, RunLog).
 
     ``params`` are used as given (apply the scenario's settings with
@@ -117,8 +146,15 @@ def run_scenario(name: str, params: Params, seed: int = 0, duration: float | Non
     controller = twin_controller(scenario, params, seed, duration)
     log = log if log is not None else RunLog()
     with rig:
-        run(rig, controller, duration, params, log, pacer=pacer,
-            observers=[*disturbance_observer(scenario, rig), *observers])
+        run(
+            rig,
+            controller,
+            duration,
+            params,
+            log,
+            pacer=pacer,
+            observers=[*disturbance_observer(scenario, rig), *observers],
+        )
     arrays = log.arrays()
     metrics = compute_metrics(arrays, params, getattr(controller, "K", None))
     return {"scenario": name, "seed": seed, **metrics, **truth_metrics(arrays, params)}, log

@@ -75,16 +75,23 @@ def period_steps(params: Params) -> tuple[int, int]:
 def check_finite(t: Any, x: Any, theta: Any) -> None:
     """Raise FloatingPointError if the physics diverged."""
     if not (all_finite(x) and all_finite(theta)):
-        raise FloatingPointError(f"the simulation diverged at t = {float(np.max(t)):.3f} s; "
-                                 "check physics_timestep and the parameters")
+        raise FloatingPointError(
+            f"the simulation diverged at t = {float(np.max(t)):.3f} s; "
+            "check physics_timestep and the parameters"
+        )
 
 
 class SimRig(Rig):
     """The twin. ``init`` is the true initial state (x, x_dot, theta, theta_dot) in SI units;
     ``seed`` seeds the sensor noise, so the same seed gives the same run bit for bit."""
 
-    def __init__(self, params: Params, init: Sequence[float] = HANGING_AT_REST, seed: int = 0,
-                 model: mujoco.MjModel | None = None) -> None:
+    def __init__(
+        self,
+        params: Params,
+        init: Sequence[float] = HANGING_AT_REST,
+        seed: int = 0,
+        model: mujoco.MjModel | None = None,
+    ) -> None:
         self.params = params
         self.init = check_state(init, params)
         self.seed = seed
@@ -104,16 +111,15 @@ class SimRig(Rig):
     def read(self) -> Reading:
         """Quantised encoder counts of the current state, the time in us, and the truth."""
         d = self.data
-        truth = (float(d.qpos[CART]), float(d.qvel[CART]), float(d.qpos[ROD]),
-                 float(d.qvel[ROD]))
-        x_counts, theta_counts, t_us = sense(truth[0], truth[2], d.time, self._noise.next(),
-                                             self.params)
+        truth = (float(d.qpos[CART]), float(d.qvel[CART]), float(d.qpos[ROD]), float(d.qvel[ROD]))
+        x_counts, theta_counts, t_us = sense(
+            truth[0], truth[2], d.time, self._noise.next(), self.params
+        )
         return Reading(x_counts, theta_counts, t_us, truth=truth)
 
     def write(self, volts: float) -> float:
         """Clip and quantise ``volts`` (V) like the PWM driver; it acts from the next advance."""
-        self._pending, _ = quantise_volts(volts, self.params.voltage_limit,
-                                          self.params.pwm_levels)
+        self._pending, _ = quantise_volts(volts, self.params.voltage_limit, self.params.pwm_levels)
         return self._pending
 
     def advance(self) -> None:
@@ -160,8 +166,7 @@ class SimRig(Rig):
     def state(self) -> tuple[float, float, float, float]:
         """The true state (x m, x_dot m/s, theta rad unwrapped, theta_dot rad/s)."""
         d = self.data
-        return (float(d.qpos[CART]), float(d.qvel[CART]), float(d.qpos[ROD]),
-                float(d.qvel[ROD]))
+        return (float(d.qpos[CART]), float(d.qvel[CART]), float(d.qpos[ROD]), float(d.qvel[ROD]))
 
     def set_state(self, state: Sequence[float]) -> None:
         """Place the twin in the state (x, x_dot, theta, theta_dot), SI units."""
@@ -182,11 +187,19 @@ class SimBatch(Rig):
     control period with one ``mujoco.rollout`` call on ``nthread`` threads.
     """
 
-    def __init__(self, params: Params, inits: Sequence[Sequence[float]], seeds: Sequence[int],
-                 models: Sequence[mujoco.MjModel], nthread: int = 2) -> None:
+    def __init__(
+        self,
+        params: Params,
+        inits: Sequence[Sequence[float]],
+        seeds: Sequence[int],
+        models: Sequence[mujoco.MjModel],
+        nthread: int = 2,
+    ) -> None:
         if not len(inits) == len(seeds) == len(models):
-            raise ValueError(f"{len(inits)} initial states, {len(seeds)} seeds and "
-                             f"{len(models)} models: give one of each per rig")
+            raise ValueError(
+                f"{len(inits)} initial states, {len(seeds)} seeds and "
+                f"{len(models)} models: give one of each per rig"
+            )
         self.params = params
         self.inits = [check_state(s, params) for s in inits]
         self.seeds, self.models, self.nthread = list(seeds), list(models), nthread
@@ -209,25 +222,34 @@ class SimBatch(Rig):
         """Arrays of counts, times and true states, one element a rig."""
         s = self.state
         noise = np.array([n.next() for n in self._noise]).T if self._noise[0].on else (0.0, 0.0)
-        x_counts, theta_counts, t_us = sense(s[:, S_X], s[:, S_TH], s[:, S_TIME], noise,
-                                             self.params)
+        x_counts, theta_counts, t_us = sense(
+            s[:, S_X], s[:, S_TH], s[:, S_TIME], noise, self.params
+        )
         truth = (s[:, S_X].copy(), s[:, S_XD].copy(), s[:, S_TH].copy(), s[:, S_THD].copy())
         return Reading(x_counts, theta_counts, t_us, truth=truth)
 
     def write(self, volts: np.ndarray) -> np.ndarray:
         """Clip and quantise each rig's ``volts`` (V); they act from the next advance."""
-        self._pending, _ = quantise_volts(np.asarray(volts, float), self.params.voltage_limit,
-                                          self.params.pwm_levels)
+        self._pending, _ = quantise_volts(
+            np.asarray(volts, float), self.params.voltage_limit, self.params.pwm_levels
+        )
         return self._pending
 
     def advance(self) -> None:
         """Step every rig one control period on the rollout threads."""
         start = 0
         for volts, steps in zip((self._acting, self._pending), period_steps(self.params)):
-            self._control[:, start:start + steps, 0] = volts[:, None]
+            self._control[:, start : start + steps, 0] = volts[:, None]
             start += steps
-        self._pool.rollout(self.models, self._datas, self.state, self._control,
-                           nstep=start, state=self._out, skip_checks=True)
+        self._pool.rollout(
+            self.models,
+            self._datas,
+            self.state,
+            self._control,
+            nstep=start,
+            state=self._out,
+            skip_checks=True,
+        )
         self.state = self._out[:, -1, :].copy()
         self._acting = self._pending
         check_finite(self.state[:, S_TIME], self.state[:, S_X], self.state[:, S_TH])

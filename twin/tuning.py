@@ -20,10 +20,12 @@ from twin.batch import Case, run_batch
 
 #: The paper's eq. (13) setting (amplitude V, width s^2/m^2): the parameters' defaults.
 PAPER = (Params().dither_amplitude, Params().dither_width)
-OBJECTIVE = ("minimise the worst-case hold hunting_amplitude (half peak-to-peak of x over the "
-             "last half of each hold run) over all friction levels and seeds; reject any "
-             "candidate that falls or touches an end stop in any hold or kick case; ties by the "
-             "mean hunting")
+OBJECTIVE = (
+    "minimise the worst-case hold hunting_amplitude (half peak-to-peak of x over the "
+    "last half of each hold run) over all friction levels and seeds; reject any "
+    "candidate that falls or touches an end stop in any hold or kick case; ties by the "
+    "mean hunting"
+)
 
 
 def scoring_params(params: Params) -> Params:
@@ -36,8 +38,9 @@ def scoring_params(params: Params) -> Params:
     return params.replace(**changes)
 
 
-def make_cases(params: Params, spread: float = 0.3, levels: int = 4, seeds: int = 3,
-               kick: bool = True) -> list[Case]:
+def make_cases(
+    params: Params, spread: float = 0.3, levels: int = 4, seeds: int = 3, kick: bool = True
+) -> list[Case]:
     """Hold cases (levels x seeds) and kick cases (levels, seed 0) around the calibrated
     friction, from (1 - spread) to (1 + spread) times it."""
     frictions = params.cart_friction * np.linspace(1 - spread, 1 + spread, levels)
@@ -54,7 +57,7 @@ class Scores:
     amplitude: np.ndarray
     width: np.ndarray
     cases: list[Case]
-    results: dict[str, dict[str, np.ndarray]]     # by scenario: metric -> (cand, case)
+    results: dict[str, dict[str, np.ndarray]]  # by scenario: metric -> (cand, case)
     case_index: dict[str, list[int]]
 
     def hold(self, metric: str) -> np.ndarray:
@@ -65,11 +68,17 @@ class Scores:
         """The candidates of both, over the same cases."""
         if other.cases != self.cases:
             raise ValueError("scores over different cases cannot be joined")
-        results = {name: {m: np.concatenate([r[m], other.results[name][m]])
-                          for m in r} for name, r in self.results.items()}
-        return Scores(np.concatenate([self.amplitude, other.amplitude]),
-                      np.concatenate([self.width, other.width]), self.cases, results,
-                      self.case_index)
+        results = {
+            name: {m: np.concatenate([r[m], other.results[name][m]]) for m in r}
+            for name, r in self.results.items()
+        }
+        return Scores(
+            np.concatenate([self.amplitude, other.amplitude]),
+            np.concatenate([self.width, other.width]),
+            self.cases,
+            results,
+            self.case_index,
+        )
 
     @property
     def worst_hunting(self) -> np.ndarray:
@@ -96,17 +105,26 @@ class Scores:
 
     def summary(self, i: int) -> dict:
         """Worst and mean of each metric for candidate ``i``."""
-        out = {"amplitude": float(self.amplitude[i]), "width": float(self.width[i]),
-               "rejected": bool(self.rejected[i])}
+        out = {
+            "amplitude": float(self.amplitude[i]),
+            "width": float(self.width[i]),
+            "rejected": bool(self.rejected[i]),
+        }
         for metric in ("hunting_amplitude", "theta_pp", "u_rms"):
-            values = np.concatenate([r[metric][i] for r in self.results.values()]) \
-                if metric != "hunting_amplitude" else self.hold(metric)[i]
+            values = (
+                np.concatenate([r[metric][i] for r in self.results.values()])
+                if metric != "hunting_amplitude"
+                else self.hold(metric)[i]
+            )
             out[f"{metric}_worst"] = float(values.max())
             out[f"{metric}_mean"] = float(values.mean())
-        out["falls"] = int(sum((r["fell"][i] == True).sum()  # noqa: E712
-                               for r in self.results.values()))
-        out["endstop_hits"] = int(sum(r["endstop_hits"][i].sum()
-                                      for r in self.results.values()))
+        out["falls"] = int(
+            sum(
+                (r["fell"][i] == True).sum()  # noqa: E712
+                for r in self.results.values()
+            )
+        )
+        out["endstop_hits"] = int(sum(r["endstop_hits"][i].sum() for r in self.results.values()))
         return out
 
     def write_csv(self, path: Path, compensation: str) -> None:
@@ -114,41 +132,70 @@ class Scores:
         path.parent.mkdir(parents=True, exist_ok=True)
         with path.open("w", newline="") as fh:
             w = csv.writer(fh)
-            w.writerow(["compensation", "amplitude_V", "width_s2_m2", "scenario", "friction_N",
-                        "seed", "hunting_amplitude_m", "theta_pp_rad", "u_rms_V", "fell",
-                        "endstop_hits"])
+            w.writerow(
+                [
+                    "compensation",
+                    "amplitude_V",
+                    "width_s2_m2",
+                    "scenario",
+                    "friction_N",
+                    "seed",
+                    "hunting_amplitude_m",
+                    "theta_pp_rad",
+                    "u_rms_V",
+                    "fell",
+                    "endstop_hits",
+                ]
+            )
             for name, idx in self.case_index.items():
                 r = self.results[name]
                 for i in range(len(self.amplitude)):
                     for j, c in enumerate(idx):
                         case = self.cases[c]
-                        w.writerow([compensation, self.amplitude[i], self.width[i], name,
-                                    f"{case.friction:.4f}", case.seed,
-                                    f"{r['hunting_amplitude'][i, j]:.6f}",
-                                    f"{r['theta_pp'][i, j]:.6f}", f"{r['u_rms'][i, j]:.4f}",
-                                    int(r["fell"][i, j] is True),
-                                    int(r["endstop_hits"][i, j])])
+                        w.writerow(
+                            [
+                                compensation,
+                                self.amplitude[i],
+                                self.width[i],
+                                name,
+                                f"{case.friction:.4f}",
+                                case.seed,
+                                f"{r['hunting_amplitude'][i, j]:.6f}",
+                                f"{r['theta_pp'][i, j]:.6f}",
+                                f"{r['u_rms'][i, j]:.4f}",
+                                int(r["fell"][i, j] is True),
+                                int(r["endstop_hits"][i, j]),
+                            ]
+                        )
 
 
-def score(params: Params, amplitude: Sequence[float], width: Sequence[float],
-          cases: Sequence[Case], nthread: int = 2,
-          progress: Callable[[int], None] | None = None,
-          hold_duration: float | None = None) -> Scores:
+def score(
+    params: Params,
+    amplitude: Sequence[float],
+    width: Sequence[float],
+    cases: Sequence[Case],
+    nthread: int = 2,
+    progress: Callable[[int], None] | None = None,
+    hold_duration: float | None = None,
+) -> Scores:
     """Run every candidate in every case (batched) and collect the scores; ``hold_duration``
     (s) overrides the hold scenario's."""
     results, index = {}, {}
     for name in dict.fromkeys(c.scenario for c in cases):
         idx = [k for k, c in enumerate(cases) if c.scenario == name]
         duration = hold_duration if name == "hold" else None
-        results[name] = run_batch(params, amplitude, width, [cases[k] for k in idx],
-                                  duration, nthread, progress)
+        results[name] = run_batch(
+            params, amplitude, width, [cases[k] for k in idx], duration, nthread, progress
+        )
         index[name] = idx
-    return Scores(np.asarray(amplitude, float), np.asarray(width, float), list(cases),
-                  results, index)
+    return Scores(
+        np.asarray(amplitude, float), np.asarray(width, float), list(cases), results, index
+    )
 
 
-def grid(amp_range: tuple[float, float], width_range: tuple[float, float], n_amp: int,
-         n_width: int) -> tuple[np.ndarray, np.ndarray]:
+def grid(
+    amp_range: tuple[float, float], width_range: tuple[float, float], n_amp: int, n_width: int
+) -> tuple[np.ndarray, np.ndarray]:
     """Amplitudes linear, widths logarithmic; flattened (amplitude, width) pairs."""
     amps = np.linspace(*amp_range, n_amp)
     widths = np.geomspace(*width_range, n_width)
@@ -168,15 +215,27 @@ def heatmap(scores: Scores, n_amp: int, n_width: int, path: Path, title: str) ->
     amps = scores.amplitude[: n_amp * n_width].reshape(n_amp, n_width)[:, 0]
     widths = scores.width[: n_amp * n_width].reshape(n_amp, n_width)[0]
     fig, ax = plt.subplots(figsize=(8, 6))
-    im = ax.imshow(np.where(rejected, np.nan, worst), origin="lower", aspect="auto",
-                   cmap="viridis_r", extent=[-0.5, n_width - 0.5, -0.5, n_amp - 0.5])
+    im = ax.imshow(
+        np.where(rejected, np.nan, worst),
+        origin="lower",
+        aspect="auto",
+        cmap="viridis_r",
+        extent=[-0.5, n_width - 0.5, -0.5, n_amp - 0.5],
+    )
     for i, j in zip(*np.nonzero(rejected)):
         ax.text(j, i, "×", ha="center", va="center", color="red", fontsize=12)
     for i in range(n_amp):
         for j in range(n_width):
             if not rejected[i, j]:
-                ax.text(j, i, f"{worst[i, j]:.1f}", ha="center", va="center", fontsize=7,
-                        color="white" if worst[i, j] > np.nanmedian(worst) else "black")
+                ax.text(
+                    j,
+                    i,
+                    f"{worst[i, j]:.1f}",
+                    ha="center",
+                    va="center",
+                    fontsize=7,
+                    color="white" if worst[i, j] > np.nanmedian(worst) else "black",
+                )
     ax.set_xticks(range(n_width), [f"{w:.3g}" for w in widths], rotation=45)
     ax.set_yticks(range(n_amp), [f"{a:.2f}" for a in amps])
     ax.set_xlabel("width [s²/m²]")

@@ -27,10 +27,9 @@ from twin.meshcat_server import RecordingWindow, start_server
 from twin.model import build_model
 
 ARROW_M_PER_V = 0.01
-MODE_COLOURS = {LQR: 0x2ca02c, SWINGUP: 0x1f77b4, BRAKE: 0xd62728, OFF: 0x7f7f7f,
-                CHIRP: 0x9467bd}
-LAMP_ON = (0.0, 0.0, 0.045)         # on top of the cart
-LAMP_OFF = (0.0, 0.0, -0.02)        # inside the cart body, out of sight
+MODE_COLOURS = {LQR: 0x2CA02C, SWINGUP: 0x1F77B4, BRAKE: 0xD62728, OFF: 0x7F7F7F, CHIRP: 0x9467BD}
+LAMP_ON = (0.0, 0.0, 0.045)  # on top of the cart
+LAMP_OFF = (0.0, 0.0, -0.02)  # inside the cart body, out of sight
 #: The geoms that turn with the pinion (about its own axis, by -x / pinion_radius).
 PINION_GEOMS = ("pinion", "pinion_mark")
 
@@ -60,9 +59,11 @@ def _geometry(kind: int, size: np.ndarray) -> list[tuple[g.Geometry, np.ndarray]
         return [(g.Cylinder(2 * float(size[1]), float(size[0])), _Z_FROM_Y)]
     if kind == t.mjGEOM_CAPSULE:
         r, h = float(size[0]), float(size[1])
-        return [(g.Cylinder(2 * h, r), _Z_FROM_Y),
-                (g.Sphere(r), tf.translation_matrix([0, 0, h])),
-                (g.Sphere(r), tf.translation_matrix([0, 0, -h]))]
+        return [
+            (g.Cylinder(2 * h, r), _Z_FROM_Y),
+            (g.Sphere(r), tf.translation_matrix([0, 0, h])),
+            (g.Sphere(r), tf.translation_matrix([0, 0, -h])),
+        ]
     raise ValueError(f"the viewer cannot draw MuJoCo geom type {kind}")
 
 
@@ -70,8 +71,9 @@ class RigScene:
     """Draws the compiled model's geoms (twin.model.build_model(params, visual=True)) in a
     meshcat Visualizer, so the scene is the model, and poses it from (x, theta, u, mode)."""
 
-    def __init__(self, vis: meshcat.Visualizer, params: Params, shadow: bool = False,
-                 build: bool = True) -> None:
+    def __init__(
+        self, vis: meshcat.Visualizer, params: Params, shadow: bool = False, build: bool = True
+    ) -> None:
         self.vis, self.params = vis, params
         self.shadow = shadow
         self.model = build_model(params, visual=True)
@@ -79,7 +81,7 @@ class RigScene:
         self._cart_origin = m.body("rail").pos + m.body("cart").pos
         self._rod_origin = m.body("rod").pos.copy()
         self._pinion_origin = m.geom("pinion").pos.copy()
-        if build:            # False: the objects are already on the server, only pose them
+        if build:  # False: the objects are already on the server, only pose them
             self._build()
 
     def parts(self) -> dict[str, tuple[g.Geometry, int, np.ndarray]]:
@@ -97,8 +99,9 @@ class RigScene:
                 local = tf.translation_matrix(rail_pos) @ local
             elif geom.name in PINION_GEOMS:
                 where = f"cart/pinion/{geom.name}"
-                local = tf.translation_matrix(geom.pos - self._pinion_origin) @ \
-                    tf.quaternion_matrix(geom.quat)
+                local = tf.translation_matrix(
+                    geom.pos - self._pinion_origin
+                ) @ tf.quaternion_matrix(geom.quat)
             else:
                 where = f"{body}/{geom.name}" if body == "cart" else f"cart/{body}/{geom.name}"
             rgba = m.mat_rgba[geom.matid[0]] if geom.matid[0] >= 0 else geom.rgba
@@ -113,8 +116,7 @@ class RigScene:
             if path.startswith("rail/"):
                 v[path].set_object(shape, _material(colour))
                 v[path].set_transform(matrix)
-        for name, opacity in (("cart", 1.0), ("shadow", 0.35)) if self.shadow else \
-                (("cart", 1.0),):
+        for name, opacity in (("cart", 1.0), ("shadow", 0.35)) if self.shadow else (("cart", 1.0),):
             self._build_cart(v[name], opacity)
         for mode, colour in MODE_COLOURS.items():
             v["cart"]["lamp"][mode].set_object(g.Sphere(0.018), _material(colour))
@@ -125,11 +127,12 @@ class RigScene:
                 node = c[path.removeprefix("cart/")]
                 node.set_object(shape, _material(colour, opacity))
                 node.set_transform(matrix)
-        c["arrow"].set_object(g.Box([1.0, 0.012, 0.012]), _material(0xff8c00, opacity))
+        c["arrow"].set_object(g.Box([1.0, 0.012, 0.012]), _material(0xFF8C00, opacity))
 
     # --- posing ---------------------------------------------------------------------------
-    def poses(self, x: float, theta: float, u: float, mode: str
-              ) -> dict[str, tuple[np.ndarray, list[float] | None]]:
+    def poses(
+        self, x: float, theta: float, u: float, mode: str
+    ) -> dict[str, tuple[np.ndarray, list[float] | None]]:
         """(rigid transform, scale or None) of every moving part for the state (m, rad),
         the applied volts and the mode. Scale is separate because meshcat animations carry
         position and rotation tracks only."""
@@ -138,20 +141,35 @@ class RigScene:
         length = max(abs(u) * ARROW_M_PER_V, 1e-4)
         out = {
             "cart": (tf.translation_matrix(self._cart_origin + [x, 0, 0]), None),
-            "cart/pinion": (tf.translation_matrix(self._pinion_origin) @
-                            tf.rotation_matrix(spin, [0, 1, 0]), None),
-            "cart/rod": (tf.translation_matrix(self._rod_origin) @
-                         tf.rotation_matrix(theta, [0, 1, 0]), None),
-            "cart/arrow": (tf.translation_matrix([math.copysign(length / 2 + 0.06, u), 0, 0.04]),
-                           [length, 1.0, 1.0]),
+            "cart/pinion": (
+                tf.translation_matrix(self._pinion_origin) @ tf.rotation_matrix(spin, [0, 1, 0]),
+                None,
+            ),
+            "cart/rod": (
+                tf.translation_matrix(self._rod_origin) @ tf.rotation_matrix(theta, [0, 1, 0]),
+                None,
+            ),
+            "cart/arrow": (
+                tf.translation_matrix([math.copysign(length / 2 + 0.06, u), 0, 0.04]),
+                [length, 1.0, 1.0],
+            ),
         }
         for name in MODE_COLOURS:
-            out[f"cart/lamp/{name}"] = (tf.translation_matrix(LAMP_ON if name == mode
-                                                              else LAMP_OFF), None)
+            out[f"cart/lamp/{name}"] = (
+                tf.translation_matrix(LAMP_ON if name == mode else LAMP_OFF),
+                None,
+            )
         return out
 
-    def draw(self, x: float, theta: float, u: float, mode: str,
-             shadow: tuple[float, float] | None = None, target=None) -> None:
+    def draw(
+        self,
+        x: float,
+        theta: float,
+        u: float,
+        mode: str,
+        shadow: tuple[float, float] | None = None,
+        target=None,
+    ) -> None:
         """Pose the scene now, or in ``target``, an animation frame."""
         root = (target if target is not None else self.vis)["rig"]
         for path, (matrix, scale) in self.poses(x, theta, u, mode).items():
@@ -165,8 +183,9 @@ class RigScene:
         if shadow is not None and self.shadow:
             sx, stheta = shadow
             root["shadow"].set_transform(tf.translation_matrix(self._cart_origin + [sx, 0, 0]))
-            root["shadow/rod"].set_transform(tf.translation_matrix(self._rod_origin) @
-                                             tf.rotation_matrix(stheta, [0, 1, 0]))
+            root["shadow/rod"].set_transform(
+                tf.translation_matrix(self._rod_origin) @ tf.rotation_matrix(stheta, [0, 1, 0])
+            )
 
 
 def open_visualizer(zmq_url: str | None = None) -> meshcat.Visualizer:
@@ -202,8 +221,13 @@ def log_states(log: dict[str, np.ndarray]):
     return zip(log["t"][keep], x[keep], theta[keep], u[keep], log["mode"][keep])
 
 
-def export_html(log: dict[str, np.ndarray], params: Params, path: str | Path,
-                vis: meshcat.Visualizer | None = None, fps: int = 50) -> Path:
+def export_html(
+    log: dict[str, np.ndarray],
+    params: Params,
+    path: str | Path,
+    vis: meshcat.Visualizer | None = None,
+    fps: int = 50,
+) -> Path:
     """Write a self-contained HTML animation of the run (opens offline in any browser)."""
     import meshcat.animation as ma
 
@@ -229,15 +253,16 @@ class ViewerProcess:
     the child process, connected to the meshcat server at ``zmq_url``, draws it at ``rate`` Hz.
     """
 
-    def __init__(self, params: Params, zmq_url: str, rate: float = 30.0,
-                 shadow_rig=None) -> None:
-        ctx = multiprocessing.get_context("spawn")     # a fresh zmq context in the child
+    def __init__(self, params: Params, zmq_url: str, rate: float = 30.0, shadow_rig=None) -> None:
+        ctx = multiprocessing.get_context("spawn")  # a fresh zmq context in the child
         self.shadow_rig = shadow_rig
-        self._shared = ctx.Array("d", 7, lock=False)   # seq, x, theta, u, mode, sx, stheta
+        self._shared = ctx.Array("d", 7, lock=False)  # seq, x, theta, u, mode, sx, stheta
         self._stop = ctx.Event()
-        self._proc = ctx.Process(target=_draw_loop, daemon=True,
-                                 args=(params, zmq_url, rate, shadow_rig is not None,
-                                       self._shared, self._stop))
+        self._proc = ctx.Process(
+            target=_draw_loop,
+            daemon=True,
+            args=(params, zmq_url, rate, shadow_rig is not None, self._shared, self._stop),
+        )
 
     def start(self) -> ViewerProcess:
         self._proc.start()
@@ -259,14 +284,14 @@ class ViewerProcess:
         if self.shadow_rig is not None:
             sx, _, stheta, _ = self.shadow_rig.state()
             shared[5], shared[6] = sx, stheta
-        shared[0] += 1.0                                # written last: a new frame is ready
+        shared[0] += 1.0  # written last: a new frame is ready
 
 
 def _draw_loop(params: Params, zmq_url: str, rate: float, shadow: bool, shared, stop) -> None:
     """The child process: draw the latest shared state until told to stop."""
-    with contextlib.redirect_stdout(io.StringIO()):    # meshcat prints its URL again
+    with contextlib.redirect_stdout(io.StringIO()):  # meshcat prints its URL again
         vis = meshcat.Visualizer(zmq_url=zmq_url)
-    scene = RigScene(vis, params, shadow=shadow, build=False)   # start_viewer built it
+    scene = RigScene(vis, params, shadow=shadow, build=False)  # start_viewer built it
     seen = -1.0
     while not stop.wait(1.0 / rate):
         seq = shared[0]
@@ -275,14 +300,14 @@ def _draw_loop(params: Params, zmq_url: str, rate: float, shadow: bool, shared, 
         seen = seq
         x, theta, u, mode, sx, stheta = shared[1:7]
         try:
-            scene.draw(x, theta, u, MODES[int(mode)],
-                       shadow=(sx, stheta) if shadow else None)
-        except Exception:            # noqa: BLE001 - a viewer hiccup must not stop anything
+            scene.draw(x, theta, u, MODES[int(mode)], shadow=(sx, stheta) if shadow else None)
+        except Exception:  # noqa: BLE001 - a viewer hiccup must not stop anything
             pass
 
 
-def start_viewer(params: Params, zmq_url: str | None = None, shadow_rig=None
-                 ) -> tuple[str, ViewerProcess]:
+def start_viewer(
+    params: Params, zmq_url: str | None = None, shadow_rig=None
+) -> tuple[str, ViewerProcess]:
     """Start (or connect to) a meshcat server, show the rig, and start the drawing process.
     Returns the browser URL and the observer to give the control loop."""
     vis = open_visualizer(zmq_url)

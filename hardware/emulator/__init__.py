@@ -14,5 +14,13 @@ from hardware.emulator.faults import FaultInjector, FaultPlan, parse_faults
 from hardware.emulator.mcu import HANDLING_S, Mcu
 from hardware.emulator.server import POLL_S, TCP_TX_BUFFER, Emulator
 
-__all__ = ["HANDLING_S", "POLL_S", "TCP_TX_BUFFER", "Emulator", "FaultInjector", "FaultPlan",
-           "Mcu", "parse_faults"]
+__all__ = [
+    "HANDLING_S",
+    "POLL_S",
+    "TCP_TX_BUFFER",
+    "Emulator",
+    "FaultInjector",
+    "FaultPlan",
+    "Mcu",
+    "parse_faults",
+]

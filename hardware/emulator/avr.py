@@ -43,18 +43,20 @@ CHUNK_S = 0.0005
 def build(targets: Sequence[str] = ("all", "sim")) -> None:
     """``make -C hardware/firmware`` the given targets; raises RuntimeError with make's
     output if the toolchain (gcc-avr, avr-libc, libsimavr-dev, libelf-dev) is missing."""
-    r = subprocess.run(["make", "-s", "-C", str(FIRMWARE_DIR), *targets],
-                       capture_output=True, text=True)
+    r = subprocess.run(
+        ["make", "-s", "-C", str(FIRMWARE_DIR), *targets], capture_output=True, text=True
+    )
     if r.returncode:
-        raise RuntimeError(f"make -C {FIRMWARE_DIR} {' '.join(targets)} failed: "
-                           f"{r.stderr.strip() or r.stdout.strip()}; install gcc-avr avr-libc "
-                           "simavr libsimavr-dev libelf-dev")
+        raise RuntimeError(
+            f"make -C {FIRMWARE_DIR} {' '.join(targets)} failed: "
+            f"{r.stderr.strip() or r.stdout.strip()}; install gcc-avr avr-libc "
+            "simavr libsimavr-dev libelf-dev"
+        )
 
 
 def _library() -> ctypes.CDLL:
     lib = ctypes.CDLL(str(SIM_LIBRARY))
-    vp, u8p, u64p = ctypes.c_void_p, ctypes.POINTER(ctypes.c_uint8), \
-        ctypes.POINTER(ctypes.c_uint64)
+    vp, u8p, u64p = ctypes.c_void_p, ctypes.POINTER(ctypes.c_uint8), ctypes.POINTER(ctypes.c_uint64)
     for name, res, args in [
         ("fwsim_new", vp, [ctypes.c_char_p, ctypes.c_uint32, ctypes.c_uint32]),
         ("fwsim_free", None, [vp]),
@@ -94,7 +96,7 @@ def _symbol(elf: Path, name: str) -> int:
     for line in out.stdout.splitlines():
         parts = line.split()
         if len(parts) == 3 and parts[2] == name:
-            return int(parts[0], 16) & 0xFFFF          # 0x800000 marks the data space
+            return int(parts[0], 16) & 0xFFFF  # 0x800000 marks the data space
     raise RuntimeError(f"{elf} has no symbol {name!r}; is it the rig's firmware?")
 
 
@@ -131,32 +133,41 @@ class AvrMcu(Mcu):
     #: This MCU's UART runs at the line rate itself: a virtual line adds no wire time.
     paces_its_uart = True
 
-    def __init__(self, params: Params, elf: str | Path = DEFAULT_ELF,
-                 init: Sequence[float] = HANGING_AT_REST, seed: int = 0,
-                 faults: FaultPlan = FaultPlan(), trace: bool = False,
-                 on_event: Callable[[float, str], None] = lambda t, text: None) -> None:
+    def __init__(
+        self,
+        params: Params,
+        elf: str | Path = DEFAULT_ELF,
+        init: Sequence[float] = HANGING_AT_REST,
+        seed: int = 0,
+        faults: FaultPlan = FaultPlan(),
+        trace: bool = False,
+        on_event: Callable[[float, str], None] = lambda t, text: None,
+    ) -> None:
         if faults.latch is not None:
-            raise ValueError("--faults latch= needs the Python emulator: real firmware latches "
-                             "END_OF_TRAVEL only when the cart passes the rail")
+            raise ValueError(
+                "--faults latch= needs the Python emulator: real firmware latches "
+                "END_OF_TRAVEL only when the cart passes the rail"
+            )
         self.elf = Path(elf)
         if not self.elf.exists():
-            raise FileNotFoundError(f"firmware {self.elf} does not exist; build it with "
-                                    "make -C hardware/firmware")
+            raise FileNotFoundError(
+                f"firmware {self.elf} does not exist; build it with make -C hardware/firmware"
+            )
         if not SIM_LIBRARY.exists():
             build(["sim"])
         self.lib = _library()
-        super().__init__(params, init, seed, faults, trace, on_event)   # _make_firmware()
+        super().__init__(params, init, seed, faults, trace, on_event)  # _make_firmware()
         self._seen = (False, Fault(0))
         self._pc_frames = P.StreamDecoder()
         self._mcu_frames = P.StreamDecoder()
         self._asked: dict[int, int] = {}
-        self._tx = bytearray()           # bytes of a reply not yet complete
+        self._tx = bytearray()  # bytes of a reply not yet complete
         self._buf = (ctypes.c_uint8 * 4096)()
         self._cycles = (ctypes.c_uint64 * 4096)()
 
     def _make_firmware(self) -> _FirmwareView:
         """The ELF loaded on simavr; the firmware's state read from its SRAM."""
-        with _quiet_stdout():            # simavr prints "Loaded ..." on stdout
+        with _quiet_stdout():  # simavr prints "Loaded ..." on stdout
             self.sim = self.lib.fwsim_new(str(self.elf).encode(), F_CPU, 115200)
         if not self.sim:
             raise RuntimeError(f"simavr could not load {self.elf} as an ATmega16 ELF")
@@ -226,7 +237,7 @@ class AvrMcu(Mcu):
         if not n:
             return
         data = bytes(self._buf[:n])
-        for i in range(n):               # whole frames into the outbox, as the Mcu's replies
+        for i in range(n):  # whole frames into the outbox, as the Mcu's replies
             self._tx.append(data[i])
             if data[i] == 0:
                 sent = self._cycles[i] / F_CPU
@@ -236,8 +247,9 @@ class AvrMcu(Mcu):
             for frame in self._mcu_frames.feed(data):
                 if frame.type == P.MsgType.ACK and frame.seq in self._asked:
                     asked = self._asked.pop(frame.seq)
-                    self.on_event(t, f"command seq={frame.seq} duty={asked} "
-                                     f"applied={frame.fields()[2]}")
+                    self.on_event(
+                        t, f"command seq={frame.seq} duty={asked} applied={frame.fields()[2]}"
+                    )
 
     def _watch(self, t: float) -> None:
         """Events from changes of the firmware's state, as the Python emulator reports them."""

@@ -54,11 +54,11 @@ def parse_faults(text: str | None) -> FaultPlan:
         try:
             number = float(value)
         except ValueError:
-            raise ValueError(f"--faults {key}={value!r} needs a number, e.g. {key}=0.01") \
-                from None
+            raise ValueError(f"--faults {key}={value!r} needs a number, e.g. {key}=0.01") from None
         if number < 0 or (key in ("drop", "flip") and number > 1) or not math.isfinite(number):
-            raise ValueError(f"--faults {key}={value!r} is out of range (rates 0..1, "
-                             "times and delays >= 0 s)")
+            raise ValueError(
+                f"--faults {key}={value!r} is out of range (rates 0..1, times and delays >= 0 s)"
+            )
         values[key] = number
     return FaultPlan(**values)
 
@@ -90,8 +90,11 @@ class FaultInjector:
 
     def due(self, now: float) -> list[str]:
         """The one-off faults that fall due by ``now``, each reported once."""
-        out = [name for name in self.ONE_OFF if name not in self._done
-               and self.after(getattr(self.plan, name), now)]
+        out = [
+            name
+            for name in self.ONE_OFF
+            if name not in self._done and self.after(getattr(self.plan, name), now)
+        ]
         self._done.update(out)
         return out
 

@@ -42,9 +42,15 @@ class Mcu:
         on_event: called with (time s, text) for every event.
     """
 
-    def __init__(self, params: Params, init: Sequence[float] = HANGING_AT_REST, seed: int = 0,
-                 faults: FaultPlan = FaultPlan(), trace: bool = False,
-                 on_event: Callable[[float, str], None] = lambda t, text: None) -> None:
+    def __init__(
+        self,
+        params: Params,
+        init: Sequence[float] = HANGING_AT_REST,
+        seed: int = 0,
+        faults: FaultPlan = FaultPlan(),
+        trace: bool = False,
+        on_event: Callable[[float, str], None] = lambda t, text: None,
+    ) -> None:
         self.params = params
         self.rig = SimRig(params, init=init, seed=seed)
         self.rig.connect()
@@ -54,9 +60,9 @@ class Mcu:
         self.firmware = self._make_firmware()
         self.decoder = P.StreamDecoder()
         self.unplugged = False
-        self._held = True            # the twin is held at its start (by hand) until first ARM
-        self._boot_time = 0.0        # time (s) of the last (re)boot: t_us counts from it
-        self._origin = (0, 0)        # encoder counts at the last reboot
+        self._held = True  # the twin is held at its start (by hand) until first ARM
+        self._boot_time = 0.0  # time (s) of the last (re)boot: t_us counts from it
+        self._origin = (0, 0)  # encoder counts at the last reboot
         self._outbox: list[tuple[float, bytes]] = []
 
     # --- what the caller drives ---------------------------------------------------------------
@@ -71,8 +77,11 @@ class Mcu:
             if reply is not None:
                 self._outbox.append((now + HANDLING_S + self.faults.delay(now), reply))
             if self.trace and frame.type == P.MsgType.MOTOR_COMMAND:
-                self.on_event(now, f"command seq={frame.seq} duty={frame.fields()[0]} "
-                                   f"applied={self.firmware.duty}")
+                self.on_event(
+                    now,
+                    f"command seq={frame.seq} duty={frame.fields()[0]} "
+                    f"applied={self.firmware.duty}",
+                )
 
     def update(self, now: float) -> None:
         """Let time run to ``now``: scheduled faults, the physics, the firmware's periodic
@@ -120,8 +129,7 @@ class Mcu:
     def _make_firmware(self):
         """The firmware duties: the Python model (hardware/firmware.py)."""
         p = self.params
-        return Firmware(p.pwm_levels, encoder.rail_counts(p) + 20, self._sample,
-                        self.on_event)
+        return Firmware(p.pwm_levels, encoder.rail_counts(p) + 20, self._sample, self.on_event)
 
     def _scheduled_faults(self, now: float) -> None:
         """The unplug, latch and reboot of the fault plan, each once, when its time comes."""
@@ -143,7 +151,7 @@ class Mcu:
     def _step_to(self, now: float) -> None:
         if self._held:
             if not self.firmware.armed:
-                self.rig.hold_still(now)     # the clock runs; the rod is held still
+                self.rig.hold_still(now)  # the clock runs; the rod is held still
                 return
             self._held = False
             self.faults.start(now)

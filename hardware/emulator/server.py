@@ -37,9 +37,17 @@ class Emulator:
             instead of the Python model of its duties.
     """
 
-    def __init__(self, params: Params, init: Sequence[float] = HANGING_AT_REST, seed: int = 0,
-                 faults: FaultPlan = FaultPlan(), tcp_port: int | None = None,
-                 out=sys.stdout, trace: bool = False, firmware=None) -> None:
+    def __init__(
+        self,
+        params: Params,
+        init: Sequence[float] = HANGING_AT_REST,
+        seed: int = 0,
+        faults: FaultPlan = FaultPlan(),
+        tcp_port: int | None = None,
+        out=sys.stdout,
+        trace: bool = False,
+        firmware=None,
+    ) -> None:
         self.out = out
         if firmware is None:
             self.mcu = Mcu(params, init, seed, faults, trace, self._event)
@@ -106,7 +114,7 @@ class Emulator:
                     return
                 mcu.update(now)
                 if mcu.unplugged and (self._fd is not None or self._server is not None):
-                    self._close_ports()       # the MCU runs on: its watchdog stops the motor
+                    self._close_ports()  # the MCU runs on: its watchdog stops the motor
                 data = self._receive()
                 if data:
                     now = self.now()
@@ -153,7 +161,7 @@ class Emulator:
             return None
         except OSError:
             data = b""
-        if not data and not isinstance(fd, int):         # the TCP client went away
+        if not data and not isinstance(fd, int):  # the TCP client went away
             self._client.close()
             self._client = None
             self._event(self.now(), "client disconnected")
