@@ -106,7 +106,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", default="runs/tune", help="folder for the CSV and PNG")
     add_param_args(parser)
     args = parser.parse_args(argv)
-    params = tuning.scoring_params(params_from_args(args, HOLD))
+    params = tuning.scoring_params(params_from_args(args))  # each batch adds its scenario's
     hold_s = HOLD.duration if args.duration is None else args.duration
     if args.optimise:
         require_optuna()  # before the grid: fail in a second, not in minutes

@@ -88,3 +88,52 @@ def test_recommended_dither_cuts_worst_case_hunting_to_a_third():
     assert s.worst_hunting[1] <= s.worst_hunting[0] / 3, s.worst_hunting
     assert s.worst_hunting[0] > 0.12  # the paper's setting hunts badly
     assert s.mean_hunting[1] < s.mean_hunting[0] / 2
+
+
+def test_each_batch_runs_its_own_scenarios_fallback():
+    """hold's fallback (off) must not reach kick, whose rod swings through 0.4 rad and is
+    caught again by the swing-up: the paper's setting survives the kick."""
+    from twin.batch import Case
+
+    params = tuning.scoring_params(Params())
+    scores = tuning.score(
+        params, [tuning.PAPER[0]], [tuning.PAPER[1]], [Case("kick", params.cart_friction, 0)]
+    )
+    assert not scores.rejected[0]
+    assert scores.results["kick"]["fell"][0, 0] is False
+
+
+def test_the_sweep_gives_kick_its_own_fallback(tmp_path):
+    """tune_dither scores kick with kick's settings, not hold's (fallback off would drop every
+    kicked rod, and reject every candidate)."""
+    r = subprocess.run(
+        [
+            sys.executable,
+            "scripts/tune_dither.py",
+            "--grid",
+            "1x1",
+            "--amplitude",
+            "1.5",
+            "1.5",
+            "--width",
+            "20",
+            "20",
+            "--duration",
+            "2",
+            "--levels",
+            "1",
+            "--seeds",
+            "1",
+            "--spread",
+            "0",
+            "--out",
+            str(tmp_path),
+        ],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert r.returncode == 0, r.stdout + r.stderr
+    paper = [line for line in r.stdout.splitlines() if line.startswith("paper eq. (13)")]
+    assert paper and "falls 0" in paper[0] and "[ok]" in paper[0], r.stdout

@@ -48,7 +48,8 @@ def run_batch(
     """Run every (amplitude, width) candidate in every case (all of one scenario).
 
     Args:
-        params: shared parameters (noise, latency, the controller's other settings).
+        params: shared parameters (noise, latency, the controller's other settings); the
+            scenario's own settings (its fallback) are applied on top.
         amplitude, width: the candidates' compensation amplitude (V) and width (s^2/m^2).
         cases: the conditions; all must be of one scenario.
         duration: s (the scenario's default if None).
@@ -63,6 +64,7 @@ def run_batch(
     if len(names) != 1:
         raise ValueError(f"one scenario per batch, got {sorted(names)}")
     scenario = get_scenario(names.pop())
+    params = scenario.base_params(params)  # the scenario's own fallback
     duration = scenario.duration if duration is None else duration
     shape = (len(amplitude), len(cases))
     models = {f: build_model(params.replace(cart_friction=f)) for f in {c.friction for c in cases}}

@@ -51,11 +51,15 @@ class SensorNoise:
         if not self.on:
             return 0.0, 0.0
         if self._k == len(self._block):
-            self._block = self._rng.normal(size=(self.BLOCK, 2)) * self.scale
+            self._block = self.block()
             self._k = 0
         nx, nt = self._block[self._k]
         self._k += 1
         return float(nx), float(nt)
+
+    def block(self) -> np.ndarray:
+        """The noise of the next BLOCK reads, (BLOCK, 2): m, rad."""
+        return self._rng.normal(size=(self.BLOCK, 2)) * self.scale
 
 
 def sense(x: Any, theta: Any, t: Any, noise: tuple[Any, Any], params: Params) -> tuple:
@@ -215,18 +219,30 @@ class SimBatch(Rig):
         self.close()
         self.state = np.stack([_full_state(m, s) for m, s in zip(self.models, self.inits)])
         self._noise = [SensorNoise(self.params, s) for s in self.seeds]
+        self._blocks = np.zeros((self.size, 0, 2))  # every rig's noise, drawn a block at once
+        self._k = 0
         self._pending = self._acting = np.zeros(self.size)
         self._pool = rollout.Rollout(nthread=self.nthread)
 
     def read(self) -> Reading:
         """Arrays of counts, times and true states, one element a rig."""
         s = self.state
-        noise = np.array([n.next() for n in self._noise]).T if self._noise[0].on else (0.0, 0.0)
+        noise = self._next_noise()
         x_counts, theta_counts, t_us = sense(
             s[:, S_X], s[:, S_TH], s[:, S_TIME], noise, self.params
         )
         truth = (s[:, S_X].copy(), s[:, S_XD].copy(), s[:, S_TH].copy(), s[:, S_THD].copy())
         return Reading(x_counts, theta_counts, t_us, truth=truth)
+
+    def _next_noise(self) -> tuple:
+        if not self._noise[0].on:
+            return 0.0, 0.0
+        if self._k == self._blocks.shape[1]:
+            self._blocks = np.stack([n.block() for n in self._noise])
+            self._k = 0
+        noise = self._blocks[:, self._k, :]
+        self._k += 1
+        return noise[:, 0], noise[:, 1]
 
     def write(self, volts: np.ndarray) -> np.ndarray:
         """Clip and quantise each rig's ``volts`` (V); they act from the next advance."""
