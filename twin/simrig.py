@@ -217,7 +217,10 @@ class SimBatch(Rig):
     def connect(self) -> None:
         """Every rig at its initial state with the motor at 0 V."""
         self.close()
-        self.state = np.stack([_full_state(m, s) for m, s in zip(self.models, self.inits)])
+        datas = {id(m): mujoco.MjData(m) for m in self.models}
+        self.state = np.stack(
+            [_full_state(m, datas[id(m)], s) for m, s in zip(self.models, self.inits)]
+        )
         self._noise = [SensorNoise(self.params, s) for s in self.seeds]
         self._blocks = np.zeros((self.size, 0, 2))  # every rig's noise, drawn a block at once
         self._k = 0
@@ -282,8 +285,9 @@ class SimBatch(Rig):
         self.state[:, S_THD] = theta_dot
 
 
-def _full_state(model: mujoco.MjModel, init: Sequence[float]) -> np.ndarray:
-    data = mujoco.MjData(model)
+def _full_state(model: mujoco.MjModel, data: mujoco.MjData, init: Sequence[float]) -> np.ndarray:
+    """mjSTATE_FULLPHYSICS of ``model`` at ``init`` (``data`` is scratch, reset here)."""
+    mujoco.mj_resetData(model, data)
     data.qpos[CART], data.qvel[CART], data.qpos[ROD], data.qvel[ROD] = init
     out = np.zeros(mujoco.mj_stateSize(model, STATE_SPEC))
     mujoco.mj_getState(model, data, out, STATE_SPEC)
