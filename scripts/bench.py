@@ -26,7 +26,7 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
-from controller.cli import add_param_args, params_from_args
+from cli import add_param_args, params_from_args
 from controller.loop import run
 from controller.params import Params
 from controller.runlog import RunLog

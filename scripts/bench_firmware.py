@@ -17,6 +17,7 @@ import time
 from pathlib import Path
 
 sys.path[0] = str(Path(__file__).resolve().parent.parent)  # the packages, not scripts/
+sys.path.insert(1, str(Path(__file__).resolve().parent))  # scripts/cli.py
 
 from controller.loop import run
 from controller.pacing import RealTimePacer

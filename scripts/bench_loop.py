@@ -16,8 +16,9 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path[0] = str(ROOT)  # `hardware` is the package, not scripts/hardware.py
+sys.path.insert(1, str(Path(__file__).resolve().parent))  # scripts/cli.py
 
-from controller.cli import add_param_args, params_from_args  # noqa: E402
+from cli import add_param_args, params_from_args  # noqa: E402
 from controller.loop import run  # noqa: E402
 from controller.pacing import RealTimePacer, enter_realtime, is_realtime, timing_stats  # noqa: E402,E501
 from controller.runlog import RunLog  # noqa: E402

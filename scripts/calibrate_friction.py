@@ -15,7 +15,7 @@ from concurrent.futures import ProcessPoolExecutor
 
 from tqdm import tqdm
 
-from controller.cli import add_param_args, params_from_args
+from cli import add_param_args, params_from_args
 from controller.scenarios import HUNTING_BAND as HUNT_BAND
 from controller.scenarios import RELEASE_SETTLED as RELEASE_BAR
 from controller.scenarios import get_scenario

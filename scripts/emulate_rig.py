@@ -19,13 +19,14 @@ from pathlib import Path
 # This file is called hardware.py like the package it uses: put the repository, not scripts/,
 # first on the path so that `import hardware` finds the package.
 sys.path[0] = str(Path(__file__).resolve().parent.parent)
+sys.path.insert(1, str(Path(__file__).resolve().parent))  # scripts/cli.py
 import signal
 
-from controller.cli import normal_interrupts, quiet_startup_interrupts
+from cli import normal_interrupts, quiet_startup_interrupts
 
 quiet_startup_interrupts("the emulator had not opened its port")
 
-from controller.cli import add_param_args, fail, params_from_args, parse_state
+from cli import add_param_args, fail, params_from_args, parse_state
 from controller.pacing import LOOP_PRIORITY, enter_realtime
 from hardware.emulator import Emulator, parse_faults
 from twin.simrig import HANGING_AT_REST

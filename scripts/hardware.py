@@ -20,12 +20,13 @@ from pathlib import Path
 # This file is called hardware.py like the package it uses: put the repository, not scripts/,
 # first on the path so that `import hardware` finds the package.
 sys.path[0] = str(Path(__file__).resolve().parent.parent)
+sys.path.insert(1, str(Path(__file__).resolve().parent))  # scripts/cli.py
 
-from controller.cli import quiet_startup_interrupts
+from cli import quiet_startup_interrupts
 
 quiet_startup_interrupts("the port was not opened and the motor was not driven")
 
-from controller.cli import (
+from cli import (
     add_param_args,
     add_viewer_args,
     check_writable,

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import argparse
 
-from controller.cli import add_param_args, params_from_args
+from cli import add_param_args, params_from_args
 from twin import regress
 
 

@@ -12,12 +12,13 @@ import time
 from pathlib import Path
 
 sys.path[0] = str(Path(__file__).resolve().parent.parent)  # the packages, not scripts/
+sys.path.insert(1, str(Path(__file__).resolve().parent))  # scripts/cli.py
 
-from controller.cli import normal_interrupts, quiet_startup_interrupts
+from cli import normal_interrupts, quiet_startup_interrupts
 
 quiet_startup_interrupts("nothing was replayed or written")
 
-from controller.cli import (
+from cli import (
     add_param_args,
     add_viewer_args,
     check_writable,

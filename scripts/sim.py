@@ -13,11 +13,11 @@ import argparse
 import math
 import sys
 
-from controller.cli import quiet_startup_interrupts
+from cli import quiet_startup_interrupts
 
 quiet_startup_interrupts("the run had not started; nothing was written")
 
-from controller.cli import (
+from cli import (
     add_param_args,
     add_viewer_args,
     check_writable,

@@ -17,7 +17,7 @@ from concurrent.futures import ProcessPoolExecutor
 
 from tqdm import tqdm
 
-from controller.cli import add_param_args, params_from_args
+from cli import add_param_args, params_from_args
 from controller.scenarios import CATCH_WITHIN, KICK_SETTLED
 from twin.scenarios import run_scenario
 

@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from controller.cli import add_param_args, fail, params_from_args
+from cli import add_param_args, fail, params_from_args
 from controller.scenarios import get_scenario
 from twin import tuning
 

@@ -141,7 +141,7 @@ def test_bad_input_is_one_line_with_the_fix_and_no_traceback(argv, words, tmp_pa
 def test_tune_dither_without_optuna_fails_before_the_grid(tmp_path):
     """--optimise needs optuna: without it the error comes at once, not after the sweep."""
     code = (
-        "import sys, runpy; sys.modules['optuna'] = None; "
+        "import sys, runpy; sys.modules['optuna'] = None; sys.path.insert(0, 'scripts'); "
         "sys.argv = ['scripts/tune_dither.py', '--grid', '2x2', '--optimise', '5', "
         f"'--out', {str(tmp_path)!r}]; runpy.run_path('scripts/tune_dither.py', "
         "run_name='__main__')"

@@ -1,4 +1,6 @@
-"""Command-line plumbing shared by the scripts: parameter options, errors, the metrics table."""
+"""Command-line plumbing shared by the scripts: parameter and viewer options, errors, the metrics
+table and the exit paths (signal handlers). Entry-point code: it lives beside the scripts, not
+in the packages, and the scripts import it as ``cli``."""
 
 from __future__ import annotations
 
