@@ -115,7 +115,9 @@ class SimRig(Rig):
     def read(self) -> Reading:
         """Quantised encoder counts of the current state, the time in us, and the truth."""
         d = self.data
-        truth = (float(d.qpos[CART]), float(d.qvel[CART]), float(d.qpos[ROD]), float(d.qvel[ROD]))
+        x, theta = d.qpos.tolist()  # (CART, ROD) order, checked by build_model
+        x_dot, theta_dot = d.qvel.tolist()
+        truth = (x, x_dot, theta, theta_dot)
         x_counts, theta_counts, t_us = sense(
             truth[0], truth[2], d.time, self._noise.next(), self.params
         )
