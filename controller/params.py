@@ -93,6 +93,23 @@ class Params:
         0.0,
         50.0,
     )
+    drive_deadband: float = _p(
+        0.0,
+        "V",
+        "assumption (identify with scripts/identify.py): the driver and motor give no force "
+        "below this voltage; above it the motor sees u - sgn(u) * drive_deadband. 0 (the "
+        "paper's eq. 9) turns it off",
+        0.0,
+        24.0,
+    )
+    rod_damping: float = _p(
+        0.0,
+        "N*m*s/rad",
+        "assumption (identify with scripts/identify.py): viscous damping in the rod's hinge "
+        "bearing; 0 (the paper's eq. 7) turns it off",
+        0.0,
+        1.0,
+    )
     voltage_limit: float = _p(
         24.0,
         "V",

@@ -68,6 +68,7 @@ def _physics(spec: mujoco.MjSpec, params: Params) -> None:
     slide.range = [-params.x_limit, params.x_limit]
     slide.frictionloss = params.cart_friction
     slide.solref_limit = [params.endstop_timeconst, 1.0]
+    spec.joint("rod_hinge").damping[0] = params.rod_damping
     spec.body("cart").mass = params.cart_mass
     rod = spec.body("rod")
     rod.mass = params.rod_mass

@@ -21,7 +21,7 @@ import numpy as np
 from mujoco import rollout
 
 from controller import encoder
-from controller.arrays import all_finite, rint
+from controller.arrays import all_finite, rint, sign, where
 from controller.params import Params
 from controller.rig import Reading, Rig, check_state, quantise_volts
 from twin.model import CART, ROD, build_model
@@ -67,6 +67,15 @@ def sense(x: Any, theta: Any, t: Any, noise: tuple[Any, Any], params: Params) ->
     ``t`` (s), with ``noise`` (m, rad) added before quantisation."""
     x_counts, theta_counts = encoder.to_counts(x + noise[0], theta + noise[1], params)
     return x_counts, theta_counts, rint(t * 1e6)
+
+
+def motor_volts(volts: Any, params: Params) -> Any:
+    """The voltage the motor acts on for a driver output of ``volts`` (V): 0 inside the drive's
+    deadband, else ``volts`` moved toward 0 by it (``drive_deadband``)."""
+    band = params.drive_deadband
+    if band == 0.0:
+        return volts
+    return where(abs(volts) <= band, 0.0, volts - sign(volts) * band)
 
 
 def period_steps(params: Params) -> tuple[int, int]:
@@ -151,8 +160,8 @@ class SimRig(Rig):
 
     def set_volts(self, volts: float) -> None:
         """Apply ``volts`` (V) to the motor now, as a PWM stage does (no latency, no
-        quantisation: the emulator's firmware has quantised it)."""
-        self.data.ctrl[0] = volts
+        quantisation: the emulator's firmware has quantised it). A drive deadband acts here."""
+        self.data.ctrl[0] = motor_volts(volts, self.params)
 
     def step(self, steps: int) -> None:
         """Run the physics ``steps`` steps of physics_timestep."""
@@ -260,7 +269,7 @@ class SimBatch(Rig):
         """Step every rig one control period on the rollout threads."""
         start = 0
         for volts, steps in zip((self._acting, self._pending), period_steps(self.params)):
-            self._control[:, start : start + steps, 0] = volts[:, None]
+            self._control[:, start : start + steps, 0] = motor_volts(volts, self.params)[:, None]
             start += steps
         self._pool.rollout(
             self.models,

@@ -1,0 +1,77 @@
+"""Fit the twin's drive and friction to rig logs: counts, MCU time and applied volts only.
+
+    python scripts/identify.py runs/chirp0.csv runs/chirp1.csv runs/chirp2.csv --out fit.toml
+    python scripts/identify.py runs/rig_chirp.csv --structures coulomb deadband --out fit.toml
+    python scripts/sim.py --params fit.toml           # the fitted twin, in every script
+
+Logs come from open-loop excitation with the rod hanging (`--scenario chirp`, on the twin or on
+the rig). Each model structure is fitted on the training logs and scored on the validation
+logs (every third log; a single log is cut 70/30 in time); the structure with the least
+validation residual is written as flat ``key = value`` TOML, keys as in controller/params.py,
+with each value's 95 % interval as a comment. The residual is in encoder counts: 0.29 counts
+RMS is perfect quantisation, sqrt(0.29^2 + noise^2) with sensor noise.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+from cli import add_param_args, check_writable, fail, params_from_args
+
+from controller.runlog import read_log
+from twin.identify import QUANTISATION_FLOOR, STRUCTURES, RigLog, fit, split, to_toml
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("logs", nargs="+", metavar="LOG.csv", help="run logs (sim.py/hardware.py)")
+    parser.add_argument("--out", metavar="FIT.toml", required=True, help="where the fit goes")
+    parser.add_argument(
+        "--structures",
+        nargs="+",
+        choices=list(STRUCTURES),
+        default=["coulomb", "deadband", "hinge"],
+    )
+    add_param_args(parser)
+    args = parser.parse_args(argv)
+    params = params_from_args(args)
+    check_writable(args.out, "--out")
+    logs = []
+    for path in args.logs:
+        try:
+            logs.append(RigLog.from_arrays(Path(path).name, read_log(path)))
+        except (OSError, ValueError) as exc:
+            fail(f"cannot use {path}: {exc}", code=2)
+    train, validation = split(logs)
+    t0 = time.perf_counter()
+    fits = []
+    for structure in args.structures:
+        try:
+            fits.append(fit(train, validation, params, structure))
+        except ValueError as exc:
+            fail(str(exc), code=1)
+    wall = time.perf_counter() - t0
+    best = min(fits, key=lambda f: f.validation_rms)
+    print(
+        f"{len(logs)} logs: train {[log.name for log in train]}, validation "
+        f"{[log.name for log in validation] or 'the last 30 % of the log'}"
+    )
+    print(f"{'structure':10s} {'train RMS':>10s} {'valid RMS':>10s}  values (95 % interval)")
+    for f in fits:
+        values = ", ".join(f"{n} {f.values[n]:.4g} ±{f.intervals[n]:.2g}" for n in f.names)
+        print(
+            f"{f.structure:10s} {f.train_rms:10.3f} {f.validation_rms:10.3f}  {values}, "
+            f"latency {f.values['latency'] * 1e3:g} ms"
+        )
+    print(f"residuals in counts; the quantisation floor is {QUANTISATION_FLOOR:.3f}")
+    if best.unidentified:
+        print(f"not identified by these logs: {'; '.join(best.unidentified)}")
+    Path(args.out).write_text(to_toml(fits, best))
+    print(f"best: {best.structure}; wrote {args.out} ({wall:.1f} s)")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,110 @@
+"""Identification from logs: a twin with parameters unknown to the fit made the logs (noise on,
+true-state columns blanked); the fit recovers them, and picks the right friction structure."""
+
+from __future__ import annotations
+
+import math
+import subprocess
+import sys
+
+import pytest
+
+from controller.overrides import load_params
+from controller.params import Params
+from controller.runlog import RunLog
+from tests.common import ROOT
+from twin.identify import QUANTISATION_FLOOR, RigLog, fit, split
+from twin.scenarios import run_scenario
+
+HIDDEN = dict(motor_gain=0.58, motor_damping=3.1, cart_friction=0.95, latency=0.006)
+
+
+def _logs(tmp_path, truth: Params, seeds=(0, 1)) -> list:
+    """Chirp logs of ``truth`` as a rig writes them: the true-state columns are NaN."""
+    paths = []
+    for seed in seeds:
+        path = tmp_path / f"chirp{seed}.csv"
+        log = RunLog(path)
+        run_scenario("chirp", truth, seed, log=log)
+        log.close()
+        lines = path.read_text().splitlines()
+        header = lines[0].split(",")
+        blank = [header.index(c) for c in ("x", "x_dot", "theta", "theta_dot")]
+        rows = [line.split(",") for line in lines[1:]]
+        for row in rows:
+            for i in blank:
+                row[i] = ""
+        path.write_text("\n".join([lines[0], *(",".join(r) for r in rows)]) + "\n")
+        paths.append(path)
+    return paths
+
+
+def test_identify_recovers_the_hidden_drive_and_friction(tmp_path):
+    p = Params()
+    truth = p.replace(**HIDDEN, x_noise=0.5 * p.x_resolution, theta_noise=0.5 * p.theta_resolution)
+    paths = _logs(tmp_path, truth)
+    out = tmp_path / "fit.toml"
+    r = subprocess.run(
+        [
+            sys.executable,
+            "scripts/identify.py",
+            *map(str, paths),
+            "--structures",
+            "coulomb",
+            "--out",
+            str(out),
+        ],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+    assert r.returncode == 0, r.stdout + r.stderr
+    fitted = load_params(out)  # --params FIT.toml works in every script
+    for name in ("motor_gain", "motor_damping", "cart_friction"):
+        assert getattr(fitted, name) == pytest.approx(HIDDEN[name], rel=0.03), name
+    assert fitted.latency == HIDDEN["latency"]
+    text = out.read_text()
+    assert "# +/-" in text and "chirp0.csv" in text  # trained on chirp0, validated on chirp1
+    # The residual is at the floor of what the logs can show: quantisation and 0.5 counts of
+    # sensor noise, sqrt(1/12 + 0.25) = 0.577 counts.
+    floor = math.sqrt(QUANTISATION_FLOOR**2 + 0.25)
+    rms = float(text.split("validation ")[1].split(" counts")[0])
+    assert floor * 0.95 < rms < floor * 1.2
+
+
+@pytest.mark.parametrize("structure, changes", [("hinge", {"rod_damping": 0.002})])
+def test_the_structure_that_made_the_log_fits_it_best(structure, changes):
+    truth = Params().replace(**HIDDEN, **changes)
+    logs = []
+    for seed in (0, 1):
+        _, log = run_scenario("chirp", truth, seed)
+        logs.append(RigLog.from_arrays(f"chirp{seed}", log.arrays()))
+    train, validation = split(logs)
+    right = fit(train, validation, Params(), structure)
+    wrong = fit(train, validation, Params(), "coulomb")
+    assert right.validation_rms < wrong.validation_rms
+    assert right.validation_rms <= 1.5 * QUANTISATION_FLOOR
+    assert wrong.validation_rms > 1.5 * QUANTISATION_FLOOR
+    for name, value in changes.items():
+        assert right.values[name] == pytest.approx(value, rel=0.05)
+
+
+def test_a_log_without_motion_is_a_clear_error(tmp_path):
+    _, log = run_scenario("free", Params(), 0, duration=2.0)
+    with pytest.raises(ValueError, match="excite the rig"):
+        fit([RigLog.from_arrays("free", log.arrays())], [], Params())
+
+
+def test_identify_rejects_a_file_that_is_not_a_log(tmp_path):
+    bad = tmp_path / "notes.csv"
+    bad.write_text("a,b\n1,2\n")
+    r = subprocess.run(
+        [sys.executable, "scripts/identify.py", str(bad), "--out", str(tmp_path / "f.toml")],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert r.returncode == 2 and "notes.csv" in r.stderr and "Traceback" not in r.stderr
+    assert not (tmp_path / "f.toml").exists()
