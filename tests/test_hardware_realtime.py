@@ -180,12 +180,19 @@ def test_hardware_py_runs_unchanged_against_the_firmware_under_simavr(tmp_path):
             emu.port, "--duration", "3", "--log", str(log), "--reply-timeout", "0.02", "--json"
         )
         assert emu.wait_for("disarmed", timeout=10)
-    assert r.returncode == 0, r.stderr
-    rows = read_csv(log)
-    assert len(rows) == 150 and {row["mode"] for row in rows} <= {"lqr", "brake"}
-    assert max(abs(float(row["theta_meas"])) for row in rows[50:]) < 0.2, "the rod stays up"
     assert len(emu.events("^armed")) == 1
     assert emu.applied_duties()[-1][2] == 0
+    rows = read_csv(log)
+    if r.returncode != 0:
+        # simavr needs about 60 % of a core to keep real time. Only a stall of the emulator
+        # that it measured and reported excuses a stop, and the stop must be the safe one.
+        stalls = emu.events("^stalled")
+        assert stalls, f"the run stopped while the emulator kept real time: {r.stderr}"
+        assert "no valid reply" in r.stderr and "0 V commanded and disarmed" in r.stderr
+        assert len(rows) >= 1 and {row["mode"] for row in rows} <= {"lqr", "brake"}
+        return
+    assert len(rows) == 150 and {row["mode"] for row in rows} <= {"lqr", "brake"}
+    assert max(abs(float(row["theta_meas"])) for row in rows[50:]) < 0.2, "the rod stays up"
 
 
 def test_hardware_hold_waits_for_the_rod_instead_of_swinging_up(tmp_path):

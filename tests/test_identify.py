@@ -19,7 +19,7 @@ from twin.scenarios import run_scenario
 HIDDEN = dict(motor_gain=0.58, motor_damping=3.1, cart_friction=0.95, latency=0.006)
 
 
-def _logs(tmp_path, truth: Params, seeds=(0, 1)) -> list:
+def _logs(tmp_path, truth: Params, seeds=(0, 1, 2)) -> list:
     """Chirp logs of ``truth`` as a rig writes them: the true-state columns are NaN."""
     paths = []
     for seed in seeds:
@@ -65,7 +65,7 @@ def test_identify_recovers_the_hidden_drive_and_friction(tmp_path):
         assert getattr(fitted, name) == pytest.approx(HIDDEN[name], rel=0.03), name
     assert fitted.latency == HIDDEN["latency"]
     text = out.read_text()
-    assert "# +/-" in text and "chirp0.csv" in text  # trained on chirp0, validated on chirp1
+    assert "# +/-" in text and "chirp0.csv" in text  # trained on chirp0 and 1, validated on 2
     # The residual is at the floor of what the logs can show: quantisation and 0.5 counts of
     # sensor noise, sqrt(1/12 + 0.25) = 0.577 counts.
     floor = math.sqrt(QUANTISATION_FLOOR**2 + 0.25)
@@ -77,7 +77,7 @@ def test_identify_recovers_the_hidden_drive_and_friction(tmp_path):
 def test_the_structure_that_made_the_log_fits_it_best(structure, changes):
     truth = Params().replace(**HIDDEN, **changes)
     logs = []
-    for seed in (0, 1):
+    for seed in (0, 1, 2):
         _, log = run_scenario("chirp", truth, seed)
         logs.append(RigLog.from_arrays(f"chirp{seed}", log.arrays()))
     train, validation = split(logs)

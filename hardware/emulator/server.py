@@ -22,6 +22,9 @@ from twin.simrig import HANGING_AT_REST
 
 #: How often (s) the real-time emulator wakes up when nothing arrives: the MCU's tick.
 POLL_S = 0.0005
+#: A turn of the serve loop longer than this (s) is reported: the MCU was frozen that long
+#: (the machine did not run the emulator), and a PC would see its replies late.
+STALL_REPORT_S = 0.02
 #: Send buffer (bytes) of the emulator's TCP socket: about a second of replies at 50 Hz.
 TCP_TX_BUFFER = 4096
 
@@ -107,9 +110,17 @@ class Emulator:
         gc.freeze()
         self._t0 = time.monotonic()
         mcu = self.mcu
+        last = 0.0
         try:
             while True:
                 now = self.now()
+                if now - last > STALL_REPORT_S:
+                    self._event(
+                        now,
+                        f"stalled {(now - last) * 1e3:.0f} ms: the emulator did "
+                        "not run (the machine is overloaded); replies were late",
+                    )
+                last = now
                 if duration is not None and now >= duration:
                     return
                 mcu.update(now)
