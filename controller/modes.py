@@ -8,9 +8,9 @@ from typing import Any
 
 import numpy as np
 
-LQR, SWINGUP, BRAKE, OFF, CHIRP = "lqr", "swingup", "brake", "off", "chirp"
+LQR, SWINGUP, BRAKE, OFF, CHIRP, RAMP = "lqr", "swingup", "brake", "off", "chirp", "ramp"
 #: Every mode, in code order.
-MODES = (LQR, SWINGUP, BRAKE, OFF, CHIRP)
+MODES = (LQR, SWINGUP, BRAKE, OFF, CHIRP, RAMP)
 #: The mode codes of :data:`MODES`.
 CODE = {name: k for k, name in enumerate(MODES)}
 _NAMES = np.array(MODES, dtype=object)

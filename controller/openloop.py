@@ -1,4 +1,6 @@
-"""Open-loop voltage programmes for checking the model: zero volts and a seeded chirp."""
+"""Open-loop voltage programmes for checking and identifying the model: zero volts, a seeded
+chirp and a slow breakaway ramp. On the rig they run inside the supervisor's shield
+(controller.supervisor.Shielded): rail braking and a voltage cap."""
 
 from __future__ import annotations
 
@@ -7,7 +9,7 @@ import math
 import numpy as np
 
 from controller.estimator import Observation
-from controller.modes import CHIRP, OFF
+from controller.modes import CHIRP, OFF, RAMP
 
 
 class ZeroVolts:
@@ -50,3 +52,21 @@ class Chirp:
         rate = (self.f1 - self.f0) / self.duration
         phase = 2.0 * math.pi * (self.f0 * t + 0.5 * rate * t * t) + self.phase
         return self.amplitude * math.sin(phase), CHIRP
+
+
+class Ramp:
+    """A slow triangle of volts for the breakaway: 0 -> +peak -> 0 -> -peak -> 0 over
+    ``duration`` s (peak in V). The cart starts to slide where the drive beats the static
+    friction, in each direction."""
+
+    def __init__(self, peak: float = 3.0, duration: float = 20.0) -> None:
+        self.peak, self.duration = peak, duration
+
+    def reset(self) -> None:
+        """Nothing to forget."""
+
+    def __call__(self, obs: Observation) -> tuple[float, str]:
+        """The ramp's voltage at ``obs.t``."""
+        phase = (obs.t / self.duration) % 1.0 * 4.0  # quarter periods
+        level = phase if phase < 1 else (2 - phase if phase < 3 else phase - 4)
+        return self.peak * level, RAMP

@@ -233,6 +233,15 @@ class Params:
         "this project, same sweep: the `centred` law's output is clipped to +/-centred_voltage",
         **POSITIVE,
     )
+    excitation_voltage: float = _p(
+        6.0,
+        "V",
+        "assumption: the open-loop excitations (free, chirp, ramp) are capped at this voltage, "
+        "and the supervisor's rail braking overrides them near the ends, also on the real rig",
+        0.0,
+        24.0,
+        lo_open=True,
+    )
     fallback: str = _p(
         "swingup",
         "-",

@@ -14,9 +14,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from controller.loop import Controller
-from controller.openloop import Chirp, ZeroVolts
+from controller.openloop import Chirp, Ramp, ZeroVolts
 from controller.params import Params
-from controller.supervisor import Supervisor
+from controller.supervisor import Shielded, Supervisor
 
 #: The paper's bars. Fig. 6: the swing-up catches within this many s.
 CATCH_WITHIN = 20.0
@@ -35,7 +35,8 @@ class Scenario:
     Attributes:
         name, description: what it is called and what it shows.
         duration: default run length, s.
-        controller: ``supervisor`` (the stack), ``zero`` (0 V) or ``chirp`` (open loop).
+        controller: ``supervisor`` (the stack), or an open-loop excitation: ``zero`` (0 V),
+            ``chirp`` or ``ramp``.
         fallback: the supervisor's fallback this scenario runs with (``off``: a rod that leaves
             the LQR region gets 0 V), or None for the parameters' own. A ``fallback`` the user
             sets (--set or --params) wins.
@@ -76,17 +77,24 @@ SCENARIOS: dict[str, Scenario] = {
         ),
         Scenario(
             "free",
-            "open loop: 0 V, rod released 0.3 rad from hanging",
+            "open loop: 0 V, rod released 0.3 rad from hanging (on the rig: swing the rod "
+            "by hand and let go)",
             10.0,
             controller="zero",
-            rig=False,
         ),
         Scenario(
             "chirp",
-            "open loop: a seeded voltage chirp on the hanging rod",
+            "open loop: a seeded voltage chirp (0.3-3 Hz, about 3 V) on the hanging rod, for "
+            "identification",
             10.0,
             controller="chirp",
-            rig=False,
+        ),
+        Scenario(
+            "ramp",
+            "open loop: a slow triangle of volts, 0 -> +3 V -> -3 V -> 0, on the hanging rod: "
+            "the breakaway in each direction",
+            20.0,
+            controller="ramp",
         ),
     )
 }
@@ -116,11 +124,16 @@ def build_controller(
 ) -> Controller:
     """The scenario's controller. ``linearisation`` is the model's (A, B) for
     ``lqr_design = mujoco``; ``amplitude`` and ``width`` may give the compensation per element
-    of a batch (see Supervisor)."""
-    if scenario.controller == "zero":
-        return ZeroVolts()
-    if scenario.controller == "chirp":
-        return Chirp(duration=duration or scenario.duration, seed=seed)
+    of a batch (see Supervisor). The open-loop excitations run inside the supervisor's shield,
+    capped at ``excitation_voltage``, on the twin as on the rig."""
+    duration = duration or scenario.duration
+    programmes = {
+        "zero": ZeroVolts,
+        "chirp": lambda: Chirp(duration=duration, seed=seed),
+        "ramp": lambda: Ramp(peak=min(3.0, params.excitation_voltage), duration=duration),
+    }
+    if scenario.controller in programmes:
+        return Shielded(programmes[scenario.controller](), params, params.excitation_voltage)
     return Supervisor(params, linearisation=linearisation, amplitude=amplitude, width=width)
 
 

@@ -20,7 +20,7 @@ from controller.lqr import design_gains
 from controller.modes import BRAKE, CODE, LQR, OFF, SWINGUP, mode_name
 from controller.params import Params
 
-__all__ = ["Supervisor", "LQR", "SWINGUP", "BRAKE", "OFF"]
+__all__ = ["Supervisor", "Shielded", "LQR", "SWINGUP", "BRAKE", "OFF"]
 
 
 class Supervisor:
@@ -81,10 +81,16 @@ class Supervisor:
         if not all_true(balance):
             u = where(balance, u, self._fallback(x, x_dot, theta, theta_dot))
         code = where(balance, CODE[LQR], self._fallback_code)
+        u, braking = self.shield(x, x_dot, u)
+        return u, where(braking, CODE[BRAKE], code)
+
+    def shield(self, x: Any, x_dot: Any, u: Any) -> tuple[Any, Any]:
+        """The rail-end protection over any command ``u`` (V): (the volts, saturated at
+        +/-voltage_limit, and whether braking took over) for the state (m, m/s)."""
+        p = self.params
         braking = self._in_brake_zone(x, x_dot) & ((x * x_dot > 0.0) | (x * u > 0.0))
         u = where(braking, laws.brake(x_dot, p.brake_gain), u)
-        code = where(braking, CODE[BRAKE], code)
-        return clip(u, -p.voltage_limit, p.voltage_limit), code
+        return clip(u, -p.voltage_limit, p.voltage_limit), braking
 
     def _balance(self, x: Any, x_dot: Any, theta: Any, theta_dot: Any) -> Any:
         u = laws.lqr(self.K, x, x_dot, theta, theta_dot)
@@ -122,3 +128,25 @@ class Supervisor:
         u = energy + p.centred_friction_ff * laws.sgn(energy) + p.swingup_damping * x_dot
         u = u - (p.centred_x_gain * x + p.centred_x_damping * x_dot)
         return clip(u, -p.centred_voltage, p.centred_voltage)
+
+
+class Shielded:
+    """Any controller (an open-loop excitation, a user's policy) inside the supervisor's shield:
+    its volts are capped at +/-``cap`` (V), then rail braking overrides them near the ends.
+    The MCU's watchdog still stops the motor if the PC stops talking."""
+
+    def __init__(self, inner, params: Params, cap: float) -> None:
+        self.inner, self.cap = inner, cap
+        self.supervisor = Supervisor(params)
+        self.K = None
+
+    def reset(self) -> None:
+        """Reset the inner controller."""
+        self.inner.reset()
+
+    def __call__(self, obs: Observation) -> tuple[Any, Any]:
+        """The inner controller's volts, capped and shielded, and its mode (``brake`` while
+        braking)."""
+        u, mode = self.inner(obs)
+        u, braking = self.supervisor.shield(obs.x, obs.x_dot, clip(u, -self.cap, self.cap))
+        return u, where(braking, BRAKE, mode)

@@ -203,3 +203,19 @@ def test_hardware_hold_waits_for_the_rod_instead_of_swinging_up(tmp_path):
     rows = read_csv(log)
     assert {row["mode"] for row in rows} == {"off"}
     assert all(float(row["u"]) == 0.0 for row in rows)
+
+
+def test_the_excitations_run_on_the_rig_with_the_twins_columns(tmp_path):
+    """hardware.py --scenario chirp: the open-loop excitation over the line, inside the cap,
+    with the columns a twin's chirp log has (then the rig's own)."""
+    from controller.runlog import BASE_COLUMNS
+
+    log = tmp_path / "rig.csv"
+    with EmulatorProcess() as emu:  # the rod hangs at rest
+        r = hardware(emu.port, "--scenario", "chirp", "--duration", "3", "--log", str(log))
+    assert r.returncode == 0, r.stderr
+    rows = read_csv(log)
+    assert tuple(rows[0])[: len(BASE_COLUMNS)] == BASE_COLUMNS
+    assert len(rows) == 150 and {row["mode"] for row in rows} == {"chirp"}
+    volts = [abs(float(row["u"])) for row in rows]
+    assert 1.0 < max(volts) <= Params().excitation_voltage

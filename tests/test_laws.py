@@ -106,3 +106,26 @@ def test_fallback_off_leaves_the_motor_off_outside_the_lqr_region():
     sup = Supervisor(Params(fallback="off"))
     assert sup(obs(theta=3.0, theta_dot=1.0)) == (0.0, "off")
     assert sup(obs(theta=0.1))[1] == LQR
+
+
+def test_the_shield_stops_a_full_voltage_command_before_the_stop():
+    """A programme that asks +24 V at all times, inside Shielded, on the twin: the rail
+    braking stops the cart short of the end stop."""
+    from controller.loop import run
+    from controller.supervisor import Shielded
+    from twin.simrig import SimRig
+
+    class FullVolts:
+        def reset(self) -> None:
+            pass
+
+        def __call__(self, obs):
+            return 24.0, "off"
+
+    p = Params()
+    rig = SimRig(p, init=(0.0, 0.0, math.pi, 0.0))
+    with rig:
+        log = run(rig, Shielded(FullVolts(), p, cap=24.0), 6.0, p)
+    x = log.column("x")
+    assert abs(x).max() < p.x_limit - 0.005, abs(x).max()
+    assert "brake" in set(log.column("mode")) and log.column("u").max() == 24.0
