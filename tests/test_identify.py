@@ -72,6 +72,22 @@ def test_identify_recovers_the_hidden_drive_and_friction(tmp_path):
     rms = float(text.split("validation ")[1].split(" counts")[0])
     assert floor * 0.95 < rms < floor * 1.2
 
+    # The drift gate: against the default twin this rig's log fails; with the fit it passes.
+    def gate(*extra):
+        return subprocess.run(
+            [sys.executable, "scripts/compare.py", str(paths[2]), "--out", str(tmp_path), *extra],
+            cwd=ROOT,
+            capture_output=True,
+            text=True,
+            timeout=300,
+        )
+
+    drifted, fitted_run = gate(), gate("--params", str(out))
+    assert drifted.returncode == 1 and "FAIL" in drifted.stdout, drifted.stdout + drifted.stderr
+    assert fitted_run.returncode == 0, fitted_run.stdout + fitted_run.stderr
+    page = (tmp_path / "chirp2.html").read_text()
+    assert "data:image/png;base64," in page and "motor_gain" in page
+
 
 @pytest.mark.parametrize("structure, changes", [("hinge", {"rod_damping": 0.002})])
 def test_the_structure_that_made_the_log_fits_it_best(structure, changes):

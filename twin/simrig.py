@@ -193,6 +193,13 @@ class SimRig(Rig):
         """Set the rod's angular velocity (rad/s), as a tap on the rod would."""
         self.data.qvel[ROD] = theta_dot
 
+    def reanchor(self, state: Sequence[float], acting: float) -> None:
+        """Place the twin in ``state`` (x, x_dot, theta, theta_dot; SI) with ``acting`` V the
+        command in force (it acts until the next write's latency has passed): a prediction
+        from a measured state (twin.compare, the shadow twin)."""
+        self.set_state(state)
+        self._pending = self._acting = acting
+
 
 class SimBatch(Rig):
     """Many twins as one Rig of arrays: element ``i`` is ``SimRig(params_i, inits[i],

@@ -1,0 +1,72 @@
+"""The twin against a rig's log: replay, k-step prediction errors, plots, an HTML report, and
+a gate that catches a drifted twin.
+
+    python scripts/compare.py runs/rig_chirp.csv                      # the default twin
+    python scripts/compare.py runs/rig_chirp.csv --params fit.toml    # the fitted twin
+    python scripts/compare.py runs/rig_hold.csv --gate-x 0.004 --out runs/compare
+
+It prints the replay's per-state RMSE and the prediction errors 0.1, 0.5 and 1 s ahead of
+measured states, writes OUT/NAME.png (measured against simulated, as the paper's Fig. 8) and
+OUT/NAME.html (the table, the plot and the parameters), and exits 1 when a prediction error
+passes its gate: x 0.5 s ahead (default 4 mm), theta 0.1 s ahead (default 0.02 rad).
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from cli import add_param_args, check_writable, fail, params_from_args
+
+from controller.runlog import read_log
+from twin.compare import HORIZONS, compare, gate_failures, plot, report_html
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("log", metavar="LOG.csv", help="a run log (hardware.py or sim.py)")
+    parser.add_argument("--out", default="runs/compare", help="folder for the PNG and HTML")
+    parser.add_argument(
+        "--gate-x",
+        type=float,
+        default=0.004,
+        metavar="M",
+        help="largest RMS error of x predicted 0.5 s ahead (default 0.004 m)",
+    )
+    parser.add_argument(
+        "--gate-theta",
+        type=float,
+        default=0.02,
+        metavar="RAD",
+        help="largest RMS error of theta predicted 0.1 s ahead (default 0.02)",
+    )
+    add_param_args(parser)
+    args = parser.parse_args(argv)
+    params = params_from_args(args)
+    name = Path(args.log).stem
+    out = Path(args.out)
+    check_writable(str(out / f"{name}.html"), "--out")
+    try:
+        log = read_log(args.log, drop_truncated=True)
+        c = compare(log, params)
+    except (OSError, ValueError) as exc:
+        fail(f"cannot compare {args.log}: {exc}", code=2)
+    failed = gate_failures(c, args.gate_x, args.gate_theta)
+    verdict = "FAIL: " + "; ".join(failed) if failed else "ok: within the gates"
+    print(f"{args.log}: {len(c.t)} periods")
+    print("replay RMSE: " + ", ".join(f"{k} {v:.4g}" for k, v in c.replay_rmse.items()))
+    for h in HORIZONS:
+        e = c.kstep[h]
+        print(
+            f"predicted {h:g} s ahead: x {e['x'] * 1e3:.2f} mm RMS, theta {e['theta']:.4f} rad RMS"
+        )
+    png = plot(c, out / f"{name}.png", f"{name}: measured and twin")
+    page = out / f"{name}.html"
+    page.write_text(report_html(c, params, png, f"{name}: the twin against the log", verdict))
+    print(f"plot: {png}; report: {page}")
+    print(verdict)
+    return 1 if failed else 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

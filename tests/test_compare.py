@@ -1,0 +1,34 @@
+"""The twin against a log: replay and k-step prediction errors."""
+
+from __future__ import annotations
+
+import pytest
+
+from controller.params import Params
+from twin.compare import compare, gate_failures, kstep_errors
+from twin.scenarios import run_scenario
+
+
+def test_a_twin_predicts_its_own_log_to_the_quantisation_and_a_drifted_one_does_not():
+    p = Params()
+    _, log = run_scenario("chirp", p, 1)
+    log = log.arrays()
+    own, drifted = compare(log, p), compare(log, p.replace(cart_friction=1.46))
+    # Its own log: the replay is the run (the counts are the only difference: half a count).
+    assert own.replay_rmse["x"] < 0.5 * p.x_resolution * 2
+    assert gate_failures(own, 0.004, 0.02) == []
+    assert drifted.kstep[0.5]["x"] > 5 * own.kstep[0.5]["x"]
+    assert gate_failures(drifted, 0.004, 0.02)
+
+
+def test_the_prediction_error_grows_with_the_horizon():
+    p = Params()
+    _, log = run_scenario("chirp", p.replace(cart_friction=1.0), 0)
+    errors = [kstep_errors(log.arrays(), p, h)["x"] for h in (0.1, 0.5, 1.0)]
+    assert errors[0] < errors[1] < errors[2]
+
+
+def test_a_log_shorter_than_the_horizon_is_a_clear_error():
+    _, log = run_scenario("chirp", Params(), 0, duration=0.4)
+    with pytest.raises(ValueError, match="shorter than"):
+        kstep_errors(log.arrays(), Params(), 1.0)

@@ -1,0 +1,206 @@
+"""The twin against a rig's log: replay its commands, and predict k steps from measured states.
+
+- **Replay.** The twin starts at the log's first measured state and is fed every logged volt,
+  open loop; the per-state RMSE says how far the whole run drifts (meaningful for open-loop
+  logs; a closed-loop log's replay leaves the rig's path once the two disagree).
+- **k-step prediction.** Every k periods the twin is re-anchored to the measured state (the
+  counts, and the PC's finite-difference velocities) with the command then in force, and fed
+  the next k logged volts; the error at the end is the model's error over that horizon, and
+  it is as meaningful on a balancing run as on an excitation.
+
+Only what every rig logs is read: x_meas, theta_meas, x_dot_est, theta_dot_est and u.
+"""
+
+from __future__ import annotations
+
+import base64
+import html
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from controller.estimator import wrap_angles
+from controller.params import Params
+from twin.simrig import SimRig
+
+#: The horizons (s) of the k-step prediction errors.
+HORIZONS = (0.1, 0.5, 1.0)
+
+
+@dataclass(frozen=True)
+class Comparison:
+    """RMS errors of a replay and of the k-step predictions (m, rad, m/s, rad/s)."""
+
+    replay_rmse: dict[str, float]
+    kstep: dict[float, dict[str, float]]  # horizon s -> {"x": m, "theta": rad}
+    t: np.ndarray
+    measured: dict[str, np.ndarray]
+    replayed: dict[str, np.ndarray]
+
+
+def measured_state(log: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """The state every rig logs: x_meas, the estimated velocities, theta_meas (continuous)."""
+    return {
+        "x": log["x_meas"],
+        "x_dot": log["x_dot_est"],
+        "theta": np.unwrap(wrap_angles(log["theta_meas"])),
+        "theta_dot": log["theta_dot_est"],
+    }
+
+
+def _rig(params: Params, state) -> SimRig:
+    rig = SimRig(params.replace(x_noise=0.0, theta_noise=0.0), init=_on_rail(state, params))
+    rig.connect()
+    return rig
+
+
+def _on_rail(state, params: Params) -> tuple[float, float, float, float]:
+    x, xd, th, thd = (float(v) for v in state)
+    return (max(-params.x_limit, min(params.x_limit, x)), xd, th, thd)
+
+
+def replay(log: dict[str, np.ndarray], params: Params) -> dict[str, np.ndarray]:
+    """The twin from the log's first measured state, fed every logged volt."""
+    m = measured_state(log)
+    u = np.nan_to_num(log["u"]).tolist()
+    rig = _rig(params, [m[k][0] for k in ("x", "x_dot", "theta", "theta_dot")])
+    out = np.empty((len(u), 4))
+    for k, volts in enumerate(u):
+        out[k] = rig.state()
+        rig.write(volts)
+        rig.advance()
+    return dict(zip(("x", "x_dot", "theta", "theta_dot"), out.T))
+
+
+def kstep_errors(log: dict[str, np.ndarray], params: Params, horizon: float) -> dict[str, float]:
+    """RMS error (m, rad) of the twin's prediction ``horizon`` s ahead of a measured state, over
+    non-overlapping windows."""
+    k = max(1, round(horizon * params.control_rate))
+    m = measured_state(log)
+    u = np.nan_to_num(log["u"])
+    rig = _rig(params, [m[c][0] for c in ("x", "x_dot", "theta", "theta_dot")])
+    ex, eth = [], []
+    for start in range(1, len(u) - k, k):
+        state = [m[c][start] for c in ("x", "x_dot", "theta", "theta_dot")]
+        rig.reanchor(_on_rail(state, params), float(u[start - 1]))
+        for j in range(start, start + k):
+            rig.write(float(u[j]))
+            rig.advance()
+        x, _, theta, _ = rig.state()
+        ex.append(x - m["x"][start + k])
+        eth.append(theta - m["theta"][start + k])
+    if not ex:
+        raise ValueError(f"the log ({len(u)} periods) is shorter than the {horizon} s horizon")
+    return {
+        "x": float(np.sqrt(np.mean(np.square(ex)))),
+        "theta": float(np.sqrt(np.mean(np.square(eth)))),
+    }
+
+
+def compare(log: dict[str, np.ndarray], params: Params) -> Comparison:
+    """Replay and k-step errors of ``log`` against the twin of ``params``."""
+    m = measured_state(log)
+    sim = replay(log, params)
+    rmse = {c: float(np.sqrt(np.nanmean((sim[c] - m[c]) ** 2))) for c in m}
+    kstep = {h: kstep_errors(log, params, h) for h in HORIZONS}
+    return Comparison(rmse, kstep, log["t"], m, sim)
+
+
+def plot(c: Comparison, path: Path, title: str) -> Path:
+    """Measured against simulated x and theta over t, in the style of the paper's Fig. 8."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(2, 1, figsize=(9, 6), sharex=True)
+    for ax, key, unit in zip(axes, ("x", "theta"), ("m", "rad")):
+        ax.plot(c.t, c.measured[key], color="tab:blue", lw=1.2, label="measured (rig log)")
+        ax.plot(
+            c.t,
+            c.replayed[key],
+            color="tab:orange",
+            lw=1.0,
+            ls="--",
+            label="twin, fed the logged volts",
+        )
+        ax.set_ylabel(f"{'θ' if key == 'theta' else key} [{unit}]")
+        ax.grid(alpha=0.3)
+        ax.legend(loc="upper right", fontsize=8)
+    axes[-1].set_xlabel("t [s]")
+    fig.suptitle(title)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+    return path
+
+
+def report_html(c: Comparison, params: Params, png: Path, title: str, verdict: str) -> str:
+    """A self-contained HTML page: the verdict, the error table, the plot and the parameters."""
+    rows = "".join(
+        f"<tr><td>replay RMSE {html.escape(k)}</td><td>{v:.4g}</td></tr>"
+        for k, v in c.replay_rmse.items()
+    )
+    rows += "".join(
+        f"<tr><td>{h:g} s prediction, x [m]</td><td>{e['x']:.4g}</td></tr>"
+        f"<tr><td>{h:g} s prediction, θ [rad]</td><td>{e['theta']:.4g}</td></tr>"
+        for h, e in c.kstep.items()
+    )
+    image = base64.b64encode(png.read_bytes()).decode()
+    names = (
+        "motor_gain",
+        "motor_damping",
+        "cart_friction",
+        "drive_deadband",
+        "rod_damping",
+        "latency",
+        "cart_mass",
+        "rod_mass",
+        "rod_length",
+    )
+    table = "".join(f"<tr><td>{n}</td><td>{getattr(params, n)!r}</td></tr>" for n in names)
+    return (
+        f"<!doctype html><meta charset='utf-8'><title>{html.escape(title)}</title>"
+        f"<h1>{html.escape(title)}</h1><p><b>{html.escape(verdict)}</b></p>"
+        f"<table border=1 cellpadding=4>{rows}</table>"
+        f"<p><img src='data:image/png;base64,{image}'></p>"
+        f"<h2>Parameters</h2><table border=1 cellpadding=4>{table}</table>"
+    )
+
+
+def gate_failures(c: Comparison, x_gate: float, theta_gate: float) -> list[str]:
+    """The prediction errors past their gates: x 0.5 s ahead (m), theta 0.1 s ahead (rad).
+
+    The horizons are chosen so the gates hold on balancing runs too, where an upright rod's
+    prediction diverges within a second whatever the model."""
+    failed = []
+    x_err, th_err = c.kstep[0.5]["x"], c.kstep[0.1]["theta"]
+    if not x_err <= x_gate:
+        failed.append(
+            f"x predicted 0.5 s ahead is off by {x_err * 1e3:.2f} mm RMS (gate {x_gate * 1e3:g} mm)"
+        )
+    if not th_err <= theta_gate:
+        failed.append(
+            f"theta predicted 0.1 s ahead is off by {th_err:.4f} rad RMS (gate {theta_gate:g} rad)"
+        )
+    return failed
+
+
+def fmt(v: float) -> str:
+    """A number for the table."""
+    return "nan" if not math.isfinite(v) else f"{v:.4g}"
+
+
+__all__ = [
+    "HORIZONS",
+    "Comparison",
+    "compare",
+    "gate_failures",
+    "kstep_errors",
+    "plot",
+    "replay",
+    "report_html",
+]
