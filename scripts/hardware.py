@@ -103,7 +103,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--shadow",
         action="store_true",
-        help="with --viewer: add a translucent twin run from the same commands",
+        help="run the twin beside the rig from the same commands, re-anchored to the measured "
+        "state every 0.5 s: report its prediction error, warn when the model goes stale "
+        "(with --viewer: drawn translucent)",
     )
     add_param_args(parser)
     args = parser.parse_args(argv)
@@ -140,7 +142,10 @@ def _run(args) -> int:
     pacer = RealTimePacer(params.control_period)
     rig = SerialRig(args.port, params, baud=args.baud, reply_timeout=args.reply_timeout)
     log = RunLog(args.log)
-    observers = start_viewer(args, params) if args.viewer == "meshcat" else []
+    shadow = start_shadow(params) if args.shadow else None
+    observers = [shadow] if shadow else []
+    if args.viewer == "meshcat":
+        observers.append(start_viewer(args, params, shadow))
     if not args.no_realtime:  # after the viewer: its processes stay at normal priority
         for text in enter_realtime():
             print(f"warning: {text}", file=sys.stderr, flush=True)
@@ -165,6 +170,7 @@ def _run(args) -> int:
         **timing_stats(pacer.periods, log.column("rtt_ms"), params.control_period),
         "overruns": pacer.overruns,
         "realtime": is_realtime(),
+        **(shadow.metrics() if shadow else {}),
     }
     print(format_table(metrics))
     print(_summary(log, args))
@@ -173,16 +179,20 @@ def _run(args) -> int:
     return 0
 
 
-def start_viewer(args, params) -> list:
-    """The loop's observers for the viewer: (the shadow twin, then) the viewer. Drawing
-    happens in its own process, off the 50 Hz path; the shadow steps the twin (~0.1 ms)."""
+def start_shadow(params):
+    """The shadow twin, a loop observer (it steps the twin about 0.1 ms a period)."""
     from twin.shadow import ShadowTwin
+
+    return ShadowTwin(params)
+
+
+def start_viewer(args, params, shadow=None):
+    """The viewer's loop observer; drawing happens in its own process, off the 50 Hz path."""
     from twin.viewer import start_viewer as start
 
-    shadow = ShadowTwin(params) if args.shadow else None
     url, viewer = start(params, args.zmq_url, shadow_rig=shadow)
     print(f"viewer: {url}", flush=True)
-    return [shadow, viewer] if shadow else [viewer]
+    return viewer
 
 
 def _summary(log: RunLog, args) -> str:

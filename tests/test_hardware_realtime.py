@@ -219,3 +219,16 @@ def test_the_excitations_run_on_the_rig_with_the_twins_columns(tmp_path):
     assert len(rows) == 150 and {row["mode"] for row in rows} == {"chirp"}
     volts = [abs(float(row["u"])) for row in rows]
     assert 1.0 < max(volts) <= Params().excitation_voltage
+
+
+def test_hardware_shadow_reports_its_prediction_error(tmp_path):
+    """hardware.py --shadow (no viewer): the re-anchored twin's error is in the metrics."""
+    import json
+
+    with EmulatorProcess("--init", "0,0,0.02,0") as emu:
+        r = hardware(emu.port, "--duration", "4", "--shadow", "--json")
+    assert r.returncode == 0, r.stderr
+    metrics = json.loads(r.stdout.strip().splitlines()[-1])
+    # The emulator's twin has the same parameters: the shadow predicts it to a few mm.
+    assert metrics["shadow_x_error"] is not None and metrics["shadow_x_error"] < 0.004
+    assert "gone stale" not in r.stderr
