@@ -232,3 +232,41 @@ def test_hardware_shadow_reports_its_prediction_error(tmp_path):
     # The emulator's twin has the same parameters: the shadow predicts it to a few mm.
     assert metrics["shadow_x_error"] is not None and metrics["shadow_x_error"] < 0.004
     assert "gone stale" not in r.stderr
+
+
+def test_commission_runs_end_to_end_against_the_emulator(tmp_path):
+    """commission.py over a pty: the emulator's hand pushes the cart and tilts the rod when
+    asked; every step passes, and the fit it writes matches the emulator's twin within 5 %."""
+    from controller.overrides import load_params
+
+    damping = "rod_damping=0.002"  # a bearing that lets the rod come to rest between runs
+    with EmulatorProcess("--faults", "push=1.0,tilt=3.5", "--set", damping) as emu:
+        r = subprocess.run(
+            [
+                sys.executable,
+                "scripts/commission.py",
+                "--port",
+                emu.port,
+                "--name",
+                "emu",
+                "--rigs",
+                str(tmp_path),
+                "--chirps",
+                "3",
+                "--chirp-seconds",
+                "8",
+                "--wait",
+                "8",
+                "--set",
+                damping,
+            ],
+            cwd=ROOT,
+            capture_output=True,
+            text=True,
+            timeout=600,
+        )
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert r.stdout.count("[PASS]") == 9 and "[FAIL]" not in r.stdout, r.stdout
+    fitted, truth = load_params(tmp_path / "emu.toml"), Params()
+    for name in ("motor_gain", "motor_damping", "cart_friction"):
+        assert getattr(fitted, name) == pytest.approx(getattr(truth, name), rel=0.05), name

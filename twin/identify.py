@@ -73,7 +73,17 @@ class RigLog:
         steps = np.diff(t_us) % CLOCK_WRAP_US
         t = np.concatenate([[0.0], np.cumsum(steps) * 1e-6])
         u = np.nan_to_num(log["u"])
-        return cls(name, log["x_counts"].astype(float), log["theta_counts"].astype(float), t, u)
+        # A rig's first period is irregular (the first command arms the MCU): start at the
+        # first sample from which the periods are regular.
+        regular = np.abs(steps - np.median(steps)) <= 0.25 * np.median(steps) if len(steps) else []
+        first = int(np.argmax(regular)) if len(steps) and regular.any() else 0
+        return cls(
+            name,
+            log["x_counts"][first:].astype(float),
+            log["theta_counts"][first:].astype(float),
+            t[first:] - t[first],
+            u[first:],
+        )
 
 
 @dataclass
@@ -136,6 +146,8 @@ def _regression(logs, params: Params, latency: float) -> tuple[np.ndarray, np.nd
         y = (M + m) * a + m * l / 2 * (alpha * np.cos(th) - w * w * np.sin(th))
         moving = np.abs(np.diff(log.x_counts)) >= SLIDING_COUNTS
         sliding = moving[1:] & moving[:-1] & (np.sign(v_mid[1:]) == np.sign(v_mid[:-1]))
+        regular = np.abs(dt - T) <= 0.1 * T  # a late or early sample smears the differences
+        sliding &= regular[1:] & regular[:-1]
         rows.append(np.column_stack([u_eff, -v, -np.sign(v)])[sliding])
         rhs.append(y[sliding])
     A, y = np.concatenate(rows), np.concatenate(rhs)
@@ -148,18 +160,24 @@ def _regression(logs, params: Params, latency: float) -> tuple[np.ndarray, np.nd
 
 
 def simulate(log: RigLog, params: Params) -> tuple[np.ndarray, np.ndarray]:
-    """The twin fed ``log``'s volts from its first sample (at rest): the cart and rod angle,
-    in counts (continuous), at each logged sample."""
+    """The twin fed ``log``'s volts from its first sample, at rest (an excitation run starts
+    with the rod hanging still), on the log's time base: the cart and rod angle, in counts
+    (continuous), at each logged sample."""
     x0, th0 = encoder.to_si(log.x_counts[0], log.theta_counts[0], params)
     th0 = th0 if th0 >= 0 else th0 + 2 * math.pi  # the rod's hanging side, unwrapped
     rig = SimRig(params.replace(x_noise=0.0, theta_noise=0.0), init=(x0, 0.0, th0, 0.0))
     rig.connect()
-    xs, ths = np.empty(len(log.u)), np.empty(len(log.u))
+    n = len(log.u)
+    xs, ths = np.empty(n), np.empty(n)
+    # On the log's own time base: a rig's periods are not all 20 ms, and a command acts from
+    # its sample's time plus the latency until the next command does.
+    times = np.append(log.t, log.t[-1] + params.control_period).tolist()
     for k, u in enumerate(log.u.tolist()):
         x, _, theta, _ = rig.state()
         xs[k], ths[k] = x, theta
-        rig.write(u)
-        rig.advance()
+        rig.step_to(times[k] + params.latency)
+        rig.set_volts(u)
+        rig.step_to(times[k + 1])
     return (xs / params.x_resolution, (ths - encoder.HANGING) / params.theta_resolution)
 
 

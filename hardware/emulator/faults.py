@@ -24,7 +24,9 @@ class FaultPlan:
     latch: at this time the firmware latches an END_OF_TRAVEL fault (the MCU reports a fault);
     reboot: at this time the MCU resets (it boots disarmed, its clock restarts at 0 and the
     encoder counts re-zero where the cart and the rod are); start: drop, flip, delay and dup
-    act only from this time on.
+    act only from this time on. push, tilt: a person's hand, as a commissioning run asks for
+    (s after the emulator starts, while the twin is held disarmed): the cart is pushed
+    HAND_PUSH_M toward +X, or the rod's tip tilted HAND_TILT_RAD toward +X, over HAND_S.
     """
 
     drop: float = 0.0
@@ -36,6 +38,8 @@ class FaultPlan:
     latch: float | None = None
     reboot: float | None = None
     start: float = 0.0
+    push: float | None = None
+    tilt: float | None = None
 
 
 def parse_faults(text: str | None) -> FaultPlan:
@@ -61,6 +65,10 @@ def parse_faults(text: str | None) -> FaultPlan:
             )
         values[key] = number
     return FaultPlan(**values)
+
+
+#: A person's hand (push, tilt): how far, and over how long (m, rad, s).
+HAND_PUSH_M, HAND_TILT_RAD, HAND_S = 0.05, 0.2, 0.5
 
 
 class FaultInjector:
@@ -105,6 +113,19 @@ class FaultInjector:
     def copies(self, now: float) -> int:
         """How many times a reply goes (2 with ``dup``)."""
         return 2 if self.plan.dup and self.active(now) else 1
+
+    def hand(self, now: float) -> tuple[float, float]:
+        """How far a person's hand has moved the held twin by ``now`` (s since the start):
+        (cart toward +X m, rod tip toward +X rad)."""
+        p = self.plan
+
+        def share(t: float | None) -> float:
+            return 0.0 if t is None else min(max((now - t) / HAND_S, 0.0), 1.0)
+
+        # The cart stays where it was pushed; the rod is tilted, held a while, and let back
+        # down to hanging (so that it does not swing on: the twin's hinge has no friction).
+        tilt = 0.0 if p.tilt is None else share(p.tilt) - share(p.tilt + 2 * HAND_S)
+        return HAND_PUSH_M * share(p.push), HAND_TILT_RAD * tilt
 
     def muted(self, now: float) -> bool:
         """True once the TX line is dead (``mute``)."""

@@ -142,6 +142,14 @@ class Mcu:
             else:
                 self._reboot(now)
 
+    def _hand(self, now: float) -> None:
+        """A person's hand on the held twin (the plan's push and tilt)."""
+        dx, dtilt = self.faults.hand(now)
+        if dx or dtilt:
+            x, _, theta, _ = self.rig.init
+            # The tip toward +X: x_tip = x + l sin(theta), so from hanging theta decreases.
+            self.rig.set_state((x + dx, 0.0, theta - dtilt if theta > 0 else theta + dtilt, 0.0))
+
     def _reboot(self, now: float) -> None:
         reading = self.rig.read()
         self._origin = (reading.x_counts, reading.theta_counts)
@@ -152,6 +160,7 @@ class Mcu:
         if self._held:
             if not self.firmware.armed:
                 self.rig.hold_still(now)  # the clock runs; the rod is held still
+                self._hand(now)
                 return
             self._held = False
             self.faults.start(now)

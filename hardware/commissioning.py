@@ -1,0 +1,158 @@
+"""The steps of a first run on a new rig (scripts/commission.py), each with a clear pass or
+fail and what to do: find the port, check each encoder's sign by hand, check the motor's sign
+with a small capped pulse, and measure the round trip.
+
+Each step takes a connected :class:`~hardware.serial_rig.SerialRig` (or a port) and a clock, so
+the tests run them in virtual time against the emulator as well as in real time.
+"""
+
+from __future__ import annotations
+
+import statistics
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+from controller.pacing import SYSTEM_CLOCK, Clock
+from controller.params import Params
+from hardware.serial_rig import RigFault, SerialRig
+
+#: A hand's push or tilt must move the encoder at least this many counts to be read (20 mm of
+#: cart, 3.5 deg of rod).
+HAND_COUNTS = {"x": 180, "theta": 35}
+
+
+@dataclass(frozen=True)
+class Step:
+    """One step's verdict: what was checked, whether it passed, what was seen, what to do."""
+
+    name: str
+    ok: bool
+    seen: str
+    fix: str = ""
+    value: str = ""  # what the step found (the port)
+
+    def line(self) -> str:
+        """The step as one line of the report."""
+        verdict = "PASS" if self.ok else "FAIL"
+        return f"[{verdict}] {self.name}: {self.seen}" + (f" -> {self.fix}" if self.fix else "")
+
+
+def find_port(candidates: Sequence[str], params: Params, baud: int = 115200) -> Step:
+    """The first of ``candidates`` on which an MCU speaking protocol v1.1 answers."""
+    tried = []
+    for port in candidates:
+        try:
+            with SerialRig(port, params, baud=baud):
+                return Step("port", True, f"{port} answers with protocol v1.1", value=port)
+        except (OSError, RigFault, ValueError) as exc:
+            tried.append(f"{port} ({str(exc).splitlines()[0][:60]})")
+    return Step(
+        "port",
+        False,
+        "no rig answered" + (f": tried {'; '.join(tried)}" if tried else ": no serial port found"),
+        "plug in the USB-RS232 adapter, power the rig, flash the firmware "
+        "(hardware/firmware/README.md), or give --port",
+    )
+
+
+def encoder_sign(
+    rig: SerialRig,
+    which: str,
+    ask: Callable[[str], None],
+    clock: Clock = SYSTEM_CLOCK,
+    wait: float = 10.0,
+) -> Step:
+    """Ask the user to move the cart (``which = "x"``) or the rod's tip (``"theta"``) toward
+    +X, and read which way the encoder counts. The cart should count up; the rod, from
+    hanging, down (theta = pi - tilt)."""
+    what = {
+        "x": "push the cart by hand about 5 cm toward +X (away from the motor's cable)",
+        "theta": "tilt the rod so that its tip moves about 10 degrees toward +X",
+    }[which]
+    first = rig.read()
+    start = first.x_counts if which == "x" else first.theta_counts
+    ask(f"{what}, within {wait:g} s")
+    deadline = clock.now() + wait
+    moved = 0
+    while clock.now() < deadline:
+        clock.sleep_until(clock.now() + 0.05)
+        reading = rig.read()
+        moved = (reading.x_counts if which == "x" else reading.theta_counts) - start
+        if abs(moved) >= HAND_COUNTS[which]:
+            break
+    name = "cart encoder" if which == "x" else "rod encoder"
+    if abs(moved) < HAND_COUNTS[which]:
+        return Step(
+            name,
+            False,
+            f"moved only {moved} counts in {wait:g} s",
+            "check the encoder's cable and power, then move it further",
+        )
+    want = 1 if which == "x" else -1
+    if moved * want > 0:
+        return Step(name, True, f"{moved:+d} counts: the sign is right")
+    return Step(
+        name,
+        False,
+        f"{moved:+d} counts: it counts backwards",
+        "swap the encoder's A and B wires (or its channels in the firmware)",
+    )
+
+
+def motor_sign(
+    rig: SerialRig,
+    params: Params,
+    clock: Clock = SYSTEM_CLOCK,
+    volts: float = 3.0,
+    seconds: float = 0.3,
+) -> Step:
+    """A small pulse of +``volts`` (capped, inside the rail) for ``seconds``: the cart must move
+    toward +X. Arms the MCU; the rig is disarmed when the session closes."""
+    volts = min(volts, params.excitation_voltage)
+    start = rig.read().x_counts
+    t_end = clock.now() + seconds
+    while clock.now() < t_end:
+        rig.write(volts)
+        clock.sleep_until(clock.now() + params.control_period)
+        reading = rig.read()
+        if abs(reading.x_counts * params.x_resolution) > params.x_limit - params.brake_zone:
+            break
+    rig.write(0.0)
+    moved = rig.read().x_counts - start
+    if abs(moved) < 5:
+        return Step(
+            "motor",
+            False,
+            f"+{volts:g} V for {seconds:g} s moved the cart {moved} counts",
+            "check the motor's supply and wiring; then the friction (a larger pulse)",
+        )
+    if moved > 0:
+        return Step("motor", True, f"+{volts:g} V moved the cart {moved:+d} counts toward +X")
+    return Step(
+        "motor",
+        False,
+        f"+{volts:g} V moved the cart {moved:+d} counts (toward -X)",
+        "swap the motor's two wires (or INA/INB in the firmware)",
+    )
+
+
+def round_trip(
+    rig: SerialRig, clock: Clock = SYSTEM_CLOCK, n: int = 50, budget_ms: float = 10.0
+) -> Step:
+    """The request-reply round trip over ``n`` reads: median and largest (ms)."""
+    rtts = []
+    for _ in range(n):
+        reading = rig.read()
+        rtts.append(float(reading.extra["rtt_ms"]))
+        clock.sleep_until(clock.now() + 0.005)
+    median, worst = statistics.median(rtts), max(rtts)
+    seen = f"median {median:.2f} ms, largest {worst:.2f} ms over {n} reads"
+    if worst <= budget_ms:
+        return Step("round trip", True, seen)
+    return Step(
+        "round trip",
+        False,
+        seen,
+        "set the USB adapter's latency timer to 1 ms "
+        "(see README: real-time scheduling), or check the baud rate",
+    )

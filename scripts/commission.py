@@ -1,0 +1,155 @@
+"""First run on a new rig: find it, check its signs, measure it, fit the twin to it.
+
+    python scripts/commission.py --name lab1                  # finds the port
+    python scripts/commission.py --port /dev/ttyUSB0 --name lab1
+
+Steps, each PASS or FAIL with what to do; the first FAIL stops the run (motor at 0 V):
+1. the port: the first serial port where an MCU answers with protocol v1.1;
+2. the cart encoder: you push the cart toward +X, and it must count up;
+3. the rod encoder: you tilt the rod's tip toward +X, and it must count down (from hanging);
+4. the round trip of a request and its reply;
+5. the motor: a +3 V pulse of 0.3 s (inside the rail braking) must move the cart toward +X;
+6. the excitation: --chirps chirp runs with the rod hanging still (the run waits for it),
+   logged under rigs/NAME-chirpK.csv;
+7. the fit: scripts/identify.py's fit of those logs, written to rigs/NAME.toml, which
+   --params rigs/NAME.toml then gives every script.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+sys.path[0] = str(Path(__file__).resolve().parent.parent)  # `hardware` is the package
+sys.path.insert(1, str(Path(__file__).resolve().parent))  # scripts/cli.py
+
+from cli import add_param_args, check_writable, fail, params_from_args, run_main  # noqa: E402
+
+from controller.loop import RunAborted, run  # noqa: E402
+from controller.pacing import SYSTEM_CLOCK, RealTimePacer  # noqa: E402
+from controller.runlog import RunLog, read_log  # noqa: E402
+from controller.scenarios import build_controller, get_scenario  # noqa: E402
+from hardware import commissioning as steps  # noqa: E402
+from hardware.serial_rig import RigFault, SerialRig  # noqa: E402
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--port", help="serial device or pyserial URL (default: search)")
+    parser.add_argument("--name", required=True, help="the rig's name: rigs/NAME.toml")
+    parser.add_argument("--baud", type=int, default=115200)
+    parser.add_argument("--chirps", type=int, default=3, help="excitation runs (>= 2)")
+    parser.add_argument("--chirp-seconds", type=float, default=10.0)
+    parser.add_argument("--wait", type=float, default=15.0, help="s to wait for each hand step")
+    parser.add_argument("--rigs", default="rigs", help="folder for the logs and the TOML")
+    add_param_args(parser)
+    args = parser.parse_args(argv)
+    return run_main(_run, args, "during commissioning; the motor is at 0 V")
+
+
+def _say(text: str) -> None:
+    print(text, flush=True)
+
+
+def _check(step: steps.Step) -> None:
+    _say(step.line())
+    if not step.ok:
+        fail(f"commissioning stopped at the {step.name} step: {step.fix}")
+
+
+def _run(args) -> int:
+    params = params_from_args(args)
+    if args.chirps < 2:
+        fail(f"--chirps {args.chirps}: the fit needs at least 2 runs (one validates)", code=2)
+    folder = Path(args.rigs)
+    out = folder / f"{args.name}.toml"
+    check_writable(str(out), "--name/--rigs")
+    candidates = [args.port] if args.port else _serial_ports()
+    found = steps.find_port(candidates, params, args.baud)
+    _check(found)
+    port = found.value
+    try:
+        with SerialRig(port, params, baud=args.baud) as rig:
+            _check(steps.encoder_sign(rig, "x", lambda t: _say(f"-> {t}"), wait=args.wait))
+            _check(steps.encoder_sign(rig, "theta", lambda t: _say(f"-> {t}"), wait=args.wait))
+            _check(steps.round_trip(rig))
+        with SerialRig(port, params, baud=args.baud) as rig:
+            _check(steps.motor_sign(rig, params))
+        logs = [_excite(port, params, args, k, folder) for k in range(args.chirps)]
+    except (RigFault, RunAborted, OSError) as exc:
+        fail(f"commissioning stopped: {exc}")
+    _fit(logs, params, out)
+    return 0
+
+
+def _serial_ports() -> list[str]:
+    from serial.tools import list_ports
+
+    return [p.device for p in list_ports.comports()]
+
+
+def _excite(port: str, params, args, k: int, folder: Path) -> Path:
+    """One chirp run with the rod hanging still first; its log's path."""
+    with SerialRig(port, params, baud=args.baud) as rig:
+        _say(
+            f"-> chirp {k + 1}/{args.chirps}: let the rod hang still; the cart will move "
+            f"by itself for {args.chirp_seconds:g} s (at most {params.excitation_voltage:g} V)"
+        )
+        _wait_still(rig)
+        path = folder / f"{args.name}-chirp{k}.csv"
+        log = RunLog(path)
+        scenario = get_scenario("chirp")
+        try:
+            run(
+                rig,
+                build_controller(scenario, params, seed=k, duration=args.chirp_seconds),
+                args.chirp_seconds,
+                params,
+                log,
+                pacer=RealTimePacer(params.control_period),
+            )
+        finally:
+            log.close()
+    _say(f"[PASS] chirp {k + 1}: {len(log)} periods logged to {path}")
+    return path
+
+
+def _wait_still(rig: SerialRig, still: float = 1.0, timeout: float = 60.0) -> None:
+    """Return once the rod's count has stayed within a count for ``still`` s."""
+    clock = SYSTEM_CLOCK
+    t0 = clock.now()
+    calm_since, last = clock.now(), rig.read().theta_counts
+    while clock.now() - calm_since < still:
+        if clock.now() - t0 > timeout:
+            fail(
+                f"the rod did not come to rest within {timeout:g} s; steady it by hand and "
+                "run again"
+            )
+        clock.sleep_until(clock.now() + 0.05)
+        now = rig.read().theta_counts
+        if abs(now - last) > 1:
+            calm_since, last = clock.now(), now
+
+
+def _fit(paths: list[Path], params, out: Path) -> None:
+    from twin.identify import RigLog, fit, split, to_toml
+
+    logs = [RigLog.from_arrays(p.name, read_log(p)) for p in paths]
+    train, validation = split(logs)
+    try:
+        result = fit(train, validation, params, "coulomb")
+    except ValueError as exc:
+        fail(f"the fit failed: {exc}")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(to_toml([result], result))
+    values = ", ".join(f"{n} {result.values[n]:.4g}" for n in result.names)
+    _say(
+        f"[PASS] fit: {values}, latency {result.values['latency'] * 1e3:g} ms; validation "
+        f"residual {result.validation_rms:.3f} counts"
+    )
+    _say(f"wrote {out}: use it with --params {out}")
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
