@@ -76,7 +76,9 @@ def _run(args) -> int:
             _check(steps.round_trip(rig))
         with SerialRig(port, params, baud=args.baud) as rig:
             _check(steps.motor_sign(rig, params))
-        logs = [_excite(port, params, args, k, folder) for k in range(args.chirps)]
+        logs = [
+            _excite_once_more_if_lost(port, params, args, k, folder) for k in range(args.chirps)
+        ]
     except (RigFault, RunAborted, OSError) as exc:
         fail(f"commissioning stopped: {exc}")
     _fit(logs, params, out)
@@ -113,6 +115,21 @@ def _excite(port: str, params, args, k: int, folder: Path) -> Path:
             log.close()
     _say(f"[PASS] chirp {k + 1}: {len(log)} periods logged to {path}")
     return path
+
+
+def _excite_once_more_if_lost(port: str, params, args, k: int, folder: Path) -> Path:
+    """A chirp run; if the line was lost (a busy PC, a loose cable), the motor was safe-stopped:
+    say so and run it once more."""
+    try:
+        return _excite(port, params, args, k, folder)
+    except (RigFault, RunAborted) as exc:
+        if "no valid reply" not in str(exc):
+            raise
+        _say(
+            f"[RETRY] chirp {k + 1}: the line was lost ({str(exc).split(' - ')[-1][:90]}); "
+            "the motor was stopped; running it again"
+        )
+        return _excite(port, params, args, k, folder)
 
 
 def _wait_still(rig: SerialRig, still: float = 1.0, timeout: float = 60.0) -> None:

@@ -197,8 +197,13 @@ def test_hardware_viewer_with_shadow_runs_against_the_emulator(tmp_path):
             text=True,
             timeout=120,
         )
-    assert r.returncode == 0, r.stderr
+        stalls = emu.events("^stalled")
     assert "viewer: http://127.0.0.1:" in r.stdout
+    if r.returncode != 0:
+        # Only a freeze the emulator measured (the machine did not run it) excuses a stop,
+        # and the stop must be the safe one.
+        assert stalls, f"the run stopped while the emulator kept real time: {r.stderr}"
+        assert "0 V commanded and disarmed" in r.stderr
 
 
 def test_recording_starts_no_server(tmp_path):
