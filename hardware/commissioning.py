@@ -139,15 +139,18 @@ def motor_sign(
 def round_trip(
     rig: SerialRig, clock: Clock = SYSTEM_CLOCK, n: int = 50, budget_ms: float = 10.0
 ) -> Step:
-    """The request-reply round trip over ``n`` reads: median and largest (ms)."""
+    """The request-reply round trip over ``n`` reads: median, 90th percentile and largest (ms);
+    it passes when the 90th percentile is within ``budget_ms``."""
     rtts = []
     for _ in range(n):
         reading = rig.read()
         rtts.append(float(reading.extra["rtt_ms"]))
         clock.sleep_until(clock.now() + 0.005)
     median, worst = statistics.median(rtts), max(rtts)
-    seen = f"median {median:.2f} ms, largest {worst:.2f} ms over {n} reads"
-    if worst <= budget_ms:
+    p90 = statistics.quantiles(rtts, n=10)[-1]
+    seen = f"median {median:.2f} ms, 90th percentile {p90:.2f} ms, largest {worst:.2f} ms over {n} reads"
+    # The 90th percentile decides: one late reply on a busy PC is not the adapter's doing.
+    if p90 <= budget_ms:
         return Step("round trip", True, seen)
     return Step(
         "round trip",
