@@ -148,7 +148,10 @@ def round_trip(
         clock.sleep_until(clock.now() + 0.005)
     median, worst = statistics.median(rtts), max(rtts)
     p90 = statistics.quantiles(rtts, n=10)[-1]
-    seen = f"median {median:.2f} ms, 90th percentile {p90:.2f} ms, largest {worst:.2f} ms over {n} reads"
+    seen = (
+        f"median {median:.2f} ms, 90th percentile {p90:.2f} ms, largest {worst:.2f} ms "
+        f"over {n} reads"
+    )
     # The 90th percentile decides: one late reply on a busy PC is not the adapter's doing.
     if p90 <= budget_ms:
         return Step("round trip", True, seen)
