@@ -118,12 +118,12 @@ def _excite(port: str, params, args, k: int, folder: Path) -> Path:
 
 
 def _excite_once_more_if_lost(port: str, params, args, k: int, folder: Path) -> Path:
-    """A chirp run; if the line was lost (a busy PC, a loose cable), the motor was safe-stopped:
-    say so and run it once more."""
+    """A chirp run; if the line was lost or the PC was late (a busy PC, a loose cable), the
+    motor was safe-stopped: say so and run it once more."""
     try:
         return _excite(port, params, args, k, folder)
     except (RigFault, RunAborted) as exc:
-        if "no valid reply" not in str(exc):
+        if "no valid reply" not in str(exc) and "WATCHDOG" not in str(exc):
             raise
         _say(
             f"[RETRY] chirp {k + 1}: the line was lost ({str(exc).split(' - ')[-1][:90]}); "

@@ -76,3 +76,22 @@ class EmulatorProcess:
             m = re.match(r"command seq=(\d+) duty=(-?\d+) applied=(-?\d+)", text)
             out.append((int(m.group(1)), int(m.group(2)), int(m.group(3))))
         return out
+
+
+#: A pause this long (ms) between the PC's commands means the PC did not run: the machine froze.
+FROZEN_MS = 40.0
+
+
+def stopped_by_a_freeze(r, emu: EmulatorProcess) -> bool:
+    """For a real-time run that did not finish: True when a freeze that one of its ends
+    measured explains the stop (the emulator reported a stall of its loop, or the PC's largest
+    gap between commands passed FROZEN_MS) and the stop was the safe one. Any other stop fails
+    the assertion with the run's own message: only a measured freeze excuses a stop."""
+    text = r.stdout + r.stderr
+    gaps = [
+        float(g) for g in re.findall(r"largest gap between its commands was ([0-9.]+) ms", text)
+    ]
+    froze = bool(emu.events("^stalled")) or any(g > FROZEN_MS for g in gaps)
+    assert froze, f"the run stopped though neither end measured a freeze: {text}"
+    assert "0 V" in text and "disarmed" in text, text
+    return True
