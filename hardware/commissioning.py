@@ -140,7 +140,7 @@ def round_trip(
     rig: SerialRig, clock: Clock = SYSTEM_CLOCK, n: int = 50, budget_ms: float = 10.0
 ) -> Step:
     """The request-reply round trip over ``n`` reads: median, 90th percentile and largest (ms);
-    it passes when the 90th percentile is within ``budget_ms``."""
+    it passes when the median is within ``budget_ms``."""
     rtts = []
     for _ in range(n):
         reading = rig.read()
@@ -152,8 +152,9 @@ def round_trip(
         f"median {median:.2f} ms, 90th percentile {p90:.2f} ms, largest {worst:.2f} ms "
         f"over {n} reads"
     )
-    # The 90th percentile decides: one late reply on a busy PC is not the adapter's doing.
-    if p90 <= budget_ms:
+    # The median decides: a USB adapter's latency timer (16 ms by default) delays every reply,
+    # while a busy PC delays some; the tail is reported for the user to judge.
+    if median <= budget_ms:
         return Step("round trip", True, seen)
     return Step(
         "round trip",
