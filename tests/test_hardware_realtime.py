@@ -200,8 +200,9 @@ def test_hardware_py_runs_unchanged_against_the_firmware_under_simavr(tmp_path):
         # simavr needs about 60 % of a core to keep real time: a measured freeze excuses a
         # stop, which must be the safe one.
         assert {row["mode"] for row in rows} <= {"lqr", "brake"}
-        # The PC's last 0 V may be lost in the freeze: the MCU then disarms itself (watchdog).
-        assert emu.events("disarmed"), emu.lines
+        # The PC's last 0 V may be lost in the freeze: the MCU then disarms itself (watchdog);
+        # a freeze before the first command leaves it never armed.
+        assert not emu.events("^armed") or emu.events("disarmed"), emu.lines
         pytest.skip("the machine froze the firmware's run (measured); the stop was the safe one")
     assert len(emu.events("^armed")) == 1
     assert emu.applied_duties()[-1][2] == 0
