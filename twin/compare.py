@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import base64
 import html
-import math
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -51,14 +50,10 @@ def measured_state(log: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
 
 
 def _rig(params: Params, state) -> SimRig:
-    rig = SimRig(params.replace(x_noise=0.0, theta_noise=0.0), init=_on_rail(state, params))
+    rig = SimRig(params.replace(x_noise=0.0, theta_noise=0.0))
     rig.connect()
+    rig.reanchor(state, 0.0)
     return rig
-
-
-def _on_rail(state, params: Params) -> tuple[float, float, float, float]:
-    x, xd, th, thd = (float(v) for v in state)
-    return (max(-params.x_limit, min(params.x_limit, x)), xd, th, thd)
 
 
 def replay(log: dict[str, np.ndarray], params: Params) -> dict[str, np.ndarray]:
@@ -84,7 +79,7 @@ def kstep_errors(log: dict[str, np.ndarray], params: Params, horizon: float) -> 
     ex, eth = [], []
     for start in range(1, len(u) - k, k):
         state = [m[c][start] for c in ("x", "x_dot", "theta", "theta_dot")]
-        rig.reanchor(_on_rail(state, params), float(u[start - 1]))
+        rig.reanchor(state, float(u[start - 1]))
         for j in range(start, start + k):
             rig.write(float(u[j]))
             rig.advance()
@@ -187,11 +182,6 @@ def gate_failures(c: Comparison, x_gate: float, theta_gate: float) -> list[str]:
             f"theta predicted 0.1 s ahead is off by {th_err:.4f} rad RMS (gate {theta_gate:g} rad)"
         )
     return failed
-
-
-def fmt(v: float) -> str:
-    """A number for the table."""
-    return "nan" if not math.isfinite(v) else f"{v:.4g}"
 
 
 __all__ = [

@@ -53,24 +53,18 @@ class ShadowTwin:
     def __call__(self, row: Row, log: RunLog) -> None:
         measured = (row.x_meas, row.x_dot_est, row.theta_meas, row.theta_dot_est)
         if self.rig is None:
-            self.rig = SimRig(
-                self.params.replace(x_noise=0.0, theta_noise=0.0), init=self._on_rail(measured)
-            )
+            self.rig = SimRig(self.params.replace(x_noise=0.0, theta_noise=0.0))
             self.rig.connect()
+            self.rig.reanchor(measured, 0.0)
         elif self._since == self.k:
             self._compare(row)
-            self.rig.reanchor(self._on_rail(measured), self._previous_u)
+            self.rig.reanchor(measured, self._previous_u)
             self._since = 0
         u = 0.0 if math.isnan(row.u) else float(row.u)
         self.rig.write(u)
         self.rig.advance()
         self._previous_u = u
         self._since += 1
-
-    def _on_rail(self, state) -> tuple[float, float, float, float]:
-        x, xd, th, thd = (float(v) for v in state)
-        limit = self.params.x_limit
-        return (max(-limit, min(limit, x)), xd, th, thd)
 
     def _compare(self, row: Row) -> None:
         x, _, theta, _ = self.rig.state()

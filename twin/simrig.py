@@ -196,8 +196,11 @@ class SimRig(Rig):
     def reanchor(self, state: Sequence[float], acting: float) -> None:
         """Place the twin in ``state`` (x, x_dot, theta, theta_dot; SI) with ``acting`` V the
         command in force (it acts until the next write's latency has passed): a prediction
-        from a measured state (twin.compare, the shadow twin)."""
-        self.set_state(state)
+        from a measured state (twin.compare, the shadow twin). A measured x a count beyond
+        the end stop is placed on it."""
+        x, x_dot, theta, theta_dot = (float(v) for v in state)
+        limit = self.params.x_limit
+        self.set_state((max(-limit, min(limit, x)), x_dot, theta, theta_dot))
         self._pending = self._acting = acting
 
 
