@@ -2,7 +2,13 @@
 
 from __future__ import annotations
 
+import fcntl
+from pathlib import Path
+
 import pytest
+
+#: The xdist group of the real-time end-to-end tests (tests/test_hardware_realtime.py, ...).
+REALTIME = "realtime"
 
 
 def pytest_addoption(parser: pytest.Parser) -> None:
@@ -23,3 +29,33 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
     for item in items:
         if "rig" in item.keywords:
             item.add_marker(skip)
+
+
+def _is_realtime(item: pytest.Item) -> bool:
+    return any(m.args[:1] == (REALTIME,) for m in item.iter_markers("xdist_group"))
+
+
+@pytest.fixture(autouse=True)
+def runs_alone(request: pytest.FixtureRequest, tmp_path_factory):
+    """A real-time test runs with the other test worker idle; the others run side by side.
+
+    The two workers share a reader-writer lock made of two ``flock`` files in the session's
+    temporary directory: every test holds ``work`` shared, a real-time test holds it alone.
+    A real-time test first takes ``gate`` and keeps it while it waits and runs, so that the
+    other worker, which passes through ``gate`` before each test, cannot keep it waiting. Only
+    one test of the group runs at a time anyway (``--dist loadgroup``). Yields the path of
+    ``work``."""
+    shared = Path(tmp_path_factory.getbasetemp())
+    if hasattr(request.config, "workerinput"):  # each worker's is a folder of the session's
+        shared = shared.parent
+    alone = _is_realtime(request.node)
+    with open(shared / "realtime.gate", "a") as gate, open(shared / "realtime.work", "a") as work:
+        fcntl.flock(gate, fcntl.LOCK_EX)
+        fcntl.flock(work, fcntl.LOCK_EX if alone else fcntl.LOCK_SH)
+        if not alone:
+            fcntl.flock(gate, fcntl.LOCK_UN)
+        try:
+            yield shared / "realtime.work"
+        finally:
+            fcntl.flock(work, fcntl.LOCK_UN)
+            fcntl.flock(gate, fcntl.LOCK_UN)

@@ -60,6 +60,18 @@ class EmulatorProcess:
             time.sleep(0.01)
         return None
 
+    def settle(self, timeout: float = 10.0) -> bool:
+        """Wait up to ``timeout`` s for the MCU to be disarmed: True once it is disarmed after
+        its last arming, or was never armed (a run that stopped before it armed the MCU)."""
+        deadline = time.monotonic() + timeout
+        while True:
+            times = [(t, text.startswith("armed")) for t, text in self.events("^(armed|disarmed)")]
+            if not times or not times[-1][1]:
+                return True
+            if time.monotonic() > deadline:
+                return False
+            time.sleep(0.01)
+
     def events(self, pattern: str) -> list[tuple[float, str]]:
         """(time s, text) of the event lines matching ``pattern``."""
         out = []
@@ -94,4 +106,8 @@ def stopped_by_a_freeze(r, emu: EmulatorProcess) -> bool:
     froze = bool(emu.events("^stalled")) or any(g > FROZEN_MS for g in gaps)
     assert froze, f"the run stopped though neither end measured a freeze: {text}"
     assert "0 V" in text and "disarmed" in text, text
+    # The MCU's side of the safe stop: never armed, or disarmed after its last arming (by the
+    # PC's 0 V and disarm, or by its own watchdog). The test waited for it (emu.settle()).
+    last = emu.events("^(armed|disarmed)")
+    assert not last or last[-1][1].startswith("disarmed"), emu.lines
     return True

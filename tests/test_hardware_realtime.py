@@ -6,6 +6,7 @@ tested in virtual time (tests/test_serial_rig.py)."""
 from __future__ import annotations
 
 import csv
+import fcntl
 import signal
 import subprocess
 import sys
@@ -48,6 +49,14 @@ def read_csv(path):
         return list(csv.DictReader(fh))
 
 
+def test_a_real_time_test_runs_while_the_other_worker_waits(runs_alone):
+    """tests/conftest.py: while a real-time test runs, no other test can hold the shared lock
+    that every test holds (a second open file description of it is refused)."""
+    with open(runs_alone) as other:
+        with pytest.raises(BlockingIOError):
+            fcntl.flock(other, fcntl.LOCK_SH | fcntl.LOCK_NB)
+
+
 def test_serial_rig_over_tcp_reads_and_writes():
     with EmulatorProcess("--tcp", "0", "--init", "0.1,0,0.5,0", "--trace") as emu:
         assert emu.port.startswith("socket://127.0.0.1:")
@@ -87,9 +96,10 @@ def test_a_run_over_a_pty_holds_and_leaves_the_mcu_disarmed(tmp_path):
     log = tmp_path / "run.csv"
     with EmulatorProcess("--init", "0,0,0.02,0", "--trace") as emu:
         r = hardware(emu.port, "--duration", "2", "--log", str(log), "--json")
-        assert emu.wait_for("disarmed", timeout=10)
+        settled = emu.settle()
     if r.returncode != 0 and stopped_by_a_freeze(r, emu):
         pytest.skip("the machine froze the run (measured); the stop was the safe one")
+    assert settled and emu.events("disarmed"), emu.lines
     rows = read_csv(log)
     assert len(rows) == 100
     assert [int(row["period"]) for row in rows] == list(range(100))
@@ -104,6 +114,7 @@ def _faulty_run(tmp_path, faults: str, event: str, words: str):
     with EmulatorProcess("--init", "0,0,0.02,0", "--trace", "--faults", faults) as emu:
         r = hardware(emu.port, "--duration", "4", "--log", str(log))
         seen = emu.wait_for(event, timeout=10)
+        emu.settle()
     if words not in r.stderr and stopped_by_a_freeze(r, emu):
         pytest.skip(
             "the machine froze the run before the fault was injected (measured); "
@@ -157,7 +168,8 @@ def test_ctrl_c_stops_safely(tmp_path):
             raise AssertionError(f"the run ended before 1 s of commands: {err}")
         proc.send_signal(signal.SIGINT)
         _, err = proc.communicate(timeout=60)
-        assert emu.wait_for("disarmed", timeout=10)
+        settled = emu.settle()
+    assert settled and emu.events("disarmed"), emu.lines
     assert proc.returncode == 130
     assert "Ctrl-C" in err and "0 V" in err and "Traceback" not in err
     rows = read_csv(log)
@@ -172,9 +184,10 @@ def test_a_controller_error_stops_safely(tmp_path):
     log = tmp_path / "run.csv"
     with EmulatorProcess("--init", "0,0,0.02,0", "--trace") as emu:
         r = hardware(emu.port, "--duration", "10", "--log", str(log), "--drill-fault-at", "1")
-        assert emu.wait_for("disarmed", timeout=10)
+        settled = emu.settle()
     if "drill" not in r.stderr and stopped_by_a_freeze(r, emu):
         pytest.skip("the machine froze the run before the drill (measured); the stop was safe")
+    assert settled and emu.events("disarmed"), emu.lines
     assert r.returncode == 1 and "drill: controller error" in r.stderr
     assert "Traceback" not in r.stderr
     rows = read_csv(log)
@@ -195,16 +208,15 @@ def test_hardware_py_runs_unchanged_against_the_firmware_under_simavr(tmp_path):
         r = hardware(
             emu.port, "--duration", "3", "--log", str(log), "--reply-timeout", "0.02", "--json"
         )
-        emu.wait_for("disarmed", timeout=10)
+        emu.settle()
     rows = read_csv(log)
     assert len(emu.events("^armed")) <= 1, "nothing re-armed the MCU"
     if r.returncode != 0 and stopped_by_a_freeze(r, emu):
         # simavr needs about 60 % of a core to keep real time: a measured freeze excuses a
         # stop, which must be the safe one.
         assert {row["mode"] for row in rows} <= {"lqr", "brake"}
-        # The PC's last 0 V may be lost in the freeze: the MCU then disarms itself (watchdog);
-        # a freeze before the first command leaves it never armed.
-        assert not emu.events("^armed") or emu.events("disarmed"), emu.lines
+        # (stopped_by_a_freeze checked that the MCU was disarmed, by the PC or by its own
+        # watchdog when the PC's last 0 V was lost, or never armed.)
         pytest.skip("the machine froze the firmware's run (measured); the stop was the safe one")
     assert len(emu.events("^armed")) == 1
     assert emu.applied_duties()[-1][2] == 0
@@ -216,6 +228,7 @@ def test_hardware_hold_waits_for_the_rod_instead_of_swinging_up(tmp_path):
     log = tmp_path / "run.csv"
     with EmulatorProcess() as emu:  # the rod hangs at rest
         r = hardware(emu.port, "--duration", "2", "--log", str(log))
+        emu.settle()
     if r.returncode != 0 and stopped_by_a_freeze(r, emu):
         pytest.skip("the machine froze the run (measured); the stop was the safe one")
     rows = read_csv(log)
@@ -231,6 +244,7 @@ def test_the_excitations_run_on_the_rig_with_the_twins_columns(tmp_path):
     log = tmp_path / "rig.csv"
     with EmulatorProcess() as emu:  # the rod hangs at rest
         r = hardware(emu.port, "--scenario", "chirp", "--duration", "3", "--log", str(log))
+        emu.settle()
     if r.returncode != 0 and stopped_by_a_freeze(r, emu):
         pytest.skip("the machine froze the run (measured); the stop was the safe one")
     rows = read_csv(log)
@@ -246,6 +260,7 @@ def test_hardware_shadow_reports_its_prediction_error(tmp_path):
 
     with EmulatorProcess("--init", "0,0,0.02,0") as emu:
         r = hardware(emu.port, "--duration", "4", "--shadow", "--json")
+        emu.settle()
     if r.returncode != 0 and stopped_by_a_freeze(r, emu):
         pytest.skip("the machine froze the run (measured); the stop was the safe one")
     metrics = json.loads(r.stdout.strip().splitlines()[-1])
@@ -287,6 +302,7 @@ def test_commission_runs_end_to_end_against_the_emulator(tmp_path):
             text=True,
             timeout=600,
         )
+        emu.settle()
     if r.returncode != 0 and stopped_by_a_freeze(r, emu):
         pytest.skip("the machine froze the run twice (measured); the stop was the safe one")
     assert r.stdout.count("[PASS]") == 9 and "[FAIL]" not in r.stdout, r.stdout

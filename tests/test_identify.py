@@ -16,10 +16,6 @@ from tests.common import ROOT
 from twin.identify import QUANTISATION_FLOOR, RigLog, fit, split
 from twin.scenarios import run_scenario
 
-# The fits are the suite's heaviest CPU work: they share the real-time tests' worker, so that
-# they never run beside a real-time end-to-end test.
-pytestmark = pytest.mark.xdist_group("realtime")
-
 HIDDEN = dict(motor_gain=0.58, motor_damping=3.1, cart_friction=0.95, latency=0.006)
 
 

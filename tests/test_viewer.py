@@ -197,6 +197,7 @@ def test_hardware_viewer_with_shadow_runs_against_the_emulator(tmp_path):
             text=True,
             timeout=120,
         )
+        emu.settle()
     assert "viewer: http://127.0.0.1:" in r.stdout
     if r.returncode != 0 and stopped_by_a_freeze(r, emu):
         pytest.skip("the machine froze the run (measured); the stop was the safe one")
