@@ -286,8 +286,8 @@ class SerialRig(Rig):
             fault = Fault(faults)
             hint = self._timing_text() if fault & Fault.WATCHDOG else ""
             raise RigFault(
-                f"the rig reports fault {fault!r} (status {Status(status)!r}); "
-                f"the motor is off and disarmed. {_hint(fault)}"
+                f"the rig reports fault {fault.name} (status {Status(status).name}); "
+                f"the motor is at 0 V and the MCU disarmed. {_hint(fault)}"
                 f"{'; ' + hint if hint else ''}. Then re-run to re-arm"
             )
         if self._armed and (not status & Status.ARMED or status & Status.BOOTED):
