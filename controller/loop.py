@@ -18,7 +18,7 @@ from typing import Protocol
 from controller.arrays import all_finite
 from controller.estimator import Estimator, Observation
 from controller.params import Params
-from controller.rig import Rig
+from controller.rig import Reading, Rig
 from controller.runlog import Row, RunLog
 
 
@@ -120,9 +120,20 @@ def run(
 def _one_period(rig: Rig, estimator: Estimator, controller: Controller, log: RunLog, k: int) -> Row:
     """Read, estimate, decide, write; log the row, also when the write fails (u = NaN), so the
     log shows every command that was sent."""
-    reading = rig.read()
-    obs = estimator.update(reading)
+    reading, obs = sense(rig, estimator)
     u_cmd, mode = controller(obs)
+    return act(rig, reading, obs, u_cmd, mode, log, k)
+
+
+def sense(rig: Rig, estimator: Estimator) -> tuple[Reading, Observation]:
+    """The first half of a period: read the rig and estimate the state from its counts."""
+    reading = rig.read()
+    return reading, estimator.update(reading)
+
+
+def act(rig: Rig, reading: Reading, obs: Observation, u_cmd, mode, log: RunLog, k: int) -> Row:
+    """The second half of period ``k``: write ``u_cmd`` (V), decided from ``obs``, and log the
+    row, also when the write fails (u = NaN). A non-finite command raises before any write."""
     if not all_finite(u_cmd):
         raise FloatingPointError(
             f"controller returned {u_cmd!r} V at t = {obs.t!r} s from the state "

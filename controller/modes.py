@@ -9,8 +9,10 @@ from typing import Any
 import numpy as np
 
 LQR, SWINGUP, BRAKE, OFF, CHIRP, RAMP = "lqr", "swingup", "brake", "off", "chirp", "ramp"
+#: A user's policy (controller.policy) in command.
+POLICY = "policy"
 #: Every mode, in code order.
-MODES = (LQR, SWINGUP, BRAKE, OFF, CHIRP, RAMP)
+MODES = (LQR, SWINGUP, BRAKE, OFF, CHIRP, RAMP, POLICY)
 #: The mode codes of :data:`MODES`.
 CODE = {name: k for k, name in enumerate(MODES)}
 _NAMES = np.array(MODES, dtype=object)

@@ -51,6 +51,28 @@ def add_viewer_args(
     parser.add_argument("--zmq-url", help="connect to a running meshcat server instead")
 
 
+def add_policy_arg(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--policy",
+        metavar="MODULE:CALLABLE",
+        help="run this policy (obs [x, x_dot, theta, theta_dot] -> V) in place of the "
+        "scenario's laws, inside the voltage cap and the rail braking; e.g. "
+        "mypkg.policies:balance or runs/learnt_policy.py:policy (controller/policy.py)",
+    )
+
+
+def policy_from_args(args: argparse.Namespace, params: Params):
+    """The shielded controller of ``--policy``, or None without it; a bad spec exits 2."""
+    if not args.policy:
+        return None
+    from controller.policy import load_policy, shielded
+
+    try:
+        return shielded(load_policy(args.policy), params)
+    except ValueError as exc:
+        fail(str(exc), code=2)
+
+
 def params_from_args(args: argparse.Namespace, scenario: Scenario | None = None) -> Params:
     """The run's parameters: the defaults, the ``scenario``'s settings (its fallback), then
     ``--params`` and ``--set``; prints a clear error and exits 2 on bad input."""

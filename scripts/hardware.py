@@ -28,11 +28,13 @@ quiet_startup_interrupts("the port was not opened and the motor was not driven")
 
 from cli import (
     add_param_args,
+    add_policy_arg,
     add_viewer_args,
     check_writable,
     fail,
     format_table,
     params_from_args,
+    policy_from_args,
     print_json,
     run_main,
 )
@@ -107,6 +109,7 @@ def main(argv: list[str] | None = None) -> int:
         "state every 0.5 s: report its prediction error, warn when the model goes stale "
         "(with --viewer: drawn translucent)",
     )
+    add_policy_arg(parser)
     add_param_args(parser)
     args = parser.parse_args(argv)
     return run_main(_run, args, "before the run started; the motor was not driven (0 V, disarmed)")
@@ -136,7 +139,7 @@ def _run(args) -> int:
             code=2,
         )
     check_writable(args.log, "--log")
-    controller = build_controller(scenario, params)
+    controller = policy_from_args(args, params) or build_controller(scenario, params)
     if args.drill_fault_at is not None:
         controller = DrillFault(controller, args.drill_fault_at)
     pacer = RealTimePacer(params.control_period)

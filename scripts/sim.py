@@ -19,12 +19,14 @@ quiet_startup_interrupts("the run had not started; nothing was written")
 
 from cli import (
     add_param_args,
+    add_policy_arg,
     add_viewer_args,
     check_writable,
     fail,
     format_table,
     params_from_args,
     parse_state,
+    policy_from_args,
     print_json,
     run_main,
 )
@@ -63,6 +65,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--record", metavar="PATH.html", help="write a self-contained HTML animation of the run"
     )
+    add_policy_arg(parser)
     add_param_args(parser)
     args = parser.parse_args(argv)
     # The physics engine after --help (which does not need it), still under the quiet start-up:
@@ -87,6 +90,7 @@ def _main(args) -> int:
     if not args.no_plot:
         check_writable(args.plot or f"runs/{scenario.name}.png", "--plot")
     check_writable(args.record, "--record")
+    controller = policy_from_args(args, params)
     log = RunLog(args.log)
     viewer = start_viewer(args, params) if args.viewer == "meshcat" else None
     pacer = RealTimePacer(params.control_period, args.speed) if viewer else None
@@ -100,6 +104,7 @@ def _main(args) -> int:
             log,
             observers=[viewer] if viewer else [],
             pacer=pacer,
+            controller=controller,
         )
     except RunAborted as exc:
         fail(str(exc), code=130 if exc.interrupted else 1)

@@ -94,17 +94,23 @@ class EmulatorProcess:
 FROZEN_MS = 40.0
 
 
+def froze(r, emu: EmulatorProcess) -> bool:
+    """True when one end of a real-time run measured a freeze: the emulator reported a stall
+    of its loop, or the PC's largest gap between commands (in a stop's message) or its latest
+    period start (``period_err_ms_max`` of --json) passed FROZEN_MS."""
+    text = r.stdout + r.stderr
+    late = re.findall(r"largest gap between its commands was ([0-9.]+) ms", text)
+    late += re.findall(r'"period_err_ms_max": ([0-9.]+)', text)
+    return bool(emu.events("^stalled")) or any(float(ms) > FROZEN_MS for ms in late)
+
+
 def stopped_by_a_freeze(r, emu: EmulatorProcess) -> bool:
     """For a real-time run that did not finish: True when a freeze that one of its ends
     measured explains the stop (the emulator reported a stall of its loop, or the PC's largest
     gap between commands passed FROZEN_MS) and the stop was the safe one. Any other stop fails
     the assertion with the run's own message: only a measured freeze excuses a stop."""
     text = r.stdout + r.stderr
-    gaps = [
-        float(g) for g in re.findall(r"largest gap between its commands was ([0-9.]+) ms", text)
-    ]
-    froze = bool(emu.events("^stalled")) or any(g > FROZEN_MS for g in gaps)
-    assert froze, f"the run stopped though neither end measured a freeze: {text}"
+    assert froze(r, emu), f"the run stopped though neither end measured a freeze: {text}"
     assert "0 V" in text and "disarmed" in text, text
     # The MCU's side of the safe stop: never armed, or disarmed after its last arming (by the
     # PC's 0 V and disarm, or by its own watchdog). The test waited for it (emu.settle()).

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import csv
 import fcntl
+import math
 import signal
 import subprocess
 import sys
@@ -18,7 +19,7 @@ import pytest
 from controller.params import Params
 from controller.rig import quantise_volts
 from hardware.serial_rig import LatencyTimerWarning, SerialRig, latency_warning
-from tests.emulator_process import ROOT, EmulatorProcess, stopped_by_a_freeze
+from tests.emulator_process import ROOT, EmulatorProcess, froze, stopped_by_a_freeze
 
 P = Params()
 pytestmark = pytest.mark.xdist_group("realtime")
@@ -264,6 +265,13 @@ def test_hardware_shadow_reports_its_prediction_error(tmp_path):
     if r.returncode != 0 and stopped_by_a_freeze(r, emu):
         pytest.skip("the machine froze the run (measured); the stop was the safe one")
     metrics = json.loads(r.stdout.strip().splitlines()[-1])
+    assert metrics["shadow_x_error"] is not None and math.isfinite(metrics["shadow_x_error"])
+    if froze(r, emu):  # a stall desynchronises the emulator's twin from the PC's commands
+        pytest.skip(
+            "the machine froze during the run (measured): the shadow's error bound "
+            "holds only for a run without a freeze (test_shadow.py checks it in virtual "
+            "time)"
+        )
     # The emulator's twin has the same parameters, but real time moves its periods and the
     # command's latency by a millisecond or more: the shadow predicts it to some mm (4.7 mm
     # on a loaded run here, 1-3 mm in virtual time); an open-loop shadow would fall away.
@@ -309,3 +317,22 @@ def test_commission_runs_end_to_end_against_the_emulator(tmp_path):
     fitted, truth = load_params(tmp_path / "emu.toml"), Params()
     for name in ("motor_gain", "motor_damping", "cart_friction"):
         assert getattr(fitted, name) == pytest.approx(getattr(truth, name), rel=0.05), name
+
+
+def test_a_full_voltage_policy_is_stopped_by_the_shield_on_the_emulator(tmp_path):
+    """hardware.py --policy: a policy that commands +24 V at all times runs at the cap until
+    the rail braking takes over; the cart stops short of the end stop (no END_OF_TRAVEL)."""
+    policy = tmp_path / "full.py"
+    policy.write_text("def policy(obs):\n    return 24.0\n")
+    log = tmp_path / "run.csv"
+    with EmulatorProcess("--trace") as emu:  # the rod hangs at rest
+        r = hardware(emu.port, "--policy", f"{policy}:policy", "--duration", "4", "--log", str(log))
+        emu.settle()
+    if r.returncode != 0 and stopped_by_a_freeze(r, emu):
+        pytest.skip("the machine froze the run (measured); the stop was the safe one")
+    assert r.returncode == 0, r.stderr
+    rows = read_csv(log)
+    assert {row["mode"] for row in rows} == {"policy", "brake"}
+    assert max(float(row["u"]) for row in rows) == P.voltage_limit
+    assert max(float(row["x_meas"]) for row in rows) < P.x_limit
+    assert not emu.events("END_OF_TRAVEL"), emu.lines

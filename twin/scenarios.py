@@ -133,18 +133,21 @@ def run_scenario(
     log: RunLog | None = None,
     observers: Sequence[Observer] = (),
     pacer=None,
+    controller: Controller | None = None,
 ) -> tuple[dict, RunLog]:
     """Run scenario ``name`` on a fresh twin; return (metrics dict, RunLog).
 
     ``params`` are used as given (apply the scenario's settings with
     ``get_scenario(name).base_params`` first, as the scripts do). ``duration`` (s) and ``init``
-    (SI state) override the scenario's; ``log`` receives rows. The metrics are those every rig
-    has, then the twin's ``true_`` extras.
+    (SI state) override the scenario's; ``log`` receives rows; ``controller`` (a user's
+    policy, controller.policy.shielded) replaces the scenario's. The metrics are those every
+    rig has, then the twin's ``true_`` extras.
     """
     scenario = get_scenario(name)
     duration = scenario.duration if duration is None else duration
     rig = make_rig(scenario, params, seed, init)
-    controller = twin_controller(scenario, params, seed, duration)
+    if controller is None:
+        controller = twin_controller(scenario, params, seed, duration)
     log = log if log is not None else RunLog()
     with rig:
         run(

@@ -20,14 +20,22 @@ import mujoco
 import meshcat.transformations as tf
 import numpy as np
 
-from controller.modes import BRAKE, CHIRP, CODE, LQR, MODES, OFF, SWINGUP
+from controller.modes import BRAKE, CHIRP, CODE, LQR, MODES, OFF, POLICY, RAMP, SWINGUP
 from controller.params import Params
 from controller.runlog import Row
 from twin.meshcat_server import RecordingWindow, start_server
 from twin.model import build_model
 
 ARROW_M_PER_V = 0.01
-MODE_COLOURS = {LQR: 0x2CA02C, SWINGUP: 0x1F77B4, BRAKE: 0xD62728, OFF: 0x7F7F7F, CHIRP: 0x9467BD}
+MODE_COLOURS = {
+    LQR: 0x2CA02C,
+    SWINGUP: 0x1F77B4,
+    BRAKE: 0xD62728,
+    OFF: 0x7F7F7F,
+    CHIRP: 0x9467BD,
+    RAMP: 0x8C564B,
+    POLICY: 0x17BECF,
+}
 LAMP_ON = (0.0, 0.0, 0.045)  # on top of the cart
 LAMP_OFF = (0.0, 0.0, -0.02)  # inside the cart body, out of sight
 #: The geoms that turn with the pinion (about its own axis, by -x / pinion_radius).
