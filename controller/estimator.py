@@ -57,10 +57,21 @@ class Estimator:
         """Forget the previous sample (the next one is a first sample)."""
         self._prev: Reading | None = None
         self._elapsed_us: Any = 0
+        self._restart: Any = None
+
+    def restart(self, mask: Any) -> None:
+        """Make the next sample a first sample for the elements where ``mask`` (a batch's
+        boolean array) is True: a new episode of those rigs (twin/vector_env.py)."""
+        self._restart = mask
 
     def update(self, reading: Reading) -> Observation:
         """Turn a reading into an observation; called once per control period."""
         p, prev = self.params, self._prev or reading
+        restart = self._restart
+        if restart is not None:  # those elements' previous sample is this one
+            prev = Reading(*(where(restart, now, old) for now, old in zip(reading[:3], prev[:3])))
+            self._elapsed_us = where(restart, 0, self._elapsed_us)
+            self._restart = None
         step_us = (reading.t_us - prev.t_us) % CLOCK_WRAP_US
         valid = (step_us != 0) & (step_us < CLOCK_WRAP_US // 2)
         step_us = where(valid, step_us, 0)

@@ -131,9 +131,12 @@ def sense(rig: Rig, estimator: Estimator) -> tuple[Reading, Observation]:
     return reading, estimator.update(reading)
 
 
-def act(rig: Rig, reading: Reading, obs: Observation, u_cmd, mode, log: RunLog, k: int) -> Row:
+def act(
+    rig: Rig, reading: Reading, obs: Observation, u_cmd, mode, log: RunLog | None, k: int
+) -> Row:
     """The second half of period ``k``: write ``u_cmd`` (V), decided from ``obs``, and log the
-    row, also when the write fails (u = NaN). A non-finite command raises before any write."""
+    row (unless ``log`` is None), also when the write fails (u = NaN). A non-finite command
+    raises before any write."""
     if not all_finite(u_cmd):
         raise FloatingPointError(
             f"controller returned {u_cmd!r} V at t = {obs.t!r} s from the state "
@@ -161,7 +164,8 @@ def act(rig: Rig, reading: Reading, obs: Observation, u_cmd, mode, log: RunLog, 
             k,
             tuple(reading.extra.values()),
         )
-        log.append(row, tuple(reading.extra))
+        if log is not None:
+            log.append(row, tuple(reading.extra))
     return row
 
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import re
 import subprocess
 import sys
@@ -101,7 +102,17 @@ def froze(r, emu: EmulatorProcess) -> bool:
     text = r.stdout + r.stderr
     late = re.findall(r"largest gap between its commands was ([0-9.]+) ms", text)
     late += re.findall(r'"period_err_ms_max": ([0-9.]+)', text)
-    return bool(emu.events("^stalled")) or any(float(ms) > FROZEN_MS for ms in late)
+    return bool(stalls_while_armed(emu)) or any(float(ms) > FROZEN_MS for ms in late)
+
+
+def stalls_while_armed(emu: EmulatorProcess) -> list[tuple[float, str]]:
+    """The emulator's stall reports from its first arming to its last disarming (all of them
+    if it was never armed: a run that stopped before arming); a stall before or after the run
+    cannot disturb it."""
+    armed, disarmed = emu.events("^armed"), emu.events("^disarmed")
+    start = armed[0][0] if armed else -math.inf
+    end = disarmed[-1][0] if armed and disarmed and disarmed[-1][0] > armed[-1][0] else math.inf
+    return [(t, text) for t, text in emu.events("^stalled") if start <= t <= end]
 
 
 def stopped_by_a_freeze(r, emu: EmulatorProcess) -> bool:

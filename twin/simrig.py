@@ -57,9 +57,9 @@ class SensorNoise:
         self._k += 1
         return float(nx), float(nt)
 
-    def block(self) -> np.ndarray:
-        """The noise of the next BLOCK reads, (BLOCK, 2): m, rad."""
-        return self._rng.normal(size=(self.BLOCK, 2)) * self.scale
+    def block(self, reads: int = BLOCK) -> np.ndarray:
+        """The noise of the next ``reads`` reads, (reads, 2): m, rad."""
+        return self._rng.normal(size=(reads, 2)) * self.scale
 
 
 def sense(x: Any, theta: Any, t: Any, noise: tuple[Any, Any], params: Params) -> tuple:
@@ -104,12 +104,14 @@ class SimRig(Rig):
         init: Sequence[float] = HANGING_AT_REST,
         seed: int = 0,
         model: mujoco.MjModel | None = None,
+        data: mujoco.MjData | None = None,
     ) -> None:
         self.params = params
         self.init = check_state(init, params)
         self.seed = seed
         self.model = model if model is not None else build_model(params)
-        self.data = mujoco.MjData(self.model)
+        # ``data``: step an MjData that another owner holds (a dm_control Physics, twin/env.py)
+        self.data = data if data is not None else mujoco.MjData(self.model)
         self._steps = period_steps(params)
         self._pending = self._acting = 0.0
 
@@ -301,9 +303,35 @@ class SimBatch(Rig):
             self._pool.close()
             self._pool = None
 
-    def kick(self, theta_dot: float) -> None:
-        """Set every rod's angular velocity (rad/s)."""
-        self.state[:, S_THD] = theta_dot
+    def kick(self, theta_dot: float, mask: np.ndarray | None = None) -> None:
+        """Set every rod's angular velocity (rad/s), or those where ``mask`` is True."""
+        self.state[slice(None) if mask is None else mask, S_THD] = theta_dot
+
+    def restart(
+        self,
+        mask: np.ndarray,
+        inits: Sequence[Sequence[float]],
+        seeds: Sequence[int],
+        models: Sequence[mujoco.MjModel],
+    ) -> None:
+        """Start the rigs where ``mask`` is True anew, as ``connect`` would start
+        ``SimRig(params, inits[j], seeds[j], models[j])`` for the j-th of them: at time 0, at
+        rest on 0 V, with a fresh noise stream. The others are left as they are."""
+        scratch = {}
+        k = self._k if 0 < self._k < self._blocks.shape[1] else None
+        for i, init, seed, model in zip(np.flatnonzero(mask), inits, seeds, models):
+            data = scratch.setdefault(id(model), mujoco.MjData(model))
+            self.models[i], self.inits[i], self.seeds[i] = (
+                model,
+                check_state(init, self.params),
+                seed,
+            )
+            self.state[i] = _full_state(model, data, self.inits[i])
+            self._noise[i] = SensorNoise(self.params, seed)
+            if k is not None and self._noise[i].on:  # the drawn block's rest: its first reads
+                self._blocks[i, k:] = self._noise[i].block(self._blocks.shape[1] - k)
+        self._pending = np.where(mask, 0.0, self._pending)
+        self._acting = np.where(mask, 0.0, self._acting)
 
 
 def _full_state(model: mujoco.MjModel, data: mujoco.MjData, init: Sequence[float]) -> np.ndarray:

@@ -1,0 +1,100 @@
+"""Learn a balancing policy from scratch: CMA-ES over linear state feedback, on the twin.
+
+    python scripts/learn_cma.py --out runs/learnt_policy.py
+    python scripts/sim.py --scenario hold --policy runs/learnt_policy.py:policy
+    python scripts/hardware.py --port /dev/ttyUSB0 --policy runs/learnt_policy.py:policy
+
+The policy is u = -K . [x, x_dot, theta, theta_dot] (controller.policy.LinearPolicy), K found
+by the ``cma`` package from K = 0. Each generation scores every candidate on ``--episodes``
+balance episodes (the rod released near upright, sensor noise, the 50 Hz estimate from the
+counts, the shield) in one vector environment (twin/vector_env.py): the candidates x episodes
+rigs step together in mujoco.rollout. The score is the mean return of each candidate's first
+episodes, ``--seconds`` long; the search stops when the best candidate's mean return reaches
+``--target`` of the most an episode can earn, or after ``--generations``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))  # the packages
+sys.path.insert(1, str(Path(__file__).resolve().parent))  # scripts/cli.py
+
+import numpy as np
+
+from cli import check_writable, fail
+
+
+def episode_returns(venv, gains: np.ndarray, episodes: int, seed: int) -> np.ndarray:
+    """Each candidate's mean return over ``episodes`` episodes: ``gains`` is (candidates, 4),
+    the vector env has candidates * episodes sub-envs, candidate-major."""
+    obs, _ = venv.reset(seed=seed)
+    K = np.repeat(gains, episodes, axis=0)
+    total = np.zeros(venv.num_envs)
+    running = np.ones(venv.num_envs, bool)
+    while running.any():
+        u = np.clip(-np.einsum("ij,ij->i", obs, K), -24.0, 24.0)
+        obs, reward, terminated, truncated, _ = venv.step(u[:, None])
+        total += np.where(running, reward, 0.0)
+        running &= ~(terminated | truncated)
+    return total.reshape(len(gains), episodes).mean(axis=1)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--out", default="runs/learnt_policy.py", help="the policy file")
+    parser.add_argument("--episodes", type=int, default=8, help="per candidate and generation")
+    parser.add_argument("--seconds", type=float, default=20.0, help="episode length, s")
+    parser.add_argument("--generations", type=int, default=60, help="budget")
+    parser.add_argument("--target", type=float, default=0.95, help="of the most an episode earns")
+    parser.add_argument("--sigma", type=float, default=20.0, help="CMA-ES's first step, V/unit")
+    parser.add_argument("--seed", type=int, default=0)
+    args = parser.parse_args(argv)
+    check_writable(args.out, "--out")
+    try:
+        import cma
+    except ImportError:
+        fail("learn_cma.py needs the cma package: pip install -e '.[env]'", code=2)
+    from controller.params import Params
+    from twin.vector_env import RigVectorEnv
+
+    params = Params()
+    es = cma.CMAEvolutionStrategy(np.zeros(4), args.sigma, {"seed": args.seed + 1, "verbose": -9})
+    venv = RigVectorEnv(es.popsize * args.episodes, "balance", params, time_limit=args.seconds)
+    most = args.seconds * params.control_rate  # a reward of 1 every period
+    start, episodes, best = time.perf_counter(), 0, (-np.inf, None)
+    for generation in range(args.generations):
+        gains = np.array(es.ask())
+        scores = episode_returns(venv, gains, args.episodes, args.seed + 1000 * generation)
+        es.tell(list(gains), list(-scores))
+        episodes += venv.num_envs
+        k = int(np.argmax(scores))
+        if scores[k] > best[0]:
+            best = (scores[k], gains[k])
+        print(
+            f"generation {generation + 1}: best mean return {scores[k] / most:.3f} of the "
+            f"most, K = {np.round(gains[k], 2).tolist()} ({episodes} episodes, "
+            f"{time.perf_counter() - start:.0f} s)",
+            flush=True,
+        )
+        if scores[k] >= args.target * most:
+            break
+    venv.close()
+    score, K = best
+    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+    Path(args.out).write_text(
+        '"""A balancing policy learnt by scripts/learn_cma.py (CMA-ES, linear feedback)."""\n\n'
+        "from controller.policy import LinearPolicy\n\n"
+        f"# mean return {score / most:.3f} of the most over {args.episodes} episodes of "
+        f"{args.seconds:g} s; {episodes} episodes, {time.perf_counter() - start:.0f} s\n"
+        "policy = LinearPolicy(\n    [" + ", ".join(repr(float(k)) for k in K) + "]\n)\n"
+    )
+    print(f"wrote {args.out}: run it with --policy {args.out}:policy")
+    return 0 if score >= args.target * most else 1
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,187 @@
+"""The twin as standard environments (twin/env.py, twin/gym_env.py, twin/vector_env.py):
+dm_env's and Gymnasium's own checks, the vector environment against single ones bit for bit,
+seeded domain randomisation, and the shield over an agent's volts."""
+
+from __future__ import annotations
+
+import math
+
+import gymnasium
+import numpy as np
+import pytest
+from dm_env import test_utils
+from gymnasium.utils.env_checker import check_env
+
+from controller.params import Params, ParamError
+from controller.randomise import Randomisation, fit_intervals, load_randomisation
+from twin.env import TASKS, environment
+from twin.gym_env import IDS, RigEnv
+from twin.vector_env import RigVectorEnv
+
+P = Params()
+
+
+class BalanceEnvironmentTest(test_utils.EnvironmentTestMixin):
+    """dm_env's conformance checks (specs, time steps, a whole episode)."""
+
+    task = "balance"
+
+    def make_object_under_test(self):
+        return environment(self.task, time_limit=1.0, true_state=True, random=0)
+
+    def make_action_sequence(self):
+        for _ in range(120):  # past the 1 s limit: the episode ends and restarts
+            yield np.array([3.0])
+
+
+class TestBalanceEnvironment(BalanceEnvironmentTest, __import__("unittest").TestCase):
+    pass
+
+
+class TestSwingupEnvironment(BalanceEnvironmentTest, __import__("unittest").TestCase):
+    task = "swingup"
+
+
+@pytest.mark.parametrize("task", list(TASKS))
+def test_gymnasium_check_env_passes(task):
+    env = gymnasium.make(f"twin.gym_env:{IDS[task]}").unwrapped
+    with pytest.warns(UserWarning):  # its advice on the unnormalised volts and the bounds
+        check_env(env, skip_render_check=True)
+
+
+def test_the_same_seed_gives_the_same_episode_and_another_seed_another():
+    a, b = RigEnv("swingup", time_limit=1.0), RigEnv("swingup", time_limit=1.0)
+    runs = []
+    for env, seed in ((a, 3), (b, 3), (b, 4)):
+        obs, _ = env.reset(seed=seed)
+        trace = [obs]
+        for _ in range(40):
+            trace.append(env.step([2.0])[0])
+        runs.append(np.array(trace))
+    assert (runs[0] == runs[1]).all() and not (runs[0] == runs[2]).all()
+    with pytest.raises(RuntimeError, match="call reset"):
+        for _ in range(20):  # past the 1 s limit
+            b.step([0.0])
+
+
+def test_the_observation_is_the_rigs_view_and_the_truth_is_an_extra():
+    """The estimate is quantised counts at 50 Hz: x on the encoder's grid, theta on its
+    grid; the true state differs from it and is only in the info."""
+    env = RigEnv(true_state=True, time_limit=1.0)
+    obs, info = env.reset(seed=0)
+    for _ in range(10):
+        obs, _, _, _, info = env.step([4.0])
+    assert obs[0] / P.x_resolution == pytest.approx(round(obs[0] / P.x_resolution), abs=1e-6)
+    assert not np.array_equal(obs, info["true_state"])
+    assert obs == pytest.approx(info["true_state"], abs=0.05)
+    assert env.dm.physics.cart_position() == info["true_state"][0]
+
+
+def test_falling_terminates_and_the_time_limit_truncates():
+    env = RigEnv("balance", time_limit=10.0)
+    env.reset(seed=0)
+    for k in range(500):  # no control: the rod falls out of the LQR region
+        obs, reward, terminated, truncated, _ = env.step([0.0])
+        if terminated or truncated:
+            break
+    assert terminated and not truncated and abs(obs[2]) >= P.switch_angle and 0 <= reward <= 1
+    swing = RigEnv("swingup", time_limit=0.5)
+    swing.reset(seed=0)
+    ends = [swing.step([0.0])[3] for _ in range(25)]
+    assert ends == [False] * 24 + [True]
+
+
+def test_the_reward_matches_its_closed_form():
+    env = RigEnv(true_state=True, time_limit=1.0)
+    env.reset(seed=1)
+    obs, reward, *_, info = env.step([6.0])
+    x, theta, u = obs[0], obs[2], info["volts"]
+    upright = (1 + math.cos(theta)) / 2
+    centred = (1 + max(0.0, 1 - (x / P.x_limit) ** 2)) / 2
+    small = (4 + max(0.0, 1 - (u / P.voltage_limit) ** 2)) / 5
+    assert reward == pytest.approx(upright * centred * small, rel=1e-12)
+
+
+def test_the_shield_stops_a_full_voltage_agent_before_the_end_stop():
+    env = RigEnv("swingup", true_state=True, time_limit=5.0)
+    env.reset(seed=0)
+    xs = [env.step([24.0])[4]["true_state"][0] for _ in range(250)]
+    assert max(xs) < P.x_limit and max(xs) > P.x_limit - P.brake_zone
+    assert env.dm.physics.data.qpos[0] < P.x_limit
+
+
+RANDOM = Randomisation((("cart_friction", 0.9, 1.5), ("motor_gain", 0.55, 0.7)))
+
+
+@pytest.mark.parametrize("task", ["balance", "kick"])
+def test_the_vector_env_equals_single_envs_bit_for_bit(task):
+    """Same seeds, same actions, randomised parameters, episodes that end and autoreset:
+    every observation, reward, termination and truncation is equal (==)."""
+    n, seed = 4, 10
+    venv = RigVectorEnv(n, task, randomisation=RANDOM, time_limit=6.0)
+    singles = [RigEnv(task, randomisation=RANDOM, time_limit=6.0) for _ in range(n)]
+    vobs, _ = venv.reset(seed=seed)
+    assert (vobs == np.stack([e.reset(seed=seed + i)[0] for i, e in enumerate(singles)])).all()
+    rng, K = np.random.default_rng(0), np.array([-10.0, -16.0, -74.0, -14.8])
+    ended, resets = [False] * n, 0
+    for _ in range(700):
+        actions = np.clip(-(vobs @ K) + rng.normal(0.0, 3.0, n), -24.0, 24.0)
+        vobs, vrew, vterm, vtrunc, _ = venv.step(actions[:, None])
+        for i, env in enumerate(singles):
+            if ended[i]:  # the vector env's next-step autoreset
+                got, ended[i], resets = (env.reset()[0], 0.0, False, False), False, resets + 1
+            else:
+                obs, rew, term, trunc, _ = env.step([actions[i]])
+                got, ended[i] = (obs, rew, term, trunc), term or trunc
+            assert (got[0] == vobs[i]).all()
+            assert got[1:] == (vrew[i], vterm[i], vtrunc[i])
+    assert resets >= n  # every sub-env ended at least once, and restarted the same
+
+
+def test_the_vector_env_refuses_to_randomise_what_its_rigs_share():
+    with pytest.raises(ValueError, match="latency"):
+        RigVectorEnv(2, randomisation=Randomisation((("latency", 0.0, 0.01),)))
+
+
+def test_randomisation_is_seeded_and_stays_in_its_ranges():
+    draws = [RANDOM.draw(P, np.random.default_rng(s)) for s in (0, 0, 1)]
+    assert draws[0] == draws[1] and draws[0] != draws[2]
+    for d in draws:
+        assert 0.9 <= d.cart_friction <= 1.5 and 0.55 <= d.motor_gain <= 0.7
+        assert d.rod_mass == P.rod_mass
+
+
+def test_randomisation_file_takes_ranges_fractions_and_a_fits_intervals(tmp_path):
+    (tmp_path / "fit.toml").write_text(
+        "# identified by scripts/identify.py\n"
+        "motor_gain = 0.6244  # +/- 0.0031 (95 %)\n"
+        "cart_friction = 1.219  # +/- 0.02 (95 %)\n"
+        "latency = 0.006  # scanned on the physics-step grid\n"
+    )
+    (tmp_path / "dr.toml").write_text(
+        'fit = "fit.toml"\nfraction = 0.1\nvary = ["rod_mass"]\ncart_friction = [1.0, 1.4]\n'
+    )
+    assert fit_intervals(tmp_path / "fit.toml") == {
+        "motor_gain": pytest.approx((0.6213, 0.6275)),
+        "cart_friction": pytest.approx((1.199, 1.239)),
+    }
+    r = dict((n, (lo, hi)) for n, lo, hi in load_randomisation(tmp_path / "dr.toml").ranges)
+    assert r["motor_gain"] == pytest.approx((0.6213, 0.6275))  # the fit's interval
+    assert r["cart_friction"] == (1.0, 1.4)  # the explicit range wins
+    assert r["rod_mass"] == pytest.approx((0.9 * P.rod_mass, 1.1 * P.rod_mass))
+
+
+@pytest.mark.parametrize(
+    "text, words",
+    [
+        ("bogus = [1, 2]\n", "cannot randomise 'bogus'"),
+        ("cart_friction = 3\n", "give a range"),
+        ("cart_friction = [2, 1]\n", "low 2.0 > high 1.0"),
+        ('vary = ["fallback"]\n', "not a numeric parameter"),
+        ("= broken", "randomisation file"),
+    ],
+)
+def test_a_bad_randomisation_file_is_a_clear_error(tmp_path, text, words):
+    (tmp_path / "dr.toml").write_text(text)
+    with pytest.raises(ParamError, match=words):
+        load_randomisation(tmp_path / "dr.toml")

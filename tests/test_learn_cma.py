@@ -1,0 +1,87 @@
+"""The worked example that learns (scripts/learn_cma.py): CMA-ES finds a balancing linear
+policy from K = 0 on the vector environment; the policy then holds the rod for the whole
+60 s hold on the twin (sim.py --policy) and on the emulator over a pty (hardware.py
+--policy), unchanged."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+from tests.common import ROOT
+from tests.emulator_process import EmulatorProcess, stopped_by_a_freeze
+
+# One worker learns once for both tests; the real-time one runs with the other worker idle.
+pytestmark = pytest.mark.xdist_group("realtime")
+
+
+@pytest.fixture(scope="module")
+def learnt(tmp_path_factory):
+    out = tmp_path_factory.mktemp("cma") / "learnt_policy.py"
+    r = subprocess.run(
+        [sys.executable, "scripts/learn_cma.py", "--out", str(out), "--seed", "0"],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+    assert r.returncode == 0, r.stdout + r.stderr  # it reached the target within the budget
+    assert "generation" in r.stdout and out.is_file()
+    return out
+
+
+def test_the_learnt_policy_holds_the_rod_for_60_s_on_the_twin(learnt):
+    r = subprocess.run(
+        [
+            sys.executable,
+            "scripts/sim.py",
+            "--scenario",
+            "hold",
+            "--policy",
+            f"{learnt}:policy",
+            "--no-plot",
+            "--json",
+        ],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert r.returncode == 0, r.stderr
+    m = json.loads(r.stdout.strip().splitlines()[-1])
+    assert m["duration"] == pytest.approx(60.0)
+    assert abs(m["theta_final"]) < 0.05 and m["true_theta_late_max"] < 0.05
+    assert m["true_endstop_hits"] == 0
+
+
+def test_the_learnt_policy_runs_unchanged_on_the_emulator(learnt, tmp_path):
+    log = tmp_path / "run.csv"
+    with EmulatorProcess("--init", "0,0,0.02,0") as emu:
+        r = subprocess.run(
+            [
+                sys.executable,
+                "scripts/hardware.py",
+                "--port",
+                emu.port,
+                "--policy",
+                f"{learnt}:policy",
+                "--duration",
+                "6",
+                "--log",
+                str(log),
+                "--json",
+            ],
+            cwd=ROOT,
+            capture_output=True,
+            text=True,
+            timeout=120,
+        )
+        emu.settle()
+    if r.returncode != 0 and stopped_by_a_freeze(r, emu):
+        pytest.skip("the machine froze the run (measured); the stop was the safe one")
+    assert r.returncode == 0, r.stderr
+    m = json.loads(r.stdout.strip().splitlines()[-1])
+    assert m["theta_late_max"] < 0.05 and m["endstop_hits"] == 0  # the last 5 s

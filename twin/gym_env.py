@@ -1,0 +1,86 @@
+"""The twin as Gymnasium environments, over the dm_control environment of twin/env.py.
+
+    import gymnasium
+    env = gymnasium.make("twin.gym_env:CartPoleRig-Balance-v0")   # imports this module
+    obs, info = env.reset(seed=0)      # obs: [x m, x_dot m/s, theta rad, theta_dot rad/s]
+    obs, reward, terminated, truncated, info = env.step([2.0])    # volts
+
+The observation is controller.policy.OBSERVATION, the PC's estimate from the quantised counts
+at 50 Hz, exactly what ``hardware.py --policy`` gives a policy on the rig. ``info`` has the
+volts the rig applied (``volts``) and, with ``true_state=True``, the twin's true state.
+``terminated`` is a fall (balance, release, kick); ``truncated`` is the time limit.
+Each ``reset(seed=...)`` seeds the episodes: the start's perturbation, the sensor noise and,
+with a randomisation, the drawn parameters.
+"""
+
+from __future__ import annotations
+
+import gymnasium
+import numpy as np
+from gymnasium import spaces
+
+from controller.params import Params
+from controller.policy import OBSERVATION
+from controller.randomise import Randomisation
+from twin.env import TASKS, environment
+
+#: Gymnasium id of each task (twin/env.py TASKS).
+IDS = {task: f"CartPoleRig-{task.capitalize()}-v0" for task in TASKS}
+
+
+class RigEnv(gymnasium.Env):
+    """One twin of the rig; ``task`` is one of twin.env.TASKS."""
+
+    metadata = {"render_modes": [], "render_fps": 50}
+
+    def __init__(
+        self,
+        task: str = "balance",
+        params: Params | None = None,
+        randomisation: Randomisation | None = None,
+        true_state: bool = False,
+        time_limit: float | None = None,
+    ) -> None:
+        self.params = params if params is not None else Params()
+        self.dm = environment(task, self.params, randomisation, true_state, time_limit, random=0)
+        v = self.params.voltage_limit
+        self.action_space = spaces.Box(-v, v, (1,), np.float64)
+        self.observation_space = spaces.Box(-np.inf, np.inf, (len(OBSERVATION),), np.float64)
+        self._ended = True  # reset() first
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)
+        self.dm.task.seed(int(self.np_random.integers(2**31)))
+        ts = self.dm.reset()
+        self._ended = False
+        return ts.observation["estimate"].copy(), self._info(ts)
+
+    def step(self, action):
+        if self._ended:
+            raise RuntimeError("the episode has ended (terminated or truncated): call reset()")
+        ts = self.dm.step(np.asarray(action, float).reshape(1))
+        ended = self._ended = ts.last()
+        terminated = bool(ended and ts.discount == 0.0)
+        truncated = bool(ended and not terminated)
+        return (
+            ts.observation["estimate"].copy(),
+            float(ts.reward),
+            terminated,
+            truncated,
+            (self._info(ts)),
+        )
+
+    @staticmethod
+    def _info(ts) -> dict:
+        info = {"volts": float(ts.observation["volts"][0])}
+        if "true_state" in ts.observation:
+            info["true_state"] = ts.observation["true_state"].copy()
+        return info
+
+    def close(self) -> None:
+        self.dm.close()
+
+
+for _task, _id in IDS.items():
+    if _id not in gymnasium.registry:
+        gymnasium.register(_id, entry_point=RigEnv, kwargs={"task": _task})
