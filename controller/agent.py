@@ -12,11 +12,12 @@ from __future__ import annotations
 
 from typing import Any
 
+from controller.arrays import cos, maximum
 from controller.estimator import Estimator, Observation
 from controller.loop import act, sense
 from controller.modes import POLICY
 from controller.params import Params
-from controller.rig import Rig
+from controller.rig import Reading, Rig
 from controller.runlog import Row, RunLog
 from controller.supervisor import Shielded
 
@@ -53,6 +54,7 @@ class AgentLoop:
         self.estimator = Estimator(params)
         self.period = 0
         self.obs: Observation | None = None
+        self.reading: Reading | None = None
         self.row: Row | None = None
 
     def reset(self) -> Observation:
@@ -60,7 +62,7 @@ class AgentLoop:
         self.estimator.reset()
         self.shield.reset()
         self.period = 0
-        self._reading, self.obs = sense(self.rig, self.estimator)
+        self.reading, self.obs = sense(self.rig, self.estimator)
         return self.obs
 
     def act(self, volts: Any) -> Row:
@@ -68,7 +70,7 @@ class AgentLoop:
         this period, with ``u_cmd`` the shielded command and ``u`` what the rig applied."""
         self._pending.u = volts
         u, mode = self.shield(self.obs)
-        self.row = act(self.rig, self._reading, self.obs, u, mode, self.log, self.period)
+        self.row = act(self.rig, self.reading, self.obs, u, mode, self.log, self.period)
         return self.row
 
     def advance(self) -> Observation:
@@ -80,5 +82,22 @@ class AgentLoop:
         """The next period's observation, read from the rig as it is now (after an advance,
         and after any restart of a batch's rigs)."""
         self.period += 1
-        self._reading, self.obs = sense(self.rig, self.estimator)
+        self.reading, self.obs = sense(self.rig, self.estimator)
         return self.obs
+
+
+def reward(obs, u, params: Params):
+    """The environments' reward in [0, 1] for an observation and the applied volts ``u`` (V;
+    floats or a batch's arrays): upright * centred * small_control, with upright =
+    (1 + cos theta) / 2, centred = (1 + max(0, 1 - (x / x_limit)^2)) / 2 and small_control =
+    (4 + max(0, 1 - (u / voltage_limit)^2)) / 5 (dm_control cartpole's smooth reward)."""
+    x, v = obs.x / params.x_limit, u / params.voltage_limit
+    upright = (1.0 + cos(obs.theta)) / 2.0
+    centred = (1.0 + maximum(0.0, 1.0 - x * x)) / 2.0
+    small_control = (4.0 + maximum(0.0, 1.0 - v * v)) / 5.0
+    return upright * centred * small_control
+
+
+def fell(obs, params: Params):
+    """Whether the rod is out of the LQR region, |theta| >= switch_angle (float or array)."""
+    return abs(obs.theta) >= params.switch_angle

@@ -336,3 +336,40 @@ def test_a_full_voltage_policy_is_stopped_by_the_shield_on_the_emulator(tmp_path
     assert max(float(row["u"]) for row in rows) == P.voltage_limit
     assert max(float(row["x_meas"]) for row in rows) < P.x_limit
     assert not emu.events("END_OF_TRAVEL"), emu.lines
+
+
+def test_the_real_time_env_resets_the_emulated_rig_and_runs_episodes():
+    """hardware/gym_env.py over a pty: reset re-centres the cart (0.1 m off) and waits for the
+    rod to hang still; an episode of 0.5 s at 2 V is truncated at its limit; a second reset
+    re-centres again. The MCU ends at 0 V."""
+    from hardware.gym_env import RealTimeRigEnv
+    from hardware.serial_rig import RigFault
+
+    params = P.replace(rod_damping=0.02)  # the emulator's bearing, below
+    with EmulatorProcess(
+        "--init", "0.1,0,3.14159,0", "--set", "rod_damping=0.02", "--trace"
+    ) as emu:
+        try:
+            with SerialRig(emu.port, params, reply_timeout=0.01) as rig:
+                env = RealTimeRigEnv(rig, params, time_limit=0.5, settle_timeout=30.0)
+                firsts, ends = [], []
+                for _ in range(2):
+                    obs, _ = env.reset()
+                    firsts.append(obs)
+                    for _ in range(25):
+                        obs, reward, terminated, truncated, info = env.step([2.0])
+                        assert not terminated and 0.0 <= reward <= 1.0
+                    ends.append((obs, truncated))
+                env.close()
+        except RigFault as exc:
+            emu.settle()
+            if not froze(subprocess.CompletedProcess([], 1, "", str(exc)), emu):
+                raise
+            pytest.skip("the machine froze the episodes (measured); the rig stopped safely")
+        emu.settle()
+    for obs in firsts:
+        assert abs(obs[0]) < 0.01 and obs[1] == 0.0 and obs[3] == 0.0  # centred, at rest
+        assert abs(abs(obs[2]) - math.pi) < 0.05  # the rod hangs
+    for obs, truncated in ends:
+        assert truncated and obs[0] > firsts[0][0]  # 2 V moved the cart toward +X
+    assert emu.applied_duties()[-1][2] == 0

@@ -35,8 +35,7 @@ from dm_control.rl import control  # noqa: E402
 from dm_control.suite import base  # noqa: E402
 from dm_env import specs  # noqa: E402
 
-from controller.agent import AgentLoop  # noqa: E402
-from controller.arrays import cos, maximum  # noqa: E402
+from controller.agent import AgentLoop, fell, reward  # noqa: E402
 from controller.estimator import wrap_angle  # noqa: E402
 from controller.params import Params  # noqa: E402
 from controller.policy import OBSERVATION, observation_vector  # noqa: E402
@@ -206,21 +205,6 @@ def draw_episode(random: np.random.RandomState, scenario, params: Params, random
     if randomisation is not None:
         params = randomisation.draw(params, np.random.default_rng(seed))
     return seed, params, initial_state(scenario, seed)
-
-
-def reward(obs, u, params: Params):
-    """The tasks' reward in [0, 1] for an observation and the applied volts ``u`` (floats or
-    a batch's arrays): upright * centred * small_control (see the module's docstring)."""
-    x, v = obs.x / params.x_limit, u / params.voltage_limit
-    upright = (1.0 + cos(obs.theta)) / 2.0
-    centred = (1.0 + maximum(0.0, 1.0 - x * x)) / 2.0
-    small_control = (4.0 + maximum(0.0, 1.0 - v * v)) / 5.0
-    return upright * centred * small_control
-
-
-def fell(obs, params: Params):
-    """Whether the rod is out of the LQR region, |theta| >= switch_angle (float or array)."""
-    return abs(obs.theta) >= params.switch_angle
 
 
 def environment(

@@ -21,11 +21,11 @@ from gymnasium import spaces
 from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode
 
-from controller.agent import AgentLoop
+from controller.agent import AgentLoop, fell, reward
 from controller.params import Params
 from controller.policy import OBSERVATION, observation_vector
 from controller.randomise import Randomisation
-from twin.env import TASKS, draw_episode, fell, reward
+from twin.env import TASKS, draw_episode
 from twin.model import build_model
 from twin.scenarios import START, get_scenario
 from twin.simrig import SimBatch
