@@ -5,6 +5,7 @@ in the packages, and the scripts import it as ``cli``."""
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import math
 import os
@@ -49,6 +50,28 @@ def add_viewer_args(
         help=f"meshcat: watch {what} in a browser",
     )
     parser.add_argument("--zmq-url", help="connect to a running meshcat server instead")
+
+
+def add_scheduler_arg(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--scheduler",
+        metavar="tcp://HOST:8786",
+        help="run the sweep's chunks on this Dask cluster (or local:N for N local worker "
+        "processes); by default in this process (twin/sweep.py)",
+    )
+
+
+@contextlib.contextmanager
+def open_cluster(scheduler: str | None, threads_per_worker: int = 1):
+    """twin.sweep.cluster, with a clear exit 2 if the scheduler is wrong or unreachable."""
+    from twin import sweep
+
+    with contextlib.ExitStack() as stack:
+        try:
+            client = stack.enter_context(sweep.cluster(scheduler, threads_per_worker))
+        except (RuntimeError, ValueError) as exc:
+            fail(str(exc), code=2)
+        yield client
 
 
 def add_policy_arg(parser: argparse.ArgumentParser) -> None:

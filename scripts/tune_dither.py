@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from cli import add_param_args, fail, params_from_args
+from cli import add_param_args, add_scheduler_arg, fail, open_cluster, params_from_args
 from controller.scenarios import get_scenario
 from twin import tuning
 
@@ -51,7 +51,7 @@ def require_optuna():
     return optuna
 
 
-def optimise(params, cases, trials: int, seed: int, amp_range, width_range, threads, bar):
+def optimise(params, cases, trials: int, seed: int, amp_range, width_range, threads, bar, client):
     """Optuna (TPE) over the same objective, asked in batches of 10 candidates."""
     optuna = require_optuna()
     optuna.logging.set_verbosity(optuna.logging.WARNING)
@@ -61,7 +61,7 @@ def optimise(params, cases, trials: int, seed: int, amp_range, width_range, thre
         batch = [study.ask() for _ in range(min(10, trials - start))]
         amps = [t.suggest_float("amplitude", *amp_range) for t in batch]
         widths = [t.suggest_float("width", *width_range, log=True) for t in batch]
-        s = tuning.score(params, amps, widths, cases, threads, bar.update)
+        s = tuning.score_on(client, params, amps, widths, cases, threads, bar.update)
         for i, trial in enumerate(batch):
             study.tell(trial, 1.0 if s.rejected[i] else float(s.worst_hunting[i]))
         found.append(s)
@@ -102,7 +102,8 @@ def main(argv: list[str] | None = None) -> int:
         help="after the grid, N optuna trials (batched)",
     )
     parser.add_argument("--seed", type=int, default=0, help="seeds the cases and optuna")
-    parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--threads", type=int, default=2, help="mujoco.rollout threads a batch")
+    add_scheduler_arg(parser)
     parser.add_argument("--out", default="runs/tune", help="folder for the CSV and PNG")
     add_param_args(parser)
     args = parser.parse_args(argv)
@@ -138,8 +139,12 @@ def main(argv: list[str] | None = None) -> int:
     )
     print(f"objective: {tuning.OBJECTIVE}")
     t0 = time.perf_counter()
-    with tqdm(total=total, desc="control periods (all candidates at once)") as bar:
-        scores = tuning.score(params, amps, widths, cases, args.threads, bar.update, hold_s)
+    with (
+        open_cluster(args.scheduler, args.threads) as client,
+        tqdm(total=total, desc="control periods (all candidates at once)") as bar,
+    ):
+        threads = args.threads if client is None else 1  # a worker's threads run its chunks
+        scores = tuning.score_on(client, params, amps, widths, cases, threads, bar.update, hold_s)
         extra = (
             optimise(
                 params,
@@ -150,6 +155,7 @@ def main(argv: list[str] | None = None) -> int:
                 tuple(args.width),
                 args.threads,
                 bar,
+                client,
             )
             if args.optimise
             else []
@@ -157,12 +163,13 @@ def main(argv: list[str] | None = None) -> int:
         paper_scores = (
             scores
             if paper_in_batch
-            else tuning.score(
+            else tuning.score_on(
+                client,
                 params.replace(compensation="dither"),
                 [tuning.PAPER[0]],
                 [tuning.PAPER[1]],
                 cases,
-                args.threads,
+                threads,
                 bar.update,
                 hold_s,
             )

@@ -5,6 +5,7 @@ seeded domain randomisation, and the shield over an agent's volts."""
 from __future__ import annotations
 
 import math
+import unittest
 
 import gymnasium
 import numpy as np
@@ -34,11 +35,11 @@ class BalanceEnvironmentTest(test_utils.EnvironmentTestMixin):
             yield np.array([3.0])
 
 
-class TestBalanceEnvironment(BalanceEnvironmentTest, __import__("unittest").TestCase):
+class TestBalanceEnvironment(BalanceEnvironmentTest, unittest.TestCase):
     pass
 
 
-class TestSwingupEnvironment(BalanceEnvironmentTest, __import__("unittest").TestCase):
+class TestSwingupEnvironment(BalanceEnvironmentTest, unittest.TestCase):
     task = "swingup"
 
 

@@ -26,13 +26,38 @@ from twin.simrig import SimBatch
 METRIC_COLUMNS = ("t", "x_meas", "theta_meas", "u", "mode")
 
 
+#: The parameters only the MuJoCo model reads: the ones a batch's rigs may each have their own
+#: (one batch shares its estimator, controller and latency).
+MODEL_PARAMETERS = (
+    "cart_mass",
+    "rod_mass",
+    "rod_length",
+    "cart_friction",
+    "rod_damping",
+    "motor_gain",
+    "motor_damping",
+)
+
+
 @dataclass(frozen=True)
 class Case:
-    """One uncertain condition: a scenario, the friction level (N), the seed."""
+    """One uncertain condition: a scenario, the friction level (N), the seed, and any other
+    model parameters of this rig as ``(name, value)`` pairs (names in MODEL_PARAMETERS)."""
 
     scenario: str
     friction: float
     seed: int
+    changes: tuple[tuple[str, float], ...] = ()
+
+    def __post_init__(self) -> None:
+        allowed = [n for n in MODEL_PARAMETERS if n != "cart_friction"]  # that is `friction`
+        other = [n for n, _ in self.changes if n not in allowed]
+        if other:
+            raise ValueError(f"a case may change only {', '.join(allowed)}; not {other}")
+
+    def params(self, params: Params) -> Params:
+        """This rig's parameters: ``params`` with the case's friction and changes."""
+        return params.replace(cart_friction=self.friction, **dict(self.changes))
 
 
 def run_batch(
@@ -67,13 +92,14 @@ def run_batch(
     params = scenario.base_params(params)  # the scenario's own fallback
     duration = scenario.duration if duration is None else duration
     shape = (len(amplitude), len(cases))
-    models = {f: build_model(params.replace(cart_friction=f)) for f in {c.friction for c in cases}}
+    keys = {(c.friction, c.changes): c for c in cases}
+    models = {key: build_model(c.params(params)) for key, c in keys.items()}
     every = [c for _ in amplitude for c in cases]
     rig = SimBatch(
         params,
         [initial_state(scenario, c.seed) for c in every],
         [c.seed for c in every],
-        [models[c.friction] for c in every],
+        [models[(c.friction, c.changes)] for c in every],
         nthread,
     )
     controller = twin_controller(

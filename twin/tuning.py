@@ -9,6 +9,7 @@ over the hold cases (lower is better), ties broken by the mean.
 from __future__ import annotations
 
 import csv
+import functools
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -16,6 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from controller.params import Params
+from controller.scenarios import get_scenario
 from twin.batch import Case, run_batch
 
 #: The paper's eq. (13) setting (amplitude V, width s^2/m^2): the parameters' defaults.
@@ -191,6 +193,43 @@ def score(
     return Scores(
         np.asarray(amplitude, float), np.asarray(width, float), list(cases), results, index
     )
+
+
+def score_on(
+    client,
+    params: Params,
+    amplitude: Sequence[float],
+    width: Sequence[float],
+    cases: Sequence[Case],
+    nthread: int = 2,
+    progress: Callable[[int], None] | None = None,
+    hold_duration: float | None = None,
+) -> Scores:
+    """:func:`score` in this process (``client`` None: one batch, ``progress`` per control
+    period), or in chunks of candidates on a Dask cluster (twin/sweep.py; ``progress`` gets
+    each chunk's periods as it finishes). The scores are the same bits either way."""
+    if client is None:
+        return score(params, amplitude, width, cases, nthread, progress, hold_duration)
+    from twin import sweep
+
+    amplitude, width = np.asarray(amplitude, float), np.asarray(width, float)
+    pieces = sweep.chunked(range(len(amplitude)), sweep.chunk_size(len(amplitude), client))
+    periods = sum(
+        round((hold_duration if name == "hold" and hold_duration else d) * params.control_rate)
+        for name, d in {c.scenario: get_scenario(c.scenario).duration for c in cases}.items()
+    )
+    job = functools.partial(
+        _score_chunk, params, amplitude, width, list(cases), nthread, hold_duration
+    )
+    n = len(amplitude)
+    done = None if progress is None else (lambda k, _: progress(periods * len(pieces[k]) / n))
+    parts = sweep.run_chunks(client, job, [list(p) for p in pieces], done)
+    return sum(parts[1:], parts[0])
+
+
+def _score_chunk(params, amplitude, width, cases, nthread, hold_duration, which) -> Scores:
+    """One chunk of :func:`score_on`: the candidates ``which``, on a worker."""
+    return score(params, amplitude[which], width[which], cases, nthread, None, hold_duration)
 
 
 def grid(

@@ -25,21 +25,11 @@ from controller.agent import AgentLoop, fell, reward
 from controller.params import Params
 from controller.policy import OBSERVATION, observation_vector
 from controller.randomise import Randomisation
+from twin.batch import MODEL_PARAMETERS
 from twin.env import TASKS, draw_episode
 from twin.model import build_model
 from twin.scenarios import START, get_scenario
 from twin.simrig import SimBatch
-
-#: The parameters only the MuJoCo model reads: the ones a batch's rigs may each have their own.
-MODEL_PARAMETERS = (
-    "cart_mass",
-    "rod_mass",
-    "rod_length",
-    "cart_friction",
-    "rod_damping",
-    "motor_gain",
-    "motor_damping",
-)
 
 
 class RigVectorEnv(gymnasium.vector.VectorEnv):
