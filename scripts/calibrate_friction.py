@@ -11,11 +11,9 @@ recommends the level in the middle of the band that meets both bars: 0.07 <= hun
 from __future__ import annotations
 
 import argparse
-from concurrent.futures import ProcessPoolExecutor
-
 from tqdm import tqdm
 
-from cli import add_param_args, params_from_args
+from cli import add_param_args, add_scheduler_arg, open_cluster, params_from_args
 from controller.scenarios import HUNTING_BAND as HUNT_BAND
 from controller.scenarios import RELEASE_SETTLED as RELEASE_BAR
 from controller.scenarios import get_scenario
@@ -43,12 +41,15 @@ def main(argv: list[str] | None = None) -> int:
         "--frictions", type=float, nargs="+", default=[1.1, 1.15, 1.2, 1.22, 1.25, 1.3, 1.4]
     )
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2, 3, 4])
+    add_scheduler_arg(parser)
     add_param_args(parser)
     args = parser.parse_args(argv)
     params = params_from_args(args)
     jobs = [(params, f, s) for f in args.frictions for s in args.seeds]
-    with ProcessPoolExecutor(2) as pool:
-        results = list(tqdm(pool.map(_job, jobs), total=len(jobs), desc="hold+release"))
+    from twin import sweep
+
+    with open_cluster(args.scheduler) as client, tqdm(total=len(jobs), desc="hold+release") as bar:
+        results = sweep.map_jobs(client, _job, jobs, bar.update)
     print(
         f"{'friction N':>10s} {'hunt min':>9s} {'hunt max':>9s} {'hold th':>8s} "
         f"{'release th':>10s}  ok"

@@ -13,14 +13,13 @@ from __future__ import annotations
 
 import argparse
 import itertools
-from concurrent.futures import ProcessPoolExecutor
-
 from tqdm import tqdm
 
-from cli import add_param_args, params_from_args
+from cli import add_param_args, add_scheduler_arg, open_cluster, params_from_args
 from controller.scenarios import CATCH_WITHIN, KICK_SETTLED
 from twin.scenarios import run_scenario
 
+DESC = "candidates x cases"
 FRICTIONS = (0.9, 1.1, 1.22, 1.4, 1.6)
 GRID = {
     "centred_gain": (9.0, 20.0, 30.0, 40.0),
@@ -48,12 +47,16 @@ def _case(args):
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    add_scheduler_arg(parser)
     add_param_args(parser)
-    params = params_from_args(parser.parse_args(argv))
+    args = parser.parse_args(argv)
+    params = params_from_args(args)
     candidates = [dict(zip(GRID, values)) for values in itertools.product(*GRID.values())]
     jobs = [(params.replace(swingup_law="centred", **c), f) for c in candidates for f in FRICTIONS]
-    with ProcessPoolExecutor(2) as pool:
-        results = list(tqdm(pool.map(_case, jobs), total=len(jobs), desc="candidates x cases"))
+    from twin import sweep
+
+    with open_cluster(args.scheduler) as client, tqdm(total=len(jobs), desc=DESC) as bar:
+        results = sweep.map_jobs(client, _case, jobs, bar.update)
     ranked = []
     for i, c in enumerate(candidates):
         cases = results[i * len(FRICTIONS) : (i + 1) * len(FRICTIONS)]

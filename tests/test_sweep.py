@@ -148,3 +148,28 @@ def test_killing_a_worker_mid_study_loses_no_result(tmp_path):
 def test_a_wrong_scheduler_is_one_clear_line(tmp_path, scheduler, words):
     r = _tune(tmp_path, "--scheduler", scheduler)
     assert r.returncode == 2 and words in r.stderr and "Traceback" not in r.stderr
+
+
+def test_calibrate_friction_on_the_cluster_prints_the_same_table(cluster):
+    def calibrate(*extra):
+        r = subprocess.run(
+            [
+                sys.executable,
+                "scripts/calibrate_friction.py",
+                "--frictions",
+                "1.1",
+                "1.3",
+                "--seeds",
+                "0",
+                *extra,
+            ],
+            cwd=ROOT,
+            capture_output=True,
+            text=True,
+            timeout=300,
+        )
+        assert r.returncode == 0, r.stderr
+        return r.stdout
+
+    here = calibrate()
+    assert "1.1" in here and here == calibrate("--scheduler", cluster.scheduler_address)

@@ -106,3 +106,26 @@ def run_chunks(
         if done is not None:
             done(index[future.key], future.result())
     return client.gather(futures)
+
+
+def map_jobs(
+    client,
+    fn: Callable[[Any], Any],
+    jobs: Sequence[Any],
+    progress: Callable[[int], None] | None = None,
+    processes: int = 2,
+) -> list:
+    """``fn(job)`` for every job, in job order: one task each on the cluster, or on a pool of
+    ``processes`` local processes without a client (for sweeps of whole single runs)."""
+    if client is None:
+        from concurrent.futures import ProcessPoolExecutor
+
+        with ProcessPoolExecutor(processes) as pool:
+            out = []
+            for result in pool.map(fn, jobs):
+                out.append(result)
+                if progress is not None:
+                    progress(1)
+            return out
+    done = None if progress is None else (lambda k, _: progress(1))
+    return run_chunks(client, fn, jobs, done)
