@@ -1,6 +1,6 @@
 """The steps of a first run on a new rig (scripts/commission.py), each with a clear pass or
 fail and what to do: find the port, check each encoder's sign by hand, check the motor's sign
-with a small capped pulse, and measure the round trip.
+with a small capped pulse, measure the round trip, and run the excitation for the fit.
 
 Each step takes a connected :class:`~hardware.serial_rig.SerialRig` (or a port) and a clock, so
 the tests run them in virtual time against the emulator as well as in real time.
@@ -12,8 +12,11 @@ import statistics
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
-from controller.pacing import SYSTEM_CLOCK, Clock
+from controller.loop import run
+from controller.pacing import SYSTEM_CLOCK, Clock, RealTimePacer
 from controller.params import Params
+from controller.runlog import RunLog
+from controller.scenarios import build_controller, get_scenario
 from hardware.serial_rig import RigFault, SerialRig
 
 #: A hand's push or tilt must move the encoder at least this many counts to be read (20 mm of
@@ -163,3 +166,43 @@ def round_trip(
         "set the USB adapter's latency timer to 1 ms "
         "(see README: real-time scheduling), or check the baud rate",
     )
+
+
+def wait_still(
+    rig: SerialRig, clock: Clock = SYSTEM_CLOCK, still: float = 1.0, timeout: float = 60.0
+) -> None:
+    """Return once the rod's count has stayed within a count for ``still`` s.
+
+    Raises:
+        RuntimeError: the rod did not come to rest within ``timeout`` s (steady it by hand).
+    """
+    t0 = clock.now()
+    calm_since, last = clock.now(), rig.read().theta_counts
+    while clock.now() - calm_since < still:
+        if clock.now() - t0 > timeout:
+            raise RuntimeError(
+                f"the rod did not come to rest within {timeout:g} s; steady it by hand and "
+                "run again"
+            )
+        clock.sleep_until(clock.now() + 0.05)
+        now = rig.read().theta_counts
+        if abs(now - last) > 1:
+            calm_since, last = clock.now(), now
+
+
+def excite(
+    rig: SerialRig,
+    params: Params,
+    seconds: float,
+    seed: int,
+    log: RunLog,
+    clock: Clock = SYSTEM_CLOCK,
+) -> RunLog:
+    """One excitation run for the fit: wait for the rod to hang still, then the seeded chirp
+    (inside the shield and the excitation cap) for ``seconds`` s, paced on ``clock``, into
+    ``log``."""
+    wait_still(rig, clock)
+    scenario = get_scenario("chirp")
+    controller = build_controller(scenario, params, seed=seed, duration=seconds)
+    pacer = RealTimePacer(params.control_period, clock=clock)
+    return run(rig, controller, seconds, params, log, pacer=pacer)

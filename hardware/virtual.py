@@ -100,6 +100,10 @@ class VirtualLink:
         """Close the port (the MCU runs on)."""
         self.is_open = False
 
+    def open(self) -> None:
+        """Open the port again (a new session of the PC, as pyserial's ``open``)."""
+        self.is_open = True
+
     # --- the wire and the MCU -----------------------------------------------------------------
     def _arrived(self) -> bool:
         return bool(self._to_pc) and self._to_pc[0][0] <= self._now

@@ -26,10 +26,8 @@ sys.path.insert(1, str(Path(__file__).resolve().parent))  # scripts/cli.py
 
 from cli import add_param_args, check_writable, fail, params_from_args, run_main  # noqa: E402
 
-from controller.loop import RunAborted, run  # noqa: E402
-from controller.pacing import SYSTEM_CLOCK, RealTimePacer  # noqa: E402
+from controller.loop import RunAborted  # noqa: E402
 from controller.runlog import RunLog, read_log  # noqa: E402
-from controller.scenarios import build_controller, get_scenario  # noqa: E402
 from hardware import commissioning as steps  # noqa: E402
 from hardware.serial_rig import RigFault, SerialRig  # noqa: E402
 
@@ -98,19 +96,14 @@ def _excite(port: str, params, args, k: int, folder: Path) -> Path:
             f"-> chirp {k + 1}/{args.chirps}: let the rod hang still; the cart will move "
             f"by itself for {args.chirp_seconds:g} s (at most {params.excitation_voltage:g} V)"
         )
-        _wait_still(rig)
         path = folder / f"{args.name}-chirp{k}.csv"
         log = RunLog(path)
-        scenario = get_scenario("chirp")
         try:
-            run(
-                rig,
-                build_controller(scenario, params, seed=k, duration=args.chirp_seconds),
-                args.chirp_seconds,
-                params,
-                log,
-                pacer=RealTimePacer(params.control_period),
-            )
+            steps.excite(rig, params, args.chirp_seconds, k, log)
+        except (RigFault, RunAborted):
+            raise  # the line was lost: the caller runs the chirp once more
+        except RuntimeError as exc:  # the rod did not come to rest
+            fail(str(exc))
         finally:
             log.close()
     _say(f"[PASS] chirp {k + 1}: {len(log)} periods logged to {path}")
@@ -130,23 +123,6 @@ def _excite_once_more_if_lost(port: str, params, args, k: int, folder: Path) -> 
             "the motor was stopped; running it again"
         )
         return _excite(port, params, args, k, folder)
-
-
-def _wait_still(rig: SerialRig, still: float = 1.0, timeout: float = 60.0) -> None:
-    """Return once the rod's count has stayed within a count for ``still`` s."""
-    clock = SYSTEM_CLOCK
-    t0 = clock.now()
-    calm_since, last = clock.now(), rig.read().theta_counts
-    while clock.now() - calm_since < still:
-        if clock.now() - t0 > timeout:
-            fail(
-                f"the rod did not come to rest within {timeout:g} s; steady it by hand and "
-                "run again"
-            )
-        clock.sleep_until(clock.now() + 0.05)
-        now = rig.read().theta_counts
-        if abs(now - last) > 1:
-            calm_since, last = clock.now(), now
 
 
 def _fit(paths: list[Path], params, out: Path) -> None:

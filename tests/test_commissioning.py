@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import math
 
+import pytest
+
 from controller.params import Params
 from hardware import commissioning as steps
 from hardware.emulator import Mcu, parse_faults
@@ -52,3 +54,50 @@ def test_the_motor_pulse_moves_the_cart_toward_plus_x_and_the_round_trip_is_meas
 def test_no_port_that_answers_is_a_fail_with_the_fix():
     step = steps.find_port(["/dev/nonexistent-rig-port"], P)
     assert not step.ok and "/dev/nonexistent-rig-port" in step.seen and "firmware" in step.fix
+
+
+def test_the_whole_procedure_in_virtual_time_fits_the_emulator_within_5_percent(tmp_path):
+    """scripts/commission.py's steps in its order, on the emulator's MCU over the virtual line
+    (deterministic, so the bar does not depend on the machine's load): the hand steps, the
+    round trip, the motor pulse, 3 chirps of 8 s (each after the rod hangs still), then the
+    fit its step writes. C1, C2 and F_c come out within 5 % of the emulator's twin."""
+    from controller.runlog import RunLog, read_log
+    from twin.identify import RigLog, fit, split
+
+    params = P.replace(rod_damping=0.002)  # a bearing that lets the rod come to rest
+    mcu = Mcu(params, (0.0, 0.0, math.pi, 0.0), 0, parse_faults("push=0.5,tilt=2.0"))
+    link = VirtualLink(mcu)
+
+    def session() -> SerialRig:  # the script opens the port anew for each phase
+        link.open()
+        rig = SerialRig(link, params, clock=link)
+        rig.connect()
+        return rig
+
+    said: list[str] = []
+    with session() as rig:
+        for step in (
+            steps.encoder_sign(rig, "x", said.append, clock=link, wait=3.0),
+            steps.encoder_sign(rig, "theta", said.append, clock=link, wait=3.0),
+            steps.round_trip(rig, clock=link),
+        ):
+            assert step.ok, step.line()
+    with session() as rig:
+        step = steps.motor_sign(rig, params, clock=link)
+        assert step.ok, step.line()
+    paths = []
+    for k in range(3):
+        path = tmp_path / f"emu-chirp{k}.csv"
+        log = RunLog(path)
+        with session() as rig:
+            steps.excite(rig, params, 8.0, k, log, clock=link)
+        log.close()
+        paths.append(path)
+    logs = [RigLog.from_arrays(p.name, read_log(p)) for p in paths]
+    train, validation = split(logs)
+    result = fit(train, validation, params, "coulomb")
+    for name in ("motor_gain", "motor_damping", "cart_friction"):
+        assert result.values[name] == pytest.approx(getattr(P, name), rel=0.05), (
+            name,
+            result.values,
+        )
