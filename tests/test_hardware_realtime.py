@@ -270,18 +270,17 @@ def test_hardware_shadow_reports_its_prediction_error(tmp_path):
     if r.returncode != 0 and stopped_by_a_freeze(r, emu):
         pytest.skip("the machine froze the run (measured); the stop was the safe one")
     metrics = json.loads(r.stdout.strip().splitlines()[-1])
-    assert metrics["shadow_x_error"] is not None and math.isfinite(metrics["shadow_x_error"])
-    if froze(r, emu):  # a stall desynchronises the emulator's twin from the PC's commands
-        pytest.skip(
-            "the machine froze during the run (measured): the shadow's error bound "
-            "holds only for a run without a freeze (test_shadow.py checks it in virtual "
-            "time)"
-        )
+    x_error, theta_error = metrics["shadow_x_error"], metrics["shadow_theta_error"]
+    assert x_error is not None and math.isfinite(x_error)
     # The emulator's twin has the same parameters, but real time moves its periods and the
-    # command's latency by a millisecond or more: the shadow predicts it to some mm (4.7 mm
-    # on a loaded run here, 1-3 mm in virtual time); an open-loop shadow would fall away.
-    assert metrics["shadow_x_error"] is not None and metrics["shadow_x_error"] < 0.02
-    assert metrics["shadow_theta_error"] < 1.0  # 0.36 rad on a loaded run; fallen: ~pi
+    # command's latency by a millisecond or more: the shadow predicts it to some mm (0.5-1.3
+    # mm on calm runs here, 4.7 mm on a loaded one, 1-3 mm in virtual time); an open-loop
+    # shadow would fall away. A long stall desynchronises the emulator's twin from the PC's
+    # commands: only a measured one excuses a miss (test_shadow.py checks it in virtual time).
+    within = x_error < 0.02 and theta_error < 1.0  # 0.36 rad on a loaded run; fallen: ~pi
+    if not within and froze(r, emu):
+        pytest.skip(f"the machine froze during the run (measured); shadow x error {x_error:.3f} m")
+    assert within, metrics
 
 
 def test_commission_runs_end_to_end_against_the_emulator(tmp_path):
