@@ -50,7 +50,7 @@ def main(argv: list[str] | None = None) -> int:
     print(f"in this process (2 rollout threads): {t_here:.1f} s", flush=True)
     with sweep.cluster(f"local:{args.workers}") as client:
         t0 = time.perf_counter()
-        there = tuning.score_on(client, params, amps, widths, cases, 1, None, args.duration)
+        there = tuning.score(params, amps, widths, cases, 1, None, args.duration, client)
         t_there = time.perf_counter() - t0
         print(f"LocalCluster of {args.workers} workers: {t_there:.1f} s", flush=True)
         for name in here.results:

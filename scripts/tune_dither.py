@@ -61,7 +61,7 @@ def optimise(params, cases, trials: int, seed: int, amp_range, width_range, thre
         batch = [study.ask() for _ in range(min(10, trials - start))]
         amps = [t.suggest_float("amplitude", *amp_range) for t in batch]
         widths = [t.suggest_float("width", *width_range, log=True) for t in batch]
-        s = tuning.score_on(client, params, amps, widths, cases, threads, bar.update)
+        s = tuning.score(params, amps, widths, cases, threads, bar.update, client=client)
         for i, trial in enumerate(batch):
             study.tell(trial, 1.0 if s.rejected[i] else float(s.worst_hunting[i]))
         found.append(s)
@@ -144,7 +144,7 @@ def main(argv: list[str] | None = None) -> int:
         tqdm(total=total, desc="control periods (all candidates at once)") as bar,
     ):
         threads = args.threads if client is None else 1  # a worker's threads run its chunks
-        scores = tuning.score_on(client, params, amps, widths, cases, threads, bar.update, hold_s)
+        scores = tuning.score(params, amps, widths, cases, threads, bar.update, hold_s, client)
         extra = (
             optimise(
                 params,
@@ -163,8 +163,7 @@ def main(argv: list[str] | None = None) -> int:
         paper_scores = (
             scores
             if paper_in_batch
-            else tuning.score_on(
-                client,
+            else tuning.score(
                 params.replace(compensation="dither"),
                 [tuning.PAPER[0]],
                 [tuning.PAPER[1]],
@@ -172,6 +171,7 @@ def main(argv: list[str] | None = None) -> int:
                 threads,
                 bar.update,
                 hold_s,
+                client,
             )
         )
     wall = time.perf_counter() - t0

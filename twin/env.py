@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import collections
 import os
+from typing import NamedTuple
 
 os.environ.setdefault("MUJOCO_GL", "egl")  # headless: dm_control must not look for X11
 
@@ -41,7 +42,7 @@ from controller.params import Params  # noqa: E402
 from controller.policy import OBSERVATION, observation_vector  # noqa: E402
 from controller.randomise import Randomisation  # noqa: E402
 from twin.model import build_model  # noqa: E402
-from twin.scenarios import START, get_scenario, initial_state  # noqa: E402
+from twin.scenarios import disturbance_observer, get_scenario, initial_state  # noqa: E402
 from twin.simrig import SimRig  # noqa: E402
 
 #: task name -> (the scenario it starts like, whether a fall ends the episode)
@@ -146,22 +147,17 @@ class RigTask(base.Task):
         self._random = np.random.RandomState(seed)
 
     def initialize_episode(self, physics: RigPhysics) -> None:
-        seed, params, init = draw_episode(
-            self.random, self.scenario, self.params, self.randomisation
-        )
-        self.episode_params = params
-        rig = physics.configure(params, init, seed)
-        self.agent = AgentLoop(rig, params)
+        episode = draw_episode(self.random, self.scenario, self.params, self.randomisation)
+        self.episode_params = episode.params
+        rig = physics.configure(episode.params, episode.init, episode.seed)
+        self.agent = AgentLoop(rig, episode.params)
         self.agent.reset()
-        self._kicks = [
-            (round(d.t * params.control_rate), d.theta_dot)
-            for d in START[self.scenario.name].disturbances
-        ]
+        self._disturbances = disturbance_observer(self.scenario, rig)
 
     def before_step(self, action, physics: RigPhysics) -> None:
-        self.agent.act(float(np.asarray(action).reshape(-1)[0]))
-        while self._kicks and self.agent.period >= self._kicks[0][0]:
-            physics.rig.kick(self._kicks.pop(0)[1])  # after the sample, as the loop does
+        row = self.agent.act(float(np.asarray(action).reshape(-1)[0]))
+        for observer in self._disturbances:  # after the sample, as in the loop
+            observer(row, None)
 
     def after_step(self, physics: RigPhysics) -> None:
         self.agent.sense()  # physics.step let the period pass
@@ -198,13 +194,21 @@ class RigTask(base.Task):
         return None
 
 
-def draw_episode(random: np.random.RandomState, scenario, params: Params, randomisation):
-    """An episode's (seed, parameters, true initial state), drawn from ``random``: the seed of
-    its start's perturbation, its sensor noise and its parameters' draw."""
+class Episode(NamedTuple):
+    """An episode's draw: the seed of its start's perturbation, its sensor noise and its
+    parameters' draw; its parameters; its true initial state (x, x_dot, theta, theta_dot)."""
+
+    seed: int
+    params: Params
+    init: tuple[float, ...]
+
+
+def draw_episode(random: np.random.RandomState, scenario, params: Params, randomisation) -> Episode:
+    """The next :class:`Episode`, drawn from ``random``."""
     seed = int(random.randint(2**31))
     if randomisation is not None:
         params = randomisation.draw(params, np.random.default_rng(seed))
-    return seed, params, initial_state(scenario, seed)
+    return Episode(seed, params, initial_state(scenario, seed))
 
 
 def environment(

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import csv
 import dataclasses
+import functools
 import json
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -165,8 +166,7 @@ def run_study(
     if progress is not None:
         progress(len(study.chunks()) - len(todo))
     try:
-        job = _Job(study, params)
-        sweep.run_chunks(client, job, todo, done)
+        sweep.run_chunks(client, functools.partial(run_chunk, study, params), todo, done)
     finally:
         fh.close()
     order = {study.label(s): s for s in range(len(study.settings))}
@@ -176,16 +176,6 @@ def run_study(
     )
     _write(results, rows, columns(study))
     return rows
-
-
-class _Job:
-    """A picklable ``run_chunk`` for the workers."""
-
-    def __init__(self, study: Study, params: Params) -> None:
-        self.study, self.params = study, params
-
-    def __call__(self, chunk):
-        return run_chunk(self.study, self.params, chunk)
 
 
 def summarise(study: Study, rows: Sequence[dict]) -> list[dict]:

@@ -179,9 +179,16 @@ def score(
     nthread: int = 2,
     progress: Callable[[int], None] | None = None,
     hold_duration: float | None = None,
+    client=None,
 ) -> Scores:
-    """Run every candidate in every case (batched) and collect the scores; ``hold_duration``
-    (s) overrides the hold scenario's."""
+    """Run every candidate in every case and collect the scores; ``hold_duration`` (s)
+    overrides the hold scenario's. Without ``client``: one batch here, ``progress`` per
+    control period. With a Dask ``client`` (twin/sweep.py): in chunks of candidates on its
+    workers, ``progress`` as each chunk finishes. The scores are the same bits either way."""
+    if client is not None:
+        return _score_in_chunks(
+            client, params, amplitude, width, cases, nthread, progress, hold_duration
+        )
     results, index = {}, {}
     for name in dict.fromkeys(c.scenario for c in cases):
         idx = [k for k, c in enumerate(cases) if c.scenario == name]
@@ -195,25 +202,12 @@ def score(
     )
 
 
-def score_on(
-    client,
-    params: Params,
-    amplitude: Sequence[float],
-    width: Sequence[float],
-    cases: Sequence[Case],
-    nthread: int = 2,
-    progress: Callable[[int], None] | None = None,
-    hold_duration: float | None = None,
-) -> Scores:
-    """:func:`score` in this process (``client`` None: one batch, ``progress`` per control
-    period), or in chunks of candidates on a Dask cluster (twin/sweep.py; ``progress`` gets
-    each chunk's periods as it finishes). The scores are the same bits either way."""
-    if client is None:
-        return score(params, amplitude, width, cases, nthread, progress, hold_duration)
+def _score_in_chunks(client, params, amplitude, width, cases, nthread, progress, hold_duration):
     from twin import sweep
 
     amplitude, width = np.asarray(amplitude, float), np.asarray(width, float)
-    pieces = sweep.chunked(range(len(amplitude)), sweep.chunk_size(len(amplitude), client))
+    n = len(amplitude)
+    pieces = [list(p) for p in sweep.chunked(range(n), sweep.chunk_size(n, client))]
     periods = sum(
         round((hold_duration if name == "hold" and hold_duration else d) * params.control_rate)
         for name, d in {c.scenario: get_scenario(c.scenario).duration for c in cases}.items()
@@ -221,14 +215,13 @@ def score_on(
     job = functools.partial(
         _score_chunk, params, amplitude, width, list(cases), nthread, hold_duration
     )
-    n = len(amplitude)
     done = None if progress is None else (lambda k, _: progress(periods * len(pieces[k]) / n))
-    parts = sweep.run_chunks(client, job, [list(p) for p in pieces], done)
+    parts = sweep.run_chunks(client, job, pieces, done)
     return sum(parts[1:], parts[0])
 
 
 def _score_chunk(params, amplitude, width, cases, nthread, hold_duration, which) -> Scores:
-    """One chunk of :func:`score_on`: the candidates ``which``, on a worker."""
+    """One chunk of :func:`score` on a cluster: the candidates ``which``, on a worker."""
     return score(params, amplitude[which], width[which], cases, nthread, None, hold_duration)
 
 

@@ -83,7 +83,7 @@ class RigVectorEnv(gymnasium.vector.VectorEnv):
         return self._models[params]
 
     def _episodes(self, which: Sequence[int]):
-        """Draw new episodes for the sub-environments ``which``: (seeds, params, inits)."""
+        """Draw the next twin.env.Episode of each sub-environment in ``which``."""
         out = []
         for i in which:
             random = np.random.RandomState(int(self._rngs[i].integers(2**31)))
@@ -103,17 +103,16 @@ class RigVectorEnv(gymnasium.vector.VectorEnv):
             self.rig.close()
         self.rig = SimBatch(
             self.params,
-            [e[2] for e in episodes],
-            [e[0] for e in episodes],
-            [self._model(e[1]) for e in episodes],
+            [e.init for e in episodes],
+            [e.seed for e in episodes],
+            [self._model(e.params) for e in episodes],
             self.nthread,
         )
         self.rig.connect()
-        self._params = [e[1] for e in episodes]
         self.agent = AgentLoop(self.rig, self.params)
         self.agent.reset()
         self._periods = np.zeros(self.num_envs, int)
-        self._kicked = np.zeros(self.num_envs, bool)
+        self._kicked = np.zeros((len(self._kicks), self.num_envs), bool)  # per disturbance
         self._ended = np.zeros(self.num_envs, bool)
         return observation_vector(self.agent.obs), {}
 
@@ -121,27 +120,24 @@ class RigVectorEnv(gymnasium.vector.VectorEnv):
         actions = np.asarray(actions, float).reshape(self.num_envs)
         restart = self._ended
         row = self.agent.act(np.where(restart, 0.0, actions))
-        for due, theta_dot in self._kicks:  # after the sample, as the loop does
-            now = (self._periods >= due) & ~self._kicked & ~restart
+        for j, (due, theta_dot) in enumerate(self._kicks):  # after the sample, as the loop does
+            now = (self._periods >= due) & ~self._kicked[j] & ~restart
             if now.any():
                 self.rig.kick(theta_dot, now)
-                self._kicked |= now
+                self._kicked[j] |= now
         self.rig.advance()
         if restart.any():
-            which = np.flatnonzero(restart)
-            episodes = self._episodes(which)
+            episodes = self._episodes(np.flatnonzero(restart))
             self.rig.restart(
                 restart,
-                [e[2] for e in episodes],
-                [e[0] for e in episodes],
-                [self._model(e[1]) for e in episodes],
+                [e.init for e in episodes],
+                [e.seed for e in episodes],
+                [self._model(e.params) for e in episodes],
             )
-            for i, e in zip(which, episodes):
-                self._params[i] = e[1]
             self.agent.estimator.restart(restart)
         obs = self.agent.sense()
         self._periods = np.where(restart, 0, self._periods + 1)
-        self._kicked &= ~restart
+        self._kicked &= ~restart[None, :]
         rewards = np.where(restart, 0.0, reward(obs, row.u, self.params))
         truncated = (self._periods >= self._step_limit) & ~restart
         fallen = fell(obs, self.params) if self.ends_on_fall else np.zeros(self.num_envs, bool)
