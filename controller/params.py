@@ -93,6 +93,23 @@ class Params:
         0.0,
         50.0,
     )
+    stribeck_friction: float = _p(
+        0.0,
+        "N",
+        "assumption (identify with scripts/identify.py, or the breakaway `ramp`): static "
+        "friction above the sliding level (Stribeck). The rack's dry friction is "
+        "cart_friction + stribeck_friction * exp(-(x_dot / stribeck_velocity)^2), MuJoCo's "
+        "frictionloss set to it from the cart's velocity before each physics step; 0 (one "
+        "level, as the calibration) turns it off",
+        0.0,
+        50.0,
+    )
+    stribeck_velocity: float = _p(
+        0.01,
+        "m/s",
+        "assumption: the cart speed over which static friction falls to the sliding level",
+        **POSITIVE,
+    )
     drive_deadband: float = _p(
         0.0,
         "V",

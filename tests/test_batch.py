@@ -75,10 +75,14 @@ def test_estimator_over_arrays_gives_each_elements_scalar_estimate():
             assert getattr(got, name).tolist() == [getattr(o, name) for o in want], name
 
 
-@pytest.mark.parametrize("scenario", ["hold", "kick"])
-def test_batched_run_is_bit_identical_to_each_rigs_own_run(scenario):
-    """Every period's u and mode, and every metric, with noise and latency on."""
+@pytest.mark.parametrize(
+    "scenario, stribeck", [("hold", 0.0), ("kick", 0.0), ("hold", 0.5), ("kick", 0.5)]
+)
+def test_batched_run_is_bit_identical_to_each_rigs_own_run(scenario, stribeck):
+    """Every period's u and mode, and every metric, with noise and latency on; also with
+    Stribeck friction, whose level each rig sets from its own velocity every stretch."""
     p = tuning.scoring_params(get_scenario(scenario).base_params())
+    p = p.replace(stribeck_friction=stribeck)
     amps, widths = [1.5, 0.7], [20.0, 5.0]
     cases = [Case(scenario, p.cart_friction, 0), Case(scenario, 1.0, 1)]
     log = RunLog()

@@ -76,3 +76,117 @@ def test_bad_initial_state_is_a_clear_error():
         SimRig(Params(), init=(0, 0, 0))
     with pytest.raises(ValueError, match="NaN"):
         SimRig(Params(), init=(0, 0, np.nan, 0))
+
+
+# --- the friction and loss options (issue #12): each against a closed form ----------------------
+
+
+def _breakaway_volts(params: Params) -> float:
+    """Raise the motor's volts 0.005 V a control period from 0, the rod hanging at rest; the
+    volts at which the cart first moves (0.01 mm/s; held, it creeps less than 1e-5 mm/s)."""
+    rig = SimRig(params)
+    rig.connect()
+    for k in range(2000):
+        volts = 0.005 * k
+        rig.set_volts(volts)
+        rig.step(params.steps_per_period)
+        if abs(rig.state()[1]) > 1e-5:
+            return volts
+    raise AssertionError("the cart never broke away")
+
+
+@pytest.mark.parametrize("stribeck", [0.0, 0.8])
+def test_the_cart_breaks_away_at_the_static_friction(stribeck):
+    """Static friction is cart_friction + stribeck_friction: the breakaway volts are F_s / C1
+    (within the ramp's step)."""
+    p = Params().replace(cart_friction=0.9, stribeck_friction=stribeck)
+    expected = (p.cart_friction + stribeck) / p.motor_gain
+    assert _breakaway_volts(p) == pytest.approx(expected, abs=0.01)
+
+
+def _push_speeds(params: Params, force: float, times) -> list[float]:
+    """The cart's speed (m/s) at ``times`` (s) under a constant push ``force`` (N) from rest,
+    the rod hanging."""
+    rig = SimRig(params, init=(-0.45, 0.0, math.pi, 0.0))
+    rig.connect()
+    rig.set_volts(force / params.motor_gain)
+    speeds = []
+    for t in times:
+        rig.step_to(t)
+        speeds.append(rig.state()[1])
+    return speeds
+
+
+def test_the_stribeck_curve_follows_an_independent_model_of_the_cart():
+    """A push F = 1.5 N above the static 1.3 N (F_c 0.3 N + 1.0 N Stribeck, v_s 0.01 m/s).
+    The reference is the cart alone, (M + m) v' = F - C2 v - F(v), integrated by scipy: the
+    Stribeck twin's lag behind the Coulomb twin equals the reference's lag (the rod's sway,
+    common to both, cancels), and once the cart is well above v_s its speed is the sliding
+    closed form (F - F_c) / C2 * (1 - exp(-t C2 / (M + m)))."""
+    from scipy.integrate import solve_ivp
+
+    coulomb = Params().replace(cart_friction=0.3)
+    stribeck = coulomb.replace(stribeck_friction=1.0, stribeck_velocity=0.01)
+    force, mass, c2 = 1.5, coulomb.cart_mass + coulomb.rod_mass, coulomb.motor_damping
+    times = [0.1, 0.2, 0.4, 0.8, 1.2]
+
+    def reference(excess):
+        def dv(t, v):
+            level = 0.3 + excess * math.exp(-((v[0] / 0.01) ** 2))
+            return [(force - c2 * v[0] - level) / mass]
+
+        return solve_ivp(dv, (0, 1.2), [0.0], t_eval=times, rtol=1e-10, max_step=1e-3).y[0]
+
+    slow = _push_speeds(stribeck, force, times)
+    twin_lag = np.subtract(_push_speeds(coulomb, force, times), slow)
+    ref_lag = reference(0.0) - reference(1.0)
+    assert ref_lag[0] > 0.015  # the test can tell: the Stribeck cart is 20 mm/s behind at 0.1 s
+    np.testing.assert_allclose(twin_lag[:3], ref_lag[:3], rtol=0.1)
+    for t, speed in zip(times[3:], slow[3:]):
+        sliding = (force - 0.3) / c2 * (1 - math.exp(-t * c2 / mass))
+        assert speed == pytest.approx(sliding, rel=0.03), t
+
+
+def test_a_stuck_cart_holds_below_the_static_friction_without_creep():
+    p = Params().replace(cart_friction=0.5, stribeck_friction=0.7)
+    rig = SimRig(p)
+    rig.connect()
+    rig.set_volts(0.9 * 1.2 / p.motor_gain)  # 90 % of the 1.2 N static level
+    for _ in range(100):  # 2 s, a control period at a time
+        rig.step(p.steps_per_period)
+    assert abs(rig.state()[0]) < 1e-6
+
+
+@pytest.mark.parametrize("volts", [-3.0, -0.9, 0.5, 0.99, 1.01, 4.0])
+def test_the_drive_deadband_takes_its_width_off_the_volts(volts):
+    """No force inside the deadband; outside it the motor sees u - sgn(u) * band."""
+    p = Params().replace(cart_friction=0.0, drive_deadband=1.0)
+    rig = SimRig(p)
+    rig.connect()
+    rig.set_volts(volts)
+    rig.set_state(rig.state())  # mj_forward with the new control
+    acting = 0.0 if abs(volts) <= 1.0 else volts - math.copysign(1.0, volts)
+    assert rig.data.actuator_force[0] == pytest.approx(p.motor_gain * acting, abs=1e-12)
+
+
+def test_hinge_damping_decays_a_small_swing_at_b_over_2I():
+    """A small free swing (the cart held by its friction) decays as exp(-b t / (2 I)) with
+    I = m l^2 / 3 about the hinge; without damping it does not decay."""
+    amplitudes = {}
+    for b in (0.0, 0.002):
+        p = Params().replace(rod_damping=b, cart_friction=5.0)
+        rig = SimRig(p, init=(0.0, 0.0, math.pi + 0.05, 0.0))
+        rig.connect()
+        peaks = []
+        for _ in range(2):
+            swing = []
+            for _ in range(int(1.0 / p.physics_timestep)):  # the peak within this second
+                rig.step(1)
+                swing.append(abs(rig.state()[2] - math.pi))
+            peaks.append(max(swing))
+            rig.step_to(rig.time + 9.0)
+        amplitudes[b] = peaks
+    inertia = Params().rod_mass * Params().rod_length ** 2 / 3
+    decay = math.exp(-0.002 * 10.0 / (2 * inertia))
+    assert amplitudes[0.0][1] / amplitudes[0.0][0] == pytest.approx(1.0, abs=0.002)
+    assert amplitudes[0.002][1] / amplitudes[0.002][0] == pytest.approx(decay, rel=0.03)

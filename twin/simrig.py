@@ -12,6 +12,7 @@ one element a rig, and gives the same bits rig for rig (tests/test_batch.py).
 
 from __future__ import annotations
 
+import copy
 import math
 from collections.abc import Sequence
 from typing import Any
@@ -21,7 +22,7 @@ import numpy as np
 from mujoco import rollout
 
 from controller import encoder
-from controller.arrays import all_finite, rint, sign, where
+from controller.arrays import all_finite, exp, rint, sign, where
 from controller.params import Params
 from controller.rig import Reading, Rig, check_state, quantise_volts
 from twin.model import CART, ROD, build_model
@@ -78,6 +79,14 @@ def motor_volts(volts: Any, params: Params) -> Any:
     return where(abs(volts) <= band, 0.0, volts - sign(volts) * band)
 
 
+def friction_level(sliding: Any, x_dot: Any, params: Params) -> Any:
+    """The rack's dry friction (N) for a cart at ``x_dot`` (m/s) whose sliding friction is
+    ``sliding`` (N): the Stribeck curve sliding + stribeck_friction * exp(-(x_dot / v_s)^2).
+    MuJoCo's frictionloss has one level, so the twin sets it from this before each physics
+    step (``stribeck_friction`` 0: the level stays ``sliding``, and the steps are batched)."""
+    return sliding + params.stribeck_friction * exp(-((x_dot / params.stribeck_velocity) ** 2))
+
+
 def period_steps(params: Params) -> tuple[int, int]:
     """How a control period's physics steps split: (steps the previous command still acts, for
     ``latency``; steps the new one acts). SimRig and SimBatch hold the volts so."""
@@ -114,6 +123,7 @@ class SimRig(Rig):
         self.data = data if data is not None else mujoco.MjData(self.model)
         self._steps = period_steps(params)
         self._pending = self._acting = 0.0
+        self._stribeck = params.stribeck_friction > 0.0
 
     # --- Rig interface ----------------------------------------------------------------------
     def connect(self) -> None:
@@ -166,8 +176,16 @@ class SimRig(Rig):
         self.data.ctrl[0] = motor_volts(volts, self.params)
 
     def step(self, steps: int) -> None:
-        """Run the physics ``steps`` steps of physics_timestep."""
-        mujoco.mj_step(self.model, self.data, steps)
+        """Run the physics ``steps`` steps of physics_timestep (with Stribeck friction, one
+        at a time, the friction level set from the cart's velocity before each)."""
+        if not self._stribeck:
+            mujoco.mj_step(self.model, self.data, steps)
+            return
+        loss, qvel = self.model.dof_frictionloss, self.data.qvel
+        for _ in range(steps):
+            loss[CART] = friction_level(self.params.cart_friction, float(qvel[CART]), self.params)
+            self.data.qacc_warmstart[:] = 0.0  # as a rollout call starts
+            mujoco.mj_step(self.model, self.data)
 
     def step_to(self, t: float) -> None:
         """Run the physics in whole steps up to time ``t`` (s)."""
@@ -231,10 +249,17 @@ class SimBatch(Rig):
         self.inits = [check_state(s, params) for s in inits]
         self.seeds, self.models, self.nthread = list(seeds), list(models), nthread
         self.size = len(self.inits)
+        # Stribeck friction changes each rig's frictionloss every stretch of steps: each rig
+        # gets its own copy of its model, and keeps its sliding level.
+        self._stribeck = params.stribeck_friction > 0.0
+        self._sliding = np.array([m.dof_frictionloss[CART] for m in self.models])
+        if self._stribeck:
+            self.models = [copy.copy(m) for m in self.models]
         n = params.steps_per_period
         self._datas = [mujoco.MjData(self.models[0]) for _ in range(max(1, nthread))]
         self._control = np.zeros((self.size, n, 1))
         self._out = np.zeros((self.size, n, mujoco.mj_stateSize(self.models[0], STATE_SPEC)))
+        self._step_out = np.zeros((self.size, 1, self._out.shape[2]))
         self._pool: rollout.Rollout | None = None
 
     def connect(self) -> None:
@@ -278,23 +303,35 @@ class SimBatch(Rig):
         return self._pending
 
     def advance(self) -> None:
-        """Step every rig one control period on the rollout threads."""
+        """Step every rig one control period on the rollout threads (one rollout call; with
+        Stribeck friction one a physics step, each rig's level set from its velocity)."""
         start = 0
         for volts, steps in zip((self._acting, self._pending), period_steps(self.params)):
             self._control[:, start : start + steps, 0] = motor_volts(volts, self.params)[:, None]
             start += steps
+        if not self._stribeck:
+            self._rollout(self._control, self._out)
+        else:
+            for k in range(start):
+                levels = friction_level(self._sliding, self.state[:, S_XD], self.params)
+                for model, level in zip(self.models, levels.tolist()):
+                    model.dof_frictionloss[CART] = level
+                self._rollout(np.ascontiguousarray(self._control[:, k : k + 1]), self._step_out)
+        self._acting = self._pending
+        check_finite(self.state[:, S_TIME], self.state[:, S_X], self.state[:, S_TH])
+
+    def _rollout(self, control: np.ndarray, out: np.ndarray) -> None:
+        """Step every rig len(control[0]) steps from ``self.state``; the last is the new state."""
         self._pool.rollout(
             self.models,
             self._datas,
             self.state,
-            self._control,
-            nstep=start,
-            state=self._out,
+            control,
+            nstep=control.shape[1],
+            state=out,
             skip_checks=True,
         )
-        self.state = self._out[:, -1, :].copy()
-        self._acting = self._pending
-        check_finite(self.state[:, S_TIME], self.state[:, S_X], self.state[:, S_TH])
+        self.state = out[:, -1, :].copy()
 
     def close(self) -> None:
         """Motor at 0 V everywhere; the rollout threads end."""
@@ -321,8 +358,9 @@ class SimBatch(Rig):
         k = self._k if 0 < self._k < self._blocks.shape[1] else None
         for i, init, seed, model in zip(np.flatnonzero(mask), inits, seeds, models):
             data = scratch.setdefault(id(model), mujoco.MjData(model))
+            self._sliding[i] = model.dof_frictionloss[CART]
             self.models[i], self.inits[i], self.seeds[i] = (
-                model,
+                copy.copy(model) if self._stribeck else model,
                 check_state(init, self.params),
                 seed,
             )
