@@ -11,8 +11,10 @@ import numpy as np
 LQR, SWINGUP, BRAKE, OFF, CHIRP, RAMP = "lqr", "swingup", "brake", "off", "chirp", "ramp"
 #: A user's policy (controller.policy) in command.
 POLICY = "policy"
+#: The coasting-pulse excitation (controller.openloop.Pulses).
+PULSES = "pulses"
 #: Every mode, in code order.
-MODES = (LQR, SWINGUP, BRAKE, OFF, CHIRP, RAMP, POLICY)
+MODES = (LQR, SWINGUP, BRAKE, OFF, CHIRP, RAMP, POLICY, PULSES)
 #: The mode codes of :data:`MODES`.
 CODE = {name: k for k, name in enumerate(MODES)}
 _NAMES = np.array(MODES, dtype=object)

@@ -1,6 +1,6 @@
 """Open-loop voltage programmes for checking and identifying the model: zero volts, a seeded
-chirp and a slow breakaway ramp. On the rig they run inside the supervisor's shield
-(controller.supervisor.Shielded): rail braking and a voltage cap."""
+chirp, a slow breakaway ramp and seeded pulses with coasts. On the rig they run inside the
+supervisor's shield (controller.supervisor.Shielded): rail braking and a voltage cap."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ import math
 import numpy as np
 
 from controller.estimator import Observation
-from controller.modes import CHIRP, OFF, RAMP
+from controller.modes import CHIRP, OFF, PULSES, RAMP
 
 
 class ZeroVolts:
@@ -70,3 +70,42 @@ class Ramp:
         phase = (obs.t / self.duration) % 1.0 * 4.0  # quarter periods
         level = phase if phase < 1 else (2 - phase if phase < 3 else phase - 4)
         return self.peak * level, RAMP
+
+
+class Pulses:
+    """Seeded voltage pulses of alternating sign, each followed by a coast at 0 V.
+
+    A pulse of ``lo``..``hi`` V lasts ``on`` s (drawn from the range), then the drive is off
+    for ``off`` s while the cart coasts to a stop. The coasts tell a drive's dead band from
+    the rack's friction: both stop a cart under low volts, but only the rack's friction brakes
+    a cart that coasts at 0 V. Pulses near the breakaway level tell static friction from
+    sliding friction. The signs alternate, so the cart stays near the middle.
+    """
+
+    def __init__(
+        self,
+        lo: float = 1.5,
+        hi: float = 4.0,
+        on: tuple[float, float] = (0.15, 0.4),
+        off: tuple[float, float] = (0.3, 0.8),
+        duration: float = 10.0,
+        seed: int = 0,
+    ) -> None:
+        rng = np.random.default_rng(seed)
+        self.edges: list[tuple[float, float]] = []  # (start s, volts), the last runs to the end
+        t, sign = 0.0, float(rng.choice((-1.0, 1.0)))
+        while t < duration:
+            self.edges.append((t, sign * float(rng.uniform(lo, hi))))
+            t += float(rng.uniform(*on))
+            self.edges.append((t, 0.0))
+            t += float(rng.uniform(*off))
+            sign = -sign
+        self._starts = np.array([start for start, _ in self.edges])
+
+    def reset(self) -> None:
+        """Nothing to forget."""
+
+    def __call__(self, obs: Observation) -> tuple[float, str]:
+        """The volts of the pulse or coast in force at ``obs.t``."""
+        k = int(np.searchsorted(self._starts, obs.t, side="right")) - 1
+        return (self.edges[k][1] if k >= 0 else 0.0), PULSES

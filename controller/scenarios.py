@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from controller.loop import Controller
-from controller.openloop import Chirp, Ramp, ZeroVolts
+from controller.openloop import Chirp, Pulses, Ramp, ZeroVolts
 from controller.params import Params
 from controller.supervisor import Shielded, Supervisor
 
@@ -90,6 +90,13 @@ SCENARIOS: dict[str, Scenario] = {
             controller="chirp",
         ),
         Scenario(
+            "pulses",
+            "open loop: seeded pulses of 1.5-4 V, alternating in sign, each followed by a "
+            "coast at 0 V, on the hanging rod: tells a drive dead band from the rack's friction",
+            10.0,
+            controller="pulses",
+        ),
+        Scenario(
             "ramp",
             "open loop: a slow triangle of volts, 0 -> +3 V -> -3 V -> 0, on the hanging rod: "
             "the breakaway in each direction",
@@ -131,6 +138,12 @@ def build_controller(
         "zero": ZeroVolts,
         "chirp": lambda: Chirp(duration=duration, seed=seed),
         "ramp": lambda: Ramp(peak=min(3.0, params.excitation_voltage), duration=duration),
+        "pulses": lambda: Pulses(
+            lo=min(1.5, params.excitation_voltage),
+            hi=min(4.0, params.excitation_voltage),
+            duration=duration,
+            seed=seed,
+        ),
     }
     if scenario.controller in programmes:
         return Shielded(programmes[scenario.controller](), params, params.excitation_voltage)

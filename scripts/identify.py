@@ -4,12 +4,15 @@
     python scripts/identify.py runs/rig_chirp.csv --structures coulomb deadband --out fit.toml
     python scripts/sim.py --params fit.toml           # the fitted twin, in every script
 
-Logs come from open-loop excitation with the rod hanging (`--scenario chirp`, on the twin or on
-the rig). Each model structure is fitted on the training logs and scored on the validation
-logs (every third log; a single log is cut 70/30 in time); the structure with the least
-validation residual is written as flat ``key = value`` TOML, keys as in controller/params.py,
-with each value's 95 % interval as a comment. The residual is in encoder counts: 0.29 counts
-RMS is perfect quantisation, sqrt(0.29^2 + noise^2) with sensor noise.
+Logs come from open-loop excitation with the rod hanging, on the twin or on the rig: `chirp`
+(the drive, the sliding and static friction, the rod), `pulses` (their coasts tell a drive dead
+band from the rack's friction) and `ramp` (the breakaway). Fit them jointly. Each model
+structure is fitted on the training logs and scored on the validation logs (every third log; a
+single log is cut 70/30 in time); the structure with the least validation residual is written
+as flat ``key = value`` TOML, keys as in controller/params.py, with each value's 95 % interval
+as a comment. Each log's start, known only to within a count, is fitted with it. The residual
+is in encoder counts: 0.29 counts RMS is perfect quantisation, sqrt(0.29^2 + noise^2) with
+sensor noise. ``--rod`` also fits the rod's mass and length.
 """
 
 from __future__ import annotations
@@ -32,7 +35,13 @@ def main(argv: list[str] | None = None) -> int:
         "--structures",
         nargs="+",
         choices=list(STRUCTURES),
-        default=["coulomb", "deadband", "hinge"],
+        default=list(STRUCTURES),
+        help="model structures to fit and compare (default: all)",
+    )
+    parser.add_argument(
+        "--rod",
+        action="store_true",
+        help="also fit rod_mass and rod_length (the logs must swing the rod: chirps do)",
     )
     add_param_args(parser)
     args = parser.parse_args(argv)
@@ -49,7 +58,7 @@ def main(argv: list[str] | None = None) -> int:
     fits = []
     for structure in args.structures:
         try:
-            fits.append(fit(train, validation, params, structure))
+            fits.append(fit(train, validation, params, structure, rod=args.rod))
         except ValueError as exc:
             fail(str(exc), code=1)
     wall = time.perf_counter() - t0

@@ -17,6 +17,8 @@ from twin.identify import QUANTISATION_FLOOR, RigLog, fit, split
 from twin.scenarios import run_scenario
 
 HIDDEN = dict(motor_gain=0.58, motor_damping=3.1, cart_friction=0.95, latency=0.006)
+#: A rod other than the paper's (0.06 kg, 0.6 m), for ``--rod``.
+HIDDEN_ROD = dict(rod_mass=0.07, rod_length=0.55)
 
 
 def _logs(tmp_path, truth: Params, seeds=(0, 1, 2)) -> list:
@@ -39,9 +41,14 @@ def _logs(tmp_path, truth: Params, seeds=(0, 1, 2)) -> list:
     return paths
 
 
-def test_identify_recovers_the_hidden_drive_and_friction(tmp_path):
+def test_identify_recovers_the_hidden_drive_friction_and_rod(tmp_path):
     p = Params()
-    truth = p.replace(**HIDDEN, x_noise=0.5 * p.x_resolution, theta_noise=0.5 * p.theta_resolution)
+    truth = p.replace(
+        **HIDDEN,
+        **HIDDEN_ROD,
+        x_noise=0.5 * p.x_resolution,
+        theta_noise=0.5 * p.theta_resolution,
+    )
     paths = _logs(tmp_path, truth)
     out = tmp_path / "fit.toml"
     r = subprocess.run(
@@ -51,6 +58,7 @@ def test_identify_recovers_the_hidden_drive_and_friction(tmp_path):
             *map(str, paths),
             "--structures",
             "coulomb",
+            "--rod",
             "--out",
             str(out),
         ],
@@ -61,8 +69,8 @@ def test_identify_recovers_the_hidden_drive_and_friction(tmp_path):
     )
     assert r.returncode == 0, r.stdout + r.stderr
     fitted = load_params(out)  # --params FIT.toml works in every script
-    for name in ("motor_gain", "motor_damping", "cart_friction"):
-        assert getattr(fitted, name) == pytest.approx(HIDDEN[name], rel=0.03), name
+    for name, value in {**HIDDEN, **HIDDEN_ROD}.items():
+        assert getattr(fitted, name) == pytest.approx(value, rel=0.03), name
     assert fitted.latency == HIDDEN["latency"]
     text = out.read_text()
     assert "# +/-" in text and "chirp0.csv" in text  # trained on chirp0 and 1, validated on 2
@@ -89,21 +97,33 @@ def test_identify_recovers_the_hidden_drive_and_friction(tmp_path):
     assert "data:image/png;base64," in page and "motor_gain" in page
 
 
-@pytest.mark.parametrize("structure, changes", [("hinge", {"rod_damping": 0.002})])
-def test_the_structure_that_made_the_log_fits_it_best(structure, changes):
+@pytest.mark.parametrize(
+    "structure, changes, excitation",
+    [
+        ("hinge", {"rod_damping": 0.002}, "chirp"),
+        # a chirp cannot tell a dead band from more friction (the fit slides along
+        # F_c + C1 band); the coasts at 0 V of the pulses can
+        ("deadband", {"drive_deadband": 0.8}, "pulses"),
+        ("stribeck", {"stribeck_friction": 0.6, "stribeck_velocity": 0.02}, "chirp"),
+    ],
+)
+def test_the_structure_that_made_the_log_fits_it_best(structure, changes, excitation):
+    """Logs of a twin with the structure (noise off); each log's start is a sub-count state
+    the fit does not know. The structure fits best, within 1.5x the quantisation floor,
+    recovers its own term within 5 %, and the plain Coulomb structure misses the floor."""
     truth = Params().replace(**HIDDEN, **changes)
     logs = []
     for seed in (0, 1, 2):
-        _, log = run_scenario("chirp", truth, seed)
-        logs.append(RigLog.from_arrays(f"chirp{seed}", log.arrays()))
+        _, log = run_scenario(excitation, truth, seed)
+        logs.append(RigLog.from_arrays(f"{excitation}{seed}", log.arrays()))
     train, validation = split(logs)
     right = fit(train, validation, Params(), structure)
     wrong = fit(train, validation, Params(), "coulomb")
     assert right.validation_rms < wrong.validation_rms
     assert right.validation_rms <= 1.5 * QUANTISATION_FLOOR
     assert wrong.validation_rms > 1.5 * QUANTISATION_FLOOR
-    for name, value in changes.items():
-        assert right.values[name] == pytest.approx(value, rel=0.05)
+    for name, value in {**changes, **HIDDEN}.items():
+        assert right.values[name] == pytest.approx(value, rel=0.05), name
 
 
 def test_a_log_without_motion_is_a_clear_error(tmp_path):

@@ -37,14 +37,31 @@ from scipy.optimize import least_squares
 
 from controller import encoder
 from controller.estimator import CLOCK_WRAP_US
-from controller.params import Params
+from controller.params import Params, param_fields
 from twin.simrig import SimRig
 
 #: The parameters each model structure fits.
 STRUCTURES: dict[str, tuple[str, ...]] = {
     "coulomb": ("motor_gain", "motor_damping", "cart_friction"),
     "deadband": ("motor_gain", "motor_damping", "cart_friction", "drive_deadband"),
+    "stribeck": (
+        "motor_gain",
+        "motor_damping",
+        "cart_friction",
+        "stribeck_friction",
+        "stribeck_velocity",
+    ),
     "hinge": ("motor_gain", "motor_damping", "cart_friction", "rod_damping"),
+}
+#: The rod's parameters, fitted on top of any structure with ``rod=True`` (``--rod``).
+ROD = ("rod_mass", "rod_length")
+#: Coarse starts for the terms the linear start cannot see; the twin's residual at each picks
+#: the start (a dead band is started with the same total friction, F_c + C1 band).
+STARTS: dict[str, tuple[float, ...]] = {
+    "drive_deadband": (0.0, 0.25, 0.5, 1.0, 1.5, 2.0),  # V
+    "stribeck_friction": (0.0, 0.25, 0.5, 1.0, 2.0),  # N
+    "stribeck_velocity": (0.003, 0.01, 0.03),  # m/s
+    "rod_damping": (0.0, 0.001, 0.003, 0.01),  # N m s/rad
 }
 #: The RMS residual (counts) of perfect quantisation of a continuous signal.
 QUANTISATION_FLOOR = 1.0 / math.sqrt(12.0)
@@ -105,28 +122,41 @@ class Fit:
         return base.replace(**self.values)
 
 
+#: The Stribeck velocities (m/s) the linear start tries: its friction column is
+#: -sgn(x_dot) exp(-(x_dot / v_s)^2), so that static friction, where the data have it, does not
+#: bias C2 (a friction falling with speed looks like less viscous damping).
+LINEAR_STRIBECK_VELOCITIES = (0.005, 0.01, 0.02, 0.05)
+
+
 def linear_start(logs: Sequence[RigLog], params: Params) -> tuple[dict[str, float], float]:
-    """Stage 1: (C1, C2, F_c) by linear least squares on the sliding samples, and the latency
-    (s, on the physics-step grid) whose fit leaves the least residual."""
+    """Stage 1: (C1, C2, F_c, and the Stribeck excess over F_c and its velocity) by linear least
+    squares on the sliding samples, and the latency (s, on the physics-step grid) and Stribeck
+    velocity whose fit leaves the least residual."""
     best = None
     for steps in range(params.steps_per_period + 1):
         latency = steps * params.physics_timestep
-        A, y = _regression(logs, params, latency)
-        coef, *_ = np.linalg.lstsq(A, y, rcond=None)
-        ssr = float(np.sum((A @ coef - y) ** 2))
-        if best is None or ssr < best[0]:
-            best = (ssr, coef, latency)
-    _, (c1, c2, fc), latency = best
+        A, y, v = _regression(logs, params, latency)
+        for v_s in LINEAR_STRIBECK_VELOCITIES:
+            B = np.column_stack([A, -np.sign(v) * np.exp(-((v / v_s) ** 2))])
+            coef, *_ = np.linalg.lstsq(B, y, rcond=None)
+            ssr = float(np.sum((B @ coef - y) ** 2))
+            if best is None or ssr < best[0]:
+                best = (ssr, coef, latency, v_s)
+    _, (c1, c2, fc, excess), latency, v_s = best
     return {
         "motor_gain": float(c1),
         "motor_damping": float(c2),
         "cart_friction": float(max(fc, 0.0)),
+        "stribeck_friction": float(max(excess, 0.0)),
+        "stribeck_velocity": v_s,
     }, latency
 
 
-def _regression(logs, params: Params, latency: float) -> tuple[np.ndarray, np.ndarray]:
+def _regression(logs, params: Params, latency: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The linear start's rows [u_eff, -x_dot, -sgn x_dot], right-hand sides (N) and the
+    rows' velocities (m/s), from every sliding sample of ``logs``."""
     M, m, l = params.cart_mass, params.rod_mass, params.rod_length
-    rows, rhs = [], []
+    rows, rhs, speeds = [], [], []
     for log in logs:
         x, theta = encoder.to_si(log.x_counts, log.theta_counts, params)
         theta = np.unwrap(theta)
@@ -150,20 +180,24 @@ def _regression(logs, params: Params, latency: float) -> tuple[np.ndarray, np.nd
         sliding &= regular[1:] & regular[:-1]
         rows.append(np.column_stack([u_eff, -v, -np.sign(v)])[sliding])
         rhs.append(y[sliding])
+        speeds.append(v[sliding])
     A, y = np.concatenate(rows), np.concatenate(rhs)
     if len(y) < 20:
         raise ValueError(
             f"only {len(y)} samples where the cart slides; excite the rig more "
             "(a chirp of a few volts, scripts/hardware.py --scenario chirp)"
         )
-    return A, y
+    return A, y, np.concatenate(speeds)
 
 
-def simulate(log: RigLog, params: Params) -> tuple[np.ndarray, np.ndarray]:
+def simulate(
+    log: RigLog, params: Params, offset: Sequence[float] = (0.0, 0.0)
+) -> tuple[np.ndarray, np.ndarray]:
     """The twin fed ``log``'s volts from its first sample, at rest (an excitation run starts
     with the rod hanging still), on the log's time base: the cart and rod angle, in counts
-    (continuous), at each logged sample."""
-    x0, th0 = encoder.to_si(log.x_counts[0], log.theta_counts[0], params)
+    (continuous), at each logged sample. ``offset`` (counts, cart and rod) moves the start
+    from the first reading, which is the true start only to within its quantisation."""
+    x0, th0 = encoder.to_si(log.x_counts[0] + offset[0], log.theta_counts[0] + offset[1], params)
     th0 = th0 if th0 >= 0 else th0 + 2 * math.pi  # the rod's hanging side, unwrapped
     rig = SimRig(params.replace(x_noise=0.0, theta_noise=0.0), init=(x0, 0.0, th0, 0.0))
     rig.connect()
@@ -181,14 +215,137 @@ def simulate(log: RigLog, params: Params) -> tuple[np.ndarray, np.ndarray]:
     return (xs / params.x_resolution, (ths - encoder.HANGING) / params.theta_resolution)
 
 
-def residual(logs: Sequence[RigLog], params: Params) -> np.ndarray:
-    """Simulated minus logged counts, cart then rod, of every log."""
+def log_residual(log: RigLog, params: Params, offset: Sequence[float] = (0.0, 0.0)) -> np.ndarray:
+    """Simulated minus logged counts of one log, cart then rod, from its ``score_from``."""
+    xs, ths = simulate(log, params, offset)
+    k = log.score_from
+    return np.concatenate([xs[k:] - log.x_counts[k:], ths[k:] - log.theta_counts[k:]])
+
+
+def residual(logs: Sequence[RigLog], params: Params, offsets=None) -> np.ndarray:
+    """Simulated minus logged counts, cart then rod, of every log (``offsets``: each log's
+    start offset in counts, as :func:`simulate`; none by default)."""
+    offsets = offsets if offsets is not None else [(0.0, 0.0)] * len(logs)
+    return np.concatenate([log_residual(log, params, o) for log, o in zip(logs, offsets)])
+
+
+#: How far (counts) a log's true start may lie from its first reading, cart and rod: half a
+#: count of quantisation, and as much again for sensor noise.
+START_OFFSET = 1.0
+
+
+def fit_offsets(logs: Sequence[RigLog], params: Params) -> list[tuple[float, float]]:
+    """Each log's start offset (counts) that best fits it with ``params`` held: how a
+    validation log is scored (its start is as unknown as a training log's)."""
     out = []
     for log in logs:
-        xs, ths = simulate(log, params)
-        k = log.score_from
-        out += [xs[k:] - log.x_counts[k:], ths[k:] - log.theta_counts[k:]]
-    return np.concatenate(out)
+        result = least_squares(
+            lambda o, log=log: log_residual(log, params, o),
+            np.zeros(2),
+            bounds=(-START_OFFSET, START_OFFSET),
+            diff_step=1e-3,
+            max_nfev=30,
+        )
+        out.append(tuple(result.x.tolist()))
+    return out
+
+
+class _Problem:
+    """The least-squares problem of one latency: the scaled parameters, then each training
+    log's start offset (counts). Its Jacobian simulates only the log an offset belongs to."""
+
+    def __init__(self, logs, base: Params, names, x0: np.ndarray, offsets0=None) -> None:
+        self.logs, self.base, self.names = list(logs), base, tuple(names)
+        self.scale = np.array([max(abs(v), 0.05) for v in x0])
+        offsets0 = np.zeros(2 * len(self.logs)) if offsets0 is None else np.ravel(offsets0)
+        self.z0 = np.concatenate([x0 / self.scale, offsets0])
+        p = len(self.names)
+        self.lower = np.concatenate(
+            [_lower_bounds(self.names) / self.scale, np.full(2 * len(self.logs), -START_OFFSET)]
+        )
+        self.upper = np.concatenate([np.full(p, np.inf), np.full(2 * len(self.logs), START_OFFSET)])
+        self._cache: tuple[bytes, list[np.ndarray]] | None = None
+
+    def params(self, z: np.ndarray) -> Params:
+        p = len(self.names)
+        return self.base.replace(**dict(zip(self.names, (z[:p] * self.scale).tolist())))
+
+    def offsets(self, z: np.ndarray) -> list[tuple[float, float]]:
+        rest = z[len(self.names) :]
+        return [(float(rest[2 * j]), float(rest[2 * j + 1])) for j in range(len(self.logs))]
+
+    def _pieces(self, z: np.ndarray) -> list[np.ndarray]:
+        key = z.tobytes()
+        if self._cache is None or self._cache[0] != key:
+            q, offsets = self.params(z), self.offsets(z)
+            self._cache = (key, [log_residual(g, q, o) for g, o in zip(self.logs, offsets)])
+        return self._cache[1]
+
+    def fun(self, z: np.ndarray) -> np.ndarray:
+        return np.concatenate(self._pieces(z))
+
+    def jac(self, z: np.ndarray) -> np.ndarray:
+        """Forward differences, 1e-3 of each scaled value (backward at an upper bound)."""
+        pieces = self._pieces(z)
+        f0 = np.concatenate(pieces)
+        rows = np.cumsum([0, *map(len, pieces)])
+        J = np.zeros((len(f0), len(z)))
+        p = len(self.names)
+        for i in range(len(z)):
+            h = 1e-3 * max(1.0, abs(z[i]))
+            if z[i] + h > self.upper[i]:
+                h = -h
+            zi = z.copy()
+            zi[i] += h
+            if i < p:  # a model parameter: every log moves
+                q, offsets = self.params(zi), self.offsets(zi)
+                J[:, i] = (residual(self.logs, q, offsets) - f0) / h
+            else:  # log j's start: only log j moves
+                j = (i - p) // 2
+                piece = log_residual(self.logs[j], self.params(z), self.offsets(zi)[j])
+                J[rows[j] : rows[j + 1], i] = (piece - pieces[j]) / h
+        return J
+
+    def solve(self):
+        return least_squares(
+            self.fun,
+            self.z0,
+            jac=self.jac,
+            bounds=(self.lower, self.upper),
+            max_nfev=60,
+            ftol=1e-6,
+            xtol=1e-6,
+        )
+
+
+def robust_start(
+    logs: Sequence[RigLog], params: Params, names: Sequence[str], start: dict[str, float]
+) -> dict[str, float]:
+    """The start for ``names``: ``start`` (the linear stage's values), and for each term it
+    sees poorly or not at all (STARTS) the value, its own or a coarse one, whose twin fits
+    ``logs`` best, one term at a time. A dead band keeps the total friction: F_c + C1 band
+    stays the linear F_c."""
+    chosen = {n: start[n] for n in names if n in start}
+    total = start["cart_friction"]
+    for name in names:
+        if name not in STARTS:
+            continue
+        best = None
+        for value in ((start[name],) if name in start else ()) + STARTS[name]:
+            trial = {**chosen, name: value}
+            if name == "drive_deadband":
+                trial["cart_friction"] = max(total - trial["motor_gain"] * value, 0.0)
+            cost = float(np.sum(residual(logs, params.replace(**trial)) ** 2))
+            if best is None or cost < best[0]:
+                best = (cost, trial)
+        chosen = best[1]
+    return chosen
+
+
+def _lower_bounds(names: Sequence[str]) -> np.ndarray:
+    """0 for each parameter, or just above it where 0 is not allowed."""
+    fields = param_fields()
+    return np.array([1e-6 if fields[n].metadata["lo_open"] else 0.0 for n in names])
 
 
 def fit(
@@ -196,47 +353,65 @@ def fit(
     validation: Sequence[RigLog],
     params: Params,
     structure: str = "coulomb",
+    rod: bool = False,
 ) -> Fit:
-    """Fit ``structure`` on ``train``, score it on ``validation``; latency from the scan."""
-    names = STRUCTURES[structure]
+    """Fit ``structure`` (and with ``rod`` the rod's mass and length) on ``train``, score it on
+    ``validation``; the latency from the scan. Each log's start offset (within a count of its
+    first reading) is fitted with it, for the training logs jointly with the parameters, for
+    the validation logs with the parameters held."""
+    names = STRUCTURES[structure] + (ROD if rod else ())
     start, latency0 = linear_start(train, params)
+    start = robust_start(train, params.replace(latency=latency0), names, start)
     step = params.physics_timestep
     grid = params.steps_per_period
 
-    def at(steps: int):
+    def at(steps: int, near=None):
+        """The fit at ``steps`` of latency, started from the linear start, or from ``near``
+        (a neighbouring latency's fit: it converges in a few iterations)."""
         base = params.replace(latency=steps * step)
-        x0 = np.array([start.get(n, getattr(base, n)) for n in names], float)
-        scale = np.array([max(abs(v), 0.05) for v in x0])
+        if near is None:
+            x0 = np.array([start.get(n, getattr(base, n)) for n in names], float)
+            problem = _Problem(train, base, names, x0)
+        else:
+            result, other = near
+            x0 = result.x[: len(names)] * other.scale
+            problem = _Problem(train, base, names, x0, other.offsets(result.x))
+        return problem.solve(), problem
 
-        def fun(z):
-            return residual(train, base.replace(**dict(zip(names, (z * scale).tolist()))))
-
-        result = least_squares(
-            fun, x0 / scale, bounds=(np.zeros(len(names)), np.inf), diff_step=1e-3, max_nfev=60
-        )
-        return result, base, scale
-
-    # The latency: walk the physics-step grid from the linear start's toward less residual
-    # (its estimate is biased by a step or two: finite differences smear the timing).
+    # The latency: fit at the linear start's (biased by a step or more: finite differences
+    # smear the timing, and static friction shifts it), then scan the whole physics-step grid
+    # with that fit's values held (one replay a latency), fit at the best, and walk the grid
+    # from there toward less residual.
     tried = {}
     k = round(latency0 / step)
     tried[k] = at(k)
+    result, problem = tried[k]
+    held, offsets = problem.params(result.x), problem.offsets(result.x)
+    scan = [
+        float(np.sum(residual(train, held.replace(latency=j * step), offsets) ** 2))
+        for j in range(grid + 1)
+    ]
+    if int(np.argmin(scan)) != k:
+        near, k = tried[k], int(np.argmin(scan))
+        tried[k] = at(k, near=near)
     for direction in (-1, 1):
         j = k + direction
         while 0 <= j <= grid:
-            tried[j] = at(j)
+            if j not in tried:
+                tried[j] = at(j, near=tried[j - direction])
             if tried[j][0].cost >= tried[j - direction][0].cost:
                 break
             j += direction
-    best = min(tried.values(), key=lambda r: r[0].cost)
-    result, base, scale = best
-    values = dict(zip(names, (result.x * scale).tolist()))
-    values["latency"] = base.latency
-    fitted = base.replace(**{n: values[n] for n in names})
-    n, p = len(result.fun), len(names)
-    sigma2 = 2 * result.cost / max(n - p, 1)
-    J = result.jac * (1.0 / scale)  # d residual / d parameter (physical units)
-    cov = np.linalg.pinv(J.T @ J) * sigma2
+    result, problem = min(tried.values(), key=lambda r: r[0].cost)
+    p = len(names)
+    values = dict(zip(names, (result.x[:p] * problem.scale).tolist()))
+    values["latency"] = problem.base.latency
+    fitted = problem.params(result.x)
+    n = len(result.fun)
+    sigma2 = 2 * result.cost / max(n - len(result.x), 1)
+    unscale = np.concatenate([1.0 / problem.scale, np.ones(len(result.x) - p)])
+    J = result.jac * unscale  # d residual / d parameter (physical units; offsets in counts)
+    cov = (np.linalg.pinv(J.T @ J) * sigma2)[:p, :p]
     half = 1.96 * np.sqrt(np.maximum(np.diag(cov), 0.0))
     d = np.sqrt(np.maximum(np.diag(cov), 1e-300))
     corr = cov / np.outer(d, d)
@@ -249,7 +424,10 @@ def fit(
         if abs(corr[i, j]) > 0.99:
             unidentified.append(f"{names[i]} and {names[j]} (correlation {corr[i, j]:+.3f})")
     train_rms = float(np.sqrt(np.mean(result.fun**2)))
-    val = residual(validation, fitted) if validation else result.fun
+    if validation:
+        val = residual(validation, fitted, fit_offsets(validation, fitted))
+    else:
+        val = result.fun
     return Fit(
         structure,
         names,

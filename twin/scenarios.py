@@ -71,6 +71,7 @@ START: dict[str, TwinStart] = {
     "kick": TwinStart((0.0, 0.0, 0.0, 0.0), (Disturbance(5.0, -2.0),)),
     "free": TwinStart((0.0, 0.0, math.pi - 0.3, 0.0)),
     "chirp": TwinStart((0.0, 0.0, math.pi, 0.0)),
+    "pulses": TwinStart((0.0, 0.0, math.pi, 0.0)),
     "ramp": TwinStart((0.0, 0.0, math.pi, 0.0)),
 }
 assert set(START) == set(SCENARIOS), "every scenario needs a start on the twin"

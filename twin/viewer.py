@@ -20,7 +20,7 @@ import mujoco
 import meshcat.transformations as tf
 import numpy as np
 
-from controller.modes import BRAKE, CHIRP, CODE, LQR, MODES, OFF, POLICY, RAMP, SWINGUP
+from controller.modes import BRAKE, CHIRP, CODE, LQR, MODES, OFF, POLICY, PULSES, RAMP, SWINGUP
 from controller.params import Params
 from controller.runlog import Row
 from twin.meshcat_server import RecordingWindow, start_server
@@ -35,6 +35,7 @@ MODE_COLOURS = {
     CHIRP: 0x9467BD,
     RAMP: 0x8C564B,
     POLICY: 0x17BECF,
+    PULSES: 0xBCBD22,
 }
 LAMP_ON = (0.0, 0.0, 0.045)  # on top of the cart
 LAMP_OFF = (0.0, 0.0, -0.02)  # inside the cart body, out of sight
