@@ -12,8 +12,11 @@ Rows (simulated seconds per wall second):
   log): the same trajectory, bit for bit;
 - the same model and supervisor through dm_control's control.Environment;
 - a batch of `hold` runs (twin.batch: SimBatch on mujoco.rollout) on 1 and on 2 threads,
-  counted as the sum of the rigs' simulated seconds.
-Ratios: closed loop / physics alone, single loop / dm_control loop, 2 threads / 1 thread.
+  counted as the sum of the rigs' simulated seconds;
+- the closed loop and the 2-thread batch again with Stribeck friction on
+  (`stribeck_friction` 0.3 N: the friction level is set before every physics step).
+Ratios: closed loop / physics alone, single loop / dm_control loop, 2 threads / 1 thread, and
+the cost of Stribeck friction (with it / without, no bar).
 """
 
 from __future__ import annotations
@@ -109,12 +112,18 @@ ROWS = (
     "closed loop hold, dm_control Environment",
     "batch, 1 thread",
     "batch, 2 threads",
+    "closed loop hold, Stribeck friction on",
+    "batch, 2 threads, Stribeck friction on",
 )
 RATIOS = (
     ("closed loop / physics alone", 1, 0, 0.9),
     ("single loop / dm_control loop", 1, 2, 2.0),
     ("batch 2 threads / 1 thread", 4, 3, 1.75),
+    ("closed loop: Stribeck on / off", 5, 1, None),
+    ("batch 2 threads: Stribeck on / off", 6, 4, None),
 )
+#: The static friction above the sliding level of the Stribeck rows, N.
+STRIBECK = 0.3
 
 
 def one_round(params: Params, seconds: float, size: int, first: bool) -> list[float]:
@@ -126,6 +135,8 @@ def one_round(params: Params, seconds: float, size: int, first: bool) -> list[fl
         dm_control_loop(params, seconds),
         batch(params, seconds / 4, size, 1),
         batch(params, seconds / 4, size, 2),
+        closed_loop(params.replace(stribeck_friction=STRIBECK), seconds)[0],
+        batch(params.replace(stribeck_friction=STRIBECK), seconds / 4, size, 2),
     ]
 
 
@@ -150,10 +161,8 @@ def main(argv: list[str] | None = None) -> int:
     for name, top, bottom, bar in RATIOS:
         ratios = [r[top] / r[bottom] for r in rounds]
         median = statistics.median(ratios)
-        print(
-            f"{name:44s} {median:23.2f} {min(ratios):8.2f} {max(ratios):8.2f}  "
-            f">={bar:g} {'ok' if median >= bar else 'BELOW'}"
-        )
+        verdict = "-" if bar is None else f">={bar:g} {'ok' if median >= bar else 'BELOW'}"
+        print(f"{name:44s} {median:23.2f} {min(ratios):8.2f} {max(ratios):8.2f}  {verdict}")
     return 0
 
 

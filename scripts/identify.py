@@ -8,11 +8,12 @@ Logs come from open-loop excitation with the rod hanging, on the twin or on the 
 (the drive, the sliding and static friction, the rod), `pulses` (their coasts tell a drive dead
 band from the rack's friction) and `ramp` (the breakaway). Fit them jointly. Each model
 structure is fitted on the training logs and scored on the validation logs (every third log; a
-single log is cut 70/30 in time); the structure with the least validation residual is written
-as flat ``key = value`` TOML, keys as in controller/params.py, with each value's 95 % interval
-as a comment. Each log's start, known only to within a count, is fitted with it. The residual
-is in encoder counts: 0.29 counts RMS is perfect quantisation, sqrt(0.29^2 + noise^2) with
-sensor noise. ``--rod`` also fits the rod's mass and length.
+single log is cut 70/30 in time). Of the structures whose validation residual is within 2 % of
+the least, the one with the fewest parameters is written as flat ``key = value`` TOML, keys as
+in controller/params.py, with each value's 95 % interval as a comment. Each log's start,
+known only to within a count, is fitted with it. The residual is in encoder counts: 0.29
+counts RMS is perfect quantisation, sqrt(0.29^2 + noise^2) with sensor noise. ``--rod`` also
+fits the rod's mass and length.
 """
 
 from __future__ import annotations
@@ -24,7 +25,16 @@ from pathlib import Path
 from cli import add_param_args, check_writable, fail, params_from_args
 
 from controller.runlog import read_log
-from twin.identify import QUANTISATION_FLOOR, STRUCTURES, RigLog, fit, split, to_toml
+from twin.identify import (
+    PARSIMONY,
+    QUANTISATION_FLOOR,
+    STRUCTURES,
+    RigLog,
+    choose,
+    fit,
+    split,
+    to_toml,
+)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -62,7 +72,7 @@ def main(argv: list[str] | None = None) -> int:
         except ValueError as exc:
             fail(str(exc), code=1)
     wall = time.perf_counter() - t0
-    best = min(fits, key=lambda f: f.validation_rms)
+    best = choose(fits)
     print(
         f"{len(logs)} logs: train {[log.name for log in train]}, validation "
         f"{[log.name for log in validation] or 'the last 30 % of the log'}"
@@ -78,7 +88,10 @@ def main(argv: list[str] | None = None) -> int:
     if best.unidentified:
         print(f"not identified by these logs: {'; '.join(best.unidentified)}")
     Path(args.out).write_text(to_toml(fits, best))
-    print(f"best: {best.structure}; wrote {args.out} ({wall:.1f} s)")
+    print(
+        f"best: {best.structure} (the fewest parameters within {PARSIMONY:.0%} of the least "
+        f"validation residual); wrote {args.out} ({wall:.1f} s)"
+    )
     return 0
 
 

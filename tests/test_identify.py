@@ -7,13 +7,24 @@ import math
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 
 from controller.overrides import load_params
 from controller.params import Params
 from controller.runlog import RunLog
 from tests.common import ROOT
-from twin.identify import QUANTISATION_FLOOR, RigLog, fit, split
+from twin.identify import (
+    QUANTISATION_FLOOR,
+    ROD,
+    STRUCTURES,
+    Fit,
+    RigLog,
+    choose,
+    fit,
+    fit_bounds,
+    split,
+)
 from twin.scenarios import run_scenario
 
 HIDDEN = dict(motor_gain=0.58, motor_damping=3.1, cart_friction=0.95, latency=0.006)
@@ -120,6 +131,7 @@ def test_the_structure_that_made_the_log_fits_it_best(structure, changes, excita
     right = fit(train, validation, Params(), structure)
     wrong = fit(train, validation, Params(), "coulomb")
     assert right.validation_rms < wrong.validation_rms
+    assert choose([wrong, right]) is right  # what identify.py writes
     assert right.validation_rms <= 1.5 * QUANTISATION_FLOOR
     assert wrong.validation_rms > 1.5 * QUANTISATION_FLOOR
     for name, value in {**changes, **HIDDEN}.items():
@@ -144,3 +156,29 @@ def test_identify_rejects_a_file_that_is_not_a_log(tmp_path):
     )
     assert r.returncode == 2 and "notes.csv" in r.stderr and "Traceback" not in r.stderr
     assert not (tmp_path / "f.toml").exists()
+
+
+def test_every_fit_bound_is_a_value_the_parameters_accept():
+    """The fit stays inside each parameter's range (a fit that wandered past one stopped
+    identify.py with a ParamError), and a Stribeck velocity no slower than 1 mm/s."""
+    names = sorted({n for names in STRUCTURES.values() for n in names} | set(ROD))
+    lower, upper = fit_bounds(names)
+    for name, lo, hi in zip(names, lower, upper):
+        Params().replace(**{name: float(lo)})
+        if math.isfinite(hi):
+            Params().replace(**{name: float(hi)})
+    assert dict(zip(names, lower))["stribeck_velocity"] == 1e-3
+
+
+def test_a_richer_structure_must_beat_the_simpler_by_more_than_two_percent():
+    """An extra term that fits noise (a dead band of 1e-6 V that lowers the residual 1 %) does
+    not win; one that lowers it 5 % does."""
+
+    def made(structure, rms):
+        names = STRUCTURES[structure]
+        return Fit(structure, names, {}, {}, np.eye(len(names)), rms, rms)
+
+    coulomb = made("coulomb", 0.598)
+    assert choose([coulomb, made("deadband", 0.591)]) is coulomb
+    better = made("deadband", 0.568)
+    assert choose([coulomb, better]) is better

@@ -47,3 +47,27 @@ def test_twin_converges_to_eq7_at_first_order(name, init):
     for coarse, fine in zip(errors, errors[1:]):
         for k in (0, 1):
             assert 1.9 < coarse[k] / fine[k] < 2.1, (name, errors)
+
+
+def test_pulses_alternate_in_sign_with_coasts_at_zero_volts():
+    """Seeded: the same seed gives the same programme; each pulse is 1.5-4 V, of the other
+    sign from the one before, 0.15-0.4 s long, and followed by 0.3-0.8 s at 0 V."""
+    from controller.estimator import Observation
+    from controller.openloop import Pulses
+
+    a, b, c = Pulses(seed=4), Pulses(seed=4), Pulses(seed=5)
+    assert a.edges == b.edges and a.edges != c.edges
+    pulses = a.edges[0::2]
+    coasts = a.edges[1::2]
+    assert len(pulses) >= 10  # over 10 s
+    assert all(1.5 <= abs(v) <= 4.0 for _, v in pulses)
+    assert all(v1 * v2 < 0 for (_, v1), (_, v2) in zip(pulses, pulses[1:]))
+    assert all(v == 0.0 for _, v in coasts)
+    for (t_on, _), (t_off, _), (t_next, _) in zip(pulses, coasts, pulses[1:]):
+        assert 0.15 <= t_off - t_on <= 0.4 and 0.3 <= t_next - t_off <= 0.8
+
+    def volts(t):
+        return a(Observation(t, 0.0, 0.0, 0.0, 0.0))[0]
+
+    assert volts(pulses[1][0] + 0.01) == pulses[1][1]
+    assert volts(coasts[1][0] + 0.01) == 0.0

@@ -136,10 +136,15 @@ def linear_start(logs: Sequence[RigLog], params: Params) -> tuple[dict[str, floa
     for steps in range(params.steps_per_period + 1):
         latency = steps * params.physics_timestep
         A, y, v = _regression(logs, params, latency)
+        coef, *_ = np.linalg.lstsq(A, y, rcond=None)
+        fits = [(float(np.sum((A @ coef - y) ** 2)), (*coef, 0.0), params.stribeck_velocity)]
         for v_s in LINEAR_STRIBECK_VELOCITIES:
             B = np.column_stack([A, -np.sign(v) * np.exp(-((v / v_s) ** 2))])
             coef, *_ = np.linalg.lstsq(B, y, rcond=None)
-            ssr = float(np.sum((B @ coef - y) ** 2))
+            # a column the sliding samples barely see can take any size: keep it plausible
+            if coef[2] >= 0 and 0 <= coef[3] <= max(2 * coef[2], 0.5):
+                fits.append((float(np.sum((B @ coef - y) ** 2)), tuple(coef), v_s))
+        for ssr, coef, v_s in fits:
             if best is None or ssr < best[0]:
                 best = (ssr, coef, latency, v_s)
     _, (c1, c2, fc, excess), latency, v_s = best
@@ -260,10 +265,13 @@ class _Problem:
         offsets0 = np.zeros(2 * len(self.logs)) if offsets0 is None else np.ravel(offsets0)
         self.z0 = np.concatenate([x0 / self.scale, offsets0])
         p = len(self.names)
+        lower, upper = fit_bounds(self.names)
+        # x0 may sit on a bound (a term started at 0): keep it inside, as least_squares needs
+        self.z0[:p] = np.clip(self.z0[:p], lower / self.scale, upper / self.scale)
         self.lower = np.concatenate(
-            [_lower_bounds(self.names) / self.scale, np.full(2 * len(self.logs), -START_OFFSET)]
+            [lower / self.scale, np.full(2 * len(self.logs), -START_OFFSET)]
         )
-        self.upper = np.concatenate([np.full(p, np.inf), np.full(2 * len(self.logs), START_OFFSET)])
+        self.upper = np.concatenate([upper / self.scale, np.full(2 * len(self.logs), START_OFFSET)])
         self._cache: tuple[bytes, list[np.ndarray]] | None = None
 
     def params(self, z: np.ndarray) -> Params:
@@ -342,10 +350,25 @@ def robust_start(
     return chosen
 
 
-def _lower_bounds(names: Sequence[str]) -> np.ndarray:
-    """0 for each parameter, or just above it where 0 is not allowed."""
+#: Fit ranges narrower than the parameters' own: a Stribeck velocity below 1 mm/s would put
+#: the static level only on a cart at exact rest, where the fit cannot see it.
+FIT_RANGES: dict[str, tuple[float, float]] = {"stribeck_velocity": (1e-3, 0.5)}
+
+
+def fit_bounds(names: Sequence[str]) -> tuple[np.ndarray, np.ndarray]:
+    """(lower, upper) for each parameter: its allowed range in controller/params.py (just
+    above 0 where 0 is not allowed), or FIT_RANGES."""
     fields = param_fields()
-    return np.array([1e-6 if fields[n].metadata["lo_open"] else 0.0 for n in names])
+    lower, upper = [], []
+    for name in names:
+        meta = fields[name].metadata
+        lo = meta["lo"] if meta["lo"] is not None else -np.inf
+        lo = lo + 1e-6 if meta["lo_open"] else lo
+        hi = meta["hi"] if meta["hi"] is not None else np.inf
+        lo, hi = FIT_RANGES.get(name, (lo, hi))
+        lower.append(lo)
+        upper.append(hi)
+    return np.array(lower, float), np.array(upper, float)
 
 
 def fit(
@@ -411,7 +434,11 @@ def fit(
     sigma2 = 2 * result.cost / max(n - len(result.x), 1)
     unscale = np.concatenate([1.0 / problem.scale, np.ones(len(result.x) - p)])
     J = result.jac * unscale  # d residual / d parameter (physical units; offsets in counts)
-    cov = (np.linalg.pinv(J.T @ J) * sigma2)[:p, :p]
+    # (J^T J)^-1 from the SVD, keeping the small singular values: a direction the logs do not
+    # see gets a huge variance (a pseudo-inverse would give it none)
+    _, sv, vt = np.linalg.svd(J, full_matrices=False)
+    sv = np.maximum(sv, 1e-12 * max(sv.max(), 1e-300))
+    cov = ((vt.T / sv**2) @ vt * sigma2)[:p, :p]
     half = 1.96 * np.sqrt(np.maximum(np.diag(cov), 0.0))
     d = np.sqrt(np.maximum(np.diag(cov), 1e-300))
     corr = cov / np.outer(d, d)
@@ -420,6 +447,13 @@ def fit(
         for name, h in zip(names, half)
         if h > max(abs(values[name]), 1e-9)
     ]
+    lower, upper = fit_bounds(names)
+    for name, lo, hi in zip(names, lower, upper):  # 0 at a bound of 0 says "none of it"
+        at_end = (lo > 0 and np.isclose(values[name], lo, rtol=1e-3)) or np.isclose(
+            values[name], hi, rtol=1e-3
+        )
+        if at_end:
+            unidentified.append(f"{name} (at the end of its fit range, {values[name]:.4g})")
     for i, j in zip(*np.triu_indices(p, 1)):
         if abs(corr[i, j]) > 0.99:
             unidentified.append(f"{names[i]} and {names[j]} (correlation {corr[i, j]:+.3f})")
@@ -438,6 +472,21 @@ def fit(
         float(np.sqrt(np.mean(val**2))),
         tuple(log.name for log in train),
         unidentified,
+    )
+
+
+#: A richer structure is chosen only when its validation residual beats a simpler one's by
+#: more than this share (else the extra term is fitting the noise).
+PARSIMONY = 0.02
+
+
+def choose(fits: Sequence[Fit]) -> Fit:
+    """The structure to write: of those whose validation residual is within PARSIMONY of the
+    least, the one with the fewest parameters (the first of equals, in STRUCTURES order)."""
+    least = min(f.validation_rms for f in fits)
+    return min(
+        (f for f in fits if f.validation_rms <= least * (1 + PARSIMONY)),
+        key=lambda f: len(f.names),
     )
 
 
