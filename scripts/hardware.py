@@ -88,6 +88,13 @@ def main(argv: list[str] | None = None) -> int:
         + ", ".join(f"{name} {get_scenario(name).duration:g}" for name in RIG_SCENARIOS)
         + ")",
     )
+    parser.add_argument(
+        "--seed",
+        type=int,
+        default=0,
+        help="seeds the excitation (chirp's phase and amplitude, the pulses): a different "
+        "seed a log gives the identification different excitations",
+    )
     parser.add_argument("--log", metavar="PATH.csv", help="write the run log as CSV")
     parser.add_argument("--json", action="store_true", help="last line: metrics as JSON")
     parser.add_argument(
@@ -139,7 +146,10 @@ def _run(args) -> int:
             code=2,
         )
     check_writable(args.log, "--log")
-    controller = policy_from_args(args, params) or build_controller(scenario, params)
+    # the excitations span the run's duration, as on the twin (sim.py)
+    controller = policy_from_args(args, params) or build_controller(
+        scenario, params, seed=args.seed, duration=duration
+    )
     if args.drill_fault_at is not None:
         controller = DrillFault(controller, args.drill_fault_at)
     pacer = RealTimePacer(params.control_period)

@@ -32,6 +32,7 @@ from twin.identify import (
     RigLog,
     choose,
     fit,
+    misfit,
     split,
     to_toml,
 )
@@ -87,6 +88,8 @@ def main(argv: list[str] | None = None) -> int:
     print(f"residuals in counts; the quantisation floor is {QUANTISATION_FLOOR:.3f}")
     if best.unidentified:
         print(f"not identified by these logs: {'; '.join(best.unidentified)}")
+    if misfit(best):
+        print(f"WARNING: {misfit(best)}")
     Path(args.out).write_text(to_toml(fits, best))
     print(
         f"best: {best.structure} (the fewest parameters within {PARSIMONY:.0%} of the least "

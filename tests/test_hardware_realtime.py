@@ -243,13 +243,18 @@ def test_hardware_hold_waits_for_the_rod_instead_of_swinging_up(tmp_path):
 
 
 def test_the_excitations_run_on_the_rig_with_the_twins_columns(tmp_path):
-    """hardware.py --scenario chirp: the open-loop excitation over the line, inside the cap,
-    with the columns a twin's chirp log has (then the rig's own)."""
+    """hardware.py --scenario chirp --seed 3: the open-loop excitation over the line, inside
+    the cap, with the columns a twin's chirp log has (then the rig's own); the seed reaches
+    the chirp, and the chirp spans the run's 3 s, as on the twin."""
+    from controller.estimator import Observation
+    from controller.openloop import Chirp
     from controller.runlog import BASE_COLUMNS
 
     log = tmp_path / "rig.csv"
     with EmulatorProcess() as emu:  # the rod hangs at rest
-        r = hardware(emu.port, "--scenario", "chirp", "--duration", "3", "--log", str(log))
+        r = hardware(
+            emu.port, "--scenario", "chirp", "--seed", "3", "--duration", "3", "--log", str(log)
+        )
         emu.settle()
     if r.returncode != 0 and stopped_by_a_freeze(r, emu):
         pytest.skip("the machine froze the run (measured); the stop was the safe one")
@@ -258,6 +263,13 @@ def test_the_excitations_run_on_the_rig_with_the_twins_columns(tmp_path):
     assert len(rows) == 150 and {row["mode"] for row in rows} == {"chirp"}
     volts = [abs(float(row["u"])) for row in rows]
     assert 1.0 < max(volts) <= Params().excitation_voltage
+
+    def chirp(seed, row):  # the volts the chirp asks at the row's t
+        return Chirp(duration=3.0, seed=seed)(Observation(float(row["t"]), 0, 0, 0, 0))[0]
+
+    head = rows[:20]  # the cart is mid-rack: no braking
+    assert all(float(row["u_cmd"]) == pytest.approx(chirp(3, row), abs=1e-9) for row in head)
+    assert max(abs(float(row["u_cmd"]) - chirp(0, row)) for row in head) > 0.5
 
 
 def test_hardware_shadow_reports_its_prediction_error(tmp_path):

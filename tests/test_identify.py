@@ -23,6 +23,7 @@ from twin.identify import (
     choose,
     fit,
     fit_bounds,
+    misfit,
     split,
 )
 from twin.scenarios import run_scenario
@@ -182,3 +183,13 @@ def test_a_richer_structure_must_beat_the_simpler_by_more_than_two_percent():
     assert choose([coulomb, made("deadband", 0.591)]) is coulomb
     better = made("deadband", 0.568)
     assert choose([coulomb, better]) is better
+
+
+def test_a_fit_far_above_the_floor_is_called_a_misfit_with_what_to_try():
+    names = STRUCTURES["stribeck"]
+    fitted = Fit("stribeck", names, {}, {}, np.eye(len(names)), 0.6, 0.6)
+    assert misfit(fitted) is None  # 0.5 counts of sensor noise: 2 floors
+    # logs of a 0.55 m rod fitted as a 0.6 m one leave 28 counts (see the closing note)
+    wrong_rod = Fit("stribeck", names, {}, {}, np.eye(len(names)), 33.0, 28.3)
+    message = misfit(wrong_rod)
+    assert "98x the quantisation floor" in message and "--rod" in message

@@ -480,6 +480,24 @@ def fit(
 PARSIMONY = 0.02
 
 
+#: A best validation residual past this many quantisation floors means the model misses
+#: something the logs show (0.5 counts of sensor noise alone gives 2 floors).
+MISFIT_FLOORS = 3.0
+
+
+def misfit(best: Fit) -> str | None:
+    """What to say when even the best structure leaves far more than the floor, else None."""
+    ratio = best.validation_rms / QUANTISATION_FLOOR
+    if ratio <= MISFIT_FLOORS:
+        return None
+    return (
+        f"the best structure ({best.structure}) leaves {best.validation_rms:.2f} counts RMS, "
+        f"{ratio:.0f}x the quantisation floor: the model misses something these logs show. "
+        "Try --rod (a rod other than 0.06 kg, 0.6 m), the other structures, or check the "
+        "logs (a rod that was still swinging at the start, a cart that hit an end stop)"
+    )
+
+
 def choose(fits: Sequence[Fit]) -> Fit:
     """The structure to write: of those whose validation residual is within PARSIMONY of the
     least, the one with the fewest parameters (the first of equals, in STRUCTURES order)."""
@@ -519,6 +537,8 @@ def to_toml(fits: Sequence[Fit], best: Fit) -> str:
         lines.append(f"#   {other.structure:9s} validation {other.validation_rms:.3f} counts")
     if best.unidentified:
         lines.append(f"# not identified by these logs: {'; '.join(best.unidentified)}")
+    if misfit(best):
+        lines.append(f"# WARNING: {misfit(best)}")
     for name in best.names:
         lines.append(f"{name} = {best.values[name]!r}  # +/- {best.intervals[name]:.3g} (95 %)")
     lines.append(f"latency = {best.values['latency']!r}  # scanned on the physics-step grid")
