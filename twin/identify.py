@@ -1,4 +1,4 @@
-"""Identification of the twin's drive and friction from rig logs (issue #12).
+"""Identification of the twin's drive, friction and rod from rig logs (issue #12).
 
 Only what a rig's log has is used: the encoder counts, the MCU's timestamps and the applied
 volts. Columns of the true state, where a twin's log has them, are ignored.
@@ -8,23 +8,31 @@ The fit has two stages:
 1. **A linear start.** On the samples where the cart slides (the sign of its velocity is
    sure), the cart's equation of motion with the rod's reaction,
    (M + m) x_ddot + m l/2 (theta_ddot cos theta - theta_dot^2 sin theta)
-   = C1 u_eff - C2 x_dot - F_c sgn(x_dot),
-   is linear in (C1, C2, F_c); velocities and accelerations are finite differences of the
-   counts, and u_eff is the volts that acted over the samples for a given latency. Each
-   latency on the physics-step grid is tried; the least residual gives the start. This avoids
-   the local minima a naive start falls into.
+   = C1 u_eff - C2 x_dot - (F_c + F_s exp(-(x_dot / v_s)^2)) sgn(x_dot),
+   is linear in (C1, C2, F_c, F_s) for a given Stribeck velocity v_s; velocities and
+   accelerations are finite differences of the counts, and u_eff is the volts that acted over
+   the samples for a given latency. Each latency on the physics-step grid and each v_s of a
+   short list is tried (and the fit without F_s); the least residual gives the start. Terms
+   this stage sees poorly or not at all (a dead band, static friction, hinge damping) then
+   start from a coarse grid scored by the twin's own residual (:func:`robust_start`). This
+   avoids the local minima a naive start falls into.
 2. **The twin itself.** From that start, ``scipy.optimize.least_squares`` adjusts the
-   parameters so that the twin, fed the logged volts from the logged start, retraces the
-   logged counts, at the start's latency and its neighbours. The residual is in counts, so its
-   RMS compares directly with the quantisation floor, 1/sqrt(12) = 0.29 counts.
+   parameters, and each training log's start (within a count of its first reading), so that
+   the twin, fed the logged volts, retraces the logged counts. The latency is scanned on the
+   physics-step grid: a fit at the start's latency, a scan of the grid with its values held,
+   then a walk from the best toward less residual. The residual is in counts, so its RMS
+   compares directly with the quantisation floor, 1/sqrt(12) = 0.29 counts.
 
 scipy's least squares is used rather than MuJoCo's own system identification tools because the
-model to fit is the twin as the project runs it (SimRig, with its latency and PWM), which a
-residual function reproduces in a few lines, and scipy gives the Jacobian for the intervals.
+model to fit is the twin as the project runs it (SimRig, with its latency, PWM and Stribeck
+friction set every physics step), which a residual function reproduces in a few lines, and
+scipy gives the Jacobian for the intervals.
 
-Model structures: ``coulomb`` (C1, C2, F_c), ``deadband`` (+ drive_deadband) and ``hinge``
-(+ rod_damping). Each is fitted on the training logs and scored on the validation logs.
-"""
+Model structures (STRUCTURES): ``coulomb`` (C1, C2, F_c), ``deadband`` (+ drive_deadband),
+``stribeck`` (+ stribeck_friction, stribeck_velocity) and ``hinge`` (+ rod_damping); ``rod``
+adds rod_mass and rod_length to any. Each is fitted on the training logs and scored on the
+validation logs, whose starts are fitted with the parameters held; :func:`choose` prefers the
+simpler of two structures that score within 2 %."""
 
 from __future__ import annotations
 
