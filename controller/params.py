@@ -259,6 +259,15 @@ class Params:
         24.0,
         lo_open=True,
     )
+    ramp_peak: float = _p(
+        3.0,
+        "V",
+        "assumption: the breakaway `ramp` rises to this (capped at excitation_voltage); "
+        "raise it for a rig whose static friction needs more than 3 V to break away",
+        0.0,
+        24.0,
+        lo_open=True,
+    )
     fallback: str = _p(
         "swingup",
         "-",

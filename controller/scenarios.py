@@ -98,8 +98,8 @@ SCENARIOS: dict[str, Scenario] = {
         ),
         Scenario(
             "ramp",
-            "open loop: a slow triangle of volts, 0 -> +3 V -> -3 V -> 0, on the hanging rod: "
-            "the breakaway in each direction",
+            "open loop: a slow triangle of volts, 0 -> +3 V -> -3 V -> 0 (ramp_peak), on the "
+            "hanging rod: the breakaway in each direction",
             20.0,
             controller="ramp",
         ),
@@ -137,7 +137,9 @@ def build_controller(
     programmes = {
         "zero": ZeroVolts,
         "chirp": lambda: Chirp(duration=duration, seed=seed),
-        "ramp": lambda: Ramp(peak=min(3.0, params.excitation_voltage), duration=duration),
+        "ramp": lambda: Ramp(
+            peak=min(params.ramp_peak, params.excitation_voltage), duration=duration
+        ),
         "pulses": lambda: Pulses(
             lo=min(1.5, params.excitation_voltage),
             hi=min(4.0, params.excitation_voltage),

@@ -71,3 +71,22 @@ def test_pulses_alternate_in_sign_with_coasts_at_zero_volts():
 
     assert volts(pulses[1][0] + 0.01) == pulses[1][1]
     assert volts(coasts[1][0] + 0.01) == 0.0
+
+
+@pytest.mark.parametrize("peak, breaks", [(3.0, False), (5.0, True)])
+def test_the_ramp_breaks_the_cart_away_at_the_static_friction(peak, breaks):
+    """`ramp` on a rig whose static friction is 1.12 + 1.0 N: the default 3 V peak
+    (1.875 N) never moves it; with ramp_peak = 5 V the cart breaks away at F_s / C1 = 3.39 V
+    (within 0.15 V: a PWM step, and the two counts it must move)."""
+    from twin.scenarios import run_scenario
+
+    p = Params().replace(cart_friction=1.12, stribeck_friction=1.0, ramp_peak=peak)
+    _, log = run_scenario("ramp", p, 0, init=(0.0, 0.0, np.pi, 0.0))
+    a = log.arrays()
+    ramp = a["mode"] == "ramp"  # (a cart that breaks away runs into the rail braking)
+    assert np.abs(a["u"][ramp]).max() == pytest.approx(peak, abs=0.1)
+    moved = np.flatnonzero(np.abs(a["x_counts"] - a["x_counts"][0]) >= 2)
+    assert bool(len(moved)) is breaks
+    if breaks:
+        static = (p.cart_friction + p.stribeck_friction) / p.motor_gain
+        assert a["u"][moved[0]] == pytest.approx(static, abs=0.15)
