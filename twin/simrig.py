@@ -249,8 +249,8 @@ class SimBatch(Rig):
         self.inits = [check_state(s, params) for s in inits]
         self.seeds, self.models, self.nthread = list(seeds), list(models), nthread
         self.size = len(self.inits)
-        # Stribeck friction changes each rig's frictionloss every stretch of steps: each rig
-        # gets its own copy of its model, and keeps its sliding level.
+        # Stribeck friction changes each rig's frictionloss every physics step: each rig gets
+        # its own copy of its model, and keeps its sliding level.
         self._stribeck = params.stribeck_friction > 0.0
         self._sliding = np.array([m.dof_frictionloss[CART] for m in self.models])
         if self._stribeck:
