@@ -126,7 +126,8 @@ def _excite_once_more_if_lost(port: str, params, args, k: int, folder: Path) -> 
 
 
 def _fit(paths: list[Path], params, out: Path) -> None:
-    from twin.identify import RigLog, fit, split, to_toml
+    from twin.fit_report import to_toml
+    from twin.identify import RigLog, fit, split
 
     logs = [RigLog.from_arrays(p.name, read_log(p)) for p in paths]
     train, validation = split(logs)

@@ -25,17 +25,8 @@ from pathlib import Path
 from cli import add_param_args, check_writable, fail, params_from_args
 
 from controller.runlog import read_log
-from twin.identify import (
-    PARSIMONY,
-    QUANTISATION_FLOOR,
-    STRUCTURES,
-    RigLog,
-    choose,
-    fit,
-    misfit,
-    split,
-    to_toml,
-)
+from twin.fit_report import PARSIMONY, QUANTISATION_FLOOR, choose, misfit, to_toml
+from twin.identify import STRUCTURES, RigLog, fit, split
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -88,8 +79,8 @@ def main(argv: list[str] | None = None) -> int:
     print(f"residuals in counts; the quantisation floor is {QUANTISATION_FLOOR:.3f}")
     if best.unidentified:
         print(f"not identified by these logs: {'; '.join(best.unidentified)}")
-    if misfit(best):
-        print(f"WARNING: {misfit(best)}")
+    if warning := misfit(best):
+        print(f"WARNING: {warning}")
     Path(args.out).write_text(to_toml(fits, best))
     print(
         f"best: {best.structure} (the fewest parameters within {PARSIMONY:.0%} of the least "

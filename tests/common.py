@@ -1,8 +1,10 @@
-"""What several test modules share: the repository root and independent references (the
-paper's published gains, a bit-by-bit CRC)."""
+"""What several test modules share: the repository root, running a script as a user does,
+and independent references (the paper's published gains, a bit-by-bit CRC)."""
 
 from __future__ import annotations
 
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -10,6 +12,14 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 #: The paper's eq. (12): u = 10 X + 16.099 X_dot + 74.049 theta + 14.815 theta_dot, as u = -K x.
 PAPER_K = np.array([-10.0, -16.099, -74.049, -14.815])
+
+
+def run_script(*args: str, timeout: float = 120) -> subprocess.CompletedProcess:
+    """``python ARGS...`` from the repository root (``args[0]`` is the script), its output
+    captured as text."""
+    return subprocess.run(
+        [sys.executable, *args], cwd=ROOT, capture_output=True, text=True, timeout=timeout
+    )
 
 
 def crc16_bitwise(data: bytes) -> int:

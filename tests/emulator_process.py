@@ -8,9 +8,8 @@ import subprocess
 import sys
 import threading
 import time
-from pathlib import Path
 
-ROOT = Path(__file__).resolve().parent.parent
+from tests.common import ROOT
 
 
 class EmulatorProcess:

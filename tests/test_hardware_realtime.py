@@ -19,20 +19,15 @@ import pytest
 from controller.params import Params
 from controller.rig import quantise_volts
 from hardware.serial_rig import LatencyTimerWarning, SerialRig, latency_warning
-from tests.emulator_process import ROOT, EmulatorProcess, froze, stopped_by_a_freeze
+from tests.common import ROOT, run_script
+from tests.emulator_process import EmulatorProcess, froze, stopped_by_a_freeze
 
 P = Params()
 pytestmark = pytest.mark.xdist_group("realtime")
 
 
 def hardware(port: str, *args: str, timeout: float = 90) -> subprocess.CompletedProcess:
-    return subprocess.run(
-        [sys.executable, "scripts/hardware.py", "--port", port, *args],
-        cwd=ROOT,
-        capture_output=True,
-        text=True,
-        timeout=timeout,
-    )
+    return run_script("scripts/hardware.py", "--port", port, *args, timeout=timeout)
 
 
 def wait_until(condition, timeout: float) -> bool:
@@ -302,28 +297,22 @@ def test_commission_runs_end_to_end_against_the_emulator(tmp_path):
 
     damping = "rod_damping=0.002"  # a bearing that lets the rod come to rest between runs
     with EmulatorProcess("--faults", "push=1.0,tilt=3.5", "--set", damping) as emu:
-        r = subprocess.run(
-            [
-                sys.executable,
-                "scripts/commission.py",
-                "--port",
-                emu.port,
-                "--name",
-                "emu",
-                "--rigs",
-                str(tmp_path),
-                "--chirps",
-                "3",
-                "--chirp-seconds",
-                "8",
-                "--wait",
-                "8",
-                "--set",
-                damping,
-            ],
-            cwd=ROOT,
-            capture_output=True,
-            text=True,
+        r = run_script(
+            "scripts/commission.py",
+            "--port",
+            emu.port,
+            "--name",
+            "emu",
+            "--rigs",
+            str(tmp_path),
+            "--chirps",
+            "3",
+            "--chirp-seconds",
+            "8",
+            "--wait",
+            "8",
+            "--set",
+            damping,
             timeout=600,
         )
         emu.settle()

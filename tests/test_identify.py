@@ -4,8 +4,6 @@ true-state columns blanked); the fit recovers them, and picks the right friction
 from __future__ import annotations
 
 import math
-import subprocess
-import sys
 
 import numpy as np
 import pytest
@@ -13,19 +11,9 @@ import pytest
 from controller.overrides import load_params
 from controller.params import Params
 from controller.runlog import RunLog
-from tests.common import ROOT
-from twin.identify import (
-    QUANTISATION_FLOOR,
-    ROD,
-    STRUCTURES,
-    Fit,
-    RigLog,
-    choose,
-    fit,
-    fit_bounds,
-    misfit,
-    split,
-)
+from tests.common import run_script
+from twin.fit_report import QUANTISATION_FLOOR, Fit, choose, misfit
+from twin.identify import ROD, STRUCTURES, RigLog, fit, fit_bounds, split
 from twin.scenarios import run_scenario
 
 HIDDEN = dict(motor_gain=0.58, motor_damping=3.1, cart_friction=0.95, latency=0.006)
@@ -63,20 +51,14 @@ def test_identify_recovers_the_hidden_drive_friction_and_rod(tmp_path):
     )
     paths = _logs(tmp_path, truth)
     out = tmp_path / "fit.toml"
-    r = subprocess.run(
-        [
-            sys.executable,
-            "scripts/identify.py",
-            *map(str, paths),
-            "--structures",
-            "coulomb",
-            "--rod",
-            "--out",
-            str(out),
-        ],
-        cwd=ROOT,
-        capture_output=True,
-        text=True,
+    r = run_script(
+        "scripts/identify.py",
+        *map(str, paths),
+        "--structures",
+        "coulomb",
+        "--rod",
+        "--out",
+        str(out),
         timeout=600,
     )
     assert r.returncode == 0, r.stdout + r.stderr
@@ -94,12 +76,8 @@ def test_identify_recovers_the_hidden_drive_friction_and_rod(tmp_path):
 
     # The drift gate: against the default twin this rig's log fails; with the fit it passes.
     def gate(*extra):
-        return subprocess.run(
-            [sys.executable, "scripts/compare.py", str(paths[2]), "--out", str(tmp_path), *extra],
-            cwd=ROOT,
-            capture_output=True,
-            text=True,
-            timeout=300,
+        return run_script(
+            "scripts/compare.py", str(paths[2]), "--out", str(tmp_path), *extra, timeout=300
         )
 
     drifted, fitted_run = gate(), gate("--params", str(out))
@@ -148,13 +126,7 @@ def test_a_log_without_motion_is_a_clear_error(tmp_path):
 def test_identify_rejects_a_file_that_is_not_a_log(tmp_path):
     bad = tmp_path / "notes.csv"
     bad.write_text("a,b\n1,2\n")
-    r = subprocess.run(
-        [sys.executable, "scripts/identify.py", str(bad), "--out", str(tmp_path / "f.toml")],
-        cwd=ROOT,
-        capture_output=True,
-        text=True,
-        timeout=60,
-    )
+    r = run_script("scripts/identify.py", str(bad), "--out", str(tmp_path / "f.toml"), timeout=60)
     assert r.returncode == 2 and "notes.csv" in r.stderr and "Traceback" not in r.stderr
     assert not (tmp_path / "f.toml").exists()
 

@@ -6,12 +6,10 @@ policy from K = 0 on the vector environment; the policy then holds the rod for t
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
 
 import pytest
 
-from tests.common import ROOT
+from tests.common import run_script
 from tests.emulator_process import EmulatorProcess, froze, stopped_by_a_freeze
 
 # One worker learns once for both tests; the real-time one runs with the other worker idle.
@@ -21,33 +19,21 @@ pytestmark = pytest.mark.xdist_group("realtime")
 @pytest.fixture(scope="module")
 def learnt(tmp_path_factory):
     out = tmp_path_factory.mktemp("cma") / "learnt_policy.py"
-    r = subprocess.run(
-        [sys.executable, "scripts/learn_cma.py", "--out", str(out), "--seed", "0"],
-        cwd=ROOT,
-        capture_output=True,
-        text=True,
-        timeout=600,
-    )
+    r = run_script("scripts/learn_cma.py", "--out", str(out), "--seed", "0", timeout=600)
     assert r.returncode == 0, r.stdout + r.stderr  # it reached the target within the budget
     assert "generation" in r.stdout and out.is_file()
     return out
 
 
 def test_the_learnt_policy_holds_the_rod_for_60_s_on_the_twin(learnt):
-    r = subprocess.run(
-        [
-            sys.executable,
-            "scripts/sim.py",
-            "--scenario",
-            "hold",
-            "--policy",
-            f"{learnt}:policy",
-            "--no-plot",
-            "--json",
-        ],
-        cwd=ROOT,
-        capture_output=True,
-        text=True,
+    r = run_script(
+        "scripts/sim.py",
+        "--scenario",
+        "hold",
+        "--policy",
+        f"{learnt}:policy",
+        "--no-plot",
+        "--json",
         timeout=300,
     )
     assert r.returncode == 0, r.stderr
@@ -60,23 +46,17 @@ def test_the_learnt_policy_holds_the_rod_for_60_s_on_the_twin(learnt):
 def test_the_learnt_policy_runs_unchanged_on_the_emulator(learnt, tmp_path):
     log = tmp_path / "run.csv"
     with EmulatorProcess("--init", "0,0,0.02,0") as emu:
-        r = subprocess.run(
-            [
-                sys.executable,
-                "scripts/hardware.py",
-                "--port",
-                emu.port,
-                "--policy",
-                f"{learnt}:policy",
-                "--duration",
-                "6",
-                "--log",
-                str(log),
-                "--json",
-            ],
-            cwd=ROOT,
-            capture_output=True,
-            text=True,
+        r = run_script(
+            "scripts/hardware.py",
+            "--port",
+            emu.port,
+            "--policy",
+            f"{learnt}:policy",
+            "--duration",
+            "6",
+            "--log",
+            str(log),
+            "--json",
             timeout=120,
         )
         emu.settle()

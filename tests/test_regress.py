@@ -2,11 +2,9 @@
 
 from __future__ import annotations
 
-import subprocess
-import sys
 
 from controller.params import Params
-from tests.common import ROOT
+from tests.common import run_script
 from twin import regress
 
 
@@ -18,13 +16,7 @@ def test_default_twin_has_no_regressions():
 
 
 def test_regress_script_catches_sabotaged_friction():
-    r = subprocess.run(
-        [sys.executable, "scripts/regress.py", "--set", "cart_friction=2.0"],
-        cwd=ROOT,
-        capture_output=True,
-        text=True,
-        timeout=300,
-    )
+    r = run_script("scripts/regress.py", "--set", "cart_friction=2.0", timeout=300)
     assert r.returncode == 1
     assert "REGRESSIONS" in r.stdout and "hold/0: hunting_amplitude" in r.stdout
 

@@ -11,18 +11,12 @@ from pathlib import Path
 
 import pytest
 
-from tests.common import ROOT
-
-
-def sh(*args: str, timeout: float = 120) -> subprocess.CompletedProcess:
-    return subprocess.run(
-        [sys.executable, *args], cwd=ROOT, capture_output=True, text=True, timeout=timeout
-    )
+from tests.common import ROOT, run_script
 
 
 def test_sim_open_loop_json_and_log(tmp_path):
     log = tmp_path / "free.csv"
-    r = sh(
+    r = run_script(
         "scripts/sim.py",
         "--scenario",
         "free",
@@ -55,7 +49,7 @@ def test_sim_open_loop_json_and_log(tmp_path):
 )
 def test_sim_bad_input_is_one_clear_line(args, words, tmp_path):
     log = tmp_path / "never.csv"
-    r = sh("scripts/sim.py", "--scenario", "free", "--log", str(log), *args)
+    r = run_script("scripts/sim.py", "--scenario", "free", "--log", str(log), *args)
     assert r.returncode == 2
     assert "Traceback" not in r.stderr
     assert r.stderr.startswith("error:")
@@ -69,7 +63,7 @@ def truncated_log(tmp_path_factory) -> str:
     """A log cut in the middle of a row, as when a run is killed while writing."""
     folder = tmp_path_factory.mktemp("cut")
     log = folder / "whole.csv"
-    r = sh(
+    r = run_script(
         "scripts/sim.py", "--scenario", "release", "--duration", "1", "--log", str(log), "--no-plot"
     )
     assert r.returncode == 0, r.stderr
@@ -127,7 +121,7 @@ BAD_INPUTS = [
 )
 def test_bad_input_is_one_line_with_the_fix_and_no_traceback(argv, words, tmp_path, truncated_log):
     values = {"f": _file(tmp_path), "cut": truncated_log}
-    r = sh(*(a.format(**values) for a in argv), timeout=60)
+    r = run_script(*(a.format(**values) for a in argv), timeout=60)
     assert r.returncode == 2, (r.returncode, r.stderr)
     assert "Traceback" not in r.stderr
     lines = r.stderr.strip().splitlines()
@@ -146,7 +140,7 @@ def test_tune_dither_without_optuna_fails_before_the_grid(tmp_path):
         f"'--out', {str(tmp_path)!r}]; runpy.run_path('scripts/tune_dither.py', "
         "run_name='__main__')"
     )
-    r = sh("-c", code, timeout=60)
+    r = run_script("-c", code, timeout=60)
     assert r.returncode == 2 and "optuna" in r.stderr and "Traceback" not in r.stderr
     assert "candidates" not in r.stdout, "the grid must not have run"
     assert not list(tmp_path.iterdir())

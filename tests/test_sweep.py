@@ -6,15 +6,13 @@ from __future__ import annotations
 
 import os
 import signal
-import subprocess
-import sys
 
 import distributed
 import pytest
 
 from controller.params import Params
 from controller.randomise import Randomisation
-from tests.common import ROOT
+from tests.common import run_script
 from twin import robustness, sweep
 
 P = Params()
@@ -48,26 +46,20 @@ def test_the_clusters_listen_on_loopback_only(cluster):
 
 
 def _tune(out, *extra):
-    return subprocess.run(
-        [
-            sys.executable,
-            "scripts/tune_dither.py",
-            "--grid",
-            "3x2",
-            "--levels",
-            "2",
-            "--seeds",
-            "1",
-            "--duration",
-            "5",
-            "--no-kick",
-            "--out",
-            str(out),
-            *extra,
-        ],
-        cwd=ROOT,
-        capture_output=True,
-        text=True,
+    return run_script(
+        "scripts/tune_dither.py",
+        "--grid",
+        "3x2",
+        "--levels",
+        "2",
+        "--seeds",
+        "1",
+        "--duration",
+        "5",
+        "--no-kick",
+        "--out",
+        str(out),
+        *extra,
         timeout=300,
     )
 
@@ -152,20 +144,14 @@ def test_a_wrong_scheduler_is_one_clear_line(tmp_path, scheduler, words):
 
 def test_calibrate_friction_on_the_cluster_prints_the_same_table(cluster):
     def calibrate(*extra):
-        r = subprocess.run(
-            [
-                sys.executable,
-                "scripts/calibrate_friction.py",
-                "--frictions",
-                "1.1",
-                "1.3",
-                "--seeds",
-                "0",
-                *extra,
-            ],
-            cwd=ROOT,
-            capture_output=True,
-            text=True,
+        r = run_script(
+            "scripts/calibrate_friction.py",
+            "--frictions",
+            "1.1",
+            "1.3",
+            "--seeds",
+            "0",
+            *extra,
             timeout=300,
         )
         assert r.returncode == 0, r.stderr

@@ -3,43 +3,35 @@ setting robustly under the same scoring."""
 
 from __future__ import annotations
 
-import subprocess
-import sys
 
 from controller.params import Params
-from tests.common import ROOT
+from tests.common import run_script
 from twin import tuning
 
 
 def _tune(out, *extra):
-    return subprocess.run(
-        [
-            sys.executable,
-            "scripts/tune_dither.py",
-            "--grid",
-            "2x2",
-            "--amplitude",
-            "1",
-            "3",
-            "--width",
-            "2",
-            "50",
-            "--duration",
-            "2",
-            "--levels",
-            "2",
-            "--seeds",
-            "1",
-            "--no-kick",
-            "--seed",
-            "5",
-            "--out",
-            str(out),
-            *extra,
-        ],
-        cwd=ROOT,
-        capture_output=True,
-        text=True,
+    return run_script(
+        "scripts/tune_dither.py",
+        "--grid",
+        "2x2",
+        "--amplitude",
+        "1",
+        "3",
+        "--width",
+        "2",
+        "50",
+        "--duration",
+        "2",
+        "--levels",
+        "2",
+        "--seeds",
+        "1",
+        "--no-kick",
+        "--seed",
+        "5",
+        "--out",
+        str(out),
+        *extra,
         timeout=300,
     )
 
@@ -64,13 +56,7 @@ def test_optimiser_option_runs(tmp_path):
 
 
 def test_bad_grid_is_a_clear_error(tmp_path):
-    r = subprocess.run(
-        [sys.executable, "scripts/tune_dither.py", "--grid", "ten"],
-        cwd=ROOT,
-        capture_output=True,
-        text=True,
-        timeout=60,
-    )
+    r = run_script("scripts/tune_dither.py", "--grid", "ten", timeout=60)
     assert r.returncode == 2 and "AxW" in r.stderr and "Traceback" not in r.stderr
 
 
@@ -106,32 +92,26 @@ def test_each_batch_runs_its_own_scenarios_fallback():
 def test_the_sweep_gives_kick_its_own_fallback(tmp_path):
     """tune_dither scores kick with kick's settings, not hold's (fallback off would drop every
     kicked rod, and reject every candidate)."""
-    r = subprocess.run(
-        [
-            sys.executable,
-            "scripts/tune_dither.py",
-            "--grid",
-            "1x1",
-            "--amplitude",
-            "1.5",
-            "1.5",
-            "--width",
-            "20",
-            "20",
-            "--duration",
-            "2",
-            "--levels",
-            "1",
-            "--seeds",
-            "1",
-            "--spread",
-            "0",
-            "--out",
-            str(tmp_path),
-        ],
-        cwd=ROOT,
-        capture_output=True,
-        text=True,
+    r = run_script(
+        "scripts/tune_dither.py",
+        "--grid",
+        "1x1",
+        "--amplitude",
+        "1.5",
+        "1.5",
+        "--width",
+        "20",
+        "20",
+        "--duration",
+        "2",
+        "--levels",
+        "1",
+        "--seeds",
+        "1",
+        "--spread",
+        "0",
+        "--out",
+        str(tmp_path),
         timeout=300,
     )
     assert r.returncode == 0, r.stdout + r.stderr

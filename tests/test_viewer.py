@@ -12,7 +12,7 @@ import pytest
 from controller.params import Params
 from tests.browser import foreground_pixels, require_browser, screenshots
 from tests.netcheck import descendants, is_loopback, listening
-from tests.common import ROOT
+from tests.common import ROOT, run_script
 from twin.viewer import RigScene
 
 MIN_RIG_PIXELS = 1500
@@ -109,21 +109,15 @@ def test_live_viewer_shows_the_rig_and_animates(tmp_path):
 def test_exported_html_renders_offline(tmp_path):
     require_browser()
     html = tmp_path / "run.html"
-    r = subprocess.run(
-        [
-            sys.executable,
-            "scripts/sim.py",
-            "--scenario",
-            "kick",
-            "--duration",
-            "3",
-            "--no-plot",
-            "--record",
-            str(html),
-        ],
-        cwd=ROOT,
-        capture_output=True,
-        text=True,
+    r = run_script(
+        "scripts/sim.py",
+        "--scenario",
+        "kick",
+        "--duration",
+        "3",
+        "--no-plot",
+        "--record",
+        str(html),
         timeout=120,
     )
     assert r.returncode == 0, r.stderr
@@ -153,24 +147,12 @@ def test_replay_exports_a_log_and_rejects_a_bad_one(tmp_path):
         capture_output=True,
     )
     html = tmp_path / "hold.html"
-    r = subprocess.run(
-        [sys.executable, "scripts/replay.py", str(log), "--record", str(html)],
-        cwd=ROOT,
-        capture_output=True,
-        text=True,
-        timeout=120,
-    )
+    r = run_script("scripts/replay.py", str(log), "--record", str(html), timeout=120)
     assert r.returncode == 0, r.stderr
     assert html.stat().st_size > 100_000 and "set_animation" in html.read_text()
     bad = tmp_path / "bad.csv"
     bad.write_text("a,b\n1,2\n")
-    r = subprocess.run(
-        [sys.executable, "scripts/replay.py", str(bad)],
-        cwd=ROOT,
-        capture_output=True,
-        text=True,
-        timeout=60,
-    )
+    r = run_script("scripts/replay.py", str(bad), timeout=60)
     assert r.returncode == 2 and "is it a run log" in r.stderr and "Traceback" not in r.stderr
 
 
@@ -179,22 +161,16 @@ def test_hardware_viewer_with_shadow_runs_against_the_emulator(tmp_path):
     from tests.emulator_process import EmulatorProcess, stopped_by_a_freeze
 
     with EmulatorProcess("--init", "0,0,0.02,0") as emu:
-        r = subprocess.run(
-            [
-                sys.executable,
-                "scripts/hardware.py",
-                "--port",
-                emu.port,
-                "--duration",
-                "2",
-                "--viewer",
-                "meshcat",
-                "--shadow",
-                "--json",
-            ],
-            cwd=ROOT,
-            capture_output=True,
-            text=True,
+        r = run_script(
+            "scripts/hardware.py",
+            "--port",
+            emu.port,
+            "--duration",
+            "2",
+            "--viewer",
+            "meshcat",
+            "--shadow",
+            "--json",
             timeout=120,
         )
         emu.settle()

@@ -31,14 +31,15 @@ scipy gives the Jacobian for the intervals.
 Model structures (STRUCTURES): ``coulomb`` (C1, C2, F_c), ``deadband`` (+ drive_deadband),
 ``stribeck`` (+ stribeck_friction, stribeck_velocity) and ``hinge`` (+ rod_damping); ``rod``
 adds rod_mass and rod_length to any. Each is fitted on the training logs and scored on the
-validation logs, whose starts are fitted with the parameters held; :func:`choose` prefers the
-simpler of two structures that score within 2 %."""
+validation logs, whose starts are fitted with the parameters held. The result is a
+twin.fit_report.Fit; twin.fit_report chooses between structures (the simpler of two that score
+within 2 %) and writes the TOML."""
 
 from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 from scipy.optimize import least_squares
@@ -46,6 +47,7 @@ from scipy.optimize import least_squares
 from controller import encoder
 from controller.estimator import CLOCK_WRAP_US
 from controller.params import Params, param_fields
+from twin.fit_report import Fit
 from twin.simrig import SimRig
 
 #: The parameters each model structure fits.
@@ -71,8 +73,6 @@ STARTS: dict[str, tuple[float, ...]] = {
     "stribeck_velocity": (0.003, 0.01, 0.03),  # m/s
     "rod_damping": (0.0, 0.001, 0.003, 0.01),  # N m s/rad
 }
-#: The RMS residual (counts) of perfect quantisation of a continuous signal.
-QUANTISATION_FLOOR = 1.0 / math.sqrt(12.0)
 #: A sample counts as sliding when the cart moved at least this many counts a period.
 SLIDING_COUNTS = 4
 
@@ -109,25 +109,6 @@ class RigLog:
             t[first:] - t[first],
             u[first:],
         )
-
-
-@dataclass
-class Fit:
-    """A fitted structure: its values, 95 % intervals, correlations and residuals."""
-
-    structure: str
-    names: tuple[str, ...]
-    values: dict[str, float]
-    intervals: dict[str, float]  # +/- half-width, 95 %
-    correlation: np.ndarray
-    train_rms: float  # counts
-    validation_rms: float  # counts
-    logs: tuple[str, ...] = ()
-    unidentified: list[str] = field(default_factory=list)
-
-    def params(self, base: Params) -> Params:
-        """``base`` with the fitted values."""
-        return base.replace(**self.values)
 
 
 #: The Stribeck velocities (m/s) the linear start tries: its friction column is
@@ -379,6 +360,41 @@ def fit_bounds(names: Sequence[str]) -> tuple[np.ndarray, np.ndarray]:
     return np.array(lower, float), np.array(upper, float)
 
 
+def _uncertainty(result, problem: _Problem) -> tuple[np.ndarray, np.ndarray]:
+    """The 95 % half-widths and the correlations of the model parameters of a solved
+    ``problem`` (the start offsets are in the Jacobian, and out of the result)."""
+    p = len(problem.names)
+    sigma2 = 2 * result.cost / max(len(result.fun) - len(result.x), 1)
+    unscale = np.concatenate([1.0 / problem.scale, np.ones(len(result.x) - p)])
+    J = result.jac * unscale  # d residual / d parameter (physical units; offsets in counts)
+    # (J^T J)^-1 from the SVD, keeping the small singular values: a direction the logs do not
+    # see gets a huge variance (a pseudo-inverse would give it none)
+    _, sv, vt = np.linalg.svd(J, full_matrices=False)
+    sv = np.maximum(sv, 1e-12 * max(sv.max(), 1e-300))
+    cov = ((vt.T / sv**2) @ vt * sigma2)[:p, :p]
+    d = np.sqrt(np.maximum(np.diag(cov), 1e-300))
+    return 1.96 * np.sqrt(np.maximum(np.diag(cov), 0.0)), cov / np.outer(d, d)
+
+
+def _unidentified(names, values: dict[str, float], half: np.ndarray, corr: np.ndarray) -> list:
+    """What the logs did not identify: an interval wider than its value, a value at the end
+    of its fit range (0 at a bound of 0 says "none of it"), a correlation past 0.99."""
+    out = [
+        f"{name} (interval wider than its value)"
+        for name, h in zip(names, half)
+        if h > max(abs(values[name]), 1e-9)
+    ]
+    lower, upper = fit_bounds(names)
+    for name, lo, hi in zip(names, lower, upper):
+        value = values[name]
+        if (lo > 0 and np.isclose(value, lo, rtol=1e-3)) or np.isclose(value, hi, rtol=1e-3):
+            out.append(f"{name} (at the end of its fit range, {value:.4g})")
+    for i, j in zip(*np.triu_indices(len(names), 1)):
+        if abs(corr[i, j]) > 0.99:
+            out.append(f"{names[i]} and {names[j]} (correlation {corr[i, j]:+.3f})")
+    return out
+
+
 def fit(
     train: Sequence[RigLog],
     validation: Sequence[RigLog],
@@ -438,33 +454,8 @@ def fit(
     values = dict(zip(names, (result.x[:p] * problem.scale).tolist()))
     values["latency"] = problem.base.latency
     fitted = problem.params(result.x)
-    n = len(result.fun)
-    sigma2 = 2 * result.cost / max(n - len(result.x), 1)
-    unscale = np.concatenate([1.0 / problem.scale, np.ones(len(result.x) - p)])
-    J = result.jac * unscale  # d residual / d parameter (physical units; offsets in counts)
-    # (J^T J)^-1 from the SVD, keeping the small singular values: a direction the logs do not
-    # see gets a huge variance (a pseudo-inverse would give it none)
-    _, sv, vt = np.linalg.svd(J, full_matrices=False)
-    sv = np.maximum(sv, 1e-12 * max(sv.max(), 1e-300))
-    cov = ((vt.T / sv**2) @ vt * sigma2)[:p, :p]
-    half = 1.96 * np.sqrt(np.maximum(np.diag(cov), 0.0))
-    d = np.sqrt(np.maximum(np.diag(cov), 1e-300))
-    corr = cov / np.outer(d, d)
-    unidentified = [
-        f"{name} (interval wider than its value)"
-        for name, h in zip(names, half)
-        if h > max(abs(values[name]), 1e-9)
-    ]
-    lower, upper = fit_bounds(names)
-    for name, lo, hi in zip(names, lower, upper):  # 0 at a bound of 0 says "none of it"
-        at_end = (lo > 0 and np.isclose(values[name], lo, rtol=1e-3)) or np.isclose(
-            values[name], hi, rtol=1e-3
-        )
-        if at_end:
-            unidentified.append(f"{name} (at the end of its fit range, {values[name]:.4g})")
-    for i, j in zip(*np.triu_indices(p, 1)):
-        if abs(corr[i, j]) > 0.99:
-            unidentified.append(f"{names[i]} and {names[j]} (correlation {corr[i, j]:+.3f})")
+    half, corr = _uncertainty(result, problem)
+    unidentified = _unidentified(names, values, half, corr)
     train_rms = float(np.sqrt(np.mean(result.fun**2)))
     if validation:
         val = residual(validation, fitted, fit_offsets(validation, fitted))
@@ -483,39 +474,6 @@ def fit(
     )
 
 
-#: A richer structure is chosen only when its validation residual beats a simpler one's by
-#: more than this share (else the extra term is fitting the noise).
-PARSIMONY = 0.02
-
-
-#: A best validation residual past this many quantisation floors means the model misses
-#: something the logs show (0.5 counts of sensor noise alone gives 2 floors).
-MISFIT_FLOORS = 3.0
-
-
-def misfit(best: Fit) -> str | None:
-    """What to say when even the best structure leaves far more than the floor, else None."""
-    ratio = best.validation_rms / QUANTISATION_FLOOR
-    if ratio <= MISFIT_FLOORS:
-        return None
-    return (
-        f"the best structure ({best.structure}) leaves {best.validation_rms:.2f} counts RMS, "
-        f"{ratio:.0f}x the quantisation floor: the model misses something these logs show. "
-        "Try --rod (a rod other than 0.06 kg, 0.6 m), the other structures, or check the "
-        "logs (a rod that was still swinging at the start, a cart that hit an end stop)"
-    )
-
-
-def choose(fits: Sequence[Fit]) -> Fit:
-    """The structure to write: of those whose validation residual is within PARSIMONY of the
-    least, the one with the fewest parameters (the first of equals, in STRUCTURES order)."""
-    least = min(f.validation_rms for f in fits)
-    return min(
-        (f for f in fits if f.validation_rms <= least * (1 + PARSIMONY)),
-        key=lambda f: len(f.names),
-    )
-
-
 def split(logs: Sequence[RigLog], share: float = 0.7) -> tuple[list[RigLog], list[RigLog]]:
     """Training and validation logs: every third log validates; a single log is cut in time:
     its first ``share`` trains, and the rest validates (simulated from the log's start)."""
@@ -529,25 +487,3 @@ def split(logs: Sequence[RigLog], share: float = 0.7) -> tuple[list[RigLog], lis
     )
     tail = RigLog(f"{log.name}[{cut}:]", log.x_counts, log.theta_counts, log.t, log.u, cut)
     return [head], [tail]
-
-
-def to_toml(fits: Sequence[Fit], best: Fit) -> str:
-    """Flat ``key = value`` lines of ``best`` (keys as in controller/params.py), with each
-    value's interval and the logs it came from as comments, and the other structures'
-    residuals."""
-    lines = [
-        f"# identified by scripts/identify.py: structure {best.structure!r} from "
-        f"{', '.join(best.logs)}",
-        f"# residual RMS: train {best.train_rms:.3f} counts, validation "
-        f"{best.validation_rms:.3f} counts (quantisation floor {QUANTISATION_FLOOR:.3f})",
-    ]
-    for other in fits:
-        lines.append(f"#   {other.structure:9s} validation {other.validation_rms:.3f} counts")
-    if best.unidentified:
-        lines.append(f"# not identified by these logs: {'; '.join(best.unidentified)}")
-    if misfit(best):
-        lines.append(f"# WARNING: {misfit(best)}")
-    for name in best.names:
-        lines.append(f"{name} = {best.values[name]!r}  # +/- {best.intervals[name]:.3g} (95 %)")
-    lines.append(f"latency = {best.values['latency']!r}  # scanned on the physics-step grid")
-    return "\n".join(lines) + "\n"

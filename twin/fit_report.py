@@ -1,0 +1,92 @@
+"""What an identification gives and how it is reported: the :class:`Fit` of one model
+structure, the choice between structures, the misfit warning and the ``--params`` TOML.
+
+twin/identify.py makes the fits; scripts/identify.py and scripts/commission.py report them.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from controller.params import Params
+
+#: The RMS residual (counts) of perfect quantisation of a continuous signal.
+QUANTISATION_FLOOR = 1.0 / math.sqrt(12.0)
+
+
+@dataclass
+class Fit:
+    """A fitted structure: its values, 95 % intervals, correlations and residuals."""
+
+    structure: str
+    names: tuple[str, ...]
+    values: dict[str, float]
+    intervals: dict[str, float]  # +/- half-width, 95 %
+    correlation: np.ndarray
+    train_rms: float  # counts
+    validation_rms: float  # counts
+    logs: tuple[str, ...] = ()
+    unidentified: list[str] = field(default_factory=list)
+
+    def params(self, base: Params) -> Params:
+        """``base`` with the fitted values."""
+        return base.replace(**self.values)
+
+
+#: A richer structure is chosen only when its validation residual beats a simpler one's by
+#: more than this share (else the extra term is fitting the noise).
+PARSIMONY = 0.02
+
+
+#: A best validation residual past this many quantisation floors means the model misses
+#: something the logs show (0.5 counts of sensor noise alone gives 2 floors).
+MISFIT_FLOORS = 3.0
+
+
+def misfit(best: Fit) -> str | None:
+    """What to say when even the best structure leaves far more than the floor, else None."""
+    ratio = best.validation_rms / QUANTISATION_FLOOR
+    if ratio <= MISFIT_FLOORS:
+        return None
+    return (
+        f"the best structure ({best.structure}) leaves {best.validation_rms:.2f} counts RMS, "
+        f"{ratio:.0f}x the quantisation floor: the model misses something these logs show. "
+        "Try --rod (a rod other than 0.06 kg, 0.6 m), the other structures, or check the "
+        "logs (a rod that was still swinging at the start, a cart that hit an end stop)"
+    )
+
+
+def choose(fits: Sequence[Fit]) -> Fit:
+    """The structure to write: of those whose validation residual is within PARSIMONY of the
+    least, the one with the fewest parameters (the first of equals, in STRUCTURES order)."""
+    least = min(f.validation_rms for f in fits)
+    return min(
+        (f for f in fits if f.validation_rms <= least * (1 + PARSIMONY)),
+        key=lambda f: len(f.names),
+    )
+
+
+def to_toml(fits: Sequence[Fit], best: Fit) -> str:
+    """Flat ``key = value`` lines of ``best`` (keys as in controller/params.py), with each
+    value's interval and the logs it came from as comments, and the other structures'
+    residuals."""
+    lines = [
+        f"# identified by scripts/identify.py: structure {best.structure!r} from "
+        f"{', '.join(best.logs)}",
+        f"# residual RMS: train {best.train_rms:.3f} counts, validation "
+        f"{best.validation_rms:.3f} counts (quantisation floor {QUANTISATION_FLOOR:.3f})",
+    ]
+    for other in fits:
+        lines.append(f"#   {other.structure:9s} validation {other.validation_rms:.3f} counts")
+    if best.unidentified:
+        lines.append(f"# not identified by these logs: {'; '.join(best.unidentified)}")
+    if warning := misfit(best):
+        lines.append(f"# WARNING: {warning}")
+    for name in best.names:
+        lines.append(f"{name} = {best.values[name]!r}  # +/- {best.intervals[name]:.3g} (95 %)")
+    lines.append(f"latency = {best.values['latency']!r}  # scanned on the physics-step grid")
+    return "\n".join(lines) + "\n"
