@@ -88,13 +88,16 @@ class Firmware:
         if len(self._bad_times) > STORM_FRAMES and now - self._bad_times[0] < STORM_WINDOW_S:
             self.latch(Fault.FRAMING_STORM, now)
 
-    def tick(self, now: float, x_counts: int) -> None:
-        """Periodic duties, at least every 1 ms: the watchdog and the end-of-travel check
-        (whether armed or not)."""
+    def tick(self, now: float, x_counts: int, driver_ok: bool = True) -> None:
+        """Periodic duties, at least every 1 ms whatever the traffic: the watchdog, the
+        end-of-travel check (whether armed or not) and the driver's fault lines
+        (``driver_ok`` False: DIAGA/ENA or DIAGB/ENB pulled low)."""
         if self.armed and now - self.last_command_t >= WATCHDOG_S - 1e-9:
             self.latch(Fault.WATCHDOG, now)
         if abs(x_counts) > self.x_limit_counts:
             self.latch(Fault.END_OF_TRAVEL, now)
+        if not driver_ok:
+            self.latch(Fault.DRIVER, now)
 
     def latch(self, fault: Fault, now: float) -> None:
         """Latch ``fault``: motor off and disarmed until the next ARM. A fault that is already

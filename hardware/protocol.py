@@ -60,6 +60,7 @@ class Fault(IntFlag):
     WATCHDOG = 0x01  # no valid MOTOR_COMMAND for 100 ms while armed
     END_OF_TRAVEL = 0x02  # cart count beyond the rail
     FRAMING_STORM = 0x04  # more than 10 bad frames within 1 s
+    DRIVER = 0x08  # the motor driver pulled a fault line (DIAGA/ENA or DIAGB/ENB) low
 
 
 #: Payload layouts (little-endian) and their exact lengths.
@@ -171,6 +172,12 @@ class StreamDecoder:
                 self._overflow = False
         self.bad_frames += sum(e is BAD_FRAME for e in out)
         return out
+
+    def line_error(self) -> None:
+        """A line error (framing error, overrun, a lost byte) at the next byte: the frame that
+        byte belongs to, or ends if it is the 0x00, is rejected, and counted once."""
+        self._overflow = True
+        self._buf.clear()
 
     def feed(self, data: bytes) -> list[Frame]:
         """Add received bytes; return the complete valid frames among them, in order."""

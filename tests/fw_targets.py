@@ -28,6 +28,8 @@ from hardware.firmware import Firmware
 PARAMS = Params()
 X_LIMIT = math.ceil(PARAMS.x_limit / PARAMS.x_resolution) + 20  # 4475 counts
 TICK_S = 0.0005
+#: Line errors a received byte can carry (fwsim.c's LINE_*).
+FRAMING, OVERRUN = 1, 2
 FIRMWARE = os.path.join(
     os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "hardware", "firmware"
 )
@@ -48,6 +50,20 @@ class Target:
 
     def send(self, data: bytes) -> None:
         raise NotImplementedError
+
+    def send_line_error(self, data: bytes, kind: int) -> None:
+        """Send ``data`` with a line error (FRAMING or OVERRUN) on its first byte."""
+        self.line_error()
+        self.send(data)
+
+    def line_error(self) -> None:
+        raise NotImplementedError
+
+    def set_driver(self, ok: bool) -> None:
+        """The driver's fault lines: high (ok) or pulled low (a driver fault)."""
+        self.driver_ok = ok
+
+    driver_ok = True
 
     def wait(self, dt: float) -> None:
         raise NotImplementedError
@@ -106,11 +122,14 @@ class ModelTarget(Target):
             else:
                 self._heard(self.fw.handle(frame, self.now, round(self.now * 1e6)) or b"")
 
+    def line_error(self) -> None:
+        self._rx.line_error()
+
     def wait(self, dt: float) -> None:
         end = self.now + dt
         while self.now < end - 1e-12:
             self.now = min(end, self.now + TICK_S)
-            self.fw.tick(self.now, self.counts[0])
+            self.fw.tick(self.now, self.counts[0], self.driver_ok)
 
     def set_cart(self, counts: int) -> None:
         self.counts[0] = counts
@@ -133,6 +152,12 @@ class EmulatorTarget(Target):
 
     def send(self, data: bytes) -> None:
         self.mcu.receive(data, self.now)
+
+    def line_error(self) -> None:
+        self.mcu.decoder.line_error()
+
+    def set_driver(self, ok: bool) -> None:
+        self.mcu.driver_ok = ok
 
     def wait(self, dt: float) -> None:
         end = self.now + dt
@@ -185,7 +210,8 @@ def core_library() -> ctypes.CDLL:
     lib.fw_init.argtypes = [ctypes.c_void_p, ctypes.c_int32, ctypes.c_int16, _SAMPLE]
     lib.fw_rx_byte.argtypes = [ctypes.c_void_p, ctypes.c_uint8, ctypes.c_uint32, ctypes.c_void_p]
     lib.fw_rx_byte.restype = ctypes.c_uint8
-    lib.fw_tick.argtypes = [ctypes.c_void_p, ctypes.c_uint32, ctypes.c_int32]
+    lib.fw_tick.argtypes = [ctypes.c_void_p, ctypes.c_uint32, ctypes.c_int32, ctypes.c_uint8]
+    lib.fw_rx_line_error.argtypes = [ctypes.c_void_p]
     lib.fw_duty.argtypes = [ctypes.c_void_p]
     lib.fw_duty.restype = ctypes.c_int16
     lib.fw_crc16.argtypes = [ctypes.c_char_p, ctypes.c_uint8]
@@ -226,11 +252,14 @@ class CoreTarget(Target):
             if n:
                 self._heard(self._out.raw[:n])
 
+    def line_error(self) -> None:
+        self.lib.fw_rx_line_error(self.state)
+
     def wait(self, dt: float) -> None:
         end = self.now + dt
         while self.now < end - 1e-12:
             self.now = min(end, self.now + TICK_S)
-            self.lib.fw_tick(self.state, self._us(), self.counts[0])
+            self.lib.fw_tick(self.state, self._us(), self.counts[0], self.driver_ok)
 
     def set_cart(self, counts: int) -> None:
         self.counts[0] = counts
@@ -242,7 +271,7 @@ class CoreTarget(Target):
 
 class AvrTarget(Target):
     """The firmware ELF on simavr: the encoders are driven edge by edge, the UART runs at the
-    line rate, the duty is read from OCR0 and the direction pins."""
+    line rate, the duty is read from the bridge inputs (OCR2, the PWM pin, INA/INB)."""
 
     name = "avr"
     decodes_encoders = True
@@ -270,9 +299,15 @@ class AvrTarget(Target):
         if getattr(self, "sim", None):
             self.lib.fwsim_free(self.sim)
 
-    def send(self, data: bytes) -> None:
+    def send(self, data: bytes, line: int = 0) -> None:
         self._rx_free = max(self.now, self._rx_free) + len(data) * 10 / 115200
-        self.lib.fwsim_uart_write(self.sim, data, len(data))
+        self.lib.fwsim_uart_write_line(self.sim, data, len(data), line)
+
+    def send_line_error(self, data: bytes, kind: int) -> None:
+        self.send(data, kind)
+
+    def set_driver(self, ok: bool) -> None:
+        self.lib.fwsim_set_diag(self.sim, int(ok), int(ok))
 
     def queued_s(self) -> float:
         return max(0.0, self._rx_free - self.now)
@@ -293,12 +328,17 @@ class AvrTarget(Target):
     def set_cart(self, counts: int) -> None:
         self.move(0, 2 * counts)
 
-    def move(self, which: int, quarter_steps: int) -> None:
-        """Drive encoder ``which`` (0 cart, 1 rod) to ``quarter_steps`` and wait for the
-        edges to be made (73.7 k quarter steps a second)."""
+    def move(self, which: int, quarter_steps: int, gap: int = 200) -> None:
+        """Drive encoder ``which`` (0 cart, 1 rod) to ``quarter_steps``, one edge every
+        ``gap`` cycles (200: 73.7 k quarter steps a second), and wait for the edges."""
         start = self.lib.fwsim_encoder(self.sim, which)
+        self.lib.fwsim_set_edge_gap(self.sim, gap)
         self.lib.fwsim_set_encoder(self.sim, which, quarter_steps)
-        self.wait(abs(quarter_steps - start) * 200 / self.avr.F_CPU + 0.001)
+        self.wait(abs(quarter_steps - start) * gap / self.avr.F_CPU + 0.001)
+
+    def encoder(self, which: int) -> int:
+        """Where encoder ``which`` stands, in quarter steps."""
+        return self.lib.fwsim_encoder(self.sim, which)
 
     @property
     def duty(self) -> int:

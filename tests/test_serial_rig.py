@@ -16,7 +16,7 @@ from controller.params import Params
 from controller.rig import quantise_volts
 from controller.runlog import RunLog
 from controller.supervisor import Supervisor
-from hardware.emulator import HANDLING_S, Mcu, parse_faults
+from hardware.emulator import HANDLING_S, Mcu, avr, parse_faults
 from hardware.firmware import WATCHDOG_S
 from hardware.protocol import Fault
 from hardware.serial_rig import REPLY_TIMEOUT, RigFault, SerialRig
@@ -40,7 +40,8 @@ class Bench:
         target: str = "emulator",
     ) -> None:
         self.events: list[tuple[float, str]] = []
-        if target == "firmware":  # the C firmware's ELF under simavr
+        self.firmware = target == "firmware"
+        if self.firmware:  # the C firmware's ELF under simavr
             make(["all", "sim"])
             from hardware.emulator.avr import AvrMcu
 
@@ -159,7 +160,10 @@ def _check_safe_stop(bench: Bench, log: RunLog, exc: RunAborted) -> None:
     if bench.times("unplug"):  # the PC cannot reach the MCU: its watchdog stops it
         (t_unplug,) = bench.times("unplug")
         (t_fault,) = bench.times("fault WATCHDOG")
-        assert t_fault - t_unplug <= WATCHDOG_S + TICK_S + 1e-9
+        # The Python MCU checks every TICK_S; the firmware every SAFETY_TICK_S, and its
+        # events are seen at the end of the CHUNK_S of AVR time they happened in.
+        late = avr.SAFETY_TICK_S + avr.CHUNK_S if bench.firmware else TICK_S
+        assert t_fault - t_unplug <= WATCHDOG_S + late + 1e-9
     elif not bench.times("^reboot"):  # (a reset's timing has its own test)
         # Last good sample -> (at most one more period) -> 3 reply timeouts to detect the
         # fault -> the safe stop in the same call, so DISARM reaches the MCU within:

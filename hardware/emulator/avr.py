@@ -6,7 +6,7 @@ bytes out), so the real-time emulator (``emulate_rig.py --firmware PATH.elf``) a
 line of the tests serve it unchanged. In lock-step with AVR time it
 - feeds the bytes from the PC to the AVR's RX pin at the line rate;
 - turns the twin's cart and rod motion into quadrature edges on the encoder pins;
-- reads the PWM duty (OCR0) and the direction pins (INA/INB) back into the twin's volts;
+- reads the bridge's inputs (OCR2 and the PWM pin, INA/INB) back into the twin's volts;
 - reports the same events as the Python emulator (armed, disarmed, faults, and with ``trace``
   every motor command), read from the firmware's state in SRAM.
 
@@ -38,6 +38,11 @@ SIM_LIBRARY = FIRMWARE_DIR / "build" / "libfwsim.so"
 F_CPU = 14_745_600
 #: AVR time between looks at the firmware's state and pins, s.
 CHUNK_S = 0.0005
+#: The firmware's safety tick (main.c: Timer0 CTC, 144 counts at clk/64), s: the watchdog, the
+#: end of travel and the driver's fault lines are checked this often whatever the traffic.
+SAFETY_TICK_S = 0.000625
+#: Timer2's fast-PWM period, counts: duty d drives d/PWM_PERIOD of the supply (OCR2 = d - 1).
+PWM_PERIOD = 256
 
 
 def build(targets: Sequence[str] = ("all", "sim")) -> None:
@@ -69,6 +74,12 @@ def _library() -> ctypes.CDLL:
         ("fwsim_motor", ctypes.c_int, [vp]),
         ("fwsim_encoder", ctypes.c_int64, [vp, ctypes.c_int]),
         ("fwsim_peek", ctypes.c_uint8, [vp, ctypes.c_uint16]),
+        ("fwsim_uart_write_line", None, [vp, ctypes.c_char_p, ctypes.c_int, ctypes.c_int]),
+        ("fwsim_trace_bridge", None, [vp, ctypes.c_int]),
+        ("fwsim_bridge_trace", ctypes.c_int, [vp, u64p, u8p, ctypes.c_int]),
+        ("fwsim_set_diag", None, [vp, ctypes.c_int, ctypes.c_int]),
+        ("fwsim_set_edge_gap", None, [vp, ctypes.c_uint64]),
+        ("fwsim_glitch", None, [vp, ctypes.c_int, ctypes.c_int, ctypes.c_uint64]),
     ]:
         fn = getattr(lib, name)
         fn.restype, fn.argtypes = res, args
@@ -215,7 +226,7 @@ class AvrMcu(Mcu):
     def volts(self) -> float:
         """The motor voltage the PWM and direction pins give, V."""
         p = self.params
-        return self.lib.fwsim_motor(self.sim) * p.voltage_limit / p.pwm_levels
+        return self.lib.fwsim_motor(self.sim) * p.voltage_limit / PWM_PERIOD
 
     # --- wiring --------------------------------------------------------------------------------
     def _reboot(self, now: float) -> None:

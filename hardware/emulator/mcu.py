@@ -60,6 +60,7 @@ class Mcu:
         self.firmware = self._make_firmware()
         self.decoder = P.StreamDecoder()
         self.unplugged = False
+        self.driver_ok = True  # the driver's fault lines (DIAGA/ENA, DIAGB/ENB) high
         self._held = True  # the twin is held at its start (by hand) until first ARM
         self._boot_time = 0.0  # time (s) of the last (re)boot: t_us counts from it
         self._origin = (0, 0)  # encoder counts at the last reboot
@@ -89,7 +90,7 @@ class Mcu:
         self._scheduled_faults(now)
         self._step_to(now)
         x_counts, _ = self._sample()
-        self.firmware.tick(now, x_counts)
+        self.firmware.tick(now, x_counts, self.driver_ok)
         self.rig.set_volts(self.volts())
 
     def transmit(self, now: float) -> bytes:

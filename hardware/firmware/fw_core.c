@@ -87,14 +87,28 @@ static void latch(fw_state *s, uint8_t fault)
 
 static void bad_frame(fw_state *s, uint32_t now_us)
 {
-    /* Sliding window: the 11th rejected frame within 1 s of the oldest of the last 10. */
+    /* Sliding window: the 11th rejected frame within 1 s of the oldest of the last 10. The
+     * ring holds bad_count entries ending before bad_head; fw_tick drops those older than the
+     * window, so a stale time never aliases 2^32 us later. */
+    uint8_t oldest = (uint8_t)((s->bad_head + FW_STORM_FRAMES - s->bad_count) % FW_STORM_FRAMES);
     if (s->bad_count == FW_STORM_FRAMES &&
-        (uint32_t)(now_us - s->bad_us[s->bad_head]) < FW_STORM_WINDOW_US)
+        (uint32_t)(now_us - s->bad_us[oldest]) < FW_STORM_WINDOW_US)
         latch(s, F_FRAMING_STORM);
     s->bad_us[s->bad_head] = now_us;
     s->bad_head = (uint8_t)((s->bad_head + 1) % FW_STORM_FRAMES);
     if (s->bad_count < FW_STORM_FRAMES)
         s->bad_count++;
+}
+
+static void expire_bad_frames(fw_state *s, uint32_t now_us)
+{
+    while (s->bad_count) {
+        uint8_t oldest =
+            (uint8_t)((s->bad_head + FW_STORM_FRAMES - s->bad_count) % FW_STORM_FRAMES);
+        if ((uint32_t)(now_us - s->bad_us[oldest]) < FW_STORM_WINDOW_US)
+            return;
+        s->bad_count--;
+    }
 }
 
 static void put_u32(uint8_t *p, uint32_t v)
@@ -148,9 +162,13 @@ static uint8_t handle(fw_state *s, const uint8_t *body, uint8_t n, uint32_t now_
                       uint8_t *out)
 {
     static const int8_t payload_len[6] = {-1, 0, 2, 0, 0, 0};
+    static const int8_t reply_len[3] = {14, 4, 4};   /* STATE_REPLY, ACK, VERSION_REPLY */
     uint8_t type = body[1], seq = body[2], plen = (uint8_t)(n - 3);
-    if (type >= MSG_STATE_REPLY && type <= MSG_VERSION_REPLY)
-        return 0;                /* a reply type sent to the MCU: valid, ignored */
+    if (type >= MSG_STATE_REPLY && type <= MSG_VERSION_REPLY) {
+        if (reply_len[type - MSG_STATE_REPLY] != plen)
+            bad_frame(s, now_us); /* F4 before M3: a reply type of the wrong length */
+        return 0;                /* a valid reply type sent to the MCU: ignored (M3) */
+    }
     if (type < 1 || type > 5 || payload_len[type] != plen) {
         bad_frame(s, now_us);
         return 0;
@@ -224,10 +242,15 @@ uint8_t fw_rx_byte(fw_state *s, uint8_t byte, uint32_t now_us, uint8_t *out)
     return 0;
 }
 
-void fw_tick(fw_state *s, uint32_t now_us, int32_t x)
+void fw_rx_line_error(fw_state *s) { s->rx_overflow = 1; }
+
+void fw_tick(fw_state *s, uint32_t now_us, int32_t x, uint8_t driver_ok)
 {
     if (s->armed && (uint32_t)(now_us - s->last_command_us) >= FW_WATCHDOG_US)
         latch(s, F_WATCHDOG);
     if (x > s->x_limit || x < -s->x_limit)
         latch(s, F_END_OF_TRAVEL);
+    if (!driver_ok)
+        latch(s, F_DRIVER);
+    expire_bad_frames(s, now_us);
 }

@@ -21,7 +21,7 @@ enum { MSG_STATE_REQUEST = 0x01, MSG_MOTOR_COMMAND = 0x02, MSG_ARM = 0x03, MSG_D
        MSG_VERSION_REQUEST = 0x05, MSG_STATE_REPLY = 0x81, MSG_ACK = 0x82,
        MSG_VERSION_REPLY = 0x83 };
 enum { ST_ARMED = 0x01, ST_MOTOR_ON = 0x02, ST_FAULT = 0x04, ST_BOOTED = 0x08 };
-enum { F_WATCHDOG = 0x01, F_END_OF_TRAVEL = 0x02, F_FRAMING_STORM = 0x04 };
+enum { F_WATCHDOG = 0x01, F_END_OF_TRAVEL = 0x02, F_FRAMING_STORM = 0x04, F_DRIVER = 0x08 };
 
 /* The encoders and the clock, read by the platform at the moment of a request. */
 typedef void (*fw_sample_fn)(int32_t *x, int32_t *theta, uint32_t *t_us);
@@ -40,10 +40,16 @@ typedef struct {
 } fw_state;
 
 void fw_init(fw_state *s, int32_t x_limit, int16_t pwm_levels, fw_sample_fn sample);
-/* One received byte at now_us. Returns the length of the reply written to out (0: none). */
+/* One received byte; now_us is when it arrived (for a 0x00: when the frame ended). Returns the
+ * length of the reply written to out (0: none). */
 uint8_t fw_rx_byte(fw_state *s, uint8_t byte, uint32_t now_us, uint8_t *out);
-/* Periodic duties (at least every 1 ms): the watchdog and the end-of-travel check. */
-void fw_tick(fw_state *s, uint32_t now_us, int32_t x);
+/* A line error (framing error, overrun, a byte lost to a full ring) at the next byte: the frame
+ * that byte belongs to, or ends if it is the 0x00, is rejected (F4), counted once. */
+void fw_rx_line_error(fw_state *s);
+/* Periodic duties (at least every 1 ms, from a timer interrupt on the MCU): the watchdog, the
+ * end-of-travel check, the driver's fault lines (driver_ok 0: DIAGA/ENA or DIAGB/ENB low) and
+ * the expiry of the storm window's old entries. */
+void fw_tick(fw_state *s, uint32_t now_us, int32_t x, uint8_t driver_ok);
 uint8_t fw_status(const fw_state *s);
 /* For callers that cannot see the struct (the host tests over ctypes). */
 uint16_t fw_state_size(void);

@@ -1,14 +1,28 @@
 /* The rig's ATmega16 firmware: protocol v1.1 over the USART, two x2 quadrature encoders on
- * INT0/INT1, the VNH3SP30's PWM and direction, and the MCU duties of fw_core.c.
+ * INT0/INT1, the VNH3SP30's PWM, direction and fault lines, and the MCU duties of fw_core.c.
  * Pins and clocks are the hardware annex of hardware/PROTOCOL.md:
  *   PD0 RXD, PD1 TXD        115200 8N1 (14.7456 MHz crystal: UBRR 7, 0 % baud error)
  *   PD2 INT0 / PD4          cart encoder A / B
  *   PD3 INT1 / PD5          rod encoder A / B
- *   PB3 OC0                 VNH3SP30 PWM, Timer0 fast PWM at 7.2 kHz
- *   PC0 INA, PC1 INB        direction; both low at duty 0 (brake to ground)
+ *   PD7 OC2                 VNH3SP30 PWM, Timer2 fast PWM at 7.2 kHz
+ *   PC0 INA, PC1 INB        direction; duty 0 is brake to ground (INA = INB = 0, PWM high)
  *   PC2, PC3                ARMED and FAULT lamps
- * Timer1 (clk/8, 1.8432 MHz) is the microsecond clock; the hardware WDT resets a hung MCU
- * after 30 ms. */
+ *   PC4, PC5                VNH3SP30 DIAGA/ENA, DIAGB/ENB (inputs, pulled up; low: a fault)
+ *
+ * Where each duty runs, so that no traffic can starve it:
+ *   Timer0 compare, 1600 Hz  the safety tick: watchdog, end of travel, driver fault (fw_tick),
+ *                            and the bridge cut at once; it runs with interrupts enabled so
+ *                            the encoders keep priority, and the main loop holds it off only
+ *                            while it handles one frame's 0x00 (measured: see README.md).
+ *   Timer1 compare, 1600 Hz  the microsecond clock (625 us a period, TCNT1 the fraction).
+ *   USART RX                 bytes into a ring with their line errors; the counts and clock at
+ *                            each frame's 0x00 (T1), so the sample does not wait for the loop.
+ *   USART UDRE               transmission from a ring; a reply that does not fit is lost (D11).
+ *   Timer2 overflow          a new direction is applied only at a PWM period's start (after a
+ *                            reversal's brake), when the new magnitude is in OCR2.
+ *   main loop                one received byte a pass; the hardware WDT (30 ms) is kicked once a
+ *                            pass and only if the safety tick has run since the last kick.
+ */
 #include <avr/interrupt.h>
 #include <avr/io.h>
 #include <avr/wdt.h>
@@ -23,108 +37,262 @@
 #define UBRR_VALUE ((F_CPU / (16UL * BAUD)) - 1)
 #define PWM_LEVELS 255
 #define X_LIMIT_COUNTS 4475   /* 0.486 m / 0.1091 mm + 20 */
-#define RX_RING 64
+#define RX_RING 64            /* bytes; a power of two */
+#define TX_RING 128           /* bytes; a power of two */
+#define STAMPS 8              /* frames ended but not yet handled */
+#define RX_ERROR 0x100        /* ring entry flags: a line error at this byte, */
+#define RX_STAMPED 0x200      /* a 0x00 with its sample in stamps[] */
+#define CLOCK_TOP 1151        /* Timer1 at clk/8: 1152 ticks = 625 us exactly */
+#define TICK_TOP 143          /* Timer0 at clk/64: 144 ticks = 625 us */
+#define DIAG_MASK (_BV(PC4) | _BV(PC5))
+
+typedef struct {
+    int32_t x, theta;
+    uint32_t t_us;
+} stamp_t;
 
 static volatile int32_t x_count, theta_count;
-static volatile uint16_t tick_hi;              /* Timer1 overflows */
-static volatile uint8_t rx_ring[RX_RING];
+static volatile uint8_t x_a, theta_a;          /* channel A's level at its last counted edge */
+static volatile uint32_t base_us;              /* the clock at the start of Timer1's period */
+static volatile uint16_t rx_ring[RX_RING];
 static volatile uint8_t rx_head, rx_tail;
-static uint32_t us_now, ticks_last;
-static uint16_t us_rem;
+static volatile uint8_t rx_lost, rx_in_frame;
+static volatile stamp_t stamps[STAMPS];
+static volatile uint8_t stamp_head, stamp_tail;
+static volatile uint8_t tx_ring[TX_RING];
+static volatile uint8_t tx_head, tx_tail;
+static volatile uint8_t ticked;
+static volatile int8_t dir_now, dir_pending;
+static int16_t applied = 0x7FFF;               /* the duty drive() last set (none yet) */
+static stamp_t current;                         /* the sample of the frame being handled */
 static fw_state state;
 
+/* x2 decoding with the last level of A kept: an interrupt whose A is back at its last level
+ * was a glitch (or two edges, too fast to decode) and counts nothing. */
 ISR(INT0_vect)
 {
     uint8_t p = PIND;
-    x_count += fw_quad_step((p >> PD2) & 1, (p >> PD4) & 1);
+    uint8_t a = (p >> PD2) & 1;
+    if (a != x_a) {
+        x_a = a;
+        x_count += fw_quad_step(a, (p >> PD4) & 1);
+    }
 }
 
 ISR(INT1_vect)
 {
     uint8_t p = PIND;
-    theta_count += fw_quad_step((p >> PD3) & 1, (p >> PD5) & 1);
-}
-
-ISR(TIMER1_OVF_vect) { tick_hi++; }
-
-ISR(USART_RXC_vect)
-{
-    uint8_t byte = UDR;
-    uint8_t next = (uint8_t)((rx_head + 1) % RX_RING);
-    if (next != rx_tail) {           /* a full ring drops the byte: the frame fails its CRC */
-        rx_ring[rx_head] = byte;
-        rx_head = next;
+    uint8_t a = (p >> PD3) & 1;
+    if (a != theta_a) {
+        theta_a = a;
+        theta_count += fw_quad_step(a, (p >> PD5) & 1);
     }
 }
 
-static uint32_t ticks(void)
-{
-    uint16_t hi, lo;
-    ATOMIC_BLOCK(ATOMIC_RESTORESTATE) {
-        hi = tick_hi;
-        lo = TCNT1;
-        if ((TIFR & _BV(TOV1)) && lo < 0x8000)
-            hi++;                    /* an overflow not yet serviced */
-    }
-    return ((uint32_t)hi << 16) | lo;
-}
+ISR(TIMER1_COMPA_vect) { base_us += 625; }
 
-/* Microseconds since boot, wrapping at 2^32: 1.8432 MHz ticks, 625 us per 1152 ticks. */
+/* Microseconds since boot, wrapping at 2^32, with no division: 625 us per Timer1 period plus
+ * floor(TCNT1 * 625 / 1152), which (TCNT1 * 71111) >> 17 equals exactly for TCNT1 < 1152. */
 static uint32_t now_us(void)
 {
-    uint32_t t = ticks();
-    uint32_t scaled = (t - ticks_last) * 625UL + us_rem;   /* called every < 1 ms */
-    ticks_last = t;
-    us_now += scaled / 1152;
-    us_rem = (uint16_t)(scaled % 1152);
-    return us_now;
+    uint32_t b;
+    uint16_t t;
+    ATOMIC_BLOCK(ATOMIC_RESTORESTATE) {
+        b = base_us;
+        t = TCNT1;
+        if ((TIFR & _BV(OCF1A)) && t < (CLOCK_TOP + 1) / 2)
+            b += 625;                /* the period ended and its interrupt is still pending */
+    }
+    return b + (uint32_t)(((uint32_t)t * 71111UL) >> 17);
+}
+
+/* Each byte with its line errors; at each 0x00 that ends a frame, the counts and the clock. A
+ * byte that finds the ring full is lost, and the next one carries a line error, so the frame
+ * it belonged to is rejected instead of being read wrongly. The receive interrupt is masked
+ * and interrupts enabled once the byte is read, so the encoders are not held up. */
+ISR(USART_RXC_vect)
+{
+    uint8_t flags = UCSRA;           /* FE and DOR belong to the byte in UDR: read them first */
+    uint8_t byte = UDR;
+    UCSRB &= (uint8_t)~_BV(RXCIE);
+    sei();
+    uint8_t next = (uint8_t)((rx_head + 1) % RX_RING);
+    if (next == rx_tail) {
+        rx_lost = 1;
+    } else {
+        uint16_t entry = byte;
+        if ((flags & (_BV(FE) | _BV(DOR))) || rx_lost)
+            entry |= RX_ERROR;
+        if (byte == 0 && rx_in_frame) {
+            uint8_t s = (uint8_t)((stamp_head + 1) % STAMPS);
+            if (s != stamp_tail) {
+                ATOMIC_BLOCK(ATOMIC_RESTORESTATE) {
+                    stamps[stamp_head].x = x_count;
+                    stamps[stamp_head].theta = theta_count;
+                }
+                stamps[stamp_head].t_us = now_us();
+                stamp_head = s;
+                entry |= RX_STAMPED;
+            } else {
+                entry |= RX_ERROR;   /* no room for its sample: the frame is rejected */
+            }
+        }
+        rx_ring[rx_head] = entry;
+        rx_head = next;
+        rx_lost = 0;
+        rx_in_frame = byte != 0;
+    }
+    cli();
+    UCSRB |= _BV(RXCIE);
+}
+
+ISR(USART_UDRE_vect)
+{
+    if (tx_tail != tx_head) {
+        UDR = tx_ring[tx_tail];
+        tx_tail = (uint8_t)((tx_tail + 1) % TX_RING);
+    }
+    if (tx_tail == tx_head)
+        UCSRB &= (uint8_t)~_BV(UDRIE);
+}
+
+/* A whole reply into the TX ring, or nothing if it does not fit (D11: never wait). */
+static void send(const uint8_t *data, uint8_t n)
+{
+    uint8_t free_bytes = (uint8_t)(tx_tail - tx_head - 1) & (TX_RING - 1);
+    if (n > free_bytes)
+        return;
+    for (uint8_t i = 0; i < n; i++) {
+        tx_ring[tx_head] = data[i];
+        tx_head = (uint8_t)((tx_head + 1) % TX_RING);
+    }
+    ATOMIC_BLOCK(ATOMIC_RESTORESTATE) { UCSRB |= _BV(UDRIE); }
 }
 
 static void sample(int32_t *x, int32_t *theta, uint32_t *t_us)
 {
-    ATOMIC_BLOCK(ATOMIC_RESTORESTATE) {
-        *x = x_count;
-        *theta = theta_count;
-    }
-    *t_us = now_us();
+    *x = current.x;
+    *theta = current.theta;
+    *t_us = current.t_us;
 }
 
-static void drive(int16_t duty)
+static void lamps(void)
 {
-    uint8_t c = PORTC & (uint8_t)~(_BV(PC0) | _BV(PC1) | _BV(PC2) | _BV(PC3));
-    if (duty > 0)
-        c |= _BV(PC0);
-    else if (duty < 0)
-        c |= _BV(PC1);
+    uint8_t c = PORTC & (uint8_t)~(_BV(PC2) | _BV(PC3));
     if (state.armed)
         c |= _BV(PC2);
     if (state.faults)
         c |= _BV(PC3);
-    OCR0 = (uint8_t)(duty < 0 ? -duty : duty);
     PORTC = c;
 }
 
-static void send(const uint8_t *data, uint8_t n)
+/* Brake to ground: INA = INB = 0 with the PWM input held high (a low PWM input would turn off
+ * both low-side switches: coast). INA/INB go low first, so no instant drives at 100 %. */
+static void brake(void)
 {
-    for (uint8_t i = 0; i < n; i++) {
-        while (!(UCSRA & _BV(UDRE)))
-            wdt_reset();
-        UDR = data[i];
+    PORTC &= (uint8_t)~(_BV(PC0) | _BV(PC1));
+    PORTD |= _BV(PD7);
+    TCCR2 &= (uint8_t)~(_BV(COM21) | _BV(COM20));   /* PD7 from PORTD: a true 0 % or 100 % */
+    dir_now = 0;
+}
+
+/* The bridge for a signed duty. Duty 0 brakes at once. Within one direction only OCR2 changes
+ * (double-buffered: the next period). A new direction brakes now, loads the new magnitude and
+ * connects INA/INB and the PWM at the next period's start (Timer2 overflow), so the old
+ * magnitude never drives the new direction. Duty d drives d/256 of each period (OCR2 = d - 1). */
+static void drive(int16_t duty)
+{
+    ATOMIC_BLOCK(ATOMIC_RESTORESTATE) {
+        if (duty != applied) {
+            int8_t dir = duty > 0 ? 1 : (duty < 0 ? -1 : 0);
+            uint8_t mag = (uint8_t)(duty < 0 ? -duty : duty);
+            applied = duty;
+            if (dir == 0) {
+                brake();
+                dir_pending = 0;
+                TIMSK &= (uint8_t)~_BV(TOIE2);
+            } else if (dir == dir_now) {
+                OCR2 = (uint8_t)(mag - 1);
+            } else {
+                brake();
+                OCR2 = (uint8_t)(mag - 1);
+                dir_pending = dir;
+                TIFR = _BV(TOV2);        /* wait for a period that starts from here */
+                TIMSK |= _BV(TOIE2);
+            }
+        }
+        lamps();
     }
+}
+
+ISR(TIMER2_OVF_vect)
+{
+    if (dir_pending) {
+        TCCR2 |= _BV(COM21);         /* OC2 was set at this period's start: the pin stays high */
+        PORTC |= dir_pending > 0 ? _BV(PC0) : _BV(PC1);
+        dir_now = dir_pending;
+        dir_pending = 0;
+    }
+    TIMSK &= (uint8_t)~_BV(TOIE2);
+}
+
+/* The safety tick, every 625 us whatever the traffic. */
+ISR(TIMER0_COMP_vect, ISR_NOBLOCK)
+{
+    int32_t x;
+    ATOMIC_BLOCK(ATOMIC_RESTORESTATE) { x = x_count; }
+    fw_tick(&state, now_us(), x, (PINC & DIAG_MASK) == DIAG_MASK);
+    drive(state.duty);
+    ticked = 1;
+}
+
+/* Handle one received byte. A 0x00 is handled with the safety tick held off, so the tick never
+ * sees (or makes) half a change of the armed state, the duty or the storm window. */
+static void handle_byte(void)
+{
+    uint8_t reply[FW_MAX_REPLY];
+    uint16_t entry = rx_ring[rx_tail];
+    rx_tail = (uint8_t)((rx_tail + 1) % RX_RING);
+    if (entry & RX_ERROR)
+        fw_rx_line_error(&state);
+    if (entry & 0xFF) {
+        fw_rx_byte(&state, (uint8_t)entry, 0, reply);   /* buffered: never a reply */
+        return;
+    }
+    if (entry & RX_STAMPED) {
+        current = stamps[stamp_tail];
+        stamp_tail = (uint8_t)((stamp_tail + 1) % STAMPS);
+    } else {
+        current.t_us = now_us();     /* an empty frame, or one rejected for want of a stamp */
+    }
+    ATOMIC_BLOCK(ATOMIC_RESTORESTATE) { TIMSK &= (uint8_t)~_BV(OCIE0); }
+    uint8_t n = fw_rx_byte(&state, 0, current.t_us, reply);
+    drive(state.duty);
+    ATOMIC_BLOCK(ATOMIC_RESTORESTATE) { TIMSK |= _BV(OCIE0); }
+    if (n)
+        send(reply, n);
 }
 
 static void setup(void)
 {
     MCUCSR = 0;                                  /* the BOOTED flag reports every reset */
     wdt_enable(WDTO_30MS);
-    DDRB |= _BV(PB3);
-    DDRC |= _BV(PC0) | _BV(PC1) | _BV(PC2) | _BV(PC3);
+    /* Until here the pins are inputs and the board's pull-downs hold INA, INB and PWM low:
+     * the driver coasts. From here on the motor brakes (duty 0). */
+    PORTD |= _BV(PD7);
+    DDRD |= _BV(PD7);
+    DDRC |= _BV(PC0) | _BV(PC1) | _BV(PC2) | _BV(PC3);   /* PC4/PC5 stay inputs, no pull-up */
     /* The encoders drive their lines push-pull (5 V TTL): no pull-ups on PD2..PD5. */
-    TCCR0 = _BV(WGM00) | _BV(WGM01) | _BV(COM01) | _BV(CS01);   /* fast PWM, clk/8 */
-    OCR0 = 0;
+    x_a = (PIND >> PD2) & 1;
+    theta_a = (PIND >> PD3) & 1;
+    TCCR2 = _BV(WGM20) | _BV(WGM21) | _BV(CS21);   /* fast PWM, clk/8: 7.2 kHz, OC2 off */
+    OCR2 = 0;
     TCCR1A = 0;
-    TCCR1B = _BV(CS11);                          /* clk/8, free running */
-    TIMSK |= _BV(TOIE1);
+    OCR1A = CLOCK_TOP;
+    TCCR1B = _BV(WGM12) | _BV(CS11);             /* CTC, clk/8 */
+    OCR0 = TICK_TOP;
+    TCCR0 = _BV(WGM01) | _BV(CS01) | _BV(CS00);  /* CTC, clk/64 */
+    TIMSK |= _BV(OCIE1A) | _BV(OCIE0);
     MCUCR |= _BV(ISC00) | _BV(ISC10);            /* INT0, INT1 on any edge */
     GIFR = _BV(INTF0) | _BV(INTF1);              /* forget edges from before the set-up */
     GICR |= _BV(INT0) | _BV(INT1);
@@ -139,21 +307,13 @@ static void setup(void)
 
 int main(void)
 {
-    uint8_t reply[FW_MAX_REPLY];
     setup();
     for (;;) {
-        wdt_reset();
-        while (rx_tail != rx_head) {
-            uint8_t byte = rx_ring[rx_tail];
-            rx_tail = (uint8_t)((rx_tail + 1) % RX_RING);
-            uint8_t n = fw_rx_byte(&state, byte, now_us(), reply);
-            drive(state.duty);
-            if (n)
-                send(reply, n);
+        if (rx_tail != rx_head)
+            handle_byte();
+        if (ticked) {                /* the safety checks ran since the last kick */
+            ticked = 0;
+            wdt_reset();
         }
-        int32_t x;
-        ATOMIC_BLOCK(ATOMIC_RESTORESTATE) { x = x_count; }
-        fw_tick(&state, now_us(), x);
-        drive(state.duty);
     }
 }

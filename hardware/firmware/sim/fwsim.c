@@ -5,37 +5,64 @@
  * quarter steps of its quadrature cycle; the harness walks the pins there, one edge at a
  * time), and reads the motor's PWM duty and direction pins back.
  *   cart encoder A/B: PD2 (INT0) / PD4     rod encoder A/B: PD3 (INT1) / PD5
- *   PWM: OCR0 (OC0, PB3)                   direction: PC0 INA, PC1 INB */
+ *   PWM: OC2 (PD7, Timer2)                  direction: PC0 INA, PC1 INB
+ *   driver fault lines DIAGA/ENA, DIAGB/ENB: PC4, PC5 (pulled up: high unless a fault)
+ * For the conformance tests it can also: record every change of the bridge's three inputs
+ * (INA, INB, the PWM pin) with its cycle, put a line error (framing error, overrun) on a
+ * received byte, glitch an encoder line, set the gap between encoder edges, and it paints the
+ * SRAM so that the stack's deepest use can be read back. */
 #include <stdint.h>
 #include <stdlib.h>
 #include <string.h>
 
 #include "avr_extint.h"
 #include "avr_ioport.h"
+#include "avr_timer.h"
 #include "avr_uart.h"
 #include "sim_avr.h"
 #include "sim_elf.h"
 #include "sim_irq.h"
 
-#define OCR0_ADDR 0x5C            /* I/O 0x3C + 0x20 */
-#define PORTC_ADDR 0x35          /* I/O 0x15 + 0x20 */
+#define OCR2_ADDR 0x43            /* I/O 0x23 + 0x20 */
+#define TCCR2_ADDR 0x45           /* I/O 0x25 + 0x20 */
+#define PORTC_ADDR 0x35           /* I/O 0x15 + 0x20 */
+#define PORTD_ADDR 0x32           /* I/O 0x12 + 0x20 */
+#define UCSRA_ADDR 0x2B           /* I/O 0x0B + 0x20 */
+#define UCSRA_DOR 0x08
+#define COM21 0x20
+#define SRAM_START 0x60
+#define SRAM_END 0x45F
+#define STACK_PAINT 0xA5
+#define TRACE 8192
 /* Edges of one encoder at least this far apart: 13.6 us at 14.7456 MHz, 73.7 k quarter steps
  * a second (cart 4.0 m/s, rod 129 rad/s); both encoders' interrupts fit in the gap. */
 #define EDGE_GAP_CYCLES 200
 #define RING 4096
+enum { LINE_OK = 0, LINE_FRAMING = 1, LINE_OVERRUN = 2 };
 
 typedef struct {
     avr_t *avr;
     avr_irq_t *uart_in;
     avr_irq_t *pin[2][2];         /* [encoder][A, B] */
+    avr_irq_t *pwm;               /* Timer2's compare output (OC2) */
+    avr_irq_t *diag[2];           /* PC4, PC5 */
+    int diag_level[2];
     int64_t pos[2], target[2];    /* quarter steps */
     uint64_t next_edge[2];
+    uint64_t edge_gap;
     uint64_t byte_cycles, next_rx;
     uint8_t rx[RING];             /* to the AVR */
+    uint8_t rx_line[RING];        /* LINE_* of each byte */
     int rx_head, rx_tail;
     uint8_t tx[RING];             /* from the AVR */
-    uint64_t tx_cycle[RING];
+    uint64_t tx_cycle[RING];      /* when each byte is on the line, paced at the line rate */
+    uint64_t tx_free;
     int tx_head, tx_tail;
+    int glitch_which, glitch_channel; /* -1: none */
+    uint64_t glitch_cycles, glitch_end;
+    int tracing, bridge_last, trace_n;
+    uint64_t trace_cycle[TRACE];
+    uint8_t trace_bits[TRACE];    /* INA | INB << 1 | PWM pin << 2 */
 } fwsim;
 
 static void on_uart_out(struct avr_irq_t *irq, uint32_t value, void *param)
@@ -45,8 +72,12 @@ static void on_uart_out(struct avr_irq_t *irq, uint32_t value, void *param)
     int next = (s->tx_head + 1) % RING;
     if (next == s->tx_tail)
         return;                   /* nobody reads: the byte is lost, as on a real line */
+    /* simavr's UART frees its data register faster than a 10-bit character takes at the line
+     * rate; the bytes reach the PC no faster than the line carries them. */
+    uint64_t on_line = s->avr->cycle > s->tx_free ? s->avr->cycle : s->tx_free;
+    s->tx_free = on_line + s->byte_cycles;
     s->tx[s->tx_head] = (uint8_t)value;
-    s->tx_cycle[s->tx_head] = s->avr->cycle;
+    s->tx_cycle[s->tx_head] = on_line + s->byte_cycles;
     s->tx_head = next;
 }
 
@@ -67,6 +98,15 @@ static void set_pins(fwsim *s, int which)
     avr_raise_irq(s->pin[which][0], (uint32_t)a);
 }
 
+/* The driver's fault lines at their levels (again after a reset, which clears the PIN latch). */
+static void drive_diag(fwsim *s)
+{
+    for (int k = 0; k < 2; k++) {
+        avr_raise_irq(s->diag[k], (uint32_t)!s->diag_level[k]);  /* an IRQ ignores a raise */
+        avr_raise_irq(s->diag[k], (uint32_t)s->diag_level[k]);   /* to its own value */
+    }
+}
+
 fwsim *fwsim_new(const char *elf_path, uint32_t frequency, uint32_t baud)
 {
     elf_firmware_t fw;
@@ -80,8 +120,18 @@ fwsim *fwsim_new(const char *elf_path, uint32_t frequency, uint32_t baud)
     avr->log = 0;
     avr_load_firmware(avr, &fw);
     avr->frequency = frequency;
+    memset(avr->data + SRAM_START, STACK_PAINT, SRAM_END - SRAM_START + 1);
     fwsim *s = calloc(1, sizeof *s);
     s->avr = avr;
+    s->edge_gap = EDGE_GAP_CYCLES;
+    s->glitch_which = -1;
+    s->bridge_last = -1;
+    s->pwm = avr_io_getirq(avr, AVR_IOCTL_TIMER_GETIRQ('2'), TIMER_IRQ_OUT_COMP);
+    for (int k = 0; k < 2; k++) {
+        s->diag[k] = avr_io_getirq(avr, AVR_IOCTL_IOPORT_GETIRQ('C'), 4 + k);
+        s->diag_level[k] = 1;          /* the pull-ups: no driver fault */
+    }
+    drive_diag(s);
     s->byte_cycles = (uint64_t)frequency * 10 / baud;
     s->uart_in = avr_io_getirq(avr, AVR_IOCTL_UART_GETIRQ('0'), UART_IRQ_INPUT);
     avr_irq_register_notify(avr_io_getirq(avr, AVR_IOCTL_UART_GETIRQ('0'), UART_IRQ_OUTPUT),
@@ -115,17 +165,25 @@ void fwsim_reset(fwsim *s)
 {
     avr_reset(s->avr);
     s->rx_head = s->rx_tail = 0;
+    drive_diag(s);
 }
 
-void fwsim_uart_write(fwsim *s, const uint8_t *data, int n)
+/* Queue bytes for the AVR's RX line; ``line`` (LINE_*) applies to the first of them. */
+void fwsim_uart_write_line(fwsim *s, const uint8_t *data, int n, int line)
 {
     for (int i = 0; i < n; i++) {
         int next = (s->rx_head + 1) % RING;
         if (next == s->rx_tail)
             return;
         s->rx[s->rx_head] = data[i];
+        s->rx_line[s->rx_head] = (uint8_t)(i == 0 ? line : LINE_OK);
         s->rx_head = next;
     }
+}
+
+void fwsim_uart_write(fwsim *s, const uint8_t *data, int n)
+{
+    fwsim_uart_write_line(s, data, n, LINE_OK);
 }
 
 int fwsim_uart_read(fwsim *s, uint8_t *out, uint64_t *cycles, int max)
@@ -147,16 +205,71 @@ void fwsim_set_encoder(fwsim *s, int which, int64_t quarter_steps)
 
 int64_t fwsim_encoder(fwsim *s, int which) { return s->pos[which]; }
 
-/* The signed duty the pins drive: OCR0, with the sign of INA/INB (both low: 0, braked). */
+/* The PWM input's level now: OC2 while Timer2's output is connected, else the PORTD7 latch. */
+static int pwm_pin(fwsim *s)
+{
+    if (s->avr->data[TCCR2_ADDR] & COM21)
+        return s->pwm->value ? 1 : 0;
+    return (s->avr->data[PORTD_ADDR] >> 7) & 1;
+}
+
+static int bridge_bits(fwsim *s)
+{
+    uint8_t c = s->avr->data[PORTC_ADDR];
+    return (c & 1) | (c & 2) | (pwm_pin(s) << 2);
+}
+
+/* The signed drive the bridge's inputs give, in 1/256 of the supply: with OC2 connected, the
+ * pulse of OCR2 + 1 timer counts of 256 (fast PWM), signed by INA/INB; with OC2 off, 0 or 256
+ * by the PORTD7 latch. INA = INB (brake) is 0. */
 int fwsim_motor(fwsim *s)
 {
-    uint8_t c = s->avr->data[PORTC_ADDR], ocr = s->avr->data[OCR0_ADDR];
+    uint8_t c = s->avr->data[PORTC_ADDR];
     int ina = c & 1, inb = (c >> 1) & 1;
+    int width = (s->avr->data[TCCR2_ADDR] & COM21) ? s->avr->data[OCR2_ADDR] + 1
+                                                    : ((s->avr->data[PORTD_ADDR] >> 7) & 1) * 256;
     if (ina && !inb)
-        return ocr;
+        return width;
     if (inb && !ina)
-        return -(int)ocr;
+        return -width;
     return 0;
+}
+
+/* Record every change of (INA, INB, PWM pin) from now on (on != 0), or stop. */
+void fwsim_trace_bridge(fwsim *s, int on)
+{
+    s->tracing = on;
+    s->trace_n = 0;
+    s->bridge_last = -1;
+}
+
+/* The recorded changes: up to ``max`` (cycle, bits) pairs; bits = INA | INB << 1 | PWM << 2. */
+int fwsim_bridge_trace(fwsim *s, uint64_t *cycles, uint8_t *bits, int max)
+{
+    int n = s->trace_n < max ? s->trace_n : max;
+    memcpy(cycles, s->trace_cycle, (size_t)n * sizeof *cycles);
+    memcpy(bits, s->trace_bits, (size_t)n);
+    return n;
+}
+
+/* The driver's fault lines: 1 high (pulled up, no fault), 0 pulled low by the driver. */
+void fwsim_set_diag(fwsim *s, int a, int b)
+{
+    s->diag_level[0] = a != 0;
+    s->diag_level[1] = b != 0;
+    drive_diag(s);
+}
+
+/* The shortest time between two edges of one encoder, cycles. */
+void fwsim_set_edge_gap(fwsim *s, uint64_t cycles) { s->edge_gap = cycles; }
+
+/* A pulse of ``cycles`` on one channel (0 A, 1 B) of encoder ``which``, from now. */
+void fwsim_glitch(fwsim *s, int which, int channel, uint64_t cycles)
+{
+    s->glitch_which = which;
+    s->glitch_channel = channel;
+    s->glitch_cycles = cycles;
+    s->glitch_end = 0;
 }
 
 uint8_t fwsim_portc(fwsim *s) { return s->avr->data[PORTC_ADDR]; }
@@ -171,7 +284,11 @@ int fwsim_run_to(fwsim *s, uint64_t cycle)
     avr_t *avr = s->avr;
     while (avr->cycle < cycle) {
         if (s->rx_tail != s->rx_head && avr->cycle >= s->next_rx) {
-            avr_raise_irq(s->uart_in, s->rx[s->rx_tail]);
+            int line = s->rx_line[s->rx_tail];
+            uint32_t value = s->rx[s->rx_tail] | (line == LINE_FRAMING ? UART_INPUT_FE : 0);
+            avr_raise_irq(s->uart_in, value);
+            if (line == LINE_OVERRUN)
+                avr->data[UCSRA_ADDR] |= UCSRA_DOR;  /* (simavr clears it as a byte arrives) */
             s->rx_tail = (s->rx_tail + 1) % RING;
             s->next_rx = avr->cycle + s->byte_cycles;
         }
@@ -179,12 +296,32 @@ int fwsim_run_to(fwsim *s, uint64_t cycle)
             if (s->pos[e] != s->target[e] && avr->cycle >= s->next_edge[e]) {
                 s->pos[e] += s->pos[e] < s->target[e] ? 1 : -1;
                 set_pins(s, e);
-                s->next_edge[e] = avr->cycle + EDGE_GAP_CYCLES;
+                s->next_edge[e] = avr->cycle + s->edge_gap;
+            }
+        }
+        if (s->glitch_which >= 0) {
+            int a, b, e = s->glitch_which;
+            levels(s->pos[e], &a, &b);
+            int level = s->glitch_channel ? b : a;
+            if (!s->glitch_end) {
+                s->glitch_end = avr->cycle + s->glitch_cycles;
+                avr_raise_irq(s->pin[e][s->glitch_channel], (uint32_t)!level);
+            } else if (avr->cycle >= s->glitch_end) {
+                avr_raise_irq(s->pin[e][s->glitch_channel], (uint32_t)level);
+                s->glitch_which = -1;
             }
         }
         int state = avr_run(avr);
         if (state == cpu_Done || state == cpu_Crashed)
             return state;
+        if (s->tracing) {
+            int bits = bridge_bits(s);
+            if (bits != s->bridge_last && s->trace_n < TRACE) {
+                s->trace_cycle[s->trace_n] = avr->cycle;
+                s->trace_bits[s->trace_n++] = (uint8_t)bits;
+                s->bridge_last = bits;
+            }
+        }
     }
     return 0;
 }
