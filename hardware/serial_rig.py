@@ -347,4 +347,6 @@ _FAULT_HINTS = {
     Fault.END_OF_TRAVEL: "The cart count went beyond the rail: re-centre the cart by hand and "
     "restart the MCU to zero the encoder",
     Fault.FRAMING_STORM: "Many corrupt frames arrived: check the cable, ground and baud rate",
+    Fault.DRIVER: "The motor driver signalled a fault (over-temperature, over-current or a "
+    "short): let it cool, check the motor's wiring and supply, then re-run",
 }

@@ -65,6 +65,10 @@ class Target:
 
     driver_ok = True
 
+    def counts_now(self) -> int:
+        """The cart encoder's count now."""
+        return self.counts[0]
+
     def wait(self, dt: float) -> None:
         raise NotImplementedError
 
@@ -155,6 +159,9 @@ class EmulatorTarget(Target):
 
     def line_error(self) -> None:
         self.mcu.decoder.line_error()
+
+    def counts_now(self) -> int:
+        return self.mcu._sample()[0]
 
     def set_driver(self, ok: bool) -> None:
         self.mcu.driver_ok = ok
@@ -275,7 +282,7 @@ class AvrTarget(Target):
 
     name = "avr"
     decodes_encoders = True
-    reply_s = 0.004  # 7-byte request in, 21-byte reply out at 115200 baud
+    reply_s = 0.0045  # 7-byte request in, 21-byte reply out, at simavr's 11 bits a byte
 
     def __init__(self) -> None:
         super().__init__()
@@ -300,7 +307,7 @@ class AvrTarget(Target):
             self.lib.fwsim_free(self.sim)
 
     def send(self, data: bytes, line: int = 0) -> None:
-        self._rx_free = max(self.now, self._rx_free) + len(data) * 10 / 115200
+        self._rx_free = max(self.now, self._rx_free) + self.wire_s(len(data))
         self.lib.fwsim_uart_write_line(self.sim, data, len(data), line)
 
     def send_line_error(self, data: bytes, kind: int) -> None:
@@ -313,7 +320,7 @@ class AvrTarget(Target):
         return max(0.0, self._rx_free - self.now)
 
     def wire_s(self, n: int) -> float:
-        return n * 10 / 115200
+        return n * self.lib.fwsim_byte_cycles(self.sim) / self.avr.F_CPU
 
     def wait(self, dt: float) -> None:
         end = self.now + dt

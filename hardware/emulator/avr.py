@@ -38,7 +38,7 @@ SIM_LIBRARY = FIRMWARE_DIR / "build" / "libfwsim.so"
 F_CPU = 14_745_600
 #: AVR time between looks at the firmware's state and pins, s.
 CHUNK_S = 0.0005
-#: The firmware's safety tick (main.c: Timer0 CTC, 144 counts at clk/64), s: the watchdog, the
+#: The firmware's safety tick (main.c: Timer1 compare B, every 625 us), s: the watchdog, the
 #: end of travel and the driver's fault lines are checked this often whatever the traffic.
 SAFETY_TICK_S = 0.000625
 #: Timer2's fast-PWM period, counts: duty d drives d/PWM_PERIOD of the supply (OCR2 = d - 1).
@@ -66,6 +66,7 @@ def _library() -> ctypes.CDLL:
         ("fwsim_new", vp, [ctypes.c_char_p, ctypes.c_uint32, ctypes.c_uint32]),
         ("fwsim_free", None, [vp]),
         ("fwsim_cycles", ctypes.c_uint64, [vp]),
+        ("fwsim_byte_cycles", ctypes.c_uint64, [vp]),
         ("fwsim_reset", None, [vp]),
         ("fwsim_run_to", ctypes.c_int, [vp, ctypes.c_uint64]),
         ("fwsim_uart_write", None, [vp, ctypes.c_char_p, ctypes.c_int]),

@@ -10,11 +10,13 @@
  *   PC4, PC5                VNH3SP30 DIAGA/ENA, DIAGB/ENB (inputs, pulled up; low: a fault)
  *
  * Where each duty runs, so that no traffic can starve it:
- *   Timer0 compare, 1600 Hz  the safety tick: watchdog, end of travel, driver fault (fw_tick),
- *                            and the bridge cut at once; it runs with interrupts enabled so
- *                            the encoders keep priority, and the main loop holds it off only
- *                            while it handles one frame's 0x00 (measured: see README.md).
- *   Timer1 compare, 1600 Hz  the microsecond clock (625 us a period, TCNT1 the fraction).
+ *   Timer1 compare A         the microsecond clock (625 us a period, TCNT1 the fraction).
+ *   Timer1 compare B         the safety tick, 1600 Hz, half a period after the clock's:
+ *                            watchdog, end of travel, driver fault (fw_tick), and the bridge
+ *                            cut at once. Its vector outranks the USART's, so a busy line
+ *                            cannot hold it pending; it runs with interrupts enabled, so the
+ *                            encoders keep priority; the main loop holds it off only while it
+ *                            handles one frame's 0x00.
  *   USART RX                 bytes into a ring with their line errors; the counts and clock at
  *                            each frame's 0x00 (T1), so the sample does not wait for the loop.
  *   USART UDRE               transmission from a ring; a reply that does not fit is lost (D11).
@@ -43,7 +45,7 @@
 #define RX_ERROR 0x100        /* ring entry flags: a line error at this byte, */
 #define RX_STAMPED 0x200      /* a 0x00 with its sample in stamps[] */
 #define CLOCK_TOP 1151        /* Timer1 at clk/8: 1152 ticks = 625 us exactly */
-#define TICK_TOP 143          /* Timer0 at clk/64: 144 ticks = 625 us */
+#define TICK_AT 575           /* the safety tick's compare, half a clock period in */
 #define DIAG_MASK (_BV(PC4) | _BV(PC5))
 
 typedef struct {
@@ -51,8 +53,12 @@ typedef struct {
     uint32_t t_us;
 } stamp_t;
 
-static volatile int32_t x_count, theta_count;
-static volatile uint8_t x_a, theta_a;          /* channel A's level at its last counted edge */
+/* The encoder interrupts count in 16 bits (fewer registers to save: they read the pins
+ * sooner and end sooner); counts() extends them to 32 bits from the last safety tick's. */
+static volatile uint16_t x16, theta16;
+static volatile uint8_t x_last, theta_last;    /* PIND at the last counted edge of A */
+static int32_t x_base, theta_base;             /* the 32-bit counts at the last tick's read */
+static uint16_t x16_base, theta16_base;
 static volatile uint32_t base_us;              /* the clock at the start of Timer1's period */
 static volatile uint16_t rx_ring[RX_RING];
 static volatile uint8_t rx_head, rx_tail;
@@ -68,24 +74,46 @@ static stamp_t current;                         /* the sample of the frame being
 static fw_state state;
 
 /* x2 decoding with the last level of A kept: an interrupt whose A is back at its last level
- * was a glitch (or two edges, too fast to decode) and counts nothing. */
+ * was a glitch (or two edges, too fast to decode) and counts nothing. After an edge of A, A != B
+ * counts up (fw_quad_step). */
 ISR(INT0_vect)
 {
     uint8_t p = PIND;
-    uint8_t a = (p >> PD2) & 1;
-    if (a != x_a) {
-        x_a = a;
-        x_count += fw_quad_step(a, (p >> PD4) & 1);
+    if ((p ^ x_last) & _BV(PD2)) {
+        x_last = p;
+        if (((p >> PD2) ^ (p >> PD4)) & 1)
+            x16++;
+        else
+            x16--;
     }
 }
 
 ISR(INT1_vect)
 {
     uint8_t p = PIND;
-    uint8_t a = (p >> PD3) & 1;
-    if (a != theta_a) {
-        theta_a = a;
-        theta_count += fw_quad_step(a, (p >> PD5) & 1);
+    if ((p ^ theta_last) & _BV(PD3)) {
+        theta_last = p;
+        if (((p >> PD3) ^ (p >> PD5)) & 1)
+            theta16++;
+        else
+            theta16--;
+    }
+}
+
+/* Both 32-bit counts now. Exact while fewer than 32768 counts pass between safety ticks
+ * (625 us; the cart's top speed makes 30). ``advance``: make now the new base (the tick). */
+static void counts(int32_t *x, int32_t *theta, uint8_t advance)
+{
+    ATOMIC_BLOCK(ATOMIC_RESTORESTATE) {
+        uint16_t cx = x16, ct = theta16;
+        *x = x_base + (int16_t)(uint16_t)(cx - x16_base);
+        *theta = theta_base + (int16_t)(uint16_t)(ct - theta16_base);
+        if (advance) {
+            x_base = *x;
+            theta_base = *theta;
+            x16_base = cx;
+            theta16_base = ct;
+        }
     }
 }
 
@@ -126,10 +154,10 @@ ISR(USART_RXC_vect)
         if (byte == 0 && rx_in_frame) {
             uint8_t s = (uint8_t)((stamp_head + 1) % STAMPS);
             if (s != stamp_tail) {
-                ATOMIC_BLOCK(ATOMIC_RESTORESTATE) {
-                    stamps[stamp_head].x = x_count;
-                    stamps[stamp_head].theta = theta_count;
-                }
+                int32_t x, theta;
+                counts(&x, &theta, 0);
+                stamps[stamp_head].x = x;
+                stamps[stamp_head].theta = theta;
                 stamps[stamp_head].t_us = now_us();
                 stamp_head = s;
                 entry |= RX_STAMPED;
@@ -237,13 +265,18 @@ ISR(TIMER2_OVF_vect)
 }
 
 /* The safety tick, every 625 us whatever the traffic. */
-ISR(TIMER0_COMP_vect, ISR_NOBLOCK)
+ISR(TIMER1_COMPB_vect, ISR_NOBLOCK)
 {
-    int32_t x;
-    ATOMIC_BLOCK(ATOMIC_RESTORESTATE) { x = x_count; }
+    static uint8_t busy;
+    int32_t x, theta;
+    if (busy)
+        return;                      /* interrupts kept it past a whole period: never nest */
+    busy = 1;
+    counts(&x, &theta, 1);
     fw_tick(&state, now_us(), x, (PINC & DIAG_MASK) == DIAG_MASK);
     drive(state.duty);
     ticked = 1;
+    busy = 0;
 }
 
 /* Handle one received byte. A 0x00 is handled with the safety tick held off, so the tick never
@@ -265,10 +298,10 @@ static void handle_byte(void)
     } else {
         current.t_us = now_us();     /* an empty frame, or one rejected for want of a stamp */
     }
-    ATOMIC_BLOCK(ATOMIC_RESTORESTATE) { TIMSK &= (uint8_t)~_BV(OCIE0); }
+    ATOMIC_BLOCK(ATOMIC_RESTORESTATE) { TIMSK &= (uint8_t)~_BV(OCIE1B); }
     uint8_t n = fw_rx_byte(&state, 0, current.t_us, reply);
     drive(state.duty);
-    ATOMIC_BLOCK(ATOMIC_RESTORESTATE) { TIMSK |= _BV(OCIE0); }
+    ATOMIC_BLOCK(ATOMIC_RESTORESTATE) { TIMSK |= _BV(OCIE1B); }
     if (n)
         send(reply, n);
 }
@@ -283,16 +316,14 @@ static void setup(void)
     DDRD |= _BV(PD7);
     DDRC |= _BV(PC0) | _BV(PC1) | _BV(PC2) | _BV(PC3);   /* PC4/PC5 stay inputs, no pull-up */
     /* The encoders drive their lines push-pull (5 V TTL): no pull-ups on PD2..PD5. */
-    x_a = (PIND >> PD2) & 1;
-    theta_a = (PIND >> PD3) & 1;
+    x_last = theta_last = PIND;
     TCCR2 = _BV(WGM20) | _BV(WGM21) | _BV(CS21);   /* fast PWM, clk/8: 7.2 kHz, OC2 off */
     OCR2 = 0;
     TCCR1A = 0;
     OCR1A = CLOCK_TOP;
     TCCR1B = _BV(WGM12) | _BV(CS11);             /* CTC, clk/8 */
-    OCR0 = TICK_TOP;
-    TCCR0 = _BV(WGM01) | _BV(CS01) | _BV(CS00);  /* CTC, clk/64 */
-    TIMSK |= _BV(OCIE1A) | _BV(OCIE0);
+    OCR1B = TICK_AT;
+    TIMSK |= _BV(OCIE1A) | _BV(OCIE1B);
     MCUCR |= _BV(ISC00) | _BV(ISC10);            /* INT0, INT1 on any edge */
     GIFR = _BV(INTF0) | _BV(INTF1);              /* forget edges from before the set-up */
     GICR |= _BV(INT0) | _BV(INT1);

@@ -132,7 +132,10 @@ fwsim *fwsim_new(const char *elf_path, uint32_t frequency, uint32_t baud)
         s->diag_level[k] = 1;          /* the pull-ups: no driver fault */
     }
     drive_diag(s);
-    s->byte_cycles = (uint64_t)frequency * 10 / baud;
+    /* simavr's UART takes 11 bit times a character (it counts a parity bit even in 8N1) and
+     * queues bytes that come faster: feed it at its own rate, so that each byte is the AVR's
+     * one character time after it is raised, as on a line (10.9 % slower than 115200 8N1). */
+    s->byte_cycles = (uint64_t)frequency * 11 / baud;
     s->uart_in = avr_io_getirq(avr, AVR_IOCTL_UART_GETIRQ('0'), UART_IRQ_INPUT);
     avr_irq_register_notify(avr_io_getirq(avr, AVR_IOCTL_UART_GETIRQ('0'), UART_IRQ_OUTPUT),
                             on_uart_out, s);
@@ -160,6 +163,9 @@ void fwsim_free(fwsim *s)
 }
 
 uint64_t fwsim_cycles(fwsim *s) { return s->avr->cycle; }
+
+/* Cycles a character takes on the harness's RX and TX lines. */
+uint64_t fwsim_byte_cycles(fwsim *s) { return s->byte_cycles; }
 
 void fwsim_reset(fwsim *s)
 {
