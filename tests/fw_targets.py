@@ -296,6 +296,7 @@ class AvrTarget(Target):
                 os.path.join(BUILD, "rig.elf").encode(), avr.F_CPU, 115200
             )
         assert self.sim
+        self.lib.fwsim_paint_stack(self.sim, avr._symbol(avr.DEFAULT_ELF, "__bss_end"))
         self._buf = (ctypes.c_uint8 * 4096)()
         self._cycles = (ctypes.c_uint64 * 4096)()
         self.sent_at: list[float] = []  # when each byte came out, s

@@ -107,7 +107,7 @@ def _cart(mcu) -> int:
     return mcu.encoder(0) // 2 if isinstance(mcu, AvrTarget) else mcu.counts_now()
 
 
-@pytest.mark.parametrize("n", [1, 2, 4, 8, "flood"])
+@pytest.mark.parametrize("n", [*range(1, 9), "flood"])
 def test_D9_end_of_travel_latches_within_1_ms_with_requests_in_flight(mcu, n):
     mcu.set_cart(X_LIMIT - 3)
     armed(mcu)
@@ -361,3 +361,39 @@ def test_T1_the_sample_is_taken_within_100_us_of_the_delimiter():
     # The arrival is rebuilt from the harness's schedule of the bytes and simavr's UART, which
     # puts it up to ~15 us late: a sample cannot come before its request.
     assert -15 <= min(latencies) and max(latencies) <= 100, (min(latencies), max(latencies))
+
+
+def deepest_stack(mcu: AvrTarget) -> int:
+    """The stack's deepest use so far, bytes: the harness painted the SRAM with 0xA5, and the
+    stack grows down from RAMEND (0x45F) toward the end of .bss."""
+    from hardware.emulator.avr import _symbol
+
+    end = _symbol(mcu.avr.DEFAULT_ELF, "__bss_end")
+    low = next(a for a in range(end, 0x460) if mcu.lib.fwsim_peek(mcu.sim, a) != 0xA5)
+    return 0x45F - low + 1
+
+
+def test_the_readme_s_flash_and_stack_figures_are_the_measured_ones():
+    import re
+    import subprocess
+
+    from tests.fw_targets import BUILD, FIRMWARE
+
+    readme = open(f"{FIRMWARE}/README.md").read()
+    size = subprocess.run(
+        ["avr-size", "--mcu=atmega16", "-C", f"{BUILD}/rig.elf"], capture_output=True, text=True
+    ).stdout
+    for part in ("Program", "Data"):
+        built = re.search(rf"{part}:\s+(\d+) bytes", size).group(1)
+        assert re.search(rf"{part}:\s+{built} bytes", readme), f"README's {part} is not {built}"
+    mcu = AvrTarget()
+    armed(mcu)
+    for k in range(30):  # the traffic of the README's measurement
+        mcu.request(P.motor_command(k, (-1) ** k * 200))
+        mcu.lib.fwsim_set_edge_gap(mcu.sim, 150)
+        mcu.lib.fwsim_set_encoder(mcu.sim, 0, 400 * (-1) ** k)
+        mcu.lib.fwsim_set_encoder(mcu.sim, 1, -300 * (-1) ** k)
+        watch(mcu, 0, mcu.now + 0.02, flood=True)
+        mcu.send(b"\x11" * 30 + b"\x00")
+    stated = int(re.search(r"\*\*(\d+) bytes\*\*", readme).group(1))
+    assert deepest_stack(mcu) <= stated, f"the stack reached {deepest_stack(mcu)} bytes"

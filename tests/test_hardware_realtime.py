@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import csv
 import fcntl
+import itertools
 import math
 import signal
 import subprocess
@@ -387,3 +388,56 @@ def test_the_real_time_env_resets_the_emulated_rig_and_runs_episodes():
     for obs, truncated in ends:
         assert truncated and obs[0] > firsts[0][0]  # 2 V moved the cart toward +X
     assert emu.applied_duties()[-1][2] == 0
+
+
+def test_the_firmware_stops_the_motor_100_ms_after_the_last_command_with_4_requests_in_flight():
+    """A client of the test's own over the pty, against emulate_rig.py --firmware in real time:
+    a MOTOR_COMMAND, then 4 STATE_REQUESTs kept in flight and no more commands (D4, D7). The
+    motor is off 95-115 ms after the command left the PC, by the PC's clock, and the MCU's own
+    clock puts the trip 100-101 ms after the command (to the spacing of its replies)."""
+    import serial
+
+    from hardware import protocol as P
+    from hardware.protocol import Fault, MsgType, Status
+    from tests.fw_targets import BUILD, make
+
+    make(["all", "sim"])
+    with EmulatorProcess("--firmware", f"{BUILD}/rig.elf") as emu:
+        port = serial.Serial(emu.port, 115200, timeout=0.5, write_timeout=1)
+        decoder, seqs = P.StreamDecoder(), itertools.count(1)
+
+        def replies(timeout: float) -> list[tuple[float, P.Frame]]:
+            """The frames that arrive within ``timeout`` s, each with when it was read."""
+            deadline, out = time.monotonic() + timeout, []
+            while not out and time.monotonic() < deadline:
+                data = port.read(max(1, port.in_waiting))
+                out += [(time.monotonic(), f) for f in decoder.feed(data)]
+            return out
+
+        port.write(P.arm(next(seqs)))
+        assert any(f.fields()[0] & Status.ARMED for _, f in replies(0.5) if f.type == MsgType.ACK)
+        port.timeout = 0.005
+        port.write(P.motor_command(200, 60) + P.state_request(201))
+        t_cmd = time.monotonic()
+        in_flight, seen = 1, []
+        while time.monotonic() < t_cmd + 1.0:
+            while in_flight < 4:
+                port.write(P.state_request(next(seqs) % 200))
+                in_flight += 1
+            got = [(t, f) for t, f in replies(0.05) if f.type == MsgType.STATE_REPLY]
+            in_flight -= len(got)
+            seen += got
+            if got and got[-1][1].fields()[4] & Fault.WATCHDOG:
+                break
+        port.close()
+    stamped = [f.fields()[2] for _, f in seen if f.seq == 201]
+    assert stamped, "no reply to the request sent with the command"
+    off = [(t, f) for t, f in seen if f.fields()[4] & Fault.WATCHDOG]
+    assert off, "the motor still ran 1 s after the last command"
+    on = [f for _, f in seen if f.fields()[3] & Status.MOTOR_ON]
+    assert on and max(f.fields()[2] for f in on) < off[0][1].fields()[2]
+    wall = off[0][0] - t_cmd
+    mcu = (off[0][1].fields()[2] - stamped[0]) / 1e6
+    print(f"motor off {1e3 * wall:.1f} ms (PC clock), WATCHDOG {1e3 * mcu:.1f} ms (MCU clock)")
+    assert 0.095 <= wall <= 0.115, f"motor off {1e3 * wall:.1f} ms after the command (PC clock)"
+    assert 0.099 <= mcu <= 0.101 + 0.006, f"WATCHDOG {1e3 * mcu:.1f} ms after it (MCU clock)"

@@ -67,6 +67,7 @@ def _library() -> ctypes.CDLL:
         ("fwsim_free", None, [vp]),
         ("fwsim_cycles", ctypes.c_uint64, [vp]),
         ("fwsim_byte_cycles", ctypes.c_uint64, [vp]),
+        ("fwsim_paint_stack", None, [vp, ctypes.c_uint16]),
         ("fwsim_reset", None, [vp]),
         ("fwsim_run_to", ctypes.c_int, [vp, ctypes.c_uint64]),
         ("fwsim_uart_write", None, [vp, ctypes.c_char_p, ctypes.c_int]),

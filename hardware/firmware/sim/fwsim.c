@@ -9,8 +9,8 @@
  *   driver fault lines DIAGA/ENA, DIAGB/ENB: PC4, PC5 (pulled up: high unless a fault)
  * For the conformance tests it can also: record every change of the bridge's three inputs
  * (INA, INB, the PWM pin) with its cycle, put a line error (framing error, overrun) on a
- * received byte, glitch an encoder line, set the gap between encoder edges, and it paints the
- * SRAM so that the stack's deepest use can be read back. */
+ * received byte, glitch an encoder line, set the gap between encoder edges, and paint the
+ * stack's SRAM so that its deepest use can be read back. */
 #include <stdint.h>
 #include <stdlib.h>
 #include <string.h>
@@ -120,7 +120,6 @@ fwsim *fwsim_new(const char *elf_path, uint32_t frequency, uint32_t baud)
     avr->log = 0;
     avr_load_firmware(avr, &fw);
     avr->frequency = frequency;
-    memset(avr->data + SRAM_START, STACK_PAINT, SRAM_END - SRAM_START + 1);
     fwsim *s = calloc(1, sizeof *s);
     s->avr = avr;
     s->edge_gap = EDGE_GAP_CYCLES;
@@ -163,6 +162,14 @@ void fwsim_free(fwsim *s)
 }
 
 uint64_t fwsim_cycles(fwsim *s) { return s->avr->cycle; }
+
+/* Paint the SRAM from ``from`` (the end of .bss) to RAMEND with 0xA5 before the AVR runs: the
+ * lowest byte no longer 0xA5 is then the stack's deepest reach. */
+void fwsim_paint_stack(fwsim *s, uint16_t from)
+{
+    if (from >= SRAM_START && from <= SRAM_END)
+        memset(s->avr->data + from, STACK_PAINT, (size_t)(SRAM_END - from + 1));
+}
 
 /* Cycles a character takes on the harness's RX and TX lines. */
 uint64_t fwsim_byte_cycles(fwsim *s) { return s->byte_cycles; }
