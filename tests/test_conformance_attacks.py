@@ -244,7 +244,8 @@ def _bridge_trace(mcu: AvrTarget):
 
 
 def _pulses(trace, end):
-    """(start, width, INA, INB) of each time the PWM pin was high, cycles."""
+    """(start, duration, INA, INB, PWM pin) of each stretch of constant bridge inputs, in
+    cycles."""
     out = []
     for k, (c, ina, inb, pwm) in enumerate(trace):
         nxt = trace[k + 1][0] if k + 1 < len(trace) else end
