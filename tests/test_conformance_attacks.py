@@ -14,6 +14,7 @@ test names the rules it attacks (hardware/PROTOCOL.md).
 
 from __future__ import annotations
 
+import ctypes
 import itertools
 import random
 from collections import deque
@@ -293,17 +294,59 @@ def test_annex_the_bridge_brakes_at_duty_0_and_a_reversal_never_drives_the_old_m
     assert 0 < first_back - last_forward <= period + 200
 
 
+def _edge_latency(mcu) -> tuple[int, int]:
+    """The longest time from an edge of A to the firmware's read of PIND that decodes it, in
+    cycles, over the edges since the last call (the harness's witness), and how many."""
+    edges = ctypes.c_uint64()
+    worst = mcu.lib.fwsim_edge_latency(mcu.sim, ctypes.byref(edges))
+    return worst, edges.value
+
+
+#: Where the rod's edges fall after the cart's, in cycles: from coincident to half a gap.
+EDGE_PHASES = [0, 7, 21, 45, 75]
+
+
 @pytest.mark.parametrize("gap", [MIN_EDGE_GAP, 152], ids=["annex-minimum", "5.3-m-per-s"])
-def test_E3_counts_are_exact_at_the_annex_edge_gap_with_both_encoders_and_traffic(gap):
+@pytest.mark.parametrize("phase", EDGE_PHASES)
+def test_E3_counts_are_exact_at_the_annex_edge_gap_with_both_encoders_and_traffic(gap, phase):
+    """Both encoders at the gap, the rod's edges ``phase`` cycles after the cart's, beside a
+    flood of requests: every count arrives, and the harness (not the firmware) witnesses that
+    each edge of A was read before the next edge of its encoder, with the latency margin."""
     mcu = AvrTarget()
     armed(mcu)
+    _edge_latency(mcu)
     mcu.lib.fwsim_set_edge_gap(mcu.sim, gap)
-    mcu.lib.fwsim_set_encoder(mcu.sim, 0, 6000)  # both at once: their edges coincide
+    mcu.lib.fwsim_set_encoder(mcu.sim, 0, 6000)
+    mcu.wait(phase / mcu.avr.F_CPU)
     mcu.lib.fwsim_set_encoder(mcu.sim, 1, -6000)
-    watch(mcu, 0, mcu.now + 6000 * gap / 14_745_600 + 0.001, flood=True)
-    mcu.wait(0.01)
+    watch(mcu, 0, mcu.now + 6000 * gap / mcu.avr.F_CPU + 0.001, flood=True)
+    worst, edges = _edge_latency(mcu)
+    mcu.wait(0.03)  # the flood's replies out, so the next reply is this request's
+    mcu.replies()
     x, theta = mcu.request(P.state_request(1)).fields()[:2]
     assert (x, theta) == (3000, -3000)
+    assert edges == 6000  # 3000 edges of A each
+    # PROTOCOL.md's E3 budget: read within 120 cycles (measured at most 110 in a sweep).
+    assert worst <= 120 < gap, f"an edge of A waited {worst} cycles for its read"
+
+
+def test_E3_no_code_keeps_interrupts_off_longer_than_the_encoder_handler():
+    """The longest stretch with interrupts off, seen by the harness under a flood of requests,
+    both encoders moving and the motor reversing: the encoder handler's own (both encoders
+    decoded), so E3's budget is that handler twice plus its entry."""
+    mcu = AvrTarget()
+    armed(mcu)
+    pc = ctypes.c_uint32()
+    mcu.lib.fwsim_interrupts_off(mcu.sim, ctypes.byref(pc))
+    mcu.lib.fwsim_set_edge_gap(mcu.sim, 150)
+    for k in range(12):
+        mcu.request(P.motor_command(k, (-1) ** k * 200))
+        mcu.lib.fwsim_set_encoder(mcu.sim, 0, 400 * (-1) ** k)
+        mcu.lib.fwsim_set_encoder(mcu.sim, 1, -300 * (-1) ** k)
+        watch(mcu, 0, mcu.now + 0.01, flood=True)
+        mcu.send(b"\x11" * 30 + b"\x00")
+    off = mcu.lib.fwsim_interrupts_off(mcu.sim, ctypes.byref(pc))
+    assert 0 < off <= 80, f"interrupts off for {off} cycles from 0x{pc.value:x}"
 
 
 @pytest.mark.parametrize("width", [3, 20, 60, 400])
@@ -351,17 +394,18 @@ def sample_latencies(n: int, seed: int = 0) -> list[float]:
             mcu.lib.fwsim_set_encoder(mcu.sim, k % 2, rng.randint(-400, 400))
         mcu.wait(rng.uniform(0.0002, 0.002))
         request = P.state_request(k % 256)
-        arrived = (mcu.now + mcu.queued_s() + mcu.wire_s(len(request))) * 1e6
         reply = mcu.request(request)
+        # when its 0x00 became the firmware's to read, by the harness's clock, not the MCU's
+        arrived = mcu.lib.fwsim_delimiter_at(mcu.sim) / mcu.avr.F_CPU * 1e6
         out.append(reply.fields()[2] + offset - arrived)
     return out
 
 
 def test_T1_the_sample_is_taken_within_100_us_of_the_delimiter():
     latencies = sample_latencies(1000)
-    # The arrival is rebuilt from the harness's schedule of the bytes and simavr's UART, which
-    # puts it up to ~15 us late: a sample cannot come before its request.
-    assert -15 <= min(latencies) and max(latencies) <= 100, (min(latencies), max(latencies))
+    # The arrival is the harness's witness (RXC up with the 0x00 in UDR); the MCU clock's offset
+    # is found to ~2 us: a sample cannot come before its request.
+    assert -2 <= min(latencies) and max(latencies) <= 100, (min(latencies), max(latencies))
 
 
 def deepest_stack(mcu: AvrTarget) -> int:

@@ -82,6 +82,9 @@ def _library() -> ctypes.CDLL:
         ("fwsim_set_diag", None, [vp, ctypes.c_int, ctypes.c_int]),
         ("fwsim_set_edge_gap", None, [vp, ctypes.c_uint64]),
         ("fwsim_glitch", None, [vp, ctypes.c_int, ctypes.c_int, ctypes.c_uint64]),
+        ("fwsim_edge_latency", ctypes.c_uint64, [vp, u64p]),
+        ("fwsim_delimiter_at", ctypes.c_uint64, [vp]),
+        ("fwsim_interrupts_off", ctypes.c_uint64, [vp, ctypes.POINTER(ctypes.c_uint32)]),
     ]:
         fn = getattr(lib, name)
         fn.restype, fn.argtypes = res, args

@@ -49,14 +49,14 @@
 #define DIAG_MASK (_BV(PC4) | _BV(PC5))
 
 typedef struct {
-    int32_t x, theta;
+    uint16_t x16, theta16;           /* the encoders' 16-bit counts at the frame's 0x00 */
     uint32_t t_us;
 } stamp_t;
 
 /* The encoder interrupts count in 16 bits (fewer registers to save: they read the pins
  * sooner and end sooner); counts() extends them to 32 bits from the last safety tick's. */
 static volatile uint16_t x16, theta16;
-static volatile uint8_t x_last, theta_last;    /* PIND at the last counted edge of A */
+static volatile uint8_t a_last;                 /* PIND at the last read: both encoders' A */
 static int32_t x_base, theta_base;             /* the 32-bit counts at the last tick's read */
 static uint16_t x16_base, theta16_base;
 static volatile uint32_t base_us;              /* the clock at the start of Timer1's period */
@@ -70,51 +70,45 @@ static volatile uint8_t tx_head, tx_tail;
 static volatile uint8_t ticked;
 static volatile int8_t dir_now, dir_pending;
 static int16_t applied = 0x7FFF;               /* the duty drive() last set (none yet) */
-static stamp_t current;                         /* the sample of the frame being handled */
+static int32_t current_x, current_theta;       /* the sample of the frame being handled */
+static uint32_t current_t_us;
 static fw_state state;
 
-/* x2 decoding with the last level of A kept: an interrupt whose A is back at its last level
- * was a glitch (or two edges, too fast to decode) and counts nothing. After an edge of A, A != B
- * counts up (fw_quad_step). */
+/* x2 decoding of both encoders from one read of PIND, with the last levels of A kept: whichever
+ * encoder's edge entered, the read decodes both, so coincident edges wait for nobody, and an
+ * A back at its last level (a glitch, or two edges too fast to decode) counts nothing. INT1 is
+ * the same code, so its own flag, left set by an edge this read already decoded, finds no
+ * change. Reading PIND is the handler's first access: E3's margin is vector-to-read plus the
+ * longest time interrupts are off (hardware/PROTOCOL.md). */
 ISR(INT0_vect)
 {
     uint8_t p = PIND;
-    if ((p ^ x_last) & _BV(PD2)) {
-        x_last = p;
-        if (((p >> PD2) ^ (p >> PD4)) & 1)
-            x16++;
-        else
-            x16--;
-    }
+    uint8_t changed = p ^ a_last;
+    a_last = p;
+    if (changed & _BV(PD2))
+        x16 += fw_quad_step(p >> PD2, p >> PD4);
+    if (changed & _BV(PD3))
+        theta16 += fw_quad_step(p >> PD3, p >> PD5);
 }
 
-ISR(INT1_vect)
-{
-    uint8_t p = PIND;
-    if ((p ^ theta_last) & _BV(PD3)) {
-        theta_last = p;
-        if (((p >> PD3) ^ (p >> PD5)) & 1)
-            theta16++;
-        else
-            theta16--;
-    }
-}
+ISR(INT1_vect, ISR_ALIASOF(INT0_vect));
 
-/* Both 32-bit counts now. Exact while fewer than 32768 counts pass between safety ticks
- * (625 us; the cart's top speed makes 30). ``advance``: make now the new base (the tick). */
-static void counts(int32_t *x, int32_t *theta, uint8_t advance)
+/* Both encoders' 16-bit counts, read together: the only place besides the encoder interrupt
+ * that touches them, and interrupts are off for just the four loads. */
+static void counts16(uint16_t *x, uint16_t *theta)
 {
     ATOMIC_BLOCK(ATOMIC_RESTORESTATE) {
-        uint16_t cx = x16, ct = theta16;
-        *x = x_base + (int16_t)(uint16_t)(cx - x16_base);
-        *theta = theta_base + (int16_t)(uint16_t)(ct - theta16_base);
-        if (advance) {
-            x_base = *x;
-            theta_base = *theta;
-            x16_base = cx;
-            theta16_base = ct;
-        }
+        *x = x16;
+        *theta = theta16;
     }
+}
+
+/* A 32-bit count from a 16-bit one read within 32767 counts of the last safety tick's read
+ * (625 us makes at most 30 at the cart's top speed, and a frame waits a few ms at most). Only
+ * the tick moves the bases; a caller other than the tick holds it off. */
+static int32_t extend(int32_t base, uint16_t base16, uint16_t count16)
+{
+    return base + (int16_t)(uint16_t)(count16 - base16);
 }
 
 ISR(TIMER1_COMPA_vect) { base_us += 625; }
@@ -136,14 +130,12 @@ static uint32_t now_us(void)
 
 /* Each byte with its line errors; at each 0x00 that ends a frame, the counts and the clock. A
  * byte that finds the ring full is lost, and the next one carries a line error, so the frame
- * it belonged to is rejected instead of being read wrongly. The receive interrupt is masked
- * and interrupts enabled once the byte is read, so the encoders are not held up. */
-ISR(USART_RXC_vect)
+ * it belonged to is rejected instead of being read wrongly. Runs with interrupts enabled and
+ * the receive interrupt masked (rx_vector below), so the encoders are not held up. */
+__attribute__((used, noinline)) static void rx_interrupt(void)
 {
     uint8_t flags = UCSRA;           /* FE and DOR belong to the byte in UDR: read them first */
     uint8_t byte = UDR;
-    UCSRB &= (uint8_t)~_BV(RXCIE);
-    sei();
     uint8_t next = (uint8_t)((rx_head + 1) % RX_RING);
     if (next == rx_tail) {
         rx_lost = 1;
@@ -154,10 +146,10 @@ ISR(USART_RXC_vect)
         if (byte == 0 && rx_in_frame) {
             uint8_t s = (uint8_t)((stamp_head + 1) % STAMPS);
             if (s != stamp_tail) {
-                int32_t x, theta;
-                counts(&x, &theta, 0);
-                stamps[stamp_head].x = x;
-                stamps[stamp_head].theta = theta;
+                uint16_t x, theta;
+                counts16(&x, &theta);
+                stamps[stamp_head].x16 = x;
+                stamps[stamp_head].theta16 = theta;
                 stamps[stamp_head].t_us = now_us();
                 stamp_head = s;
                 entry |= RX_STAMPED;
@@ -170,8 +162,35 @@ ISR(USART_RXC_vect)
         rx_lost = 0;
         rx_in_frame = byte != 0;
     }
-    cli();
-    UCSRB |= _BV(RXCIE);
+}
+
+/* The receive vector keeps interrupts off for 8 cycles: it masks its own interrupt (RXC stays
+ * set until UDR is read) and enables the others before it saves the registers a C call
+ * clobbers. The mask is lifted as the last state change, so a byte that arrived meanwhile
+ * enters again only after this one's work is done. */
+ISR(USART_RXC_vect, ISR_NAKED)
+{
+    __asm__ __volatile__(
+        "push r24\n\t"
+        "in r24, __SREG__\n\t"
+        "push r24\n\t"
+        "cbi %[ucsrb], %[rxcie]\n\t"
+        "sei\n\t"
+        "push r0\n\t" "push r1\n\t" "clr r1\n\t"
+        "push r18\n\t" "push r19\n\t" "push r20\n\t" "push r21\n\t" "push r22\n\t"
+        "push r23\n\t" "push r25\n\t" "push r26\n\t" "push r27\n\t" "push r30\n\t"
+        "push r31\n\t"
+        "call rx_interrupt\n\t"
+        "sbi %[ucsrb], %[rxcie]\n\t"
+        "pop r31\n\t" "pop r30\n\t" "pop r27\n\t" "pop r26\n\t" "pop r25\n\t"
+        "pop r23\n\t" "pop r22\n\t" "pop r21\n\t" "pop r20\n\t" "pop r19\n\t"
+        "pop r18\n\t" "pop r1\n\t" "pop r0\n\t"
+        "pop r24\n\t"
+        "out __SREG__, r24\n\t"
+        "pop r24\n\t"
+        "reti\n\t"
+        :
+        : [ucsrb] "I"(_SFR_IO_ADDR(UCSRB)), [rxcie] "I"(RXCIE));
 }
 
 ISR(USART_UDRE_vect)
@@ -199,9 +218,9 @@ static void send(const uint8_t *data, uint8_t n)
 
 static void sample(int32_t *x, int32_t *theta, uint32_t *t_us)
 {
-    *x = current.x;
-    *theta = current.theta;
-    *t_us = current.t_us;
+    *x = current_x;
+    *theta = current_theta;
+    *t_us = current_t_us;
 }
 
 static void lamps(void)
@@ -268,12 +287,16 @@ ISR(TIMER2_OVF_vect)
 ISR(TIMER1_COMPB_vect, ISR_NOBLOCK)
 {
     static uint8_t busy;
-    int32_t x, theta;
     if (busy)
         return;                      /* interrupts kept it past a whole period: never nest */
     busy = 1;
-    counts(&x, &theta, 1);
-    fw_tick(&state, now_us(), x, (PINC & DIAG_MASK) == DIAG_MASK);
+    uint16_t cx, ct;
+    counts16(&cx, &ct);
+    x_base = extend(x_base, x16_base, cx);
+    theta_base = extend(theta_base, theta16_base, ct);
+    x16_base = cx;
+    theta16_base = ct;
+    fw_tick(&state, now_us(), x_base, (PINC & DIAG_MASK) == DIAG_MASK);
     drive(state.duty);
     ticked = 1;
     busy = 0;
@@ -292,14 +315,17 @@ static void handle_byte(void)
         fw_rx_byte(&state, (uint8_t)entry, 0, reply);   /* buffered: never a reply */
         return;
     }
+    ATOMIC_BLOCK(ATOMIC_RESTORESTATE) { TIMSK &= (uint8_t)~_BV(OCIE1B); }
     if (entry & RX_STAMPED) {
-        current = stamps[stamp_tail];
+        stamp_t *f = (stamp_t *)&stamps[stamp_tail];
+        current_x = extend(x_base, x16_base, f->x16);
+        current_theta = extend(theta_base, theta16_base, f->theta16);
+        current_t_us = f->t_us;
         stamp_tail = (uint8_t)((stamp_tail + 1) % STAMPS);
     } else {
-        current.t_us = now_us();     /* an empty frame, or one rejected for want of a stamp */
+        current_t_us = now_us();     /* an empty frame, or one rejected for want of a stamp */
     }
-    ATOMIC_BLOCK(ATOMIC_RESTORESTATE) { TIMSK &= (uint8_t)~_BV(OCIE1B); }
-    uint8_t n = fw_rx_byte(&state, 0, current.t_us, reply);
+    uint8_t n = fw_rx_byte(&state, 0, current_t_us, reply);
     drive(state.duty);
     ATOMIC_BLOCK(ATOMIC_RESTORESTATE) { TIMSK |= _BV(OCIE1B); }
     if (n)
@@ -316,7 +342,7 @@ static void setup(void)
     DDRD |= _BV(PD7);
     DDRC |= _BV(PC0) | _BV(PC1) | _BV(PC2) | _BV(PC3);   /* PC4/PC5 stay inputs, no pull-up */
     /* The encoders drive their lines push-pull (5 V TTL): no pull-ups on PD2..PD5. */
-    x_last = theta_last = PIND;
+    a_last = PIND;
     TCCR2 = _BV(WGM20) | _BV(WGM21) | _BV(CS21);   /* fast PWM, clk/8: 7.2 kHz, OC2 off */
     OCR2 = 0;
     TCCR1A = 0;

@@ -29,6 +29,8 @@
 #define PORTD_ADDR 0x32           /* I/O 0x12 + 0x20 */
 #define UCSRA_ADDR 0x2B           /* I/O 0x0B + 0x20 */
 #define UCSRA_DOR 0x08
+#define UCSRA_RXC 0x80
+#define UDR_ADDR 0x2C              /* I/O 0x0C + 0x20 */
 #define COM21 0x20
 #define SRAM_START 0x60
 #define SRAM_END 0x45F
@@ -63,7 +65,48 @@ typedef struct {
     int tracing, bridge_last, trace_n;
     uint64_t trace_cycle[TRACE];
     uint8_t trace_bits[TRACE];    /* INA | INB << 1 | PWM pin << 2 */
+    /* E3's latency: from each edge of an encoder's A to the first read of PIND after it */
+    avr_io_read_t pind_read;      /* simavr's own handler of PIND, called through */
+    void *pind_param;
+    uint64_t a_edge[2];           /* the cycle of an A edge not read yet, or 0 */
+    uint64_t latency_max, latency_n;
+    /* T1's witness: when the last 0x00 the firmware read from UDR had set RXC */
+    avr_io_read_t udr_read;       /* simavr's own handler of UDR, called through */
+    void *udr_param;
+    uint64_t rxc_rose, udr_last_read, delimiter_at;
+    int rxc_was;
+    uint64_t off_since, off_max;  /* interrupts off: since which cycle, the longest stretch */
+    uint32_t off_pc, off_max_pc;  /* where each stretch began */
 } fwsim;
+
+#define PIND_IO 0x10
+
+/* Every read of UDR by the firmware: when did a 0x00 become the firmware's to read? */
+static uint8_t on_udr_read(struct avr_t *avr, avr_io_addr_t addr, void *param)
+{
+    fwsim *s = param;
+    uint8_t v = s->udr_read(avr, addr, s->udr_param);
+    if (v == 0)   /* in UDR since RXC rose, or since the byte before it left, if RXC stayed set */
+        s->delimiter_at = s->rxc_rose > s->udr_last_read ? s->rxc_rose : s->udr_last_read;
+    s->udr_last_read = avr->cycle;
+    return v;
+}
+
+/* Every read of PIND by the firmware: the edges of A since the last read are decoded now. */
+static uint8_t on_pind_read(struct avr_t *avr, avr_io_addr_t addr, void *param)
+{
+    fwsim *s = param;
+    for (int e = 0; e < 2; e++) {
+        if (s->a_edge[e]) {
+            uint64_t late = avr->cycle - s->a_edge[e];
+            if (late > s->latency_max)
+                s->latency_max = late;
+            s->latency_n++;
+            s->a_edge[e] = 0;
+        }
+    }
+    return s->pind_read ? s->pind_read(avr, addr, s->pind_param) : avr->data[addr];
+}
 
 static void on_uart_out(struct avr_irq_t *irq, uint32_t value, void *param)
 {
@@ -131,6 +174,14 @@ fwsim *fwsim_new(const char *elf_path, uint32_t frequency, uint32_t baud)
         s->diag_level[k] = 1;          /* the pull-ups: no driver fault */
     }
     drive_diag(s);
+    s->pind_read = avr->io[AVR_DATA_TO_IO(PIND_IO + 0x20)].r.c;
+    s->pind_param = avr->io[AVR_DATA_TO_IO(PIND_IO + 0x20)].r.param;
+    avr->io[AVR_DATA_TO_IO(PIND_IO + 0x20)].r.c = on_pind_read;  /* simavr refuses a second */
+    avr->io[AVR_DATA_TO_IO(PIND_IO + 0x20)].r.param = s;         /* registration: chain it */
+    s->udr_read = avr->io[AVR_DATA_TO_IO(UDR_ADDR)].r.c;
+    s->udr_param = avr->io[AVR_DATA_TO_IO(UDR_ADDR)].r.param;
+    avr->io[AVR_DATA_TO_IO(UDR_ADDR)].r.c = on_udr_read;
+    avr->io[AVR_DATA_TO_IO(UDR_ADDR)].r.param = s;
     /* simavr's UART takes 11 bit times a character (it counts a parity bit even in 8N1) and
      * queues bytes that come faster: feed it at its own rate, so that each byte is the AVR's
      * one character time after it is raised, as on a line (10.9 % slower than 115200 8N1). */
@@ -276,6 +327,30 @@ void fwsim_set_diag(fwsim *s, int a, int b)
 /* The shortest time between two edges of one encoder, cycles. */
 void fwsim_set_edge_gap(fwsim *s, uint64_t cycles) { s->edge_gap = cycles; }
 
+/* The cycle at which the last 0x00 the firmware read had become its to read (RXC rose), for
+ * T1: simavr moves a byte into UDR on its own schedule, not when the harness feeds it. */
+uint64_t fwsim_delimiter_at(fwsim *s) { return s->delimiter_at; }
+
+/* The longest stretch with interrupts off since the last call, in cycles, and the byte address
+ * of the instruction before it; starts afresh. */
+uint64_t fwsim_interrupts_off(fwsim *s, uint32_t *pc)
+{
+    uint64_t worst = s->off_max;
+    *pc = s->off_max_pc;
+    s->off_max = 0;
+    return worst;
+}
+
+/* The longest time, in cycles, from an edge of an encoder's A to the firmware's read of PIND
+ * that decodes it, over the edges read since the last call (and how many); starts afresh. */
+uint64_t fwsim_edge_latency(fwsim *s, uint64_t *edges)
+{
+    uint64_t worst = s->latency_max;
+    *edges = s->latency_n;
+    s->latency_max = s->latency_n = 0;
+    return worst;
+}
+
 /* A pulse of ``cycles`` on one channel (0 A, 1 B) of encoder ``which``, from now. */
 void fwsim_glitch(fwsim *s, int which, int channel, uint64_t cycles)
 {
@@ -307,8 +382,13 @@ int fwsim_run_to(fwsim *s, uint64_t cycle)
         }
         for (int e = 0; e < 2; e++) {
             if (s->pos[e] != s->target[e] && avr->cycle >= s->next_edge[e]) {
+                int a_was, a_now, b;
+                levels(s->pos[e], &a_was, &b);
                 s->pos[e] += s->pos[e] < s->target[e] ? 1 : -1;
                 set_pins(s, e);
+                levels(s->pos[e], &a_now, &b);
+                if (a_now != a_was && !s->a_edge[e])
+                    s->a_edge[e] = avr->cycle ? avr->cycle : 1;
                 s->next_edge[e] = avr->cycle + s->edge_gap;
             }
         }
@@ -324,7 +404,23 @@ int fwsim_run_to(fwsim *s, uint64_t cycle)
                 s->glitch_which = -1;
             }
         }
+        uint32_t pc = avr->pc;
         int state = avr_run(avr);
+        int rxc = (avr->data[UCSRA_ADDR] & UCSRA_RXC) != 0;
+        if (rxc && !s->rxc_was)
+            s->rxc_rose = avr->cycle;
+        s->rxc_was = rxc;
+        if (!avr->sreg[S_I]) {
+            if (!s->off_since) {
+                s->off_since = avr->cycle;
+                s->off_pc = pc;
+            } else if (avr->cycle - s->off_since > s->off_max) {
+                s->off_max = avr->cycle - s->off_since;
+                s->off_max_pc = s->off_pc;
+            }
+        } else {
+            s->off_since = 0;
+        }
         if (state == cpu_Done || state == cpu_Crashed)
             return state;
         if (s->tracing) {
