@@ -86,8 +86,9 @@ class RealTimePacer:
 
 
 def timing_stats(periods_s: Sequence[float], rtt_ms: Sequence[float], period: float) -> dict:
-    """Loop timing in ms: the period p50, the period error |T_k - T| p50/p99/max, and the
-    round-trip time p50/p99."""
+    """Loop timing in ms: the period p50, the period error |T_k - T| p50/p99/max and its max
+    over the first 10 periods (the ones after the rig arms, where set-up work that slipped
+    into the loop shows), and the round-trip time p50/p99."""
     periods = np.asarray(periods_s, float) * 1e3
     err = np.abs(periods - period * 1e3)
     rtt = np.asarray(rtt_ms, float)
@@ -101,6 +102,7 @@ def timing_stats(periods_s: Sequence[float], rtt_ms: Sequence[float], period: fl
         "period_err_ms_p50": pct(err, 50),
         "period_err_ms_p99": pct(err, 99),
         "period_err_ms_max": pct(err, 100),
+        "period_err_ms_first10": pct(err[:10], 100),
         "rtt_ms_p50": pct(rtt, 50),
         "rtt_ms_p99": pct(rtt, 99),
     }

@@ -44,7 +44,12 @@ def main(argv: list[str] | None = None) -> int:
         "--init", help="initial true state X,XDOT,THETA,THETADOT (default: hanging at rest)"
     )
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--faults", help="faults to inject, e.g. drop=0.01,flip=0.01")
+    parser.add_argument(
+        "--faults",
+        help="faults to inject, comma-separated: drop=RATE, flip=RATE, delay=S, dup, mute=T, "
+        "close=T, latch=T, reboot=T, start=T, push=T, tilt=T, hang=T (T: s after the first "
+        "ARM; push and tilt: s after the start); e.g. drop=0.01,flip=0.01 (default: none)",
+    )
     parser.add_argument("--duration", type=float, help="stop after this many seconds")
     parser.add_argument(
         "--trace", action="store_true", help="print an EVENT line for every motor command"

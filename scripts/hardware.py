@@ -15,6 +15,7 @@ from __future__ import annotations
 import argparse
 import math
 import sys
+import time
 from pathlib import Path
 
 # This file is called hardware.py like the package it uses: put the repository, not scripts/,
@@ -65,6 +66,21 @@ class DrillFault:
         return self.controller(obs)
 
 
+class DrillStall(DrillFault):
+    """Wraps a controller and blocks the control loop for ``seconds`` once, at ``at`` s: a
+    drill of the MCU's watchdog (the PC's own code stalls; the MCU must stop the motor)."""
+
+    def __init__(self, controller, at: float, seconds: float = 0.15) -> None:
+        super().__init__(controller, at)
+        self.seconds, self.done = seconds, False
+
+    def __call__(self, obs):
+        if obs.t >= self.at and not self.done:
+            self.done = True
+            time.sleep(self.seconds)
+        return self.controller(obs)
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument(
@@ -102,6 +118,13 @@ def main(argv: list[str] | None = None) -> int:
         type=float,
         metavar="S",
         help="raise an error in the controller at S s (safety drill)",
+    )
+    parser.add_argument(
+        "--drill-stall-at",
+        type=float,
+        metavar="S",
+        help="block the control loop for 150 ms at S s, once (watchdog drill: the MCU stops "
+        "the motor 100 ms after the last command, and the run ends with WATCHDOG)",
     )
     parser.add_argument(
         "--no-realtime",
@@ -152,6 +175,8 @@ def _run(args) -> int:
     )
     if args.drill_fault_at is not None:
         controller = DrillFault(controller, args.drill_fault_at)
+    if args.drill_stall_at is not None:
+        controller = DrillStall(controller, args.drill_stall_at)
     pacer = RealTimePacer(params.control_period)
     rig = SerialRig(args.port, params, baud=args.baud, reply_timeout=args.reply_timeout)
     log = RunLog(args.log)

@@ -2,14 +2,18 @@
 
 from __future__ import annotations
 
-import math
+import os
 import re
 import subprocess
 import sys
 import threading
 import time
+from pathlib import Path
+from typing import NoReturn
 
+from hardware.firmware import WATCHDOG_S
 from tests.common import ROOT
+from tests.witness import Freeze, Witness
 
 
 class EmulatorProcess:
@@ -81,6 +85,11 @@ class EmulatorProcess:
                 out.append((float(m.group(1)), m.group(2)))
         return out
 
+    def monotonic(self, t: float) -> float:
+        """The machine's CLOCK_MONOTONIC (s) at the emulator's event time ``t`` (s)."""
+        ((_, text),) = self.events("^clock monotonic=")[:1]
+        return float(text.split("=", 1)[1]) + t
+
     def applied_duties(self) -> list[tuple[int, int, int]]:
         """(seq, asked duty, applied duty) of every motor command, with --trace."""
         out = []
@@ -90,40 +99,73 @@ class EmulatorProcess:
         return out
 
 
-#: A pause this long (ms) between the PC's commands means the PC did not run: the machine froze.
-FROZEN_MS = 40.0
+class Excused(Exception):
+    """A real-time check failed, and the independent witness saw a machine freeze that overlaps
+    the failing window and is long enough to cause the failure. tests/conftest.py runs the
+    test once more; under CI a second excuse fails it. The message names the freeze."""
 
 
-def froze(r, emu: EmulatorProcess) -> bool:
-    """True when one end of a real-time run measured a freeze: the emulator reported a stall
-    of its loop, or the PC's largest gap between commands (in a stop's message) or its latest
-    period start (``period_err_ms_max`` of --json) passed FROZEN_MS."""
+def session_witness() -> Witness:
+    """The test session's witness (tests/conftest.py starts it before the first test)."""
+    log, pid = os.environ.get("CARTPOLE_WITNESS_LOG"), os.environ.get("CARTPOLE_WITNESS_PID")
+    if not log or not pid:
+        raise RuntimeError("no freeze witness runs: start the tests with pytest (conftest.py)")
+    return Witness.attach(Path(log), int(pid))
+
+
+#: How far (s) a freeze may lie outside a stop's window and still be its cause: a control
+#: period (the PC's last command went out up to one period before a freeze began) and the
+#: time the PC takes to stop and disarm.
+WINDOW_SLACK_S = 0.03
+
+
+def _explained(witness: Witness, start: float, end: float, need: float) -> Freeze | None:
+    """A witnessed freeze of at least ``need`` s that overlaps [start, end] (monotonic s)."""
+    found = [f for f in witness.freezes() if f.seconds >= need and f.overlaps(start, end)]
+    return max(found, key=lambda f: f.seconds) if found else None
+
+
+def excuse_stop(r, emu: EmulatorProcess, witness: Witness | None = None) -> NoReturn:
+    """For a real-time run that did not finish. The stop must be the safe one (the PC's 0 V
+    and disarm; the MCU disarmed after its last arming, or never armed); then it is excused
+    (raises :class:`Excused`) only when the witness saw a freeze that overlaps the stop's
+    window and is long enough to cause it: WATCHDOG_S before the MCU's WATCHDOG fault, or the
+    misses times the reply timeout before a no-reply stop. Any other stop, or one that no
+    witnessed freeze explains, fails with the run's own message."""
+    witness = witness or session_witness()
     text = r.stdout + r.stderr
-    late = re.findall(r"largest gap between its commands was ([0-9.]+) ms", text)
-    late += re.findall(r'"period_err_ms_max": ([0-9.]+)', text)
-    return bool(stalls_while_armed(emu)) or any(float(ms) > FROZEN_MS for ms in late)
-
-
-def stalls_while_armed(emu: EmulatorProcess) -> list[tuple[float, str]]:
-    """The emulator's stall reports from its first arming to its last disarming (all of them
-    if it was never armed: a run that stopped before arming); a stall before or after the run
-    cannot disturb it."""
-    armed, disarmed = emu.events("^armed"), emu.events("^disarmed")
-    start = armed[0][0] if armed else -math.inf
-    end = disarmed[-1][0] if armed and disarmed and disarmed[-1][0] > armed[-1][0] else math.inf
-    return [(t, text) for t, text in emu.events("^stalled") if start <= t <= end]
-
-
-def stopped_by_a_freeze(r, emu: EmulatorProcess) -> bool:
-    """For a real-time run that did not finish: True when a freeze that one of its ends
-    measured explains the stop (the emulator reported a stall of its loop, or the PC's largest
-    gap between commands passed FROZEN_MS) and the stop was the safe one. Any other stop fails
-    the assertion with the run's own message: only a measured freeze excuses a stop."""
-    text = r.stdout + r.stderr
-    assert froze(r, emu), f"the run stopped though neither end measured a freeze: {text}"
     assert "0 V" in text and "disarmed" in text, text
-    # The MCU's side of the safe stop: never armed, or disarmed after its last arming (by the
-    # PC's 0 V and disarm, or by its own watchdog). The test waited for it (emu.settle()).
     last = emu.events("^(armed|disarmed)")
     assert not last or last[-1][1].startswith("disarmed"), emu.lines
-    return True
+    watchdog = emu.events("^fault WATCHDOG")
+    missed = re.search(r"to (\d+) consecutive requests .*?each given ([0-9.]+) ms", text)
+    if watchdog:
+        end, need, what = emu.monotonic(watchdog[0][0]), WATCHDOG_S, "the MCU's WATCHDOG"
+    elif missed:
+        need = int(missed.group(1)) * float(missed.group(2)) * 1e-3
+        disarms = emu.events("^disarmed")
+        end = emu.monotonic(disarms[-1][0]) if disarms else time.monotonic()
+        what = f"no reply to {missed.group(1)} requests"
+    else:
+        raise AssertionError(f"the run stopped, and not for want of time: {text}")
+    freeze = _explained(witness, end - need - WINDOW_SLACK_S, end + WINDOW_SLACK_S, need)
+    if freeze is None:
+        raise AssertionError(
+            f"the run stopped ({what} at monotonic {end:.3f} s) and the witness saw no freeze "
+            f"of {need * 1e3:.0f} ms or more around it "
+            f"(emulator: {[t for _, t in emu.events('^stalled')]}): {text}"
+        )
+    raise Excused(f"{what} at monotonic {end:.3f} s: witnessed {freeze}")
+
+
+def excuse_miss(emu: EmulatorProcess, what: str, need: float = WATCHDOG_S, witness=None) -> None:
+    """For a real-time run that finished but missed a check (``what``): raises
+    :class:`Excused` when the witness saw a freeze of at least ``need`` s while the MCU was
+    armed; returns otherwise, and the caller's assertion fails."""
+    witness = witness or session_witness()
+    armed, disarmed = emu.events("^armed"), emu.events("^disarmed")
+    start = emu.monotonic(armed[0][0]) if armed else emu.monotonic(0.0)
+    end = emu.monotonic(disarmed[-1][0]) if disarmed else time.monotonic()
+    freeze = _explained(witness, start, end + WINDOW_SLACK_S, need)
+    if freeze is not None:
+        raise Excused(f"{what}: witnessed {freeze}")

@@ -21,7 +21,7 @@ from controller.params import Params
 from controller.rig import quantise_volts
 from hardware.serial_rig import LatencyTimerWarning, SerialRig, latency_warning
 from tests.common import ROOT, run_script
-from tests.emulator_process import EmulatorProcess, froze, stopped_by_a_freeze
+from tests.emulator_process import EmulatorProcess, excuse_miss, excuse_stop
 
 P = Params()
 pytestmark = pytest.mark.xdist_group("realtime")
@@ -94,8 +94,8 @@ def test_a_run_over_a_pty_holds_and_leaves_the_mcu_disarmed(tmp_path):
     with EmulatorProcess("--init", "0,0,0.02,0", "--trace") as emu:
         r = hardware(emu.port, "--duration", "2", "--log", str(log), "--json")
         settled = emu.settle()
-    if r.returncode != 0 and stopped_by_a_freeze(r, emu):
-        pytest.skip("the machine froze the run (measured); the stop was the safe one")
+    if r.returncode != 0:
+        excuse_stop(r, emu)
     assert settled and emu.events("disarmed"), emu.lines
     rows = read_csv(log)
     assert len(rows) == 100
@@ -112,11 +112,8 @@ def _faulty_run(tmp_path, faults: str, event: str, words: str):
         r = hardware(emu.port, "--duration", "4", "--log", str(log))
         seen = emu.wait_for(event, timeout=10)
         emu.settle()
-    if words not in r.stderr and stopped_by_a_freeze(r, emu):
-        pytest.skip(
-            "the machine froze the run before the fault was injected (measured); "
-            "the stop was the safe one"
-        )
+    if words not in r.stderr:
+        excuse_stop(r, emu)
     assert seen, emu.lines
     assert r.returncode == 1 and words in r.stderr and "Traceback" not in r.stderr
     return emu, r, read_csv(log)
@@ -160,8 +157,8 @@ def test_ctrl_c_stops_safely(tmp_path):
         if not wait_until(lambda: len(emu.applied_duties()) >= 50, 60):  # 1 s of commands
             out, err = proc.communicate(timeout=60)
             ended = subprocess.CompletedProcess(proc.args, proc.returncode, out, err)
-            if ended.returncode not in (0, 130) and stopped_by_a_freeze(ended, emu):
-                pytest.skip("the machine froze the run before the Ctrl-C (measured); safe stop")
+            if ended.returncode not in (0, 130):
+                excuse_stop(ended, emu)
             raise AssertionError(f"the run ended before 1 s of commands: {err}")
         proc.send_signal(signal.SIGINT)
         _, err = proc.communicate(timeout=60)
@@ -182,14 +179,14 @@ def test_a_controller_error_stops_safely(tmp_path):
     with EmulatorProcess("--init", "0,0,0.02,0", "--trace") as emu:
         r = hardware(emu.port, "--duration", "10", "--log", str(log), "--drill-fault-at", "1")
         settled = emu.settle()
-    if "drill" not in r.stderr and stopped_by_a_freeze(r, emu):
-        pytest.skip("the machine froze the run before the drill (measured); the stop was safe")
+    if "drill" not in r.stderr:
+        excuse_stop(r, emu)
     assert settled and emu.events("disarmed"), emu.lines
     assert r.returncode == 1 and "drill: controller error" in r.stderr
     assert "Traceback" not in r.stderr
     rows = read_csv(log)
-    if not 45 <= len(rows) <= 52 and froze(r, emu):  # the pacer skips the periods a freeze ate
-        pytest.skip(f"the machine froze before the drill (measured): {len(rows)} periods in 1 s")
+    if not 45 <= len(rows) <= 52:  # the pacer skips the periods a freeze ate
+        excuse_miss(emu, f"{len(rows)} periods in the 1 s before the drill")
     assert 45 <= len(rows) <= 52 and float(rows[-1]["t"]) < 1.0  # every cycle before it
     assert [int(row["period"]) for row in rows] == list(range(len(rows)))
     assert emu.applied_duties()[-1][2] == 0
@@ -210,19 +207,17 @@ def test_hardware_py_runs_unchanged_against_the_firmware_under_simavr(tmp_path):
         emu.settle()
     rows = read_csv(log)
     assert len(emu.events("^armed")) <= 1, "nothing re-armed the MCU"
-    if r.returncode != 0 and stopped_by_a_freeze(r, emu):
-        # simavr needs about 60 % of a core to keep real time: a measured freeze excuses a
-        # stop, which must be the safe one.
+    if r.returncode != 0:
+        # simavr needs about 60 % of a core to keep real time: a witnessed freeze excuses a
+        # stop, which must be the safe one (excuse_stop checks the MCU was disarmed).
         assert {row["mode"] for row in rows} <= {"lqr", "brake"}
-        # (stopped_by_a_freeze checked that the MCU was disarmed, by the PC or by its own
-        # watchdog when the PC's last 0 V was lost, or never armed.)
-        pytest.skip("the machine froze the firmware's run (measured); the stop was the safe one")
+        excuse_stop(r, emu)
     assert len(emu.events("^armed")) == 1
     assert emu.applied_duties()[-1][2] == 0
     assert len(rows) == 150 and {row["mode"] for row in rows} <= {"lqr", "brake"}
     worst = max(abs(float(row["theta_meas"])) for row in rows[50:])
-    if worst >= 0.2 and froze(r, emu):  # the run finished, but a stall held a command
-        pytest.skip(f"the machine froze during the firmware's run (measured); |theta| {worst:.2f}")
+    if worst >= 0.2:  # the run finished, but a freeze may have held a command
+        excuse_miss(emu, f"|theta| reached {worst:.2f} rad on the firmware's run")
     assert worst < 0.2, "the rod stays up"
 
 
@@ -231,8 +226,8 @@ def test_hardware_hold_waits_for_the_rod_instead_of_swinging_up(tmp_path):
     with EmulatorProcess() as emu:  # the rod hangs at rest
         r = hardware(emu.port, "--duration", "2", "--log", str(log))
         emu.settle()
-    if r.returncode != 0 and stopped_by_a_freeze(r, emu):
-        pytest.skip("the machine froze the run (measured); the stop was the safe one")
+    if r.returncode != 0:
+        excuse_stop(r, emu)
     rows = read_csv(log)
     assert {row["mode"] for row in rows} == {"off"}
     assert all(float(row["u"]) == 0.0 for row in rows)
@@ -252,8 +247,8 @@ def test_the_excitations_run_on_the_rig_with_the_twins_columns(tmp_path):
             emu.port, "--scenario", "chirp", "--seed", "3", "--duration", "3", "--log", str(log)
         )
         emu.settle()
-    if r.returncode != 0 and stopped_by_a_freeze(r, emu):
-        pytest.skip("the machine froze the run (measured); the stop was the safe one")
+    if r.returncode != 0:
+        excuse_stop(r, emu)
     rows = read_csv(log)
     assert tuple(rows[0])[: len(BASE_COLUMNS)] == BASE_COLUMNS
     assert len(rows) == 150 and {row["mode"] for row in rows} == {"chirp"}
@@ -275,8 +270,8 @@ def test_hardware_shadow_reports_its_prediction_error(tmp_path):
     with EmulatorProcess("--init", "0,0,0.02,0") as emu:
         r = hardware(emu.port, "--duration", "4", "--shadow", "--json")
         emu.settle()
-    if r.returncode != 0 and stopped_by_a_freeze(r, emu):
-        pytest.skip("the machine froze the run (measured); the stop was the safe one")
+    if r.returncode != 0:
+        excuse_stop(r, emu)
     metrics = json.loads(r.stdout.strip().splitlines()[-1])
     x_error, theta_error = metrics["shadow_x_error"], metrics["shadow_theta_error"]
     assert x_error is not None and math.isfinite(x_error)
@@ -286,9 +281,12 @@ def test_hardware_shadow_reports_its_prediction_error(tmp_path):
     # shadow would fall away. A long stall desynchronises the emulator's twin from the PC's
     # commands: only a measured one excuses a miss (test_shadow.py checks it in virtual time).
     within = x_error < 0.02 and theta_error < 1.0  # 0.36 rad on a loaded run; fallen: ~pi
-    if not within and froze(r, emu):
-        pytest.skip(f"the machine froze during the run (measured); shadow x error {x_error:.3f} m")
-    assert within, metrics
+    # The shadow's model is compiled before the rig arms: the periods after ARM keep their
+    # deadline (compiling it at the first period held the second command >100 ms on a busy PC).
+    on_time = metrics["period_err_ms_first10"] < 20.0
+    if not (within and on_time):
+        excuse_miss(emu, f"shadow x error {x_error:.3f} m, {metrics['period_err_ms_first10']} ms")
+    assert within and on_time, metrics
 
 
 def test_commission_runs_end_to_end_against_the_emulator(tmp_path):
@@ -317,8 +315,8 @@ def test_commission_runs_end_to_end_against_the_emulator(tmp_path):
             timeout=600,
         )
         emu.settle()
-    if r.returncode != 0 and stopped_by_a_freeze(r, emu):
-        pytest.skip("the machine froze the run twice (measured); the stop was the safe one")
+    if r.returncode != 0:
+        excuse_stop(r, emu)
     assert r.stdout.count("[PASS]") == 9 and "[FAIL]" not in r.stdout, r.stdout
     # The 5 % bar is tests/test_commissioning.py's, in virtual time. Here the PC's and the
     # emulator's timing jitter enters the chirp logs: a fresh-CI run on the loaded VM fitted C1
@@ -329,8 +327,8 @@ def test_commission_runs_end_to_end_against_the_emulator(tmp_path):
         for name in ("motor_gain", "motor_damping", "cart_friction")
         if getattr(fitted, name) != pytest.approx(getattr(truth, name), rel=0.15)
     ]
-    if off and froze(r, emu):  # a stall mid-chirp holds a command longer than its log says
-        pytest.skip(f"the machine froze during the chirps (measured); the fit missed on {off}")
+    if off:  # a freeze mid-chirp holds a command longer than its log says
+        excuse_miss(emu, f"the fit missed on {off}")
     assert not off, off
 
 
@@ -343,8 +341,8 @@ def test_a_full_voltage_policy_is_stopped_by_the_shield_on_the_emulator(tmp_path
     with EmulatorProcess("--trace") as emu:  # the rod hangs at rest
         r = hardware(emu.port, "--policy", f"{policy}:policy", "--duration", "4", "--log", str(log))
         emu.settle()
-    if r.returncode != 0 and stopped_by_a_freeze(r, emu):
-        pytest.skip("the machine froze the run (measured); the stop was the safe one")
+    if r.returncode != 0:
+        excuse_stop(r, emu)
     assert r.returncode == 0, r.stderr
     rows = read_csv(log)
     assert {row["mode"] for row in rows} == {"policy", "brake"}
@@ -378,9 +376,7 @@ def test_the_real_time_env_resets_the_emulated_rig_and_runs_episodes():
                 env.close()
         except RigFault as exc:
             emu.settle()
-            if not froze(subprocess.CompletedProcess([], 1, "", str(exc)), emu):
-                raise
-            pytest.skip("the machine froze the episodes (measured); the rig stopped safely")
+            excuse_stop(subprocess.CompletedProcess([], 1, "", str(exc)), emu)
         emu.settle()
     for obs in firsts:
         assert abs(obs[0]) < 0.01 and obs[1] == 0.0 and obs[3] == 0.0  # centred, at rest

@@ -10,7 +10,7 @@ import json
 import pytest
 
 from tests.common import run_script
-from tests.emulator_process import EmulatorProcess, froze, stopped_by_a_freeze
+from tests.emulator_process import EmulatorProcess, excuse_miss, excuse_stop
 
 # One worker learns once for both tests; the real-time one runs with the other worker idle.
 pytestmark = pytest.mark.xdist_group("realtime")
@@ -60,13 +60,10 @@ def test_the_learnt_policy_runs_unchanged_on_the_emulator(learnt, tmp_path):
             timeout=120,
         )
         emu.settle()
-    if r.returncode != 0 and stopped_by_a_freeze(r, emu):
-        pytest.skip("the machine froze the run (measured); the stop was the safe one")
-    assert r.returncode == 0, r.stderr
+    if r.returncode != 0:
+        excuse_stop(r, emu)
     m = json.loads(r.stdout.strip().splitlines()[-1])
     held = m["theta_late_max"] < 0.05 and m["endstop_hits"] == 0  # the last 5 s
-    if not held and froze(r, emu):  # a stall holds the last command for tens of ms
-        pytest.skip(
-            f"the machine froze during the run (measured); theta_late_max {m['theta_late_max']:.3f}"
-        )
+    if not held:  # a freeze holds the last command for tens of ms
+        excuse_miss(emu, f"theta_late_max {m['theta_late_max']:.3f}")
     assert held, m

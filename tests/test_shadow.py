@@ -11,15 +11,9 @@ from twin.shadow import ShadowTwin
 
 
 def _hold_with_shadow(rig_params: Params, shadow_params: Params, seconds: float = 12.0):
-    scenario = get_scenario("hold")
-    rig_params = scenario.base_params(rig_params)
     warnings: list[str] = []
     shadow = ShadowTwin(shadow_params, warn=warnings.append)
-    rig = make_rig(scenario, rig_params, seed=2)
-    with rig:
-        log = run(
-            rig, twin_controller(scenario, rig_params), seconds, rig_params, observers=[shadow]
-        )
+    _, _, log = _hold_with_shadow_of(shadow, rig_params, seconds)
     return shadow, warnings, log
 
 
@@ -38,3 +32,32 @@ def test_a_stale_shadow_warns_once_with_the_fix():
     shadow, warnings, _ = _hold_with_shadow(p, p.replace(motor_gain=0.45, cart_friction=1.8))
     assert shadow.metrics()["shadow_x_error"] > 0.004
     assert len(warnings) == 1 and "gone stale" in warnings[0] and "identify.py" in warnings[0]
+
+
+def test_the_shadow_compiles_its_model_before_the_run_not_at_its_first_period(monkeypatch):
+    """Compiling the model at the first period held hardware.py's second command past the MCU's
+    watchdog on a busy PC: the shadow's twin is built when the shadow is, and no period of
+    the run builds another (a SimRig built during the run fails this test)."""
+    import twin.shadow as shadow_module
+
+    shadow = ShadowTwin(Params())
+    built = shadow.rig
+    assert built is not None and shadow.state() == (0.0, 0.0, 0.0, 0.0)
+
+    def no_build(*args, **kwargs):
+        raise AssertionError("the shadow built a twin during the run")
+
+    monkeypatch.setattr(shadow_module, "SimRig", no_build)
+    _, _, log = _hold_with_shadow_of(shadow, Params(), seconds=1.2)
+    assert shadow.rig is built and len(shadow.errors) == 2 and len(log.column("t")) == 60
+
+
+def _hold_with_shadow_of(shadow: ShadowTwin, rig_params: Params, seconds: float):
+    scenario = get_scenario("hold")
+    rig_params = scenario.base_params(rig_params)
+    rig = make_rig(scenario, rig_params, seed=2)
+    with rig:
+        log = run(
+            rig, twin_controller(scenario, rig_params), seconds, rig_params, observers=[shadow]
+        )
+    return shadow, [], log

@@ -158,7 +158,9 @@ def test_replay_exports_a_log_and_rejects_a_bad_one(tmp_path):
 
 @pytest.mark.xdist_group("realtime")
 def test_hardware_viewer_with_shadow_runs_against_the_emulator(tmp_path):
-    from tests.emulator_process import EmulatorProcess, stopped_by_a_freeze
+    import json
+
+    from tests.emulator_process import EmulatorProcess, excuse_miss, excuse_stop
 
     with EmulatorProcess("--init", "0,0,0.02,0") as emu:
         r = run_script(
@@ -175,8 +177,16 @@ def test_hardware_viewer_with_shadow_runs_against_the_emulator(tmp_path):
         )
         emu.settle()
     assert "viewer: http://127.0.0.1:" in r.stdout
-    if r.returncode != 0 and stopped_by_a_freeze(r, emu):
-        pytest.skip("the machine froze the run (measured); the stop was the safe one")
+    if r.returncode != 0:
+        excuse_stop(r, emu)
+    # The shadow ran beside the viewer and predicted the emulator's twin (as without a viewer,
+    # tests/test_hardware_realtime.py), and neither held up the periods after ARM.
+    m = json.loads(r.stdout.strip().splitlines()[-1])
+    within = m["shadow_x_error"] is not None and m["shadow_x_error"] < 0.02
+    on_time = m["period_err_ms_first10"] < 20.0
+    if not (within and on_time):
+        excuse_miss(emu, f"shadow x error {m['shadow_x_error']}, {m['period_err_ms_first10']} ms")
+    assert within and on_time, m
 
 
 def test_recording_starts_no_server(tmp_path):

@@ -43,7 +43,12 @@ class ShadowTwin:
         self.params = params
         self.k = max(1, round(horizon * params.control_rate))
         self.horizon, self.x_gate, self.warn = horizon, x_gate, warn
-        self.rig: SimRig | None = None
+        # The model is compiled here, before the run arms the rig: compiling it at the first
+        # period held the second command over 100 ms on a busy PC, and the MCU's watchdog
+        # stopped the run.
+        self.rig = SimRig(self.params.replace(x_noise=0.0, theta_noise=0.0))
+        self.rig.connect()
+        self._anchored = False
         self.errors: list[tuple[float, float]] = []  # (x m, theta rad) at each comparison
         self._recent: deque[float] = deque(maxlen=window)
         self._since = 0
@@ -52,10 +57,9 @@ class ShadowTwin:
 
     def __call__(self, row: Row, log: RunLog) -> None:
         measured = (row.x_meas, row.x_dot_est, row.theta_meas, row.theta_dot_est)
-        if self.rig is None:
-            self.rig = SimRig(self.params.replace(x_noise=0.0, theta_noise=0.0))
-            self.rig.connect()
+        if not self._anchored:
             self.rig.reanchor(measured, 0.0)
+            self._anchored = True
         elif self._since == self.k:
             self._compare(row)
             self.rig.reanchor(measured, self._previous_u)
@@ -94,4 +98,4 @@ class ShadowTwin:
 
     def state(self) -> tuple[float, float, float, float]:
         """The shadow's true state, or zeros before the first period."""
-        return self.rig.state() if self.rig is not None else (0.0, 0.0, 0.0, 0.0)
+        return self.rig.state() if self._anchored else (0.0, 0.0, 0.0, 0.0)

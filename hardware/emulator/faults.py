@@ -27,6 +27,8 @@ class FaultPlan:
     act only from this time on. push, tilt: a person's hand, as a commissioning run asks for
     (s after the emulator starts, while the twin is held disarmed): the cart is pushed
     HAND_PUSH_M toward +X, or the rod's tip tilted HAND_TILT_RAD toward +X, over HAND_S.
+    hang: at this time the real-time emulator's own loop blocks for HANG_S, once: a slow
+    emulator (the system under test), not a busy machine, for the tests' freeze witness.
     """
 
     drop: float = 0.0
@@ -40,10 +42,12 @@ class FaultPlan:
     start: float = 0.0
     push: float | None = None
     tilt: float | None = None
+    hang: float | None = None
 
 
 def parse_faults(text: str | None) -> FaultPlan:
-    """Parse ``drop=0.01,flip=0.01,delay=0.03,dup,mute=5,close=5,latch=3,reboot=4,start=2``."""
+    """Parse ``drop=0.01,flip=0.01,delay=0.03,dup,mute=5,close=5,latch=3,reboot=4,start=2``
+    (and ``push``, ``tilt``, ``hang``: see :class:`FaultPlan`)."""
     if not text:
         return FaultPlan()
     names = [f.name for f in fields(FaultPlan)]
@@ -67,6 +71,8 @@ def parse_faults(text: str | None) -> FaultPlan:
     return FaultPlan(**values)
 
 
+#: How long the emulator's loop blocks at the plan's ``hang``, s: past the MCU's watchdog.
+HANG_S = 0.15
 #: A person's hand (push, tilt): how far, and over how long (m, rad, s).
 HAND_PUSH_M, HAND_TILT_RAD, HAND_S = 0.05, 0.2, 0.5
 

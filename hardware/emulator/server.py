@@ -16,14 +16,15 @@ import tty
 from collections.abc import Sequence
 
 from controller.params import Params
-from hardware.emulator.faults import FaultPlan
+from hardware.emulator.faults import HANG_S, FaultPlan
 from hardware.emulator.mcu import Mcu
 from twin.simrig import HANGING_AT_REST
 
 #: How often (s) the real-time emulator wakes up when nothing arrives: the MCU's tick.
 POLL_S = 0.0005
-#: A turn of the serve loop longer than this (s) is reported: the MCU was frozen that long
-#: (the machine did not run the emulator), and a PC would see its replies late.
+#: A turn of the serve loop that waited this long (s) beyond its own CPU time is reported: the
+#: MCU did not run that long (the machine ran something else, or the loop slept), and a PC
+#: would see its replies late. Only the tests' independent witness can tell which.
 STALL_REPORT_S = 0.02
 #: Send buffer (bytes) of the emulator's TCP socket: about a second of replies at 50 Hz.
 TCP_TX_BUFFER = 4096
@@ -65,6 +66,7 @@ class Emulator:
         self._server: socket.socket | None = None
         self._client: socket.socket | None = None
         self._tx_lost = 0
+        self.hang_at = faults.hang
 
     # --- ports ---------------------------------------------------------------------------
     def open(self) -> str:
@@ -109,18 +111,28 @@ class Emulator:
         gc.collect()
         gc.freeze()
         self._t0 = time.monotonic()
+        # The tests' freeze witness (tests/witness.py) reads the events on the machine's clock.
+        self._event(0.0, f"clock monotonic={self._t0:.6f}")
         mcu = self.mcu
-        last = 0.0
+        hang = self.hang_at
+        last, last_cpu = 0.0, time.process_time()
         try:
             while True:
-                now = self.now()
-                if now - last > STALL_REPORT_S:
+                now, cpu = self.now(), time.process_time()
+                # A stall is the time the loop did not run: the wall time of a turn minus the
+                # CPU time it spent (its own work, however slow, is not a stall).
+                stalled = (now - last) - (cpu - last_cpu)
+                if stalled > STALL_REPORT_S:
                     self._event(
                         now,
-                        f"stalled {(now - last) * 1e3:.0f} ms: the emulator did "
-                        "not run (the machine is overloaded); replies were late",
+                        f"stalled {stalled * 1e3:.0f} ms: the emulator's loop waited that "
+                        "long beyond its own work (a busy machine, or a sleep); replies were late",
                     )
-                last = now
+                last, last_cpu = now, cpu
+                if hang is not None and mcu.faults.after(hang, now):
+                    hang = None
+                    self._event(now, f"hang {HANG_S * 1e3:.0f} ms (fault plan)")
+                    time.sleep(HANG_S)  # the emulator's own fault: no witness sees a freeze
                 if duration is not None and now >= duration:
                     return
                 mcu.update(now)
