@@ -101,7 +101,7 @@ def test_an_external_freeze_of_the_run_is_excused_with_the_witnessed_freeze(tmp_
     assert "WATCHDOG" in str(excused.value) or "no reply" in str(excused.value)
 
 
-DEMO = '''
+DEMO = """
 import os
 from pathlib import Path
 
@@ -119,7 +119,7 @@ def test_excused_once():
 
 def test_excused_twice():
     raise Excused("a demo freeze again")
-'''
+"""
 
 
 @pytest.mark.parametrize("ci", [True, False], ids=["under-CI", "elsewhere"])
