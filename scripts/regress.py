@@ -1,54 +1,74 @@
-"""Headless regression run: every closed-loop scenario over a few seeds, against baselines.
+"""Headless regression run: did a change make control better or worse, and how sure is that?
 
-    python scripts/regress.py                       # exit 1 on any regression
-    python scripts/regress.py --set cart_friction=2.0   # a sabotaged twin: reports, exits 1
-    python scripts/regress.py --update              # refresh twin/baselines.json (explicit)
+    python scripts/regress.py                              # exit 1 on any regression
+    python scripts/regress.py --set cart_friction=1.248    # a rig 4 % stiffer: reports, exits 1
+    python scripts/regress.py --update                     # refresh twin/baselines.json
 
-Tolerances are in twin/regress.py (TOLERANCES); the bars are the paper's experiments.
+Every closed-loop scenario runs over 30 seeds on the batch; each metric's mean change against
+the committed baselines is printed with its paired 95 % interval and a verdict (worse, better,
+no change, unclear) against a practical threshold (twin/regress.py, THRESHOLDS). A plot of
+the per-seed changes is written too. The paper's bars are checked on every run.
 """
 
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
 
 from cli import add_param_args, params_from_args
 from twin import regress
 
 
-def _fmt(v) -> str:
-    if isinstance(v, float):
-        return f"{v:.4g}"
-    return str(v)
-
-
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--seeds", type=int, nargs="+", default=list(regress.SEEDS))
+    parser.add_argument(
+        "--seeds",
+        type=int,
+        default=len(regress.SEEDS),
+        metavar="N",
+        help=f"seeds 0..N-1 a scenario (default {len(regress.SEEDS)}, as the baselines)",
+    )
     parser.add_argument(
         "--update", action="store_true", help="write the results as the new baselines"
     )
-    parser.add_argument("--workers", type=int, default=2, help="processes (2 cores here)")
-    parser.add_argument("--verbose", action="store_true", help="print every metric")
+    parser.add_argument(
+        "--scenarios",
+        nargs="+",
+        choices=regress.CLOSED_LOOP,
+        default=list(regress.CLOSED_LOOP),
+        help="the scenarios to run (default: every closed-loop one)",
+    )
+    parser.add_argument("--threads", type=int, default=2, help="rollout threads (default 2)")
+    parser.add_argument(
+        "--plot",
+        type=Path,
+        default=Path("regress.png"),
+        metavar="PATH.png",
+        help="where the plot of per-seed changes goes (default regress.png)",
+    )
     add_param_args(parser)
     args = parser.parse_args(argv)
     params = params_from_args(args)
-    results = regress.evaluate(params, args.seeds, workers=args.workers)
+    seeds = range(args.seeds)
+    results = regress.evaluate(params, seeds, args.scenarios, nthread=args.threads)
     if args.update:
-        regress.save_baselines(results)
-        print(f"baselines written to {regress.BASELINES} ({len(results)} runs)")
+        if args.scenarios != list(regress.CLOSED_LOOP):
+            print("error: --update writes every scenario's baselines: drop --scenarios")
+            return 2
+        regress.save_baselines(results, seeds)
+        print(f"baselines written to {regress.BASELINES} ({len(results)} scenarios x {args.seeds})")
         return 0
-    rows, regressions = regress.compare(results, regress.load_baselines())
-    print(f"{'scenario':9s} {'seed':>4s} {'metric':18s} {'now':>10s} {'baseline':>10s}  verdict")
-    for r in rows:
-        if args.verbose or r.verdict in ("worse", "better"):
-            print(
-                f"{r.scenario:9s} {r.seed:4d} {r.metric:18s} {_fmt(r.now):>10s} "
-                f"{_fmt(r.base):>10s}  {r.verdict}"
-            )
-    counts = {v: sum(r.verdict == v for r in rows) for v in ("same", "better", "worse")}
+    try:
+        changes, regressions = regress.compare(results, regress.load_baselines(), seeds)
+    except ValueError as exc:
+        print(f"error: {exc}")
+        return 2
+    print(regress.table(changes))
+    print(f"plot of the per-seed changes: {regress.plot(changes, args.plot)}")
+    counts = {v: sum(c.verdict == v for c in changes) for v in regress.VERDICTS}
     print(
-        f"{len(results)} runs, {len(rows)} metrics: {counts['same']} same, "
-        f"{counts['better']} better, {counts['worse']} worse"
+        f"{len(results)} scenarios x {args.seeds} seeds: "
+        + ", ".join(f"{n} {v}" for v, n in counts.items())
     )
     if regressions:
         print("REGRESSIONS:")

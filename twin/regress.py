@@ -1,8 +1,18 @@
-"""Headless regression runs: every closed-loop scenario over a few seeds, compared with the
-committed baselines (tolerances below) and with the bars the paper's experiments set.
+"""Headless regression runs with statistics: did a change make control better or worse, and
+how sure is that?
 
-A metric is *worse* when it moved past its tolerance in its bad direction, *better* when it
-moved past it in the good one; any *worse* metric or failed bar is a regression.
+Every closed-loop scenario runs over ``SEEDS`` noise and disturbance seeds on the batch
+(twin/batch.py: one rollout for all seeds). Each metric's change is paired, seed by seed,
+against the committed baselines (twin/baselines.json, the same seeds run by the code and
+parameters of the last ``--update``), and reported as the mean change with its 95 %
+t-interval. A change is
+
+- **worse** when the whole interval lies beyond the metric's practical threshold in its bad
+  direction, **better** when it lies beyond it in the good one;
+- **no change** when the whole interval lies within the threshold;
+- **unclear** otherwise (more seeds, or a closer look, would tell).
+
+The paper's bars (controller.scenarios.paper_failures) stay absolute checks of every run.
 """
 
 from __future__ import annotations
@@ -10,124 +20,206 @@ from __future__ import annotations
 import json
 import math
 from collections.abc import Iterable
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
+from scipy import stats
+
 from controller.params import Params
 from controller.scenarios import CLOSED_LOOP, get_scenario, paper_failures
-from twin.scenarios import run_scenario
+from twin.batch import Case, run_batch
 
 BASELINES = Path(__file__).resolve().parent / "baselines.json"
-SEEDS = (0, 1, 2)
+#: 30 seeds: a paired 95 % interval of the hunting amplitude about +/-0.6 mm wide.
+SEEDS = tuple(range(30))
 
-#: metric -> (tolerance, +1 if larger is worse / -1 if smaller is worse / 0 informational).
-TOLERANCES: dict[str, tuple[float, int]] = {
-    "caught_at": (3.0, +1),  # s
-    "fell": (0.0, +1),  # False -> True is worse
-    "hunting_amplitude": (0.02, +1),  # m
-    "theta_pp": (0.02, +1),  # rad
-    "theta_late_max": (0.01, +1),  # rad
-    "max_abs_x": (0.05, +1),  # m
-    "endstop_hits": (0.0, +1),  # count
-    "mode_switches": (4.0, 0),  # count, informational
-    "settle_time": (3.0, +1),  # s
+#: metric -> (practical threshold, +1 if larger is worse / 0 informational). A mean change
+#: within the threshold does not matter to a user: 2 mm of hunting is 3 % of the paper's
+#: ~7-10 cm, 2 mrad of rod angle a tenth of its peak-to-peak, a tenth of a second of timing.
+THRESHOLDS: dict[str, tuple[float, int]] = {
+    "caught_at": (0.2, +1),  # s
+    "fell": (0.05, +1),  # share of the runs
+    "hunting_amplitude": (0.002, +1),  # m
+    "theta_pp": (0.002, +1),  # rad
+    "theta_late_max": (0.002, +1),  # rad
+    "max_abs_x": (0.005, +1),  # m
+    "endstop_hits": (0.1, +1),  # mean count a run
+    "mode_switches": (1.0, 0),  # count, informational
+    "settle_time": (0.2, +1),  # s
 }
-
-
-def bars(scenario: str, m: dict) -> list[str]:
-    """The paper-derived requirements this run fails (empty if it meets them all)."""
-    return paper_failures(scenario, m)
-
-
-def _job(args: tuple[str, Params, int]) -> dict:
-    name, params, seed = args
-    metrics, _ = run_scenario(name, get_scenario(name).base_params(params), seed)
-    return metrics
+#: The verdicts, in the order the summary counts them.
+VERDICTS = ("worse", "better", "no change", "unclear", "info")
+#: Metrics that are None when the event never came (never caught, never settled): counted as
+#: the run's whole duration, at least what they would have been.
+CENSORED = ("caught_at", "settle_time")
 
 
 def evaluate(
     params: Params,
     seeds: Iterable[int] = SEEDS,
     scenarios: Iterable[str] = CLOSED_LOOP,
-    workers: int = 2,
-) -> list[dict]:
-    """Metrics of every scenario x seed, run on ``workers`` processes."""
-    jobs = [(name, params, seed) for name in scenarios for seed in seeds]
-    if workers <= 1:
-        return [_job(j) for j in jobs]
-    with ProcessPoolExecutor(workers) as pool:
-        return list(pool.map(_job, jobs))
+    nthread: int = 2,
+) -> dict[str, dict[str, list]]:
+    """Each scenario's metrics over ``seeds``: ``{scenario: {metric: [value a seed]}}`` (the
+    twin with ``params``, its friction and controller included, one batch a scenario)."""
+    seeds = list(seeds)
+    out = {}
+    for name in scenarios:
+        cases = [Case(name, params.cart_friction, seed) for seed in seeds]
+        m = run_batch(
+            params, [params.dither_amplitude], [params.dither_width], cases, None, nthread
+        )
+        out[name] = {metric: [_plain(v) for v in m[metric][0]] for metric in THRESHOLDS}
+    return out
 
 
-def _as_number(value) -> float:
-    if value is None:
-        return math.inf
-    return float(value)
+def _plain(value):
+    """A JSON value: None, bool, int or float."""
+    if value is None or isinstance(value, bool | int | float):
+        return value
+    value = value.item()
+    return None if isinstance(value, float) and math.isnan(value) else value
 
 
-def compare_metric(name: str, now, base) -> str:
-    """``same``, ``better``, ``worse`` or ``info`` for one metric against its baseline."""
-    tol, direction = TOLERANCES[name]
-    if direction == 0:
-        return "info"
-    a, b = _as_number(now), _as_number(base)
-    if a == b:
-        return "same"
-    delta = (a - b) * direction
-    if delta > tol:
-        return "worse"
-    if delta < -tol:
-        return "better"
-    return "same"
+def _numbers(values: list, duration: float) -> np.ndarray:
+    return np.array([duration if v is None else float(v) for v in values], float)
 
 
 @dataclass(frozen=True)
-class Row:
-    """One line of the regression table."""
+class Change:
+    """One metric of one scenario: the baseline and current means, the paired mean change
+    with its 95 % interval (lo, hi), the threshold and the verdict."""
 
     scenario: str
-    seed: int
     metric: str
-    now: object
-    base: object
+    base: float
+    now: float
+    change: float
+    lo: float
+    hi: float
+    threshold: float
     verdict: str
+    per_seed: tuple[float, ...]
 
 
-def compare(results: list[dict], baselines: dict) -> tuple[list[Row], list[str]]:
-    """Table rows for every metric, and the list of regressions (worse metrics, failed bars)."""
-    rows, regressions = [], []
-    for m in results:
-        key = f"{m['scenario']}/{m['seed']}"
-        base = baselines.get(key)
-        for problem in bars(m["scenario"], m):
-            regressions.append(f"{key}: {problem}")
+def paired(scenario: str, metric: str, now: list, base: list) -> Change:
+    """The paired change of ``metric`` over the seeds (now minus base, seed by seed)."""
+    duration = get_scenario(scenario).duration
+    a, b = _numbers(now, duration), _numbers(base, duration)
+    d = a - b
+    n = len(d)
+    mean = float(d.mean())
+    half = float(stats.t.ppf(0.975, n - 1) * d.std(ddof=1) / math.sqrt(n)) if n > 1 else math.inf
+    lo, hi = mean - half, mean + half
+    threshold, direction = THRESHOLDS[metric]
+    if direction == 0:
+        verdict = "info"
+    elif lo > threshold:
+        verdict = "worse"
+    elif hi < -threshold:
+        verdict = "better"
+    elif -threshold <= lo and hi <= threshold:
+        verdict = "no change"
+    else:
+        verdict = "unclear"
+    return Change(
+        scenario, metric, float(b.mean()), float(a.mean()), mean, lo, hi, threshold, verdict,
+        tuple(d.tolist()),
+    )  # fmt: skip
+
+
+def compare(
+    results: dict, baselines: dict, seeds: Iterable[int] = SEEDS
+) -> tuple[list[Change], list[str]]:
+    """Every metric's paired change against ``baselines`` (``results`` over ``seeds``), and
+    the regressions: worse metrics, and runs that fail the paper's bars."""
+    seeds = list(seeds)
+    if baselines and baselines.get("seeds") != seeds:
+        raise ValueError(
+            f"the baselines were run over seeds {baselines.get('seeds')}, this run over "
+            f"{seeds}: pair like with like (regress.py --update writes new baselines)"
+        )
+    changes, regressions = [], []
+    for scenario, metrics in results.items():
+        for k, seed in enumerate(seeds):
+            run = {m: metrics[m][k] for m in metrics}
+            for problem in paper_failures(scenario, run):
+                regressions.append(f"{scenario}, seed {seed}: {problem}")
+        base = baselines.get("scenarios", {}).get(scenario)
         if base is None:
-            regressions.append(f"{key}: no baseline (run regress.py --update)")
+            regressions.append(f"{scenario}: no baseline (run regress.py --update)")
             continue
-        for name in TOLERANCES:
-            verdict = compare_metric(name, m[name], base[name])
-            rows.append(Row(m["scenario"], m["seed"], name, m[name], base[name], verdict))
-            if verdict == "worse":
+        for metric in THRESHOLDS:
+            c = paired(scenario, metric, metrics[metric], base[metric])
+            changes.append(c)
+            if c.verdict == "worse":
                 regressions.append(
-                    f"{key}: {name} {_fmt(m[name])} vs baseline "
-                    f"{_fmt(base[name])} (tolerance {TOLERANCES[name][0]:g})"
+                    f"{scenario}: {metric} worse by {c.change:+.4g} "
+                    f"(95 % interval {c.lo:+.4g} .. {c.hi:+.4g}, threshold {c.threshold:g})"
                 )
-    return rows, regressions
+    return changes, regressions
 
 
-def _fmt(value) -> str:
-    return f"{value:.4g}" if isinstance(value, float) else str(value)
+def table(changes: list[Change]) -> str:
+    """The printed table: one line a scenario and metric."""
+    lines = [
+        f"{'scenario':9s} {'metric':18s} {'baseline':>9s} {'now':>9s} {'change':>10s} "
+        f"{'95 % interval':>22s} {'threshold':>9s}  verdict"
+    ]
+    for c in changes:
+        lines.append(
+            f"{c.scenario:9s} {c.metric:18s} {c.base:9.4g} {c.now:9.4g} {c.change:+10.3g} "
+            f"{f'{c.lo:+.3g} .. {c.hi:+.3g}':>22s} {c.threshold:9g}  {c.verdict}"
+        )
+    return "\n".join(lines)
+
+
+def plot(changes: list[Change], path: Path) -> Path:
+    """Per-seed changes of every judged metric (dots), their mean and 95 % interval (bar), and
+    the threshold band (grey), one panel a metric and a row a scenario; written to ``path``."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    judged = [c for c in changes if c.verdict != "info"]
+    scenarios = sorted({c.scenario for c in judged}, key=[c.scenario for c in judged].index)
+    metrics = sorted({c.metric for c in judged}, key=[c.metric for c in judged].index)
+    fig, axes = plt.subplots(
+        len(scenarios), len(metrics), figsize=(2.1 * len(metrics), 1.9 * len(scenarios)),
+        squeeze=False,
+    )  # fmt: skip
+    colours = {"worse": "tab:red", "better": "tab:green", "no change": "tab:blue"}
+    for c in judged:
+        ax = axes[scenarios.index(c.scenario)][metrics.index(c.metric)]
+        ax.axhspan(-c.threshold, c.threshold, color="0.9")
+        ax.axhline(0.0, color="0.6", lw=0.6)
+        jitter = np.linspace(-0.25, 0.25, len(c.per_seed))
+        ax.plot(jitter, c.per_seed, ".", ms=3, color="0.35")
+        colour = colours.get(c.verdict, "tab:orange")
+        ax.errorbar([0.6], [c.change], yerr=[[c.change - c.lo], [c.hi - c.change]], fmt="o",
+                    color=colour, capsize=3)  # fmt: skip
+        ax.set_xlim(-0.5, 0.9)
+        ax.set_xticks([])
+        ax.tick_params(labelsize=6)
+        ax.set_title(f"{c.scenario}: {c.metric}\n{c.verdict}", fontsize=7, color=colour)
+    fig.suptitle("change against the baselines, seed by seed (grey band: no practical change)",
+                 fontsize=8)  # fmt: skip
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
 
 
 def load_baselines(path: Path = BASELINES) -> dict:
-    """The committed baselines, keyed ``scenario/seed``."""
+    """The committed baselines: ``{"seeds": [...], "scenarios": {name: {metric: [...]}}}``."""
     if not path.exists():
         return {}
     return json.loads(path.read_text())
 
 
-def save_baselines(results: list[dict], path: Path = BASELINES) -> None:
+def save_baselines(results: dict, seeds: Iterable[int], path: Path = BASELINES) -> None:
     """Write new baselines (only ``regress.py --update`` calls this)."""
-    data = {f"{m['scenario']}/{m['seed']}": {k: m[k] for k in TOLERANCES} for m in results}
-    path.write_text(json.dumps(data, indent=2, sort_keys=True) + "\n")
+    data = {"seeds": list(seeds), "scenarios": results}
+    path.write_text(json.dumps(data, indent=1, sort_keys=True) + "\n")
