@@ -35,20 +35,29 @@ def _is_realtime(item: pytest.Item) -> bool:
     return any(m.args[:1] == (REALTIME,) for m in item.iter_markers("xdist_group"))
 
 
+def _needs_quiet(item: pytest.Item) -> bool:
+    """A real-time test whose timing-critical end runs in the test's own process, at normal
+    priority (a client of the test's own, the Gymnasium env): it runs with the other worker
+    idle. The others run their real-time ends as scripts under SCHED_FIFO (hardware.py,
+    emulate_rig.py), which the other worker's tests cannot delay, and run beside them."""
+    return _is_realtime(item) and item.get_closest_marker("quiet") is not None
+
+
 @pytest.fixture(autouse=True)
 def runs_alone(request: pytest.FixtureRequest, tmp_path_factory):
-    """A real-time test runs with the other test worker idle; the others run side by side.
+    """A ``quiet`` real-time test runs with the other test worker idle; the others run side
+    by side (real-time tests one at a time, in their xdist group).
 
     The two workers share a reader-writer lock made of two ``flock`` files in the session's
-    temporary directory: every test holds ``work`` shared, a real-time test holds it alone.
-    A real-time test first takes ``gate`` and keeps it while it waits and runs, so that the
+    temporary directory: every test holds ``work`` shared, a quiet test holds it alone.
+    A quiet test first takes ``gate`` and keeps it while it waits and runs, so that the
     other worker, which passes through ``gate`` before each test, cannot keep it waiting. Only
     one test of the group runs at a time anyway (``--dist loadgroup``). Yields the path of
     ``work``."""
     shared = Path(tmp_path_factory.getbasetemp())
     if hasattr(request.config, "workerinput"):  # each worker's is a folder of the session's
         shared = shared.parent
-    alone = _is_realtime(request.node)
+    alone = _needs_quiet(request.node)
     with open(shared / "realtime.gate", "a") as gate, open(shared / "realtime.work", "a") as work:
         fcntl.flock(gate, fcntl.LOCK_EX)
         fcntl.flock(work, fcntl.LOCK_EX if alone else fcntl.LOCK_SH)

@@ -46,14 +46,16 @@ def read_csv(path):
         return list(csv.DictReader(fh))
 
 
+@pytest.mark.quiet  # its client runs in the test's process
 def test_a_real_time_test_runs_while_the_other_worker_waits(runs_alone):
-    """tests/conftest.py: while a real-time test runs, no other test can hold the shared lock
-    that every test holds (a second open file description of it is refused)."""
+    """tests/conftest.py: while a quiet real-time test runs, no other test can hold the shared
+    lock that every test holds (a second open file description of it is refused)."""
     with open(runs_alone) as other:
         with pytest.raises(BlockingIOError):
             fcntl.flock(other, fcntl.LOCK_SH | fcntl.LOCK_NB)
 
 
+@pytest.mark.quiet  # its client runs in the test's process
 def test_serial_rig_over_tcp_reads_and_writes():
     with EmulatorProcess("--tcp", "0", "--init", "0.1,0,0.5,0", "--trace") as emu:
         assert emu.port.startswith("socket://127.0.0.1:")
@@ -294,7 +296,9 @@ def test_commission_runs_end_to_end_against_the_emulator(tmp_path):
     asked; every step passes, and the fit it writes matches the emulator's twin."""
     from controller.overrides import load_params
 
-    damping = "rod_damping=0.002"  # a bearing that lets the rod come to rest between runs
+    # A bearing that lets the rod come to rest within a few s between runs (0.002 took 30 s a
+    # chirp: 110 s of a test that checks the same steps and fit in 45 s).
+    damping = "rod_damping=0.02"
     with EmulatorProcess("--faults", "push=1.0,tilt=3.5", "--set", damping) as emu:
         r = run_script(
             "scripts/commission.py",
@@ -319,13 +323,14 @@ def test_commission_runs_end_to_end_against_the_emulator(tmp_path):
         excuse_stop(r, emu)
     assert r.stdout.count("[PASS]") == 9 and "[FAIL]" not in r.stdout, r.stdout
     # The 5 % bar is tests/test_commissioning.py's, in virtual time. Here the PC's and the
-    # emulator's timing jitter enters the chirp logs: a fresh-CI run on the loaded VM fitted C1
-    # 8.8 % high with no stall reported, calm runs fit within 3 %. So real time gets 15 %.
+    # emulator's timing jitter enters the chirp logs (the fit holds the latency constant): calm
+    # runs fit within 3.2 %, runs beside two busy processes (tools/under-load 2) within 6.4 %
+    # and 8.3 %, with no freeze witnessed. So real time gets 10 %.
     fitted, truth = load_params(tmp_path / "emu.toml"), Params()
     off = [
         f"{name} {getattr(fitted, name):.4g} (emulator {getattr(truth, name):.4g})"
         for name in ("motor_gain", "motor_damping", "cart_friction")
-        if getattr(fitted, name) != pytest.approx(getattr(truth, name), rel=0.15)
+        if getattr(fitted, name) != pytest.approx(getattr(truth, name), rel=0.10)
     ]
     if off:  # a freeze mid-chirp holds a command longer than its log says
         excuse_miss(emu, f"the fit missed on {off}")
@@ -351,6 +356,7 @@ def test_a_full_voltage_policy_is_stopped_by_the_shield_on_the_emulator(tmp_path
     assert not emu.events("END_OF_TRAVEL"), emu.lines
 
 
+@pytest.mark.quiet  # its client runs in the test's process
 def test_the_real_time_env_resets_the_emulated_rig_and_runs_episodes():
     """hardware/gym_env.py over a pty: reset re-centres the cart (0.1 m off) and waits for the
     rod to hang still; an episode of 0.5 s at 2 V is truncated at its limit; a second reset
@@ -386,6 +392,7 @@ def test_the_real_time_env_resets_the_emulated_rig_and_runs_episodes():
     assert emu.applied_duties()[-1][2] == 0
 
 
+@pytest.mark.quiet  # its client runs in the test's process
 def test_the_firmware_stops_the_motor_100_ms_after_the_last_command_with_4_requests_in_flight():
     """A client of the test's own over the pty, against emulate_rig.py --firmware in real time:
     a MOTOR_COMMAND, then 4 STATE_REQUESTs kept in flight and no more commands (D4, D7). The

@@ -8,6 +8,7 @@ import math
 import numpy as np
 import pytest
 
+from controller import encoder
 from controller.overrides import load_params
 from controller.params import Params
 from controller.runlog import RunLog
@@ -88,23 +89,25 @@ def test_identify_recovers_the_hidden_drive_friction_and_rod(tmp_path):
 
 
 @pytest.mark.parametrize(
-    "structure, changes, excitation",
+    "structure, changes, excitation, seconds",
     [
-        ("hinge", {"rod_damping": 0.002}, "chirp"),
+        # 6 s chirps identify these as 10 s ones do, within the same bars (hinge: every term
+        # within 0.4 % either way; Stribeck: within 2.4 % against 0.3 %), in a third of the time
+        ("hinge", {"rod_damping": 0.002}, "chirp", 6.0),
         # a chirp cannot tell a dead band from more friction (the fit slides along
         # F_c + C1 band); the coasts at 0 V of the pulses can
-        ("deadband", {"drive_deadband": 0.8}, "pulses"),
-        ("stribeck", {"stribeck_friction": 0.6, "stribeck_velocity": 0.02}, "chirp"),
+        ("deadband", {"drive_deadband": 0.8}, "pulses", None),
+        ("stribeck", {"stribeck_friction": 0.6, "stribeck_velocity": 0.02}, "chirp", 6.0),
     ],
 )
-def test_the_structure_that_made_the_log_fits_it_best(structure, changes, excitation):
+def test_the_structure_that_made_the_log_fits_it_best(structure, changes, excitation, seconds):
     """Logs of a twin with the structure (noise off); each log's start is a sub-count state
     the fit does not know. The structure fits best, within 1.5x the quantisation floor,
     recovers its own term within 5 %, and the plain Coulomb structure misses the floor."""
     truth = Params().replace(**HIDDEN, **changes)
     logs = []
     for seed in (0, 1, 2):
-        _, log = run_scenario(excitation, truth, seed)
+        _, log = run_scenario(excitation, truth, seed, duration=seconds)
         logs.append(RigLog.from_arrays(f"{excitation}{seed}", log.arrays()))
     train, validation = split(logs)
     right = fit(train, validation, Params(), structure)
@@ -165,3 +168,23 @@ def test_a_fit_far_above_the_floor_is_called_a_misfit_with_what_to_try():
     wrong_rod = Fit("stribeck", names, {}, {}, np.eye(len(names)), 33.0, 28.3)
     message = misfit(wrong_rod)
     assert "98x the quantisation floor" in message and "--rod" in message
+
+
+def test_a_batch_of_replays_gives_the_bits_of_each_replay_on_its_own_simrig():
+    """simulate_many's one rollout for many (log, parameters, start) is the twin's SimRig fed
+    the same volts on the log's time base, bit for bit: irregular periods, a latency, a dead
+    band and a start offset included."""
+    from twin.identify import _on_simrig, simulate_many
+
+    p = Params().replace(latency=0.004, drive_deadband=0.3)
+    _, log = run_scenario("chirp", p, 1, duration=3.0)
+    g = RigLog.from_arrays("chirp1", log.arrays())
+    jittered = RigLog(
+        g.name, g.x_counts, g.theta_counts, g.t + np.sin(np.arange(len(g.t))) * 2e-3, g.u
+    )
+    jobs = [(g, p, (0.3, -0.2)), (jittered, p.replace(motor_gain=0.5), (0.0, 0.4))]
+    for (glog, q, offset), (xs, ths) in zip(jobs, simulate_many(jobs)):
+        q = q.replace(x_noise=0.0, theta_noise=0.0)
+        x0, th0 = encoder.to_si(glog.x_counts[0] + offset[0], glog.theta_counts[0] + offset[1], q)
+        ref_x, ref_th = _on_simrig(glog, q, (x0, 0.0, th0 + 2 * math.pi * (th0 < 0), 0.0))
+        assert np.array_equal(xs, ref_x) and np.array_equal(ths, ref_th)

@@ -63,15 +63,27 @@ def test_swingup_cancels_back_emf():
     ) == pytest.approx(2.25)
 
 
+def test_lqr_is_minus_k_times_the_state():
+    assert laws.lqr((1.0, 2.0, 3.0, 4.0), 1.0, -1.0, 0.5, 0.25) == -(1 - 2 + 1.5 + 1)
+    assert laws.lqr((1.0, 2.0, 3.0, 4.0), 0.0, 0.0, 0.0, 0.0) == 0.0
+
+
+#: The paper's eq. (12), u = 10 X + 16.099 X_dot + 74.049 theta + 14.815 theta_dot, which the
+#: design from the model reproduces to 2e-4 (tests/test_lqr.py).
+EQ12 = (10.0, 16.099, 74.049, 14.815)
+
+
 def test_supervisor_modes_and_saturation():
+    """The supervisor's volts in closed form, with the paper's numbers: eq. (12) near upright,
+    plus eq. (13)'s dither (1.5 V, 20 s^2/m^2), saturated at 24 V."""
     sup = Supervisor(Params(swingup_law="paper"))
     u, mode = sup(obs(theta=0.1))
-    assert mode == LQR and u == pytest.approx(-sup.K[2] * 0.1)
+    assert mode == LQR and u == pytest.approx(EQ12[2] * 0.1, rel=2e-4)  # 7.405 V toward +X
     assert sup(obs(theta=0.39))[1] == LQR
     assert sup(obs(theta=-0.4))[1] == SWINGUP
     u, mode = sup(obs(x=0.1, x_dot=0.2, theta=0.05))
-    expected = laws.lqr(sup.K, 0.1, 0.2, 0.05, 0.0) + 1.5 * math.exp(-20 * 0.04)
-    assert u == pytest.approx(expected)
+    expected = EQ12[0] * 0.1 + EQ12[1] * 0.2 + EQ12[2] * 0.05 + 1.5 * math.exp(-20 * 0.2**2)
+    assert u == pytest.approx(expected, rel=2e-4)  # 8.596 V
     assert sup(obs(theta=0.39, theta_dot=3))[0] == 24.0  # saturated
     assert sup(obs(theta=-0.39, theta_dot=-3))[0] == -24.0
 
@@ -96,10 +108,14 @@ def test_supervisor_brakes_near_the_ends():
 
 
 def test_paper_law_is_eq14_unchanged():
+    """Eq. (14) written out: u = K' dE sgn(theta_dot cos theta) + 4.5 X_dot, with K' = 9 V/J
+    and dE = (1/6) l^2 m theta_dot^2 + (1/2) l m g cos theta - g l m / 2."""
     sup = Supervisor(Params(swingup_law="paper"))
     u, mode = sup(obs(x=0.1, x_dot=0.2, theta=2.0, theta_dot=1.0))
+    m, l, g = P.rod_mass, P.rod_length, P.gravity
+    d_e = l * l * m / 6 + 0.5 * l * m * g * math.cos(2.0) - 0.5 * g * l * m  # -0.253 J
     assert mode == SWINGUP
-    assert u == pytest.approx(laws.swingup(2.0, 1.0, 0.2, 9.0, 4.5, **ENERGY))
+    assert u == pytest.approx(9.0 * d_e * -1.0 + 4.5 * 0.2, rel=1e-12)  # cos 2 < 0: sgn -1
 
 
 def test_fallback_off_leaves_the_motor_off_outside_the_lqr_region():

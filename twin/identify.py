@@ -48,7 +48,11 @@ from controller import encoder
 from controller.estimator import CLOCK_WRAP_US
 from controller.params import Params, param_fields
 from twin.fit_report import Fit
-from twin.simrig import SimRig
+import mujoco
+from mujoco import rollout
+
+from twin.model import build_model
+from twin.simrig import S_TH, S_X, SimRig, _full_state, motor_volts
 
 #: The parameters each model structure fits.
 STRUCTURES: dict[str, tuple[str, ...]] = {
@@ -184,6 +188,113 @@ def _regression(logs, params: Params, latency: float) -> tuple[np.ndarray, np.nd
     return A, y, np.concatenate(speeds)
 
 
+def _schedule(log: RigLog, params: Params, dt: float) -> tuple[list[tuple[float, int]], list[int]]:
+    """How :func:`simulate_many` replays ``log``: the segments (volts, physics steps) in order,
+    and the number of steps done at each logged sample. On the log's own time base: a rig's
+    periods are not all 20 ms, and a command acts from its sample's time plus the latency
+    until the next command does. The steps to a time are counted on MuJoCo's own clock (its
+    time advances by ``dt`` a step, rounding included), as SimRig.step_to counts them."""
+    times = np.append(log.t, log.t[-1] + params.control_period).tolist()
+    volts = motor_volts(np.asarray(log.u, float), params).tolist()
+    clock, done, acting = 0.0, 0, 0.0
+    segments, at_sample = [], []
+
+    def run_to(t: float, v: float) -> None:
+        nonlocal clock, done
+        behind = int((t - clock) / dt + 1e-9)
+        if behind > 0:
+            segments.append((v, behind))
+            for _ in range(behind):
+                clock += dt
+            done += behind
+
+    for k, v in enumerate(volts):
+        at_sample.append(done)
+        run_to(times[k] + params.latency, acting)
+        acting = v
+        run_to(times[k + 1], acting)
+    return segments, at_sample
+
+
+def simulate_many(jobs, nthread: int = 2) -> list[tuple[np.ndarray, np.ndarray]]:
+    """:func:`simulate` of every ``(log, params, offset)`` of ``jobs``, at once: without
+    Stribeck friction, one ``mujoco.rollout`` call for all of them, each on its own model, on
+    ``nthread`` threads; with it, each on its SimRig, one physics step at a time (its friction
+    level set before each). The same steps and volts either way, so the same bits."""
+    out: list = [None] * len(jobs)
+    plain = []
+    models: dict = {}
+    for j, (log, params, offset) in enumerate(jobs):
+        params = params.replace(x_noise=0.0, theta_noise=0.0)
+        x0, th0 = encoder.to_si(
+            log.x_counts[0] + offset[0], log.theta_counts[0] + offset[1], params
+        )
+        th0 = th0 if th0 >= 0 else th0 + 2 * math.pi  # the rod's hanging side, unwrapped
+        init = (x0, 0.0, th0, 0.0)
+        if params.stribeck_friction > 0.0:
+            out[j] = _on_simrig(log, params, init)
+        else:
+            key = params.replace(latency=0.0)  # the latency is in the schedule, not the model
+            if key not in models:
+                models[key] = build_model(params)
+            plain.append((j, log, params, init, models[key]))
+    if plain:
+        _on_rollout(plain, nthread, out)
+    return out
+
+
+def _counts(xs: np.ndarray, ths: np.ndarray, params: Params) -> tuple[np.ndarray, np.ndarray]:
+    return xs / params.x_resolution, (ths - encoder.HANGING) / params.theta_resolution
+
+
+def _on_simrig(log: RigLog, params: Params, init) -> tuple[np.ndarray, np.ndarray]:
+    rig = SimRig(params, init=init)
+    rig.connect()
+    segments, at_sample = _schedule(log, params, rig.model.opt.timestep)
+    xs, ths = np.empty(len(at_sample)), np.empty(len(at_sample))
+    done, k = 0, 0
+    for volts, steps in [*segments, (0.0, 0)]:
+        while k < len(at_sample) and at_sample[k] == done:
+            x, _, theta, _ = rig.state()
+            xs[k], ths[k] = x, theta
+            k += 1
+        rig.data.ctrl[0] = volts
+        if steps:
+            rig.step(steps)
+            done += steps
+    return _counts(xs, ths, params)
+
+
+def _on_rollout(plain: list, nthread: int, out: list) -> None:
+    schedules = [_schedule(log, p, model.opt.timestep) for _, log, p, _, model in plain]
+    nstep = max(sum(n for _, n in segments) for segments, _ in schedules)
+    control = np.zeros((len(plain), max(nstep, 1), 1))
+    states = []
+    for i, ((segments, _), (_, _, _, init, model)) in enumerate(zip(schedules, plain)):
+        start = 0
+        for volts, steps in segments:
+            control[i, start : start + steps, 0] = volts
+            start += steps
+        states.append(_full_state(model, mujoco.MjData(model), init))
+    initial = np.stack(states)
+    result = np.zeros((len(plain), control.shape[1], initial.shape[1]))
+    datas = [mujoco.MjData(plain[0][4]) for _ in range(max(1, nthread))]
+    with rollout.Rollout(nthread=nthread) as pool:
+        pool.rollout(
+            [model for *_, model in plain],
+            datas,
+            initial,
+            control,
+            nstep=control.shape[1],
+            state=result,
+            skip_checks=True,
+        )
+    for i, ((_, at_sample), (j, _, params, _, _)) in enumerate(zip(schedules, plain)):
+        every = np.concatenate([initial[i : i + 1], result[i]])  # the state after n steps
+        rows = every[np.asarray(at_sample)]
+        out[j] = _counts(rows[:, S_X], rows[:, S_TH], params)
+
+
 def simulate(
     log: RigLog, params: Params, offset: Sequence[float] = (0.0, 0.0)
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -191,36 +302,26 @@ def simulate(
     with the rod hanging still), on the log's time base: the cart and rod angle, in counts
     (continuous), at each logged sample. ``offset`` (counts, cart and rod) moves the start
     from the first reading, which is the true start only to within its quantisation."""
-    x0, th0 = encoder.to_si(log.x_counts[0] + offset[0], log.theta_counts[0] + offset[1], params)
-    th0 = th0 if th0 >= 0 else th0 + 2 * math.pi  # the rod's hanging side, unwrapped
-    rig = SimRig(params.replace(x_noise=0.0, theta_noise=0.0), init=(x0, 0.0, th0, 0.0))
-    rig.connect()
-    n = len(log.u)
-    xs, ths = np.empty(n), np.empty(n)
-    # On the log's own time base: a rig's periods are not all 20 ms, and a command acts from
-    # its sample's time plus the latency until the next command does.
-    times = np.append(log.t, log.t[-1] + params.control_period).tolist()
-    for k, u in enumerate(log.u.tolist()):
-        x, _, theta, _ = rig.state()
-        xs[k], ths[k] = x, theta
-        rig.step_to(times[k] + params.latency)
-        rig.set_volts(u)
-        rig.step_to(times[k + 1])
-    return (xs / params.x_resolution, (ths - encoder.HANGING) / params.theta_resolution)
+    return simulate_many([(log, params, offset)], nthread=1)[0]
 
 
 def log_residual(log: RigLog, params: Params, offset: Sequence[float] = (0.0, 0.0)) -> np.ndarray:
     """Simulated minus logged counts of one log, cart then rod, from its ``score_from``."""
-    xs, ths = simulate(log, params, offset)
+    return _residual_of(log, simulate(log, params, offset))
+
+
+def _residual_of(log: RigLog, replay: tuple[np.ndarray, np.ndarray]) -> np.ndarray:
+    xs, ths = replay
     k = log.score_from
     return np.concatenate([xs[k:] - log.x_counts[k:], ths[k:] - log.theta_counts[k:]])
 
 
 def residual(logs: Sequence[RigLog], params: Params, offsets=None) -> np.ndarray:
     """Simulated minus logged counts, cart then rod, of every log (``offsets``: each log's
-    start offset in counts, as :func:`simulate`; none by default)."""
+    start offset in counts, as :func:`simulate`; none by default), replayed at once."""
     offsets = offsets if offsets is not None else [(0.0, 0.0)] * len(logs)
-    return np.concatenate([log_residual(log, params, o) for log, o in zip(logs, offsets)])
+    replays = simulate_many([(log, params, o) for log, o in zip(logs, offsets)])
+    return np.concatenate([_residual_of(log, r) for log, r in zip(logs, replays)])
 
 
 #: How far (counts) a log's true start may lie from its first reading, cart and rod: half a
@@ -282,25 +383,33 @@ class _Problem:
         return np.concatenate(self._pieces(z))
 
     def jac(self, z: np.ndarray) -> np.ndarray:
-        """Forward differences, 1e-3 of each scaled value (backward at an upper bound)."""
+        """Forward differences, 1e-3 of each scaled value (backward at an upper bound); every
+        column's replays in one :func:`simulate_many`."""
         pieces = self._pieces(z)
         f0 = np.concatenate(pieces)
         rows = np.cumsum([0, *map(len, pieces)])
         J = np.zeros((len(f0), len(z)))
         p = len(self.names)
+        steps, jobs, owners = [], [], []  # each replay: (column, log)
         for i in range(len(z)):
             h = 1e-3 * max(1.0, abs(z[i]))
             if z[i] + h > self.upper[i]:
                 h = -h
             zi = z.copy()
             zi[i] += h
+            steps.append(h)
             if i < p:  # a model parameter: every log moves
                 q, offsets = self.params(zi), self.offsets(zi)
-                J[:, i] = (residual(self.logs, q, offsets) - f0) / h
+                for j, log in enumerate(self.logs):
+                    jobs.append((log, q, offsets[j]))
+                    owners.append((i, j))
             else:  # log j's start: only log j moves
                 j = (i - p) // 2
-                piece = log_residual(self.logs[j], self.params(z), self.offsets(zi)[j])
-                J[rows[j] : rows[j + 1], i] = (piece - pieces[j]) / h
+                jobs.append((self.logs[j], self.params(z), self.offsets(zi)[j]))
+                owners.append((i, j))
+        for (i, j), replay in zip(owners, simulate_many(jobs)):
+            piece = _residual_of(self.logs[j], replay)
+            J[rows[j] : rows[j + 1], i] = (piece - pieces[j]) / steps[i]
         return J
 
     def solve(self):
@@ -434,10 +543,15 @@ def fit(
     tried[k] = at(k)
     result, problem = tried[k]
     held, offsets = problem.params(result.x), problem.offsets(result.x)
-    scan = [
-        float(np.sum(residual(train, held.replace(latency=j * step), offsets) ** 2))
+    jobs = [
+        (log, held.replace(latency=j * step), o)
         for j in range(grid + 1)
+        for log, o in zip(train, offsets)
     ]
+    costs = [
+        float(np.sum(_residual_of(job[0], r) ** 2)) for job, r in zip(jobs, simulate_many(jobs))
+    ]
+    scan = np.sum(np.reshape(costs, (grid + 1, len(train))), axis=1)
     if int(np.argmin(scan)) != k:
         near, k = tried[k], int(np.argmin(scan))
         tried[k] = at(k, near=near)
