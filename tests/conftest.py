@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import fcntl
+import os
 from pathlib import Path
 
 import pytest
@@ -36,17 +37,29 @@ def _is_realtime(item: pytest.Item) -> bool:
 
 
 def _needs_quiet(item: pytest.Item) -> bool:
-    """A real-time test whose timing-critical end runs in the test's own process, at normal
-    priority (a client of the test's own, the Gymnasium env): it runs with the other worker
-    idle. The others run their real-time ends as scripts under SCHED_FIFO (hardware.py,
-    emulate_rig.py), which the other worker's tests cannot delay, and run beside them."""
+    """A real-time test whose timing-critical end runs in the test's own process (a client of
+    the test's own, the Gymnasium env). The others run their real-time ends as scripts under
+    SCHED_FIFO (hardware.py, emulate_rig.py), which the other worker's tests cannot delay."""
     return _is_realtime(item) and item.get_closest_marker("quiet") is not None
+
+
+def _as_realtime_client() -> bool:
+    """This thread under SCHED_FIFO at the control loop's priority, as hardware.py's loop
+    runs: True where the machine allows it."""
+    from controller.pacing import LOOP_PRIORITY
+
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(LOOP_PRIORITY))
+    except OSError:
+        return False
+    return True
 
 
 @pytest.fixture(autouse=True)
 def runs_alone(request: pytest.FixtureRequest, tmp_path_factory):
-    """A ``quiet`` real-time test runs with the other test worker idle; the others run side
-    by side (real-time tests one at a time, in their xdist group).
+    """A ``quiet`` real-time test runs as a real-time client (SCHED_FIFO at the loop's
+    priority, as hardware.py) where the machine allows it, else with the other test worker
+    idle; the others run side by side (real-time tests one at a time, in their xdist group).
 
     The two workers share a reader-writer lock made of two ``flock`` files in the session's
     temporary directory: every test holds ``work`` shared, a quiet test holds it alone.
@@ -57,7 +70,8 @@ def runs_alone(request: pytest.FixtureRequest, tmp_path_factory):
     shared = Path(tmp_path_factory.getbasetemp())
     if hasattr(request.config, "workerinput"):  # each worker's is a folder of the session's
         shared = shared.parent
-    alone = _needs_quiet(request.node)
+    fifo = _needs_quiet(request.node) and _as_realtime_client()
+    alone = _needs_quiet(request.node) and not fifo
     with open(shared / "realtime.gate", "a") as gate, open(shared / "realtime.work", "a") as work:
         fcntl.flock(gate, fcntl.LOCK_EX)
         fcntl.flock(work, fcntl.LOCK_EX if alone else fcntl.LOCK_SH)
@@ -66,5 +80,7 @@ def runs_alone(request: pytest.FixtureRequest, tmp_path_factory):
         try:
             yield shared / "realtime.work"
         finally:
+            if fifo:
+                os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
             fcntl.flock(work, fcntl.LOCK_UN)
             fcntl.flock(gate, fcntl.LOCK_UN)

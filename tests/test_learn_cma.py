@@ -5,23 +5,34 @@ policy from K = 0 on the vector environment; the policy then holds the rod for t
 
 from __future__ import annotations
 
+import fcntl
 import json
+import os
+from pathlib import Path
 
 import pytest
 
 from tests.common import run_script
 from tests.emulator_process import EmulatorProcess, excuse_miss, excuse_stop
 
-# One worker learns once for both tests; the real-time one runs with the other worker idle.
-pytestmark = pytest.mark.xdist_group("realtime")
 
-
-@pytest.fixture(scope="module")
+@pytest.fixture
 def learnt(tmp_path_factory):
-    out = tmp_path_factory.mktemp("cma") / "learnt_policy.py"
-    r = run_script("scripts/learn_cma.py", "--out", str(out), "--seed", "0", timeout=600)
-    assert r.returncode == 0, r.stdout + r.stderr  # it reached the target within the budget
-    assert "generation" in r.stdout and out.is_file()
+    """The policy learn_cma.py learns, once a session: the first test that asks learns it
+    (the twin's test, a CPU job, usually on the worker that does not run the real-time chain)
+    and the other waits for it, on a file lock in the session's temporary directory."""
+    shared = Path(tmp_path_factory.getbasetemp())
+    if os.environ.get("PYTEST_XDIST_WORKER"):  # each worker's is a folder of the session's
+        shared = shared.parent
+    out = shared / "learnt_policy.py"
+    with open(shared / "learnt_policy.lock", "a") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        if not out.is_file():
+            part = shared / "learnt_policy.part.py"
+            r = run_script("scripts/learn_cma.py", "--out", str(part), "--seed", "0", timeout=600)
+            assert r.returncode == 0, r.stdout + r.stderr  # it reached the target in budget
+            assert "generation" in r.stdout and part.is_file()
+            part.rename(out)
     return out
 
 
@@ -43,6 +54,7 @@ def test_the_learnt_policy_holds_the_rod_for_60_s_on_the_twin(learnt):
     assert m["true_endstop_hits"] == 0
 
 
+@pytest.mark.xdist_group("realtime")
 def test_the_learnt_policy_runs_unchanged_on_the_emulator(learnt, tmp_path):
     log = tmp_path / "run.csv"
     with EmulatorProcess("--init", "0,0,0.02,0") as emu:
