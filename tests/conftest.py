@@ -38,8 +38,7 @@ def _is_realtime(item: pytest.Item) -> bool:
 
 def _needs_quiet(item: pytest.Item) -> bool:
     """A real-time test whose timing-critical end runs in the test's own process (a client of
-    the test's own, the Gymnasium env). The others run their real-time ends as scripts under
-    SCHED_FIFO (hardware.py, emulate_rig.py), which the other worker's tests cannot delay."""
+    the test's own, the Gymnasium env): it also runs as a real-time client (SCHED_FIFO)."""
     return _is_realtime(item) and item.get_closest_marker("quiet") is not None
 
 
@@ -57,13 +56,17 @@ def _as_realtime_client() -> bool:
 
 @pytest.fixture(autouse=True)
 def runs_alone(request: pytest.FixtureRequest, tmp_path_factory):
-    """A ``quiet`` real-time test runs as a real-time client (SCHED_FIFO at the loop's
-    priority, as hardware.py) where the machine allows it, else with the other test worker
-    idle; the others run side by side (real-time tests one at a time, in their xdist group).
+    """A real-time test runs with the other test worker idle (one at a time, in their xdist
+    group); the others run side by side. A ``quiet`` one also runs as a real-time client
+    (SCHED_FIFO at the loop's priority, as hardware.py) where the machine allows it.
+
+    Real-time tests beside the other worker's tests failed 2 of 4 fresh-CI runs: the
+    emulator, under SCHED_FIFO, stalled 36-73 ms beyond its own CPU time with no freeze
+    witnessed, and the PC missed 3 replies in a row.
 
     The two workers share a reader-writer lock made of two ``flock`` files in the session's
-    temporary directory: every test holds ``work`` shared, a quiet test holds it alone.
-    A quiet test first takes ``gate`` and keeps it while it waits and runs, so that the
+    temporary directory: every test holds ``work`` shared, a real-time test holds it alone.
+    A real-time test first takes ``gate`` and keeps it while it waits and runs, so that the
     other worker, which passes through ``gate`` before each test, cannot keep it waiting. Only
     one test of the group runs at a time anyway (``--dist loadgroup``). Yields the path of
     ``work``."""
@@ -71,7 +74,7 @@ def runs_alone(request: pytest.FixtureRequest, tmp_path_factory):
     if hasattr(request.config, "workerinput"):  # each worker's is a folder of the session's
         shared = shared.parent
     fifo = _needs_quiet(request.node) and _as_realtime_client()
-    alone = _needs_quiet(request.node) and not fifo
+    alone = _is_realtime(request.node)
     with open(shared / "realtime.gate", "a") as gate, open(shared / "realtime.work", "a") as work:
         fcntl.flock(gate, fcntl.LOCK_EX)
         fcntl.flock(work, fcntl.LOCK_EX if alone else fcntl.LOCK_SH)

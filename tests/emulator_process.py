@@ -106,11 +106,11 @@ class Excused(Exception):
 
 
 def session_witness() -> Witness:
-    """The test session's witness (tests/conftest.py starts it before the first test)."""
+    """The test session's witnesses (tests/excuses.py starts them before the first test)."""
     log, pid = os.environ.get("CARTPOLE_WITNESS_LOG"), os.environ.get("CARTPOLE_WITNESS_PID")
     if not log or not pid:
         raise RuntimeError("no freeze witness runs: start the tests with pytest (conftest.py)")
-    return Witness.attach(Path(log), int(pid))
+    return Witness.attach(Path(log), [int(p) for p in pid.split(",")])
 
 
 #: How far (s) a freeze may lie outside a stop's window and still be its cause: a control

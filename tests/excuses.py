@@ -1,7 +1,8 @@
 """The real-time tests' excuses, a pytest plugin (pyproject.toml loads it with ``-p``).
 
-- Before the first test, the process that runs the session starts the freeze witness
-  (tests/witness.py) at the control loop's priority; the test workers inherit where it writes.
+- Before the first test, the process that runs the session starts the freeze witnesses
+  (tests/witness.py, one a CPU) above the run's priority; the test workers inherit
+  where they write.
 - A test that raises :class:`tests.emulator_process.Excused` (a failure that a witnessed
   freeze explains) runs once more. A second excuse fails it under CI (``CI`` set) and skips it
   elsewhere.
@@ -19,19 +20,25 @@ import pytest
 from tests.emulator_process import Excused
 from tests.witness import Witness
 
+#: The witnesses' SCHED_FIFO priority: above every process of a run (the PC loop at
+#: LOOP_PRIORITY, the emulator 10 above it), so nothing a run does (a busy emulator on the
+#: witness's CPU) can starve a witness; a freeze it sees stopped the run's processes on that
+#: CPU as well. At the run's own priority, a witness pinned to a CPU that the emulator kept
+#: busy would "see" the emulator's own slowness, and the system under test would excuse
+#: itself again.
+WITNESS_PRIORITY = 70
+
 
 def pytest_configure(config: pytest.Config) -> None:
-    """The session's freeze witness (tests/witness.py), started once by the process that runs
-    the session (the workers inherit where it writes), at the control loop's priority."""
+    """The session's freeze witnesses (tests/witness.py, one a CPU), started once by the
+    process that runs the session (the workers inherit where they write)."""
     if hasattr(config, "workerinput") or os.environ.get("CARTPOLE_WITNESS_PID"):
         return
-    from controller.pacing import LOOP_PRIORITY
-
     folder = Path(tempfile.mkdtemp(prefix="cartpole-witness-"))
-    witness = Witness(folder / "freezes.log", LOOP_PRIORITY).start()
+    witness = Witness(folder / "freezes.log", WITNESS_PRIORITY).start()
     config._cartpole_witness = witness
     os.environ["CARTPOLE_WITNESS_LOG"] = str(witness.log)
-    os.environ["CARTPOLE_WITNESS_PID"] = str(witness.pid)
+    os.environ["CARTPOLE_WITNESS_PID"] = ",".join(map(str, witness.pids))
     os.environ["CARTPOLE_EXCUSES"] = str(folder / "excuses.log")
 
 

@@ -47,20 +47,22 @@ def read_csv(path):
 
 
 @pytest.mark.quiet  # its client runs in the test's process
-def test_a_quiet_real_time_test_runs_as_a_real_time_client_or_alone(runs_alone):
-    """tests/conftest.py: a quiet real-time test runs under SCHED_FIFO, as hardware.py's loop
-    does, or else, while it runs, no other test can hold the shared lock that every test holds
-    (a second open file description of it is refused)."""
+def test_a_real_time_test_runs_alone_and_a_quiet_one_as_a_real_time_client(runs_alone):
+    """tests/conftest.py: while a real-time test runs, no other test can hold the shared lock
+    that every test holds (a second open file description of it is refused); a quiet one runs
+    under SCHED_FIFO at the loop's priority, as hardware.py's loop, where the machine allows."""
     import os
 
     from controller.pacing import LOOP_PRIORITY
 
-    if os.sched_getscheduler(0) == os.SCHED_FIFO:
-        assert os.sched_getparam(0).sched_priority == LOOP_PRIORITY
-        return
     with open(runs_alone) as other:
         with pytest.raises(BlockingIOError):
             fcntl.flock(other, fcntl.LOCK_SH | fcntl.LOCK_NB)
+    if os.sched_getscheduler(0) != os.SCHED_FIFO:  # then the machine refuses it to anyone
+        with pytest.raises(PermissionError):
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(LOOP_PRIORITY))
+        return
+    assert os.sched_getparam(0).sched_priority == LOOP_PRIORITY
 
 
 @pytest.mark.quiet  # its client runs in the test's process

@@ -30,15 +30,42 @@ def _stop_and_continue(pids: list[int], seconds: float) -> None:
 
 def test_the_witness_writes_down_a_freeze_of_its_process(tmp_path):
     with Witness(tmp_path / "w.log") as witness:
+        assert len(witness.pids) == len(os.sched_getaffinity(0))  # one a CPU
         time.sleep(0.2)
         before = time.monotonic()
-        _stop_and_continue([witness.pid], 0.15)
+        _stop_and_continue(witness.pids[:1], 0.15)  # as if its CPU alone froze
         time.sleep(0.05)
         freezes = witness.freezes()
     long = [f for f in freezes if f.seconds >= 0.14]
     assert len(long) == 1 and long[0].overlaps(before, before + 0.16), freezes
     with pytest.raises(RuntimeError, match="not running"):
         witness.freezes()  # a stopped witness has seen nothing: an error, not an excuse
+
+
+def test_a_process_of_the_run_that_keeps_a_cpu_busy_is_not_a_freeze(tmp_path):
+    """A busy loop at the emulator's priority (SCHED_FIFO 60 where allowed), pinned to the
+    first CPU for 0.3 s, beside the witnesses (above it): the witness on that CPU is not held
+    up, so a run's own busy process can never be its excuse."""
+    from controller.pacing import LOOP_PRIORITY
+    from tests.excuses import WITNESS_PRIORITY
+
+    assert WITNESS_PRIORITY > LOOP_PRIORITY + 10
+    hog = (
+        "import os, time\n"
+        "os.sched_setaffinity(0, {min(os.sched_getaffinity(0))})\n"
+        "try:\n"
+        f"    os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param({LOOP_PRIORITY + 10}))\n"
+        "except OSError:\n"
+        "    pass\n"
+        "end = time.monotonic() + 0.3\n"
+        "while time.monotonic() < end:\n"
+        "    pass\n"
+    )
+    with Witness(tmp_path / "w.log", WITNESS_PRIORITY) as witness:
+        time.sleep(0.1)
+        subprocess.run([sys.executable, "-c", hog], check=True, timeout=30)
+        freezes = witness.freezes()
+    assert not [f for f in freezes if f.seconds >= 0.05], freezes
 
 
 def test_a_stall_of_the_emulators_own_loop_is_not_excused():
@@ -91,7 +118,7 @@ def test_an_external_freeze_of_the_run_is_excused_with_the_witnessed_freeze(tmp_
             while len(emu.applied_duties()) < 25 and time.monotonic() < deadline:
                 time.sleep(0.01)
             assert len(emu.applied_duties()) >= 25, emu.lines
-            _stop_and_continue([proc.pid, emu.proc.pid, witness.pid], 0.15)
+            _stop_and_continue([proc.pid, emu.proc.pid, *witness.pids], 0.15)
             out, err = proc.communicate(timeout=60)
             emu.settle()
         r = subprocess.CompletedProcess(proc.args, proc.returncode, out, err)
