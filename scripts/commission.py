@@ -23,6 +23,7 @@ from pathlib import Path
 
 sys.path[0] = str(Path(__file__).resolve().parent.parent)  # `hardware` is the package
 sys.path.insert(1, str(Path(__file__).resolve().parent))  # scripts/cli.py
+import one_blas_thread  # noqa: E402, F401  (before numpy: see its docstring)
 
 from cli import add_param_args, check_writable, fail, params_from_args, run_main  # noqa: E402
 

@@ -22,6 +22,7 @@ from pathlib import Path
 # first on the path so that `import hardware` finds the package.
 sys.path[0] = str(Path(__file__).resolve().parent.parent)
 sys.path.insert(1, str(Path(__file__).resolve().parent))  # scripts/cli.py
+import one_blas_thread  # noqa: E402, F401  (before numpy: see its docstring)
 
 from cli import quiet_startup_interrupts
 
