@@ -140,6 +140,7 @@ class Emulator:
                     hang = None
                     self._event(now, f"hang {HANG_S * 1e3:.0f} ms (fault plan)")
                     time.sleep(HANG_S)  # the emulator's own fault: no witness sees a freeze
+                    continue  # resume at the top, as a stalled loop does: it reports the stall
                 if duration is not None and now >= duration:
                     return
                 mcu.update(now)
