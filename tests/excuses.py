@@ -17,6 +17,7 @@ from pathlib import Path
 
 import pytest
 
+from controller.pacing import LOOP_PRIORITY
 from tests.emulator_process import Excused
 from tests.witness import Witness
 
@@ -26,7 +27,7 @@ from tests.witness import Witness
 #: CPU as well. At the run's own priority, a witness pinned to a CPU that the emulator kept
 #: busy would "see" the emulator's own slowness, and the system under test would excuse
 #: itself again.
-WITNESS_PRIORITY = 70
+WITNESS_PRIORITY = LOOP_PRIORITY + 20
 
 
 def pytest_configure(config: pytest.Config) -> None:

@@ -376,7 +376,8 @@ class _Problem:
         key = z.tobytes()
         if self._cache is None or self._cache[0] != key:
             q, offsets = self.params(z), self.offsets(z)
-            self._cache = (key, [log_residual(g, q, o) for g, o in zip(self.logs, offsets)])
+            replays = simulate_many([(g, q, o) for g, o in zip(self.logs, offsets)])
+            self._cache = (key, [_residual_of(g, r) for g, r in zip(self.logs, replays)])
         return self._cache[1]
 
     def fun(self, z: np.ndarray) -> np.ndarray:

@@ -15,7 +15,6 @@ import sys
 import time
 import tty
 from collections.abc import Sequence
-from resource import RUSAGE_SELF
 
 from controller.params import Params
 from hardware.emulator.faults import HANG_S, FaultPlan
@@ -117,15 +116,16 @@ class Emulator:
         self._event(0.0, f"clock monotonic={self._t0:.6f}")
         mcu = self.mcu
         hang = self.hang_at
-        last, last_cpu, last_use = 0.0, time.process_time(), resource.getrusage(RUSAGE_SELF)
+        last, last_cpu = 0.0, time.process_time()
+        last_use = resource.getrusage(resource.RUSAGE_SELF)
         try:
             while True:
                 now, cpu = self.now(), time.process_time()
                 # A stall is the time the loop did not run: the wall time of a turn minus the
                 # CPU time it spent (its own work, however slow, is not a stall).
                 stalled = (now - last) - (cpu - last_cpu)
+                use = resource.getrusage(resource.RUSAGE_SELF)
                 if stalled > STALL_REPORT_S:
-                    use = resource.getrusage(RUSAGE_SELF)
                     self._event(
                         now,
                         f"stalled {stalled * 1e3:.0f} ms: the emulator's loop waited that "
@@ -134,8 +134,7 @@ class Emulator:
                         f"from disk, {use.ru_nvcsw - last_use.ru_nvcsw} waits, "
                         f"{use.ru_nivcsw - last_use.ru_nivcsw} preemptions)",
                     )
-                last, last_cpu = now, cpu
-                last_use = resource.getrusage(RUSAGE_SELF)
+                last, last_cpu, last_use = now, cpu, use
                 if hang is not None and mcu.faults.after(hang, now):
                     hang = None
                     self._event(now, f"hang {HANG_S * 1e3:.0f} ms (fault plan)")
