@@ -20,6 +20,24 @@ def _convert(f: dataclasses.Field, value: Any) -> Any:
     """Convert a TOML or command-line value to the field's type, or raise ParamError."""
     if f.metadata["choices"]:
         return str(value)
+    if f.default == ():  # a list of numbers: a TOML array, or "a,b,c" on the command line
+        items = value.split(",") if isinstance(value, str) else value
+        if not isinstance(items, (list, tuple)):
+            items = [items]
+        out = []
+        for k, item in enumerate(items):
+            if isinstance(item, str):
+                if not item.strip():
+                    continue
+                try:
+                    item = float(item)
+                except ValueError:
+                    raise ParamError(
+                        f"{f.name}[{k}] = {item!r} is not a number; give knots (N) as 0,0.2,0"
+                    ) from None
+            is_int = isinstance(item, int) and not isinstance(item, bool)
+            out.append(float(item) if is_int else item)
+        return tuple(out)
     if isinstance(value, str):
         try:
             value = float(value)

@@ -81,6 +81,17 @@ class Params:
     motor_damping: float = _p(
         2.812, "N*s/m", "paper, eq. (9): C2 (includes the rack's viscous friction)", 0.0
     )
+    reverse_gain_ratio: float = _p(
+        1.0,
+        "1",
+        "assumption (identify with scripts/identify.py --structures direction): the drive's "
+        "gain pushing toward -X over its gain toward +X, so C1 is motor_gain for u > 0 and "
+        "reverse_gain_ratio * motor_gain for u < 0 (a driver or gearbox that is not "
+        "symmetric). 1 (the paper's eq. 9) is one gain",
+        0.0,
+        2.0,
+        lo_open=True,
+    )
     cart_friction: float = _p(
         1.22,
         "N",
@@ -109,6 +120,18 @@ class Params:
         "m/s",
         "assumption: the cart speed over which static friction falls to the sliding level",
         **POSITIVE,
+    )
+    rack_friction_map: tuple[float, ...] = _p(
+        (),
+        "N",
+        "assumption (identify with scripts/identify.py --structures rack): the rack's dry "
+        "friction along the rail, added to cart_friction: knots evenly spaced from -x_limit to "
+        "+x_limit, linear between them (an eccentric pinion, tight spots). Set by the twin's "
+        "native plugin each physics step (twin/native). Empty (one level along the rail, as "
+        "the calibration) turns it off; else at least 2 knots, e.g. --set "
+        "rack_friction_map=0,0.2,0",
+        -50.0,
+        50.0,
     )
     drive_deadband: float = _p(
         0.0,
@@ -371,16 +394,36 @@ def _check_field(f: dataclasses.Field, value: Any) -> None:
         if value not in meta["choices"]:
             raise ParamError(f"{f.name} = {value!r} is not allowed; allowed: {range_text(meta)}")
         return
+    if isinstance(value, tuple):
+        if f.default != ():
+            raise ParamError(f"{f.name} = {value!r} is a list; it takes one number")
+        if len(value) == 1:
+            raise ParamError(
+                f"{f.name} = {value!r} has one knot; give none (off) or at least 2 "
+                f"(evenly spaced over the rail), each in {range_text(meta)} {meta['unit']}"
+            )
+        for k, item in enumerate(value):
+            _check_number(f"{f.name}[{k}]", item, meta)
+        return
+    if f.default == ():
+        raise ParamError(
+            f"{f.name} = {value!r} is not a list of numbers; give knots (N) as 0,0.2,0 on the "
+            "command line or an array in TOML"
+        )
+    _check_number(f.name, value, meta)
+
+
+def _check_number(name: str, value: Any, meta: Mapping[str, Any]) -> None:
     if isinstance(value, bool) or not isinstance(value, (int, float)) or math.isnan(value):
         raise ParamError(
-            f"{f.name} = {value!r} is not a number; allowed range {range_text(meta)} {meta['unit']}"
+            f"{name} = {value!r} is not a number; allowed range {range_text(meta)} {meta['unit']}"
         )
     lo, hi = meta["lo"], meta["hi"]
     bad_lo = lo is not None and (value <= lo if meta["lo_open"] else value < lo)
     bad_hi = hi is not None and value > hi
     if bad_lo or bad_hi or math.isinf(value):
         raise ParamError(
-            f"{f.name} = {value!r} {meta['unit']} is out of range; allowed range "
+            f"{name} = {value!r} {meta['unit']} is out of range; allowed range "
             f"{range_text(meta)} {meta['unit']}"
         )
 

@@ -13,15 +13,17 @@ Rows (simulated seconds per wall second):
 - the same model and supervisor through dm_control's control.Environment;
 - a batch of `hold` runs (twin.batch: SimBatch on mujoco.rollout) on 1 and on 2 threads,
   counted as the sum of the rigs' simulated seconds;
-- the closed loop and the 2-thread batch again with Stribeck friction on
-  (`stribeck_friction` 0.3 N: the friction level is set before every physics step).
+- the closed loop and the 2-thread batch again with each of the rack's laws (LAWS): Stribeck
+  friction, a friction map along the rail, a reverse gain.
 Ratios: closed loop / physics alone, single loop / dm_control loop, 2 threads / 1 thread, and
-the cost of Stribeck friction (with it / without, no bar).
+each law against one level of friction (Stribeck and the reverse gain: at least 0.9; the map:
+its cost, no bar).
 """
 
 from __future__ import annotations
 
 import argparse
+import math
 import statistics
 import time
 from pathlib import Path
@@ -106,24 +108,42 @@ def batch(params: Params, seconds: float, size: int, nthread: int) -> float:
     return size * seconds / (time.perf_counter() - t0)
 
 
+#: The rack's laws beyond one level, each row as the constant-friction row it is compared to:
+#: Stribeck friction (0.3 N over the sliding level), a friction map along the rail (25 knots,
+#: 4 cm apart) and a drive that pushes toward -X with 0.85 of its +X gain. Stribeck and the map
+#: are set on the friction constraint each physics step by the native plugin (twin/native);
+#: the reverse gain scales the volts toward -X.
+LAWS = {
+    "Stribeck friction": {"stribeck_friction": 0.3},
+    "rack friction map": {
+        "rack_friction_map": tuple(0.2 * math.sin(k * 1.3) for k in range(25)),
+    },
+    "reverse gain": {"reverse_gain_ratio": 0.85},
+}
 ROWS = (
     "physics alone (reference model)",
     "closed loop hold, full pipeline",
     "closed loop hold, dm_control Environment",
     "batch, 1 thread",
     "batch, 2 threads",
-    "closed loop hold, Stribeck friction on",
-    "batch, 2 threads, Stribeck friction on",
+    *(f"closed loop hold, {law}" for law in LAWS),
+    *(f"batch, 2 threads, {law}" for law in LAWS),
 )
+#: (name, row, row it is divided by, bar): Stribeck friction and the reverse gain at 0.9 of the
+#: constant-friction speed or better; the map's cost is reported (no bar).
 RATIOS = (
     ("closed loop / physics alone", 1, 0, 0.9),
     ("single loop / dm_control loop", 1, 2, 2.0),
     ("batch 2 threads / 1 thread", 4, 3, 1.75),
-    ("closed loop: Stribeck on / off", 5, 1, None),
-    ("batch 2 threads: Stribeck on / off", 6, 4, None),
+    *(
+        (f"closed loop: {law} / one level", 5 + k, 1, None if "map" in law else 0.9)
+        for k, law in enumerate(LAWS)
+    ),
+    *(
+        (f"batch 2 threads: {law} / one level", 5 + len(LAWS) + k, 4, None if "map" in law else 0.9)
+        for k, law in enumerate(LAWS)
+    ),
 )
-#: The static friction above the sliding level of the Stribeck rows, N.
-STRIBECK = 0.3
 
 
 def one_round(params: Params, seconds: float, size: int, first: bool) -> list[float]:
@@ -135,8 +155,8 @@ def one_round(params: Params, seconds: float, size: int, first: bool) -> list[fl
         dm_control_loop(params, seconds),
         batch(params, seconds / 4, size, 1),
         batch(params, seconds / 4, size, 2),
-        closed_loop(params.replace(stribeck_friction=STRIBECK), seconds)[0],
-        batch(params.replace(stribeck_friction=STRIBECK), seconds / 4, size, 2),
+        *(closed_loop(params.replace(**law), seconds)[0] for law in LAWS.values()),
+        *(batch(params.replace(**law), seconds / 4, size, 2) for law in LAWS.values()),
     ]
 
 
@@ -150,19 +170,19 @@ def main(argv: list[str] | None = None) -> int:
     params = HOLD.base_params(params_from_args(args, HOLD))
     rounds = [one_round(params, args.seconds, args.batch, k == 0) for k in range(args.rounds)]
     print(f"{args.rounds} rounds; the replay retraced the closed loop's trajectory bit for bit")
-    print(f"{'row':44s} {'sim s / wall s: median':>23s} {'min':>8s} {'max':>8s}")
+    print(f"{'row':52s} {'sim s / wall s: median':>23s} {'min':>8s} {'max':>8s}")
     for i, name in enumerate(ROWS):
         rates = [r[i] for r in rounds]
-        print(f"{name:44s} {statistics.median(rates):23.1f} {min(rates):8.1f} {max(rates):8.1f}")
+        print(f"{name:52s} {statistics.median(rates):23.1f} {min(rates):8.1f} {max(rates):8.1f}")
     print(
-        f"{'ratio (paired within each round)':44s} {'median':>23s} {'min':>8s} {'max':>8s}"
+        f"{'ratio (paired within each round)':52s} {'median':>23s} {'min':>8s} {'max':>8s}"
         f"  {'bar':>5s}"
     )
     for name, top, bottom, bar in RATIOS:
         ratios = [r[top] / r[bottom] for r in rounds]
         median = statistics.median(ratios)
         verdict = "-" if bar is None else f">={bar:g} {'ok' if median >= bar else 'BELOW'}"
-        print(f"{name:44s} {median:23.2f} {min(ratios):8.2f} {max(ratios):8.2f}  {verdict}")
+        print(f"{name:52s} {median:23.2f} {min(ratios):8.2f} {max(ratios):8.2f}  {verdict}")
     return 0
 
 

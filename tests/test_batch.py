@@ -75,14 +75,29 @@ def test_estimator_over_arrays_gives_each_elements_scalar_estimate():
             assert getattr(got, name).tolist() == [getattr(o, name) for o in want], name
 
 
+#: The rack's laws beyond one level: Stribeck friction, a friction map along the rail, and a
+#: drive that pushes toward -X with 0.85 of its +X gain.
+LAWS = {
+    "one level": {},
+    "stribeck": {"stribeck_friction": 0.5},
+    "map and reverse gain": {
+        "rack_friction_map": (0.4, -0.3, 0.2, 0.5),
+        "reverse_gain_ratio": 0.85,
+    },
+}
+
+
 @pytest.mark.parametrize(
-    "scenario, stribeck", [("hold", 0.0), ("kick", 0.0), ("hold", 0.5), ("kick", 0.5)]
+    "scenario, law",
+    [("hold", "one level"), ("kick", "one level"), ("hold", "stribeck"), ("kick", "stribeck")]
+    + [("hold", "map and reverse gain"), ("kick", "map and reverse gain")],
 )
-def test_batched_run_is_bit_identical_to_each_rigs_own_run(scenario, stribeck):
+def test_batched_run_is_bit_identical_to_each_rigs_own_run(scenario, law):
     """Every period's u and mode, and every metric, with noise and latency on; also with
-    Stribeck friction, whose level each rig sets from its own velocity every stretch."""
+    Stribeck friction and a map along the rail (the native plugin sets each rig's level from
+    its own state every physics step) and a reverse gain."""
     p = tuning.scoring_params(get_scenario(scenario).base_params())
-    p = p.replace(stribeck_friction=stribeck)
+    p = p.replace(**LAWS[law])
     amps, widths = [1.5, 0.7], [20.0, 5.0]
     cases = [Case(scenario, p.cart_friction, 0), Case(scenario, 1.0, 1)]
     log = RunLog()

@@ -98,6 +98,9 @@ def test_identify_recovers_the_hidden_drive_friction_and_rod(tmp_path):
         # F_c + C1 band); the coasts at 0 V of the pulses can
         ("deadband", {"drive_deadband": 0.8}, "pulses", None),
         ("stribeck", {"stribeck_friction": 0.6, "stribeck_velocity": 0.02}, "chirp", 6.0),
+        # a drive that pushes toward -X with 0.78 of its +X gain: Coulomb misses it by ~1000
+        # floors (and gave nonsense before the structure existed)
+        ("direction", {"reverse_gain_ratio": 0.78}, "chirp", 6.0),
     ],
 )
 def test_the_structure_that_made_the_log_fits_it_best(structure, changes, excitation, seconds):
@@ -170,21 +173,50 @@ def test_a_fit_far_above_the_floor_is_called_a_misfit_with_what_to_try():
     assert "98x the quantisation floor" in message and "--rod" in message
 
 
+def _replay_on_simrig(log: RigLog, params: Params, init) -> tuple[np.ndarray, np.ndarray]:
+    """The twin's SimRig fed ``log``'s volts on its time base, written out: each command acts
+    from its sample's time plus the latency until the next one does."""
+    from twin.simrig import SimRig
+
+    rig = SimRig(params, init=init)
+    rig.connect()
+    ends = [*log.t[1:], log.t[-1] + params.control_period]
+    acting, xs, ths = 0.0, [], []
+    for t, end, u in zip(log.t, ends, log.u):
+        x, _, theta, _ = rig.state()
+        xs.append(x / params.x_resolution)
+        ths.append((theta - encoder.HANGING) / params.theta_resolution)
+        rig.set_volts(acting)
+        rig.step_to(t + params.latency)
+        acting = float(u)
+        rig.set_volts(acting)
+        rig.step_to(end)
+    return np.array(xs), np.array(ths)
+
+
 def test_a_batch_of_replays_gives_the_bits_of_each_replay_on_its_own_simrig():
     """simulate_many's one rollout for many (log, parameters, start) is the twin's SimRig fed
     the same volts on the log's time base, bit for bit: irregular periods, a latency, a dead
-    band and a start offset included."""
-    from twin.identify import _on_simrig, simulate_many
+    band, a start offset, and models with the native friction law (Stribeck, a map along the
+    rail) and a reverse gain beside models without, in one call."""
+    from twin.identify import simulate_many
 
     p = Params().replace(latency=0.004, drive_deadband=0.3)
+    free = p.replace(drive_deadband=0.0)
     _, log = run_scenario("chirp", p, 1, duration=3.0)
     g = RigLog.from_arrays("chirp1", log.arrays())
     jittered = RigLog(
         g.name, g.x_counts, g.theta_counts, g.t + np.sin(np.arange(len(g.t))) * 2e-3, g.u
     )
-    jobs = [(g, p, (0.3, -0.2)), (jittered, p.replace(motor_gain=0.5), (0.0, 0.4))]
+    jobs = [
+        (g, p, (0.3, -0.2)),
+        (jittered, p.replace(motor_gain=0.5), (0.0, 0.4)),
+        (g, free.replace(stribeck_friction=0.3, stribeck_velocity=0.02), (0.0, 0.0)),
+        (g, free.replace(rack_friction_map=(0.3, -0.4, 0.2), reverse_gain_ratio=0.8), (0.1, 0.0)),
+    ]
     for (glog, q, offset), (xs, ths) in zip(jobs, simulate_many(jobs)):
         q = q.replace(x_noise=0.0, theta_noise=0.0)
         x0, th0 = encoder.to_si(glog.x_counts[0] + offset[0], glog.theta_counts[0] + offset[1], q)
-        ref_x, ref_th = _on_simrig(glog, q, (x0, 0.0, th0 + 2 * math.pi * (th0 < 0), 0.0))
+        ref_x, ref_th = _replay_on_simrig(glog, q, (x0, 0.0, th0 + 2 * math.pi * (th0 < 0), 0.0))
         assert np.array_equal(xs, ref_x) and np.array_equal(ths, ref_th)
+        assert np.ptp(xs) > 10  # the cart travelled (counts): the laws acted

@@ -16,11 +16,13 @@ from tests.common import run_script
 from tests.emulator_process import EmulatorProcess, excuse_miss, excuse_stop
 
 
-@pytest.fixture
+@pytest.fixture(scope="session")
 def learnt(tmp_path_factory):
     """The policy learn_cma.py learns, once a session: the first test that asks learns it
-    (the twin's test, a CPU job, usually on the worker that does not run the real-time chain)
-    and the other waits for it, on a file lock in the session's temporary directory."""
+    and the other waits for it, on a file lock in the session's temporary directory. Session
+    scope sets it up before the test's own fixtures: a real-time test that asks first learns
+    it before it takes the machine alone (tests/conftest.py::runs_alone), not while the other
+    worker waits."""
     shared = Path(tmp_path_factory.getbasetemp())
     if os.environ.get("PYTEST_XDIST_WORKER"):  # each worker's is a folder of the session's
         shared = shared.parent

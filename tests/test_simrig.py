@@ -147,6 +147,56 @@ def test_the_stribeck_curve_follows_an_independent_model_of_the_cart():
         assert speed == pytest.approx(sliding, rel=0.03), t
 
 
+def test_the_native_friction_law_is_the_level_set_before_every_step():
+    """The plugin (twin/native) against the law written out here: MuJoCo's own frictionloss
+    set from the cart's position and velocity before each mj_step, Stribeck plus a map along
+    the rail (linear between knots over -x_limit..x_limit, held beyond). The same bits over
+    4 s of random pushes that slide the cart across several knots."""
+    import mujoco
+
+    from twin.model import CART, build_model
+
+    knots = (0.3, -0.2, 0.5, 0.0, -0.4, 0.6, 0.1)
+    law = Params().replace(stribeck_friction=0.4, stribeck_velocity=0.02, rack_friction_map=knots)
+    plain = law.replace(stribeck_friction=0.0, rack_friction_map=())
+    native, written = build_model(law), build_model(plain)
+    assert native.nplugin == 1 and written.nplugin == 0
+    lim = law.x_limit
+
+    def level(x, v):
+        t = (x + lim) / (2 * lim) * (len(knots) - 1)
+        i = min(max(math.floor(t), 0), len(knots) - 2)
+        frac = min(max(t - i, 0.0), 1.0)
+        bump = knots[i] + frac * (knots[i + 1] - knots[i])
+        return max(law.cart_friction + bump + 0.4 * math.exp(-((v / 0.02) ** 2)), 0.0)
+
+    d1, d2 = mujoco.MjData(native), mujoco.MjData(written)
+    pushes = np.repeat(np.random.default_rng(3).uniform(-14, 14, 40), 100)
+    xs = []
+    for u in pushes:
+        d1.ctrl[0] = d2.ctrl[0] = u
+        written.dof_frictionloss[CART] = level(d2.qpos[CART], d2.qvel[CART])
+        mujoco.mj_step(native, d1)
+        mujoco.mj_step(written, d2)
+        assert np.array_equal(d1.qpos, d2.qpos) and np.array_equal(d1.qvel, d2.qvel)
+        xs.append(d1.qpos[CART])
+    assert np.ptp(xs) > 2 * 2 * lim / (len(knots) - 1)  # it crossed two knot spans
+
+
+def test_the_reverse_gain_scales_the_force_toward_minus_x_only():
+    p = Params().replace(reverse_gain_ratio=0.8)
+    rig = SimRig(p)
+    rig.connect()
+    for volts, gain in (
+        (5.0, p.motor_gain),
+        (-5.0, 0.8 * p.motor_gain),
+        (-24.0, 0.8 * p.motor_gain),
+    ):
+        rig.set_volts(volts)
+        rig.set_state(rig.state())  # mj_forward with the new control
+        assert rig.data.actuator_force[0] == pytest.approx(gain * volts, abs=1e-12)
+
+
 def test_a_stuck_cart_holds_below_the_static_friction_without_creep():
     p = Params().replace(cart_friction=0.5, stribeck_friction=0.7)
     rig = SimRig(p)

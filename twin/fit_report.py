@@ -55,8 +55,11 @@ def misfit(best: Fit) -> str | None:
     return (
         f"the best structure ({best.structure}) leaves {best.validation_rms:.2f} counts RMS, "
         f"{ratio:.0f}x the quantisation floor: the model misses something these logs show. "
-        "Try --rod (a rod other than 0.06 kg, 0.6 m), the other structures, or check the "
-        "logs (a rod that was still swinging at the start, a cart that hit an end stop)"
+        "Try the structure direction (a drive gain that differs by direction), --rod (a rod "
+        "other than 0.06 kg, 0.6 m), or check the logs (a rod that was still swinging at the "
+        "start, a cart that hit an end stop). Friction that varies along the rail (an "
+        "eccentric pinion, tight spots) the twin can run (rack_friction_map) but this fit "
+        "cannot find yet"
     )
 
 

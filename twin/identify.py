@@ -52,7 +52,7 @@ import mujoco
 from mujoco import rollout
 
 from twin.model import build_model
-from twin.simrig import S_TH, S_X, SimRig, _full_state, motor_volts
+from twin.simrig import S_TH, S_X, _full_state, motor_volts, rollout_models
 
 #: The parameters each model structure fits.
 STRUCTURES: dict[str, tuple[str, ...]] = {
@@ -66,6 +66,7 @@ STRUCTURES: dict[str, tuple[str, ...]] = {
         "stribeck_velocity",
     ),
     "hinge": ("motor_gain", "motor_damping", "cart_friction", "rod_damping"),
+    "direction": ("motor_gain", "motor_damping", "cart_friction", "reverse_gain_ratio"),
 }
 #: The rod's parameters, fitted on top of any structure with ``rod=True`` (``--rod``).
 ROD = ("rod_mass", "rod_length")
@@ -76,6 +77,7 @@ STARTS: dict[str, tuple[float, ...]] = {
     "stribeck_friction": (0.0, 0.25, 0.5, 1.0, 2.0),  # N
     "stribeck_velocity": (0.003, 0.01, 0.03),  # m/s
     "rod_damping": (0.0, 0.001, 0.003, 0.01),  # N m s/rad
+    "reverse_gain_ratio": (1.0, 0.7, 0.85, 1.2),
 }
 #: A sample counts as sliding when the cart moved at least this many counts a period.
 SLIDING_COUNTS = 4
@@ -217,10 +219,10 @@ def _schedule(log: RigLog, params: Params, dt: float) -> tuple[list[tuple[float,
 
 
 def simulate_many(jobs, nthread: int = 2) -> list[tuple[np.ndarray, np.ndarray]]:
-    """:func:`simulate` of every ``(log, params, offset)`` of ``jobs``, at once: without
-    Stribeck friction, one ``mujoco.rollout`` call for all of them, each on its own model, on
-    ``nthread`` threads; with it, each on its SimRig, one physics step at a time (its friction
-    level set before each). The same steps and volts either way, so the same bits."""
+    """:func:`simulate` of every ``(log, params, offset)`` of ``jobs``, at once: one
+    ``mujoco.rollout`` call for all of them (one a kind of model: twin.simrig.rollout_models),
+    each on its own model, on ``nthread`` threads. The same steps and volts as SimRig, so the
+    same bits."""
     out: list = [None] * len(jobs)
     plain = []
     models: dict = {}
@@ -231,13 +233,10 @@ def simulate_many(jobs, nthread: int = 2) -> list[tuple[np.ndarray, np.ndarray]]
         )
         th0 = th0 if th0 >= 0 else th0 + 2 * math.pi  # the rod's hanging side, unwrapped
         init = (x0, 0.0, th0, 0.0)
-        if params.stribeck_friction > 0.0:
-            out[j] = _on_simrig(log, params, init)
-        else:
-            key = params.replace(latency=0.0)  # the latency is in the schedule, not the model
-            if key not in models:
-                models[key] = build_model(params)
-            plain.append((j, log, params, init, models[key]))
+        key = params.replace(latency=0.0)  # the latency is in the schedule, not the model
+        if key not in models:
+            models[key] = build_model(params)
+        plain.append((j, log, params, init, models[key]))
     if plain:
         _on_rollout(plain, nthread, out)
     return out
@@ -245,24 +244,6 @@ def simulate_many(jobs, nthread: int = 2) -> list[tuple[np.ndarray, np.ndarray]]
 
 def _counts(xs: np.ndarray, ths: np.ndarray, params: Params) -> tuple[np.ndarray, np.ndarray]:
     return xs / params.x_resolution, (ths - encoder.HANGING) / params.theta_resolution
-
-
-def _on_simrig(log: RigLog, params: Params, init) -> tuple[np.ndarray, np.ndarray]:
-    rig = SimRig(params, init=init)
-    rig.connect()
-    segments, at_sample = _schedule(log, params, rig.model.opt.timestep)
-    xs, ths = np.empty(len(at_sample)), np.empty(len(at_sample))
-    done, k = 0, 0
-    for volts, steps in [*segments, (0.0, 0)]:
-        while k < len(at_sample) and at_sample[k] == done:
-            x, _, theta, _ = rig.state()
-            xs[k], ths[k] = x, theta
-            k += 1
-        rig.data.ctrl[0] = volts
-        if steps:
-            rig.step(steps)
-            done += steps
-    return _counts(xs, ths, params)
 
 
 def _on_rollout(plain: list, nthread: int, out: list) -> None:
@@ -278,17 +259,9 @@ def _on_rollout(plain: list, nthread: int, out: list) -> None:
         states.append(_full_state(model, mujoco.MjData(model), init))
     initial = np.stack(states)
     result = np.zeros((len(plain), control.shape[1], initial.shape[1]))
-    datas = [mujoco.MjData(plain[0][4]) for _ in range(max(1, nthread))]
     with rollout.Rollout(nthread=nthread) as pool:
-        pool.rollout(
-            [model for *_, model in plain],
-            datas,
-            initial,
-            control,
-            nstep=control.shape[1],
-            state=result,
-            skip_checks=True,
-        )
+        models = [model for *_, model in plain]
+        rollout_models(pool, models, {}, nthread, initial, control, result)
     for i, ((_, at_sample), (j, _, params, _, _)) in enumerate(zip(schedules, plain)):
         every = np.concatenate([initial[i : i + 1], result[i]])  # the state after n steps
         rows = every[np.asarray(at_sample)]

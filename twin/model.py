@@ -13,6 +13,10 @@ with nothing, and the sensors, which no run reads: the dynamics are the same bit
 
 from __future__ import annotations
 
+import fcntl
+import subprocess
+import sys
+import threading
 from pathlib import Path
 
 import mujoco
@@ -26,6 +30,19 @@ SCENE_XML = MODELS / "scene.xml"
 
 #: Index of the cart slide and rod hinge in qpos/qvel (checked against the names on build).
 CART, ROD = 0, 1
+#: The twin's native plugin (twin/native/rack_friction.c): Stribeck friction and the friction
+#: map along the rail, on the cart's friction constraint every physics step.
+NATIVE_DIR = Path(__file__).resolve().parent / "native"
+FRICTION_PLUGIN = "cartpole.rack_friction"
+FRICTION_LIBRARY = NATIVE_DIR / "build" / "librack_friction.so"
+#: The model's custom numeric the plugin reads: [dof, stribeck_friction, stribeck_velocity,
+#: x_lo, x_hi, knot_0, ...] (N, m/s, m, N).
+FRICTION_LAW = "rack_friction"
+#: A sliding level of 0 makes no friction row for the plugin to set; with a law, the model's
+#: level is at least this (N).
+MIN_SLIDING = 1e-12
+_plugin_lock = threading.Lock()
+_plugin_loaded = False
 #: The hanging rod's tip clears the scene's floor by this much, m.
 FLOOR_CLEARANCE = 0.1
 #: How far the guide shaft runs past each end of the rack, m (visual only).
@@ -44,6 +61,46 @@ def rod_inertia(params: Params, radius: float) -> np.ndarray:
     m, length = params.rod_mass, params.rod_length
     across = m * length * length / 12.0
     return np.array([across, across, m * radius**2 / 2.0])
+
+
+def friction_law(params: Params) -> list[float] | None:
+    """The plugin's numeric for ``params`` (see FRICTION_LAW), or None where the rack's
+    friction is one level (no Stribeck term, no map): then the model has no plugin."""
+    if params.stribeck_friction == 0.0 and not params.rack_friction_map:
+        return None
+    return [
+        float(CART),
+        params.stribeck_friction,
+        params.stribeck_velocity,
+        -params.x_limit,
+        params.x_limit,
+        *params.rack_friction_map,
+    ]
+
+
+def load_friction_plugin() -> None:
+    """Load the native friction plugin into MuJoCo, once a process (built with ``make -C
+    twin/native`` first if it is missing). Raises RuntimeError saying what to install."""
+    global _plugin_loaded
+    with _plugin_lock:
+        if _plugin_loaded:
+            return
+        NATIVE_DIR.joinpath("build").mkdir(exist_ok=True)
+        with open(NATIVE_DIR / "build" / ".lock", "a") as lock:  # one make at a time
+            fcntl.flock(lock, fcntl.LOCK_EX)
+            r = subprocess.run(
+                ["make", "-s", "-C", str(NATIVE_DIR), f"PYTHON={sys.executable}"],
+                capture_output=True,
+                text=True,
+            )
+        if r.returncode or not FRICTION_LIBRARY.exists():
+            raise RuntimeError(
+                f"cannot build the twin's friction plugin (make -C {NATIVE_DIR}): "
+                f"{(r.stderr or r.stdout).strip()}; Stribeck friction and a rack friction map "
+                "need a C compiler (apt install gcc make)"
+            )
+        mujoco.mj_loadPluginLibrary(str(FRICTION_LIBRARY))
+        _plugin_loaded = True
 
 
 def build_spec(params: Params, scene: bool = False, visual: bool = True) -> mujoco.MjSpec:
@@ -67,6 +124,15 @@ def _physics(spec: mujoco.MjSpec, params: Params) -> None:
     slide = spec.joint("cart_slide")
     slide.range = [-params.x_limit, params.x_limit]
     slide.frictionloss = params.cart_friction
+    law = friction_law(params)
+    if law is not None:  # the level set every physics step, natively (twin/native)
+        load_friction_plugin()
+        slide.frictionloss = max(params.cart_friction, MIN_SLIDING)
+        spec.add_numeric(name=FRICTION_LAW, data=law)
+        spec.activate_plugin(FRICTION_PLUGIN)
+        spec.add_plugin(name="rack", plugin_name=FRICTION_PLUGIN, active=True)
+        cart = spec.body("cart")
+        cart.plugin.name, cart.plugin.active = "rack", True
     slide.solref_limit = [params.endstop_timeconst, 1.0]
     spec.joint("rod_hinge").damping[0] = params.rod_damping
     spec.body("cart").mass = params.cart_mass
@@ -77,7 +143,9 @@ def _physics(spec: mujoco.MjSpec, params: Params) -> None:
     motor = spec.actuator("motor")
     motor.gainprm[0] = params.motor_gain
     motor.biasprm[:3] = [0.0, 0.0, -params.motor_damping]
-    motor.ctrlrange = [-params.voltage_limit, params.voltage_limit]
+    # the reverse gain scales the volts toward -X (twin.simrig.motor_volts): room for it
+    reach = params.voltage_limit * max(1.0, params.reverse_gain_ratio)
+    motor.ctrlrange = [-reach, reach]
 
 
 def _geometry(spec: mujoco.MjSpec, params: Params) -> None:

@@ -12,7 +12,6 @@ one element a rig, and gives the same bits rig for rig (tests/test_batch.py).
 
 from __future__ import annotations
 
-import copy
 import math
 from collections.abc import Sequence
 from typing import Any
@@ -22,7 +21,7 @@ import numpy as np
 from mujoco import rollout
 
 from controller import encoder
-from controller.arrays import all_finite, exp, rint, sign, where
+from controller.arrays import all_finite, rint, sign, where
 from controller.params import Params
 from controller.rig import Reading, Rig, check_state, quantise_volts
 from twin.model import CART, ROD, build_model
@@ -72,19 +71,14 @@ def sense(x: Any, theta: Any, t: Any, noise: tuple[Any, Any], params: Params) ->
 
 def motor_volts(volts: Any, params: Params) -> Any:
     """The voltage the motor acts on for a driver output of ``volts`` (V): 0 inside the drive's
-    deadband, else ``volts`` moved toward 0 by it (``drive_deadband``)."""
-    band = params.drive_deadband
-    if band == 0.0:
-        return volts
-    return where(abs(volts) <= band, 0.0, volts - sign(volts) * band)
-
-
-def friction_level(sliding: Any, x_dot: Any, params: Params) -> Any:
-    """The rack's dry friction (N) for a cart at ``x_dot`` (m/s) whose sliding friction is
-    ``sliding`` (N): the Stribeck curve sliding + stribeck_friction * exp(-(x_dot / v_s)^2).
-    MuJoCo's frictionloss has one level, so the twin sets it from this before each physics
-    step (``stribeck_friction`` 0: the level stays ``sliding``, and the steps are batched)."""
-    return sliding + params.stribeck_friction * exp(-((x_dot / params.stribeck_velocity) ** 2))
+    deadband, else ``volts`` moved toward 0 by it (``drive_deadband``); toward -X scaled by
+    ``reverse_gain_ratio`` (the model's gear is the +X gain, motor_gain)."""
+    band, ratio = params.drive_deadband, params.reverse_gain_ratio
+    if band != 0.0:
+        volts = where(abs(volts) <= band, 0.0, volts - sign(volts) * band)
+    if ratio != 1.0:
+        volts = where(volts < 0.0, volts * ratio, volts)
+    return volts
 
 
 def period_steps(params: Params) -> tuple[int, int]:
@@ -123,7 +117,6 @@ class SimRig(Rig):
         self.data = data if data is not None else mujoco.MjData(self.model)
         self._steps = period_steps(params)
         self._pending = self._acting = 0.0
-        self._stribeck = params.stribeck_friction > 0.0
 
     # --- Rig interface ----------------------------------------------------------------------
     def connect(self) -> None:
@@ -176,16 +169,9 @@ class SimRig(Rig):
         self.data.ctrl[0] = motor_volts(volts, self.params)
 
     def step(self, steps: int) -> None:
-        """Run the physics ``steps`` steps of physics_timestep (with Stribeck friction, one
-        at a time, the friction level set from the cart's velocity before each)."""
-        if not self._stribeck:
-            mujoco.mj_step(self.model, self.data, steps)
-            return
-        loss, qvel = self.model.dof_frictionloss, self.data.qvel
-        for _ in range(steps):
-            loss[CART] = friction_level(self.params.cart_friction, float(qvel[CART]), self.params)
-            self.data.qacc_warmstart[:] = 0.0  # as a rollout call starts
-            mujoco.mj_step(self.model, self.data)
+        """Run the physics ``steps`` steps of physics_timestep (Stribeck friction and a
+        friction map act inside each step: the native plugin of twin/model.py)."""
+        mujoco.mj_step(self.model, self.data, steps)
 
     def step_to(self, t: float) -> None:
         """Run the physics in whole steps up to time ``t`` (s)."""
@@ -249,17 +235,10 @@ class SimBatch(Rig):
         self.inits = [check_state(s, params) for s in inits]
         self.seeds, self.models, self.nthread = list(seeds), list(models), nthread
         self.size = len(self.inits)
-        # Stribeck friction changes each rig's frictionloss every physics step: each rig gets
-        # its own copy of its model, and keeps its sliding level.
-        self._stribeck = params.stribeck_friction > 0.0
-        self._sliding = np.array([m.dof_frictionloss[CART] for m in self.models])
-        if self._stribeck:
-            self.models = [copy.copy(m) for m in self.models]
         n = params.steps_per_period
-        self._datas = [mujoco.MjData(self.models[0]) for _ in range(max(1, nthread))]
+        self._datas = {}  # scratch MjData for the rollout threads, per kind of model
         self._control = np.zeros((self.size, n, 1))
         self._out = np.zeros((self.size, n, mujoco.mj_stateSize(self.models[0], STATE_SPEC)))
-        self._step_out = np.zeros((self.size, 1, self._out.shape[2]))
         self._pool: rollout.Rollout | None = None
 
     def connect(self) -> None:
@@ -303,34 +282,18 @@ class SimBatch(Rig):
         return self._pending
 
     def advance(self) -> None:
-        """Step every rig one control period on the rollout threads (one rollout call; with
-        Stribeck friction one a physics step, each rig's level set from its velocity)."""
+        """Step every rig one control period on the rollout threads (one rollout call)."""
         start = 0
         for volts, steps in zip((self._acting, self._pending), period_steps(self.params)):
             self._control[:, start : start + steps, 0] = motor_volts(volts, self.params)[:, None]
             start += steps
-        if not self._stribeck:
-            self._rollout(self._control, self._out)
-        else:
-            for k in range(start):
-                levels = friction_level(self._sliding, self.state[:, S_XD], self.params)
-                for model, level in zip(self.models, levels.tolist()):
-                    model.dof_frictionloss[CART] = level
-                self._rollout(np.ascontiguousarray(self._control[:, k : k + 1]), self._step_out)
+        self._rollout(self._control, self._out)
         self._acting = self._pending
         check_finite(self.state[:, S_TIME], self.state[:, S_X], self.state[:, S_TH])
 
     def _rollout(self, control: np.ndarray, out: np.ndarray) -> None:
         """Step every rig len(control[0]) steps from ``self.state``; the last is the new state."""
-        self._pool.rollout(
-            self.models,
-            self._datas,
-            self.state,
-            control,
-            nstep=control.shape[1],
-            state=out,
-            skip_checks=True,
-        )
+        rollout_models(self._pool, self.models, self._datas, self.nthread, self.state, control, out)
         self.state = out[:, -1, :].copy()
 
     def close(self) -> None:
@@ -358,9 +321,8 @@ class SimBatch(Rig):
         k = self._k if 0 < self._k < self._blocks.shape[1] else None
         for i, init, seed, model in zip(np.flatnonzero(mask), inits, seeds, models):
             data = scratch.setdefault(id(model), mujoco.MjData(model))
-            self._sliding[i] = model.dof_frictionloss[CART]
             self.models[i], self.inits[i], self.seeds[i] = (
-                copy.copy(model) if self._stribeck else model,
+                model,
                 check_state(init, self.params),
                 seed,
             )
@@ -370,6 +332,40 @@ class SimBatch(Rig):
                 self._blocks[i, k:] = self._noise[i].block(self._blocks.shape[1] - k)
         self._pending = np.where(mask, 0.0, self._pending)
         self._acting = np.where(mask, 0.0, self._acting)
+
+
+def rollout_models(
+    pool: rollout.Rollout,
+    models: Sequence[mujoco.MjModel],
+    datas: dict,
+    nthread: int,
+    initial: np.ndarray,
+    control: np.ndarray,
+    out: np.ndarray,
+) -> None:
+    """``pool.rollout`` of each model from its row of ``initial`` under its row of
+    ``control``, into ``out``. A rollout thread's MjData must fit every model it steps: models
+    with the friction plugin and models without are stepped in one call each, with scratch
+    MjData kept in ``datas`` by kind."""
+    kinds: dict = {}
+    for i, model in enumerate(models):
+        kinds.setdefault((model.nplugin, model.nnumericdata), []).append(i)
+    for kind, rows in kinds.items():
+        if kind not in datas:
+            datas[kind] = [mujoco.MjData(models[rows[0]]) for _ in range(max(1, nthread))]
+        whole = len(rows) == len(models)
+        part = out if whole else np.zeros((len(rows), *out.shape[1:]))
+        pool.rollout(
+            list(models) if whole else [models[i] for i in rows],
+            datas[kind],
+            initial if whole else initial[rows],
+            control if whole else np.ascontiguousarray(control[rows]),
+            nstep=control.shape[1],
+            state=part,
+            skip_checks=True,
+        )
+        if not whole:
+            out[rows] = part
 
 
 def _full_state(model: mujoco.MjModel, data: mujoco.MjData, init: Sequence[float]) -> np.ndarray:

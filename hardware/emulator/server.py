@@ -134,6 +134,13 @@ class Emulator:
                         f"from disk, {use.ru_nvcsw - last_use.ru_nvcsw} waits, "
                         f"{use.ru_nivcsw - last_use.ru_nivcsw} preemptions)",
                     )
+                busy = cpu - last_cpu
+                if busy > STALL_REPORT_S:
+                    self._event(
+                        now,
+                        f"slow turn {busy * 1e3:.0f} ms: the emulator's own work took that long "
+                        "in one turn; the MCU read the line that late",
+                    )
                 last, last_cpu, last_use = now, cpu, use
                 if hang is not None and mcu.faults.after(hang, now):
                     hang = None
