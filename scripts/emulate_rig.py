@@ -29,8 +29,17 @@ quiet_startup_interrupts("the emulator had not opened its port")
 
 from cli import add_param_args, fail, params_from_args, parse_state
 from controller.pacing import LOOP_PRIORITY, enter_realtime
+from controller.overrides import parse_set_args, read_params_file
 from hardware.emulator import Emulator, parse_faults
 from twin.simrig import HANGING_AT_REST
+
+
+def _sets(args: argparse.Namespace, key: str) -> bool:
+    """Whether ``--set`` or the ``--params`` file gives ``key``."""
+    given = parse_set_args(args.set or [])
+    if args.params:
+        given.update(read_params_file(args.params))
+    return key in given
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -67,6 +76,14 @@ def main(argv: list[str] | None = None) -> int:
     add_param_args(parser)
     args = parser.parse_args(argv)
     params = params_from_args(args)
+    if _sets(args, "latency"):
+        fail(
+            f"latency = {params.latency:g} s has no effect here: the emulated MCU applies each "
+            "command when it arrives, as the rig's does. To delay the MCU's replies (each "
+            "command then follows its reading later, as a latency does), give --faults "
+            "delay=SECONDS",
+            code=2,
+        )
     try:
         faults = parse_faults(args.faults)
     except ValueError as exc:

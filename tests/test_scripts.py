@@ -108,6 +108,9 @@ BAD_INPUTS = [
     (["scripts/replay.py", "{cut}", "--record", "{f}.html"], ["cut short", "--drop-truncated"]),
     (["scripts/replay.py", "{cut}", "--viewer", "none"], ["cut short", "--drop-truncated"]),
     (["scripts/emulate_rig.py", "--faults", "reboot=soon"], ["reboot", "needs a number"]),
+    # the emulated MCU applies commands on arrival: a latency there would do nothing
+    (["scripts/emulate_rig.py", "--set", "latency=0.004"], ["no effect", "--faults delay="]),
+    (["scripts/sim.py", "--set", "rack_friction_map=0.4"], ["one knot", "at least 2"]),
     (["scripts/tune_dither.py", "--grid", "ten"], ["AxW"]),
 ]
 
