@@ -2,6 +2,7 @@
 
     python scripts/commission.py --name lab1                  # finds the port
     python scripts/commission.py --port /dev/ttyUSB0 --name lab1
+    python scripts/commission.py --name lab1 --refit rigs/lab1-chirp*.csv   # step 7 again
 
 Steps, each PASS or FAIL with what to do; the first FAIL stops the run (motor at 0 V):
 1. the port: the first serial port where an MCU answers with protocol v1.1;
@@ -11,8 +12,10 @@ Steps, each PASS or FAIL with what to do; the first FAIL stops the run (motor at
 5. the motor: a +3 V pulse of 0.3 s (inside the rail braking) must move the cart toward +X;
 6. the excitation: --chirps chirp runs with the rod hanging still (the run waits for it),
    logged under rigs/NAME-chirpK.csv;
-7. the fit: scripts/identify.py's fit of those logs, written to rigs/NAME.toml, which
-   --params rigs/NAME.toml then gives every script.
+7. the fit: scripts/identify.py's fit of those logs (the Coulomb structure, and the whole
+   menu when it misses), written to rigs/NAME.toml, which --params rigs/NAME.toml then gives
+   every script. A fit that leaves more than the misfit gate (3 quantisation floors) is a
+   FAIL: the twin would not be this rig.
 """
 
 from __future__ import annotations
@@ -31,6 +34,7 @@ from controller.loop import RunAborted  # noqa: E402
 from controller.runlog import RunLog, read_log  # noqa: E402
 from hardware import commissioning as steps  # noqa: E402
 from hardware.serial_rig import RigFault, SerialRig  # noqa: E402
+from twin.identify import STRUCTURES  # noqa: E402
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -42,6 +46,20 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--chirp-seconds", type=float, default=10.0)
     parser.add_argument("--wait", type=float, default=15.0, help="s to wait for each hand step")
     parser.add_argument("--rigs", default="rigs", help="folder for the logs and the TOML")
+    parser.add_argument(
+        "--refit",
+        nargs="+",
+        metavar="LOG.csv",
+        help="only step 7: fit these logs of an earlier commissioning (rigs/NAME-chirpK.csv) "
+        "and write rigs/NAME.toml; no port is opened",
+    )
+    parser.add_argument(
+        "--structures",
+        nargs="+",
+        choices=list(STRUCTURES),
+        default=list(STRUCTURES),
+        help="the structures step 7 tries when Coulomb misses the logs (default: all)",
+    )
     add_param_args(parser)
     args = parser.parse_args(argv)
     return run_main(_run, args, "during commissioning; the motor is at 0 V")
@@ -59,6 +77,13 @@ def _check(step: steps.Step) -> None:
 
 def _run(args) -> int:
     params = params_from_args(args)
+    if args.refit:
+        if len(args.refit) < 2:
+            fail("--refit needs at least 2 logs (one validates)", code=2)
+        out = Path(args.rigs) / f"{args.name}.toml"
+        check_writable(str(out), "--name/--rigs")
+        _fit([Path(p) for p in args.refit], params, out, args.structures)
+        return 0
     if args.chirps < 2:
         fail(f"--chirps {args.chirps}: the fit needs at least 2 runs (one validates)", code=2)
     folder = Path(args.rigs)
@@ -80,7 +105,7 @@ def _run(args) -> int:
         ]
     except (RigFault, RunAborted, OSError) as exc:
         fail(f"commissioning stopped: {exc}")
-    _fit(logs, params, out)
+    _fit(logs, params, out, args.structures)
     return 0
 
 
@@ -126,23 +151,38 @@ def _excite_once_more_if_lost(port: str, params, args, k: int, folder: Path) -> 
         return _excite(port, params, args, k, folder)
 
 
-def _fit(paths: list[Path], params, out: Path) -> None:
-    from twin.fit_report import to_toml
-    from twin.identify import RigLog, fit, split
+def _fit(paths: list[Path], params, out: Path, structures) -> None:
+    """Step 7 (twin.identify.fit_menu): Coulomb, and the whole menu when it misses. The fit is
+    written either way; past the misfit gate it is a FAIL (exit 1) with what to try."""
+    from twin.fit_report import choose, misfit, to_toml
+    from twin.identify import RigLog, fit_menu, split
 
-    logs = [RigLog.from_arrays(p.name, read_log(p)) for p in paths]
-    train, validation = split(logs)
+    def escalate(coulomb) -> None:
+        _say(
+            f"coulomb leaves {coulomb.validation_rms:.3f} counts, past the misfit gate: "
+            "fitting the other structures"
+        )
+
     try:
-        result = fit(train, validation, params, "coulomb")
-    except ValueError as exc:
+        logs = [RigLog.from_arrays(p.name, read_log(p)) for p in paths]
+        train, validation = split(logs)
+        fits = fit_menu(train, validation, params, escalate, structures)
+    except (OSError, ValueError) as exc:
         fail(f"the fit failed: {exc}")
+    result = choose(fits)
     out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(to_toml([result], result))
+    out.write_text(to_toml(fits, result))
     values = ", ".join(f"{n} {result.values[n]:.4g}" for n in result.names)
-    _say(
-        f"[PASS] fit: {values}, latency {result.values['latency'] * 1e3:g} ms; validation "
-        f"residual {result.validation_rms:.3f} counts"
+    summary = (
+        f"fit ({result.structure}): {values}, latency {result.values['latency'] * 1e3:g} ms; "
+        f"validation residual {result.validation_rms:.3f} counts"
     )
+    if result.unidentified:
+        _say(f"not identified by these logs: {'; '.join(result.unidentified)}")
+    if warning := misfit(result):
+        _say(f"[FAIL] {summary}")
+        fail(f"{warning}. The fit is in {out} to look at; do not use it as this rig's twin")
+    _say(f"[PASS] {summary}")
     _say(f"wrote {out}: use it with --params {out}")
 
 

@@ -62,7 +62,8 @@ def test_the_whole_procedure_in_virtual_time_fits_the_emulator_within_5_percent(
     round trip, the motor pulse, 3 chirps of 8 s (each after the rod hangs still), then the
     fit its step writes. C1, C2 and F_c come out within 5 % of the emulator's twin."""
     from controller.runlog import RunLog, read_log
-    from twin.identify import RigLog, fit, split
+    from twin.fit_report import choose, misfit
+    from twin.identify import RigLog, fit_menu, split
 
     params = P.replace(rod_damping=0.002)  # a bearing that lets the rod come to rest
     mcu = Mcu(params, (0.0, 0.0, math.pi, 0.0), 0, parse_faults("push=0.5,tilt=2.0"))
@@ -95,9 +96,66 @@ def test_the_whole_procedure_in_virtual_time_fits_the_emulator_within_5_percent(
         paths.append(path)
     logs = [RigLog.from_arrays(p.name, read_log(p)) for p in paths]
     train, validation = split(logs)
-    result = fit(train, validation, params, "coulomb")
+    fits = fit_menu(train, validation, params)  # commission.py's fit step
+    result = choose(fits)
+    assert misfit(result) is None and len(fits) == 1  # Coulomb passes the gate: a PASS
     for name in ("motor_gain", "motor_damping", "cart_friction"):
         assert result.values[name] == pytest.approx(getattr(P, name), rel=0.05), (
             name,
             result.values,
         )
+
+
+def _chirp_logs(tmp_path, truth, seconds: float) -> list[str]:
+    from controller.runlog import RunLog
+    from twin.scenarios import run_scenario
+
+    paths = []
+    for seed in (0, 1, 2):
+        path = tmp_path / f"lab-chirp{seed}.csv"
+        log = RunLog(path)
+        run_scenario("chirp", truth, seed, duration=seconds, log=log)
+        log.close()
+        paths.append(str(path))
+    return paths
+
+
+#: A rack whose friction swings by +/-0.5 N every 2 cm (a 49-knot map): physics outside the
+#: fit's menu, which the twin runs.
+RIPPLED = tuple(0.5 * (-1) ** k for k in range(49))
+
+
+@pytest.mark.parametrize(
+    "rack, verdict, code",
+    [((), "[PASS]", 0), (RIPPLED, "[FAIL]", 1)],
+    ids=["in-menu", "out-of-menu"],
+)
+def test_the_fit_step_fails_a_fit_past_the_misfit_gate(tmp_path, rack, verdict, code):
+    """commission.py --refit (step 7 alone) on chirp logs of a twin with hidden drive and
+    friction: in-menu physics passes; a rippled rack, which no structure of the menu has,
+    makes Coulomb miss, the menu is tried, and the best is still past the gate: FAIL on
+    screen, exit 1, and the TOML written to look at. (The menu is cut to Coulomb and direction
+    to save the test time: each structure of it misses a ripple alike.)"""
+    from tests.common import run_script
+
+    truth = P.replace(motor_gain=0.58, motor_damping=3.1, cart_friction=0.95, latency=0.006)
+    paths = _chirp_logs(tmp_path, truth.replace(rack_friction_map=rack), 6.0)
+    r = run_script(
+        "scripts/commission.py",
+        "--name",
+        "lab",
+        "--rigs",
+        str(tmp_path),
+        "--structures",
+        "coulomb",
+        "direction",
+        "--refit",
+        *paths,
+        timeout=600,
+    )
+    assert r.returncode == code, r.stdout + r.stderr
+    assert r.stdout.count(verdict) == 1 and "[PASS]" not in r.stdout.replace(verdict, "")
+    assert (tmp_path / "lab.toml").is_file()
+    if code:
+        assert "fitting the other structures" in r.stdout
+        assert "quantisation floor" in r.stderr and "do not use it" in r.stderr

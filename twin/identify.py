@@ -47,7 +47,7 @@ from scipy.optimize import least_squares
 from controller import encoder
 from controller.estimator import CLOCK_WRAP_US
 from controller.params import Params, param_fields
-from twin.fit_report import Fit
+from twin.fit_report import Fit, misfit
 import mujoco
 from mujoco import rollout
 
@@ -560,6 +560,25 @@ def fit(
         tuple(log.name for log in train),
         unidentified,
     )
+
+
+def fit_menu(
+    train: Sequence[RigLog],
+    validation: Sequence[RigLog],
+    params: Params,
+    on_escalate=None,
+    structures: Sequence[str] = tuple(STRUCTURES),
+) -> list[Fit]:
+    """The fits commissioning makes: the plain ``coulomb`` structure, and when it leaves more
+    than the misfit gate (twin.fit_report.misfit), the other ``structures`` too (by default
+    all of STRUCTURES; ``on_escalate(coulomb_fit)`` is called first, to say so). Choose with
+    twin.fit_report.choose; a best fit still past the gate is not this rig's twin."""
+    fits = [fit(train, validation, params, "coulomb")]
+    if misfit(fits[0]):
+        if on_escalate is not None:
+            on_escalate(fits[0])
+        fits += [fit(train, validation, params, s) for s in structures if s != "coulomb"]
+    return fits
 
 
 def split(logs: Sequence[RigLog], share: float = 0.7) -> tuple[list[RigLog], list[RigLog]]:
