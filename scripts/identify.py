@@ -22,6 +22,8 @@ import argparse
 import time
 from pathlib import Path
 
+import numpy as np
+
 from cli import add_param_args, check_writable, fail, params_from_args
 
 from controller.runlog import read_log
@@ -44,6 +46,12 @@ def main(argv: list[str] | None = None) -> int:
         "--rod",
         action="store_true",
         help="also fit rod_mass and rod_length (the logs must swing the rod: chirps do)",
+    )
+    parser.add_argument(
+        "--no-plots",
+        action="store_true",
+        help="write no PNG (by default one a log beside FIT.toml: FIT-LOG.png, the measured "
+        "and fitted x and theta, the volts, and the residual against t and against x)",
     )
     add_param_args(parser)
     args = parser.parse_args(argv)
@@ -82,11 +90,43 @@ def main(argv: list[str] | None = None) -> int:
     if warning := misfit(best):
         print(f"WARNING: {warning}")
     Path(args.out).write_text(to_toml(fits, best))
+    if not args.no_plots:
+        for png in _plots(logs, best, params, Path(args.out)):
+            print(f"wrote {png}")
     print(
         f"best: {best.structure} (the fewest parameters within {PARSIMONY:.0%} of the least "
         f"validation residual); wrote {args.out} ({wall:.1f} s)"
     )
     return 0
+
+
+def _plots(logs, best, params, out: Path) -> list[Path]:
+    """One PNG a log: the best fit's twin replaying its volts (its start fitted, as a
+    validation log's), beside what the log measured."""
+    from twin.identify import fit_offsets, simulate
+    from twin.plots import plot_fit
+
+    fitted = best.params(params)
+    paths = []
+    for log, offset in zip(logs, fit_offsets(logs, fitted)):
+        replay = simulate(log, fitted, offset)
+        rms = float(
+            np.sqrt(
+                np.mean(
+                    np.square(
+                        np.concatenate([replay[0] - log.x_counts, replay[1] - log.theta_counts])
+                    )
+                )
+            )
+        )
+        title = f"{best.structure} fit: {rms:.2f} counts RMS on this log"
+        png = out.with_name(f"{out.stem}-{Path(log.name).stem}.png")
+        paths.append(
+            plot_fit(
+                log.name, log.t, (log.x_counts, log.theta_counts), replay, log.u, fitted, png, title
+            )
+        )
+    return paths
 
 
 if __name__ == "__main__":

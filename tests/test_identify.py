@@ -69,6 +69,9 @@ def test_identify_recovers_the_hidden_drive_friction_and_rod(tmp_path):
     assert fitted.latency == HIDDEN["latency"]
     text = out.read_text()
     assert "# +/-" in text and "chirp0.csv" in text  # trained on chirp0 and 1, validated on 2
+    for k in range(3):  # a picture a log: measured and fitted, the residual in t and in x
+        png = tmp_path / f"fit-chirp{k}.png"
+        assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and f"wrote {png}" in r.stdout
     # The residual is at the floor of what the logs can show: quantisation and 0.5 counts of
     # sensor noise, sqrt(1/12 + 0.25) = 0.577 counts.
     floor = math.sqrt(QUANTISATION_FLOOR**2 + 0.25)

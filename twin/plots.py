@@ -59,3 +59,59 @@ def plot_run(log: dict[str, np.ndarray], params: Params, path: str | Path, title
     fig.savefig(path, dpi=90)
     plt.close(fig)
     return path
+
+
+def plot_fit(
+    name: str,
+    t: np.ndarray,
+    measured: tuple[np.ndarray, np.ndarray],
+    fitted: tuple[np.ndarray, np.ndarray],
+    u: np.ndarray,
+    params: Params,
+    path: str | Path,
+    title: str,
+) -> Path:
+    """Write a PNG of one log against the fitted twin's replay of its volts; return its path.
+
+    ``measured`` and ``fitted`` are (cart, rod) in encoder counts at the log's times ``t`` (s);
+    ``u`` the applied volts (V). Panels: x (mm) measured and fitted with the volts on a second
+    axis; theta (mrad from hanging) measured and fitted; the residual (counts) against t; and
+    the cart's residual against x, where friction that varies along the rail shows as a
+    pattern in position."""
+    x_m, th_m = measured[0] * params.x_resolution, measured[1] * params.theta_resolution
+    x_f, th_f = fitted[0] * params.x_resolution, fitted[1] * params.theta_resolution
+    res_x, res_th = fitted[0] - measured[0], fitted[1] - measured[1]
+    fig, axes = plt.subplots(4, 1, figsize=(9, 10), gridspec_kw={"height_ratios": [3, 3, 2, 2]})
+    ax_x, ax_th, ax_r, ax_p = axes
+    ax_x.plot(t, x_m * 1e3, color="tab:blue", lw=1.2, label="x measured")
+    ax_x.plot(t, x_f * 1e3, color="tab:red", lw=0.9, ls="--", label="x fitted twin")
+    ax_x.set_ylabel("x [mm]")
+    ax_u = ax_x.twinx()
+    ax_u.plot(t, u, color="tab:orange", lw=0.6, alpha=0.6, drawstyle="steps-post", label="u")
+    ax_u.set_ylabel("u [V]", color="tab:orange")
+    lines = ax_x.get_legend_handles_labels()
+    more = ax_u.get_legend_handles_labels()
+    ax_x.legend(lines[0] + more[0], lines[1] + more[1], loc="upper right", fontsize=8)
+    ax_th.plot(t, th_m * 1e3, color="tab:green", lw=1.2, label="θ measured")
+    ax_th.plot(t, th_f * 1e3, color="tab:red", lw=0.9, ls="--", label="θ fitted twin")
+    ax_th.set_ylabel("θ from hanging [mrad]")
+    ax_th.legend(loc="upper right", fontsize=8)
+    ax_r.plot(t, res_x, color="tab:blue", lw=0.8, label="cart")
+    ax_r.plot(t, res_th, color="tab:green", lw=0.8, label="rod")
+    ax_r.set_ylabel("residual [counts]")
+    ax_r.set_xlabel("t [s]")
+    ax_r.legend(loc="upper right", fontsize=8)
+    ax_p.plot(x_m * 1e3, res_x, ".", color="tab:blue", ms=2)
+    ax_p.set_xlabel("x measured [mm]")
+    ax_p.set_ylabel("cart residual [counts]")
+    for ax in (ax_x, ax_th, ax_r):
+        ax.set_xlim(t[0], t[-1])
+    for ax in axes:
+        ax.grid(alpha=0.3)
+    fig.suptitle(f"{title}\n{name}", fontsize=10)
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+    return path
