@@ -34,7 +34,7 @@ from controller.loop import RunAborted  # noqa: E402
 from controller.runlog import RunLog, read_log  # noqa: E402
 from hardware import commissioning as steps  # noqa: E402
 from hardware.serial_rig import RigFault, SerialRig  # noqa: E402
-from twin.identify import STRUCTURES  # noqa: E402
+from twin.identify import DEFAULT_STRUCTURES, STRUCTURES  # noqa: E402
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -57,8 +57,8 @@ def main(argv: list[str] | None = None) -> int:
         "--structures",
         nargs="+",
         choices=list(STRUCTURES),
-        default=list(STRUCTURES),
-        help="the structures step 7 tries when Coulomb misses the logs (default: all)",
+        default=list(DEFAULT_STRUCTURES),
+        help="the structures step 7 tries when Coulomb misses the logs (default: all but rack)",
     )
     add_param_args(parser)
     args = parser.parse_args(argv)

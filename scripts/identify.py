@@ -28,7 +28,7 @@ from cli import add_param_args, check_writable, fail, params_from_args
 
 from controller.runlog import read_log
 from twin.fit_report import PARSIMONY, QUANTISATION_FLOOR, choose, misfit, to_toml
-from twin.identify import STRUCTURES, RigLog, fit, split
+from twin.identify import DEFAULT_STRUCTURES, STRUCTURES, RigLog, fit, split
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -39,8 +39,9 @@ def main(argv: list[str] | None = None) -> int:
         "--structures",
         nargs="+",
         choices=list(STRUCTURES),
-        default=list(STRUCTURES),
-        help="model structures to fit and compare (default: all)",
+        default=list(DEFAULT_STRUCTURES),
+        help="model structures to fit and compare (default: all but rack, the friction map "
+        "along the rail: it costs a fit per knot and needs logs that travel the rail, ramp)",
     )
     parser.add_argument(
         "--rod",

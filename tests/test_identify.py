@@ -13,7 +13,7 @@ from controller.overrides import load_params
 from controller.params import Params
 from controller.runlog import RunLog
 from tests.common import run_script
-from twin.fit_report import QUANTISATION_FLOOR, Fit, choose, misfit
+from twin.fit_report import QUANTISATION_FLOOR, Fit, choose, misfit, to_toml
 from twin.identify import ROD, STRUCTURES, RigLog, fit, fit_bounds, split
 from twin.scenarios import run_scenario
 
@@ -126,6 +126,47 @@ def test_the_structure_that_made_the_log_fits_it_best(structure, changes, excita
         assert right.values[name] == pytest.approx(value, rel=0.05), name
 
 
+#: A rack whose friction varies along the rail (N, 7 knots 16 cm apart, added to 0.95 N).
+HIDDEN_MAP = (0.1, -0.15, 0.05, 0.25, -0.1, 0.2, 0.0)
+
+
+def test_a_rack_whose_friction_varies_along_the_rail_is_fitted_by_the_rack_structure(tmp_path):
+    """Ramp logs (the cart travels -4 to +20 cm) of a twin with a hidden map of the rack's
+    friction: Coulomb misses by hundreds of floors; the ``rack`` structure (as many knots as
+    the base map has) fits to the floor, its level within 2 % everywhere the cart went, C1
+    and C2 within 3 %, and it is chosen."""
+    truth = Params().replace(**HIDDEN, rack_friction_map=HIDDEN_MAP)
+    logs = []
+    for seed in (0, 1, 2):
+        _, log = run_scenario("ramp", truth, seed, duration=10.0)
+        logs.append(RigLog.from_arrays(f"ramp{seed}", log.arrays()))
+    train, validation = split(logs)
+    base = Params().replace(rack_friction_map=(0.0,) * len(HIDDEN_MAP))  # the knots to fit
+    rack = fit(train, validation, base, "rack")
+    coulomb = fit(train, validation, base, "coulomb")
+    assert choose([coulomb, rack]) is rack
+    assert coulomb.validation_rms > 100 * QUANTISATION_FLOOR
+    assert rack.validation_rms <= 1.5 * QUANTISATION_FLOOR
+    fitted = rack.params(Params())
+    for name in ("motor_gain", "motor_damping"):
+        assert getattr(fitted, name) == pytest.approx(HIDDEN[name], rel=0.03), name
+    assert fitted.latency == HIDDEN["latency"]
+
+    def level(p, x):  # the written form: cart_friction + the map, linear between knots
+        return p.cart_friction + np.interp(
+            x, np.linspace(-p.x_limit, p.x_limit, len(p.rack_friction_map)), p.rack_friction_map
+        )
+
+    went = np.concatenate([g.x_counts for g in logs]) * truth.x_resolution
+    xs = np.linspace(went.min(), went.max(), 50)
+    assert went.max() - went.min() > 0.2
+    np.testing.assert_allclose(level(fitted, xs), level(truth, xs), rtol=0.02)
+    # the TOML identify.py writes gives every script the same twin (--params FIT.toml)
+    out = tmp_path / "fit.toml"
+    out.write_text(to_toml([coulomb, rack], rack))
+    assert load_params(out) == fitted.replace(latency=rack.values["latency"])
+
+
 def test_a_log_without_motion_is_a_clear_error(tmp_path):
     _, log = run_scenario("free", Params(), 0, duration=2.0)
     with pytest.raises(ValueError, match="excite the rig"):
@@ -146,9 +187,10 @@ def test_every_fit_bound_is_a_value_the_parameters_accept():
     names = sorted({n for names in STRUCTURES.values() for n in names} | set(ROD))
     lower, upper = fit_bounds(names)
     for name, lo, hi in zip(names, lower, upper):
-        Params().replace(**{name: float(lo)})
+        knots = name == "rack_friction_map"  # each knot of the map within the bounds
+        Params().replace(**{name: (float(lo),) * 2 if knots else float(lo)})
         if math.isfinite(hi):
-            Params().replace(**{name: float(hi)})
+            Params().replace(**{name: (float(hi),) * 2 if knots else float(hi)})
     assert dict(zip(names, lower))["stribeck_velocity"] == 1e-3
 
 

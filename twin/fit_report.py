@@ -33,8 +33,30 @@ class Fit:
     unidentified: list[str] = field(default_factory=list)
 
     def params(self, base: Params) -> Params:
-        """``base`` with the fitted values."""
-        return base.replace(**self.values)
+        """``base`` with the fitted values (a map's knots as the list parameter)."""
+        return assign(base, self.values)
+
+
+def assign(base: Params, values: dict[str, float]) -> Params:
+    """``base`` with ``values``, where ``field[k]`` is knot k of a list parameter
+    (``rack_friction_map[3]``). A fit of the rack's map as absolute levels (cart_friction not
+    among ``values``) is written as cart_friction = the knots' mean and the map as each knot
+    less it, the form controller/params.py documents."""
+    plain, knots = {}, {}
+    for name, value in values.items():
+        field_name, bracket, index = name.partition("[")
+        if bracket:
+            knots.setdefault(field_name, {})[int(index.rstrip("]"))] = float(value)
+        else:
+            plain[name] = value
+    for field_name, by_index in knots.items():
+        levels = [by_index.get(k, 0.0) for k in range(max(by_index) + 1)]
+        if field_name == "rack_friction_map" and "cart_friction" not in plain:
+            mean = float(np.mean(levels))
+            plain["cart_friction"] = max(mean, 0.0)
+            levels = [v - plain["cart_friction"] for v in levels]
+        plain[field_name] = tuple(levels)
+    return base.replace(**plain)
 
 
 #: A richer structure is chosen only when its validation residual beats a simpler one's by
@@ -55,11 +77,10 @@ def misfit(best: Fit) -> str | None:
     return (
         f"the best structure ({best.structure}) leaves {best.validation_rms:.2f} counts RMS, "
         f"{ratio:.0f}x the quantisation floor: the model misses something these logs show. "
-        "Try the structure direction (a drive gain that differs by direction), --rod (a rod "
-        "other than 0.06 kg, 0.6 m), or check the logs (a rod that was still swinging at the "
-        "start, a cart that hit an end stop). Friction that varies along the rail (an "
-        "eccentric pinion, tight spots) the twin can run (rack_friction_map) but this fit "
-        "cannot find yet"
+        "Try the structures direction (a drive gain that differs by direction) and rack "
+        "(friction that varies along the rail: an eccentric pinion, tight spots; with logs "
+        "that travel the rail, ramp), --rod (a rod other than 0.06 kg, 0.6 m), or check the "
+        "logs (a rod that was still swinging at the start, a cart that hit an end stop)"
     )
 
 
@@ -89,7 +110,17 @@ def to_toml(fits: Sequence[Fit], best: Fit) -> str:
         lines.append(f"# not identified by these logs: {'; '.join(best.unidentified)}")
     if warning := misfit(best):
         lines.append(f"# WARNING: {warning}")
+    listed = False
     for name in best.names:
-        lines.append(f"{name} = {best.values[name]!r}  # +/- {best.intervals[name]:.3g} (95 %)")
+        if "[" not in name:
+            lines.append(f"{name} = {best.values[name]!r}  # +/- {best.intervals[name]:.3g} (95 %)")
+        elif not listed:  # the rack's map: its level and knots, as Fit.params writes them
+            listed = True
+            p = best.params(Params())
+            knots = [n for n in best.names if "[" in n]
+            widths = ", ".join(f"{best.intervals[n]:.2g}" for n in knots)
+            lines.append(f"cart_friction = {p.cart_friction!r}  # the knots' mean level")
+            lines.append(f"# rack_friction_map knots +/- {widths} N (95 %)")
+            lines.append(f"rack_friction_map = [{', '.join(repr(v) for v in p.rack_friction_map)}]")
     lines.append(f"latency = {best.values['latency']!r}  # scanned on the physics-step grid")
     return "\n".join(lines) + "\n"

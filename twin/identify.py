@@ -47,7 +47,7 @@ from scipy.optimize import least_squares
 from controller import encoder
 from controller.estimator import CLOCK_WRAP_US
 from controller.params import Params, param_fields
-from twin.fit_report import Fit, misfit
+from twin.fit_report import Fit, assign, misfit
 import mujoco
 from mujoco import rollout
 
@@ -68,6 +68,21 @@ STRUCTURES: dict[str, tuple[str, ...]] = {
     "hinge": ("motor_gain", "motor_damping", "cart_friction", "rod_damping"),
     "direction": ("motor_gain", "motor_damping", "cart_friction", "reverse_gain_ratio"),
 }
+#: The ``rack`` structure: the rack's dry friction as a map along the rail (its knots evenly
+#: from -x_limit to +x_limit, linear between) in place of one level. RACK_KNOTS of them (8.1
+#: cm apart on the paper's rack), or as many as the base parameters' map has (--set
+#: rack_friction_map=0,0,0,0,0 fits 5). Its written form is cart_friction = the knots' mean,
+#: rack_friction_map = each knot less it.
+RACK_KNOTS = 13
+MAP = "rack_friction_map"
+STRUCTURES["rack"] = ("motor_gain", "motor_damping", MAP)
+#: The structures fitted when none are named: all but ``rack``, whose map costs a replay of
+#: every log a knot in each step of the fit, and needs logs that travel the rail (``ramp``).
+DEFAULT_STRUCTURES = tuple(s for s in STRUCTURES if s != "rack")
+#: The map's regularisation (counts per N): each difference of neighbouring knots is a residual
+#: row of this weight, so the map stays flat where the logs say little (beyond the range the
+#: cart travelled) and smooth where they say much.
+MAP_SMOOTHING = 3.0
 #: The rod's parameters, fitted on top of any structure with ``rod=True`` (``--rod``).
 ROD = ("rod_mass", "rod_length")
 #: Coarse starts for the terms the linear start cannot see; the twin's residual at each picks
@@ -130,7 +145,7 @@ def linear_start(logs: Sequence[RigLog], params: Params) -> tuple[dict[str, floa
     best = None
     for steps in range(params.steps_per_period + 1):
         latency = steps * params.physics_timestep
-        A, y, v = _regression(logs, params, latency)
+        A, y, v, _ = _regression(logs, params, latency)
         coef, *_ = np.linalg.lstsq(A, y, rcond=None)
         fits = [(float(np.sum((A @ coef - y) ** 2)), (*coef, 0.0), params.stribeck_velocity)]
         for v_s in LINEAR_STRIBECK_VELOCITIES:
@@ -152,11 +167,11 @@ def linear_start(logs: Sequence[RigLog], params: Params) -> tuple[dict[str, floa
     }, latency
 
 
-def _regression(logs, params: Params, latency: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The linear start's rows [u_eff, -x_dot, -sgn x_dot], right-hand sides (N) and the
-    rows' velocities (m/s), from every sliding sample of ``logs``."""
+def _regression(logs, params: Params, latency: float) -> tuple[np.ndarray, ...]:
+    """The linear start's rows [u_eff, -x_dot, -sgn x_dot], right-hand sides (N), and the
+    rows' velocities (m/s) and positions (m), from every sliding sample of ``logs``."""
     M, m, l = params.cart_mass, params.rod_mass, params.rod_length
-    rows, rhs, speeds = [], [], []
+    rows, rhs, speeds, places = [], [], [], []
     for log in logs:
         x, theta = encoder.to_si(log.x_counts, log.theta_counts, params)
         theta = np.unwrap(theta)
@@ -181,13 +196,44 @@ def _regression(logs, params: Params, latency: float) -> tuple[np.ndarray, np.nd
         rows.append(np.column_stack([u_eff, -v, -np.sign(v)])[sliding])
         rhs.append(y[sliding])
         speeds.append(v[sliding])
+        places.append(x[1:-1][sliding])
     A, y = np.concatenate(rows), np.concatenate(rhs)
     if len(y) < 20:
         raise ValueError(
             f"only {len(y)} samples where the cart slides; excite the rig more "
             "(a chirp of a few volts, scripts/hardware.py --scenario chirp)"
         )
-    return A, y, np.concatenate(speeds)
+    return A, y, np.concatenate(speeds), np.concatenate(places)
+
+
+def _hats(x: np.ndarray, knots: int, params: Params) -> np.ndarray:
+    """(len(x), knots): the weight of each knot in the map's level at positions ``x`` (m)."""
+    t = np.clip((x + params.x_limit) / (2 * params.x_limit) * (knots - 1), 0, knots - 1)
+    i = np.minimum(np.floor(t).astype(int), knots - 2)
+    frac = t - i
+    out = np.zeros((len(x), knots))
+    out[np.arange(len(x)), i] = 1 - frac
+    out[np.arange(len(x)), i + 1] = frac
+    return out
+
+
+def map_start(logs: Sequence[RigLog], params: Params, latency: float, knots: int) -> dict:
+    """The linear start of the ``rack`` structure: C1, C2 and the friction level at each knot
+    (N), by least squares on the sliding samples with the level's column split over the knots
+    by position, and the knots' differences as rows of weight MAP_SMOOTHING (a knot the cart
+    never reached takes its neighbours' level)."""
+    A, y, v, x = _regression(logs, params, latency)
+    friction = A[:, 2:3] * _hats(x, knots, params)  # -sgn(v) split over the knots
+    B = np.column_stack([A[:, :2], friction])
+    scale = MAP_SMOOTHING * np.sqrt(np.mean(y * y)) / 10.0  # the rows are in N, not counts
+    D = np.zeros((knots - 1, 2 + knots))
+    for k in range(knots - 1):
+        D[k, 2 + k], D[k, 3 + k] = -scale, scale
+    coef, *_ = np.linalg.lstsq(np.vstack([B, D]), np.concatenate([y, np.zeros(knots - 1)]))
+    out = {"motor_gain": float(coef[0]), "motor_damping": float(coef[1])}
+    for k in range(knots):
+        out[f"{MAP}[{k}]"] = float(coef[2 + k])
+    return out
 
 
 def _schedule(log: RigLog, params: Params, dt: float) -> tuple[list[tuple[float, int]], list[int]]:
@@ -336,10 +382,21 @@ class _Problem:
         )
         self.upper = np.concatenate([upper / self.scale, np.full(2 * len(self.logs), START_OFFSET)])
         self._cache: tuple[bytes, list[np.ndarray]] | None = None
+        self.penalty = self._penalty_matrix()
 
     def params(self, z: np.ndarray) -> Params:
         p = len(self.names)
-        return self.base.replace(**dict(zip(self.names, (z[:p] * self.scale).tolist())))
+        return assign(self.base, dict(zip(self.names, (z[:p] * self.scale).tolist())))
+
+    def _penalty_matrix(self) -> np.ndarray:
+        """Rows (per scaled value) of the map's regularisation: MAP_SMOOTHING times each
+        difference of neighbouring knots; none without a map."""
+        knots = [i for i, n in enumerate(self.names) if n.startswith(MAP + "[")]
+        out = np.zeros((max(len(knots) - 1, 0), len(self.z0)))
+        for row, (a, b) in enumerate(zip(knots, knots[1:])):
+            out[row, a] = -MAP_SMOOTHING * self.scale[a]
+            out[row, b] = MAP_SMOOTHING * self.scale[b]
+        return out
 
     def offsets(self, z: np.ndarray) -> list[tuple[float, float]]:
         rest = z[len(self.names) :]
@@ -354,7 +411,8 @@ class _Problem:
         return self._cache[1]
 
     def fun(self, z: np.ndarray) -> np.ndarray:
-        return np.concatenate(self._pieces(z))
+        """The residual (counts) of every training log, then the map's penalty rows."""
+        return np.concatenate([*self._pieces(z), self.penalty @ z])
 
     def jac(self, z: np.ndarray) -> np.ndarray:
         """Forward differences, 1e-3 of each scaled value (backward at an upper bound); every
@@ -362,7 +420,8 @@ class _Problem:
         pieces = self._pieces(z)
         f0 = np.concatenate(pieces)
         rows = np.cumsum([0, *map(len, pieces)])
-        J = np.zeros((len(f0), len(z)))
+        J = np.zeros((len(f0) + len(self.penalty), len(z)))
+        J[len(f0) :] = self.penalty
         p = len(self.names)
         steps, jobs, owners = [], [], []  # each replay: (column, log)
         for i in range(len(z)):
@@ -398,6 +457,15 @@ class _Problem:
         )
 
 
+def _value(params: Params, name: str) -> float:
+    """A parameter's value; for ``field[k]``, knot k of a list parameter (0 past its end)."""
+    field_name, bracket, index = name.partition("[")
+    if not bracket:
+        return float(getattr(params, name))
+    knots, k = getattr(params, field_name), int(index.rstrip("]"))
+    return float(knots[k]) if k < len(knots) else 0.0
+
+
 def robust_start(
     logs: Sequence[RigLog], params: Params, names: Sequence[str], start: dict[str, float]
 ) -> dict[str, float]:
@@ -415,7 +483,7 @@ def robust_start(
             trial = {**chosen, name: value}
             if name == "drive_deadband":
                 trial["cart_friction"] = max(total - trial["motor_gain"] * value, 0.0)
-            cost = float(np.sum(residual(logs, params.replace(**trial)) ** 2))
+            cost = float(np.sum(residual(logs, assign(params, trial)) ** 2))
             if best is None or cost < best[0]:
                 best = (cost, trial)
         chosen = best[1]
@@ -433,7 +501,7 @@ def fit_bounds(names: Sequence[str]) -> tuple[np.ndarray, np.ndarray]:
     fields = param_fields()
     lower, upper = [], []
     for name in names:
-        meta = fields[name].metadata
+        meta = fields[name.partition("[")[0]].metadata
         lo = meta["lo"] if meta["lo"] is not None else -np.inf
         lo = lo + 1e-6 if meta["lo_open"] else lo
         hi = meta["hi"] if meta["hi"] is not None else np.inf
@@ -447,7 +515,8 @@ def _uncertainty(result, problem: _Problem) -> tuple[np.ndarray, np.ndarray]:
     """The 95 % half-widths and the correlations of the model parameters of a solved
     ``problem`` (the start offsets are in the Jacobian, and out of the result)."""
     p = len(problem.names)
-    sigma2 = 2 * result.cost / max(len(result.fun) - len(result.x), 1)
+    data = result.fun[: len(result.fun) - len(problem.penalty)]  # the logs' rows
+    sigma2 = float(np.sum(data**2)) / max(len(data) - len(result.x), 1)
     unscale = np.concatenate([1.0 / problem.scale, np.ones(len(result.x) - p)])
     J = result.jac * unscale  # d residual / d parameter (physical units; offsets in counts)
     # (J^T J)^-1 from the SVD, keeping the small singular values: a direction the logs do not
@@ -465,7 +534,7 @@ def _unidentified(names, values: dict[str, float], half: np.ndarray, corr: np.nd
     out = [
         f"{name} (interval wider than its value)"
         for name, h in zip(names, half)
-        if h > max(abs(values[name]), 1e-9)
+        if h > max(abs(values[name]), 1e-9) and "[" not in name  # a knot's level may be 0
     ]
     lower, upper = fit_bounds(names)
     for name, lo, hi in zip(names, lower, upper):
@@ -491,6 +560,12 @@ def fit(
     the validation logs with the parameters held."""
     names = STRUCTURES[structure] + (ROD if rod else ())
     start, latency0 = linear_start(train, params)
+    if MAP in names:  # the rack's level is its knots: one-level friction is off
+        knots = len(params.rack_friction_map) or RACK_KNOTS
+        i = names.index(MAP)
+        names = names[:i] + tuple(f"{MAP}[{k}]" for k in range(knots)) + names[i + 1 :]
+        params = params.replace(cart_friction=0.0, stribeck_friction=0.0)
+        start.update(map_start(train, params, latency0, knots))
     start = robust_start(train, params.replace(latency=latency0), names, start)
     step = params.physics_timestep
     grid = params.steps_per_period
@@ -500,7 +575,7 @@ def fit(
         (a neighbouring latency's fit: it converges in a few iterations)."""
         base = params.replace(latency=steps * step)
         if near is None:
-            x0 = np.array([start.get(n, getattr(base, n)) for n in names], float)
+            x0 = np.array([start.get(n, _value(base, n)) for n in names], float)
             problem = _Problem(train, base, names, x0)
         else:
             result, other = near
@@ -544,11 +619,12 @@ def fit(
     fitted = problem.params(result.x)
     half, corr = _uncertainty(result, problem)
     unidentified = _unidentified(names, values, half, corr)
-    train_rms = float(np.sqrt(np.mean(result.fun**2)))
+    data = result.fun[: len(result.fun) - len(problem.penalty)]  # the logs' rows, counts
+    train_rms = float(np.sqrt(np.mean(data**2)))
     if validation:
         val = residual(validation, fitted, fit_offsets(validation, fitted))
     else:
-        val = result.fun
+        val = data
     return Fit(
         structure,
         names,
@@ -567,11 +643,11 @@ def fit_menu(
     validation: Sequence[RigLog],
     params: Params,
     on_escalate=None,
-    structures: Sequence[str] = tuple(STRUCTURES),
+    structures: Sequence[str] = DEFAULT_STRUCTURES,
 ) -> list[Fit]:
     """The fits commissioning makes: the plain ``coulomb`` structure, and when it leaves more
     than the misfit gate (twin.fit_report.misfit), the other ``structures`` too (by default
-    all of STRUCTURES; ``on_escalate(coulomb_fit)`` is called first, to say so). Choose with
+    DEFAULT_STRUCTURES; ``on_escalate(coulomb_fit)`` is called first, to say so). Choose with
     twin.fit_report.choose; a best fit still past the gate is not this rig's twin."""
     fits = [fit(train, validation, params, "coulomb")]
     if misfit(fits[0]):
