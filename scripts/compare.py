@@ -19,7 +19,7 @@ from pathlib import Path
 from cli import add_param_args, check_writable, fail, params_from_args
 
 from controller.runlog import read_log
-from twin.compare import HORIZONS, compare, gate_failures, plot, report_html
+from twin.compare import HORIZONS, compare, gate_failures, plot, report_html, rmse_text
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -54,7 +54,7 @@ def main(argv: list[str] | None = None) -> int:
     failed = gate_failures(c, args.gate_x, args.gate_theta)
     verdict = "FAIL: " + "; ".join(failed) if failed else "ok: within the gates"
     print(f"{args.log}: {len(c.t)} periods")
-    print("replay RMSE: " + ", ".join(f"{k} {v:.4g}" for k, v in c.replay_rmse.items()))
+    print("replay RMSE: " + ", ".join(rmse_text(c)))
     for h in HORIZONS:
         e = c.kstep[h]
         print(

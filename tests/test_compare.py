@@ -32,3 +32,27 @@ def test_a_log_shorter_than_the_horizon_is_a_clear_error():
     _, log = run_scenario("chirp", Params(), 0, duration=0.4)
     with pytest.raises(ValueError, match="shorter than"):
         kstep_errors(log.arrays(), Params(), 1.0)
+
+
+def test_the_report_states_units_and_every_friction_and_drive_law(tmp_path):
+    """The printed and the HTML replay RMSE carry units (mm, mrad), fixed-point; the page's
+    parameter table has the Stribeck terms, the rack map and the reverse gain."""
+    from twin.compare import report_html, rmse_text
+
+    p = Params().replace(stribeck_friction=0.2, reverse_gain_ratio=0.9)
+    _, log = run_scenario("chirp", p, 1, duration=3.0)
+    c = compare(log.arrays(), p)
+    text = rmse_text(c)
+    assert [t.split()[0] for t in text] == ["x", "x_dot", "theta", "theta_dot"]
+    assert text[0].endswith(" mm") and text[2].endswith(" mrad") and "e-" not in " ".join(text)
+    png = tmp_path / "p.png"
+    png.write_bytes(b"\x89PNG\r\n\x1a\n")
+    page = report_html(c, p, png, "t", "ok")
+    for name in (
+        "stribeck_friction",
+        "stribeck_velocity",
+        "rack_friction_map",
+        "reverse_gain_ratio",
+    ):
+        assert f"<td>{name}</td>" in page, name
+    assert " mm</td>" in page

@@ -133,11 +133,29 @@ def plot(c: Comparison, path: Path, title: str) -> Path:
     return path
 
 
+#: How the replay's RMSE of each state is shown: (unit, factor from SI).
+RMSE_UNITS = {
+    "x": ("mm", 1e3),
+    "x_dot": ("mm/s", 1e3),
+    "theta": ("mrad", 1e3),
+    "theta_dot": ("mrad/s", 1e3),
+}
+
+
+def rmse_text(c: Comparison) -> list[str]:
+    """The replay's RMSE of each state with its unit: ``x 5.50 mm``, ..."""
+    out = []
+    for k, v in c.replay_rmse.items():
+        unit, factor = RMSE_UNITS.get(k, ("", 1.0))
+        out.append(f"{k} {v * factor:.2f} {unit}".rstrip())
+    return out
+
+
 def report_html(c: Comparison, params: Params, png: Path, title: str, verdict: str) -> str:
     """A self-contained HTML page: the verdict, the error table, the plot and the parameters."""
     rows = "".join(
-        f"<tr><td>replay RMSE {html.escape(k)}</td><td>{v:.4g}</td></tr>"
-        for k, v in c.replay_rmse.items()
+        f"<tr><td>replay RMSE {html.escape(k)}</td><td>{html.escape(v)}</td></tr>"
+        for k, v in zip(c.replay_rmse, (t.split(" ", 1)[1] for t in rmse_text(c)))
     )
     rows += "".join(
         f"<tr><td>{h:g} s prediction, x [m]</td><td>{e['x']:.4g}</td></tr>"
@@ -149,6 +167,10 @@ def report_html(c: Comparison, params: Params, png: Path, title: str, verdict: s
         "motor_gain",
         "motor_damping",
         "cart_friction",
+        "stribeck_friction",
+        "stribeck_velocity",
+        "rack_friction_map",
+        "reverse_gain_ratio",
         "drive_deadband",
         "rod_damping",
         "latency",
