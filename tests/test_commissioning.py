@@ -32,6 +32,20 @@ def test_the_hand_steps_pass_when_the_encoders_count_the_right_way():
     rig.close()
 
 
+def test_the_hand_counts_from_the_pcs_first_frame_so_a_late_pc_still_sees_it():
+    """The emulator ran 20 s before the PC opened the port (a user who started it first):
+    the push at 0.5 s and the tilt at 2 s still come while the hand steps listen."""
+    link = VirtualLink(Mcu(P, (0.0, 0.0, math.pi, 0.0), 0, parse_faults("push=0.5,tilt=2.0")))
+    link.sleep_until(20.0)  # nothing heard yet: the twin hangs untouched
+    assert link.mcu.rig.state()[0] == 0.0
+    rig = SerialRig(link, P, clock=link)
+    rig.connect()
+    cart = steps.encoder_sign(rig, "x", lambda text: None, clock=link, wait=3.0)
+    rod = steps.encoder_sign(rig, "theta", lambda text: None, clock=link, wait=3.0)
+    assert cart.ok and rod.ok, (cart.line(), rod.line())
+    rig.close()
+
+
 def test_a_hand_step_without_motion_fails_with_what_to_do():
     rig, link = _rig()
     step = steps.encoder_sign(rig, "x", lambda text: None, clock=link, wait=1.0)

@@ -199,6 +199,8 @@ class AvrMcu(Mcu):
         """Bytes from the PC at ``now``: onto the AVR's RX line, at the line rate."""
         self.update(now)
         data = self.faults.corrupt(data, now)
+        if data:
+            self.faults.heard(now)  # the hand's clock (push, tilt) starts at the PC's first bytes
         if self.trace:
             for frame in self._pc_frames.feed(data):
                 if frame.type == P.MsgType.MOTOR_COMMAND:

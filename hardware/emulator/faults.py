@@ -25,7 +25,8 @@ class FaultPlan:
     reboot: at this time the MCU resets (it boots disarmed, its clock restarts at 0 and the
     encoder counts re-zero where the cart and the rod are); start: drop, flip, delay and dup
     act only from this time on. push, tilt: a person's hand, as a commissioning run asks for
-    (s after the emulator starts, while the twin is held disarmed): the cart is pushed
+    (s after the PC's first frame, so a PC that starts late still sees the hand; while the
+    twin is held disarmed): the cart is pushed
     HAND_PUSH_M toward +X, or the rod's tip tilted HAND_TILT_RAD toward +X, over HAND_S.
     hang: at this time the real-time emulator's own loop blocks for HANG_S, once: a slow
     emulator (the system under test), not a busy machine, for the tests' freeze witness.
@@ -87,7 +88,13 @@ class FaultInjector:
         self.plan = plan
         self.rng = np.random.default_rng([seed, 7])
         self.armed_at: float | None = None
+        self.heard_at: float | None = None
         self._done: set[str] = set()
+
+    def heard(self, now: float) -> None:
+        """A frame from the PC at ``now`` (s): the hand's clock starts at the first."""
+        if self.heard_at is None:
+            self.heard_at = now
 
     def start(self, now: float) -> None:
         """The first ARM, at ``now`` (s): the plan's clock starts."""
@@ -121,12 +128,15 @@ class FaultInjector:
         return 2 if self.plan.dup and self.active(now) else 1
 
     def hand(self, now: float) -> tuple[float, float]:
-        """How far a person's hand has moved the held twin by ``now`` (s since the start):
-        (cart toward +X m, rod tip toward +X rad)."""
+        """How far a person's hand has moved the held twin by ``now`` (s): (cart toward +X
+        m, rod tip toward +X rad). The plan's times count from the PC's first frame."""
         p = self.plan
+        if self.heard_at is None:
+            return 0.0, 0.0
+        since = now - self.heard_at
 
         def share(t: float | None) -> float:
-            return 0.0 if t is None else min(max((now - t) / HAND_S, 0.0), 1.0)
+            return 0.0 if t is None else min(max((since - t) / HAND_S, 0.0), 1.0)
 
         # The cart stays where it was pushed; the rod is tilted, held a while, and let back
         # down to hanging (so that it does not swing on: the twin's hinge has no friction).

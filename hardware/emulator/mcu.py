@@ -74,6 +74,7 @@ class Mcu:
             if frame is P.BAD_FRAME:
                 self.firmware.bad_frame(now)
                 continue
+            self.faults.heard(now)
             reply = self.firmware.handle(frame, now, self.t_us(now))
             if reply is not None:
                 self._outbox.append((now + HANDLING_S + self.faults.delay(now), reply))
