@@ -19,7 +19,15 @@ from pathlib import Path
 from cli import add_param_args, check_writable, fail, params_from_args
 
 from controller.runlog import read_log
-from twin.compare import HORIZONS, compare, gate_failures, plot, report_html, rmse_text
+from twin.compare import (
+    HORIZONS,
+    compare,
+    excitation_warning,
+    gate_failures,
+    plot,
+    report_html,
+    rmse_text,
+)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -64,6 +72,8 @@ def main(argv: list[str] | None = None) -> int:
     page = out / f"{name}.html"
     page.write_text(report_html(c, params, png, f"{name}: the twin against the log", verdict))
     print(f"plot: {png}; report: {page}")
+    if warning := excitation_warning(c):
+        print(f"WARNING: {warning}")
     print(verdict)
     return 1 if failed else 0
 

@@ -56,3 +56,16 @@ def test_the_report_states_units_and_every_friction_and_drive_law(tmp_path):
     ):
         assert f"<td>{name}</td>" in page, name
     assert " mm</td>" in page
+
+
+def test_a_log_that_hardly_moves_the_cart_is_warned_of():
+    """A chirp of 0.8 V never breaks the 1.22 N friction (0.5 N of drive): the twin predicts
+    the still cart perfectly, and the comparison says that this proves little."""
+    from twin.compare import excitation_warning
+
+    p = Params()
+    _, still = run_scenario("chirp", p.replace(excitation_voltage=0.8), 1, duration=3.0)
+    _, moving = run_scenario("chirp", p, 1, duration=3.0)
+    warning = excitation_warning(compare(still.arrays(), p))
+    assert warning is not None and "hardly excites" in warning and "chirp" in warning
+    assert excitation_warning(compare(moving.arrays(), p)) is None
