@@ -132,6 +132,15 @@ def main(argv: list[str] | None = None) -> int:
         action="store_true",
         help="do not ask for real-time scheduling (SCHED_FIFO, locked memory)",
     )
+    parser.add_argument(
+        "--still-timeout",
+        type=float,
+        default=60.0,
+        metavar="S",
+        help="an excitation (chirp, pulses, ramp) starts once the rod has hung still for 1 s, "
+        "waiting up to S s (default 60); 0 starts at once, and the run says whether the rod "
+        "was still",
+    )
     add_viewer_args(parser, what="the measured state live")
     parser.add_argument(
         "--shadow",
@@ -144,6 +153,36 @@ def main(argv: list[str] | None = None) -> int:
     add_param_args(parser)
     args = parser.parse_args(argv)
     return run_main(_run, args, "before the run started; the motor was not driven (0 V, disarmed)")
+
+
+#: The open-loop excitations identification fits: a log of one must start with the rod at
+#: rest, as the fit's replay does (a rod still swinging biases every term).
+EXCITATIONS = ("chirp", "pulses", "ramp")
+
+
+def _start_from_rest(rig: SerialRig, timeout: float) -> None:
+    """Wait (disarmed, motor off) until the rod has hung still for 1 s, up to ``timeout`` s;
+    with 0, check once and say whether it was still. Exits 1 if it does not come to rest."""
+    from hardware.commissioning import wait_still
+
+    if timeout <= 0:
+        first = rig.read().theta_counts
+        time.sleep(0.2)
+        moved = abs(rig.read().theta_counts - first)
+        if moved > 1:
+            print(
+                f"warning: the rod moved {moved} counts in 0.2 s: this log starts with it "
+                "swinging, which biases a fit of it (leave out --still-timeout 0 to wait)",
+                file=sys.stderr,
+                flush=True,
+            )
+        return
+    print("waiting for the rod to hang still (1 s within a count) ...", flush=True)
+    try:
+        wait_still(rig, timeout=timeout)
+    except RuntimeError as exc:  # the rig was never armed: the motor is off
+        fail(f"{exc} (or --still-timeout 0 to record anyway); nothing was recorded")
+    print("the rod hangs still: the excitation starts", flush=True)
 
 
 def _run(args) -> int:
@@ -190,6 +229,8 @@ def _run(args) -> int:
             print(f"warning: {text}", file=sys.stderr, flush=True)
     try:
         with rig:
+            if args.scenario in EXCITATIONS:
+                _start_from_rest(rig, args.still_timeout)
             run(rig, controller, duration, params, log, pacer=pacer, observers=observers)
     except RigFault as exc:
         log.close()

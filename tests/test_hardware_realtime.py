@@ -261,6 +261,7 @@ def test_the_excitations_run_on_the_rig_with_the_twins_columns(tmp_path):
         emu.settle()
     if r.returncode != 0:
         excuse_stop(r, emu)
+    assert "the rod hangs still: the excitation starts" in r.stdout
     rows = read_csv(log)
     assert tuple(rows[0])[: len(BASE_COLUMNS)] == BASE_COLUMNS
     assert len(rows) == 150 and {row["mode"] for row in rows} == {"chirp"}
@@ -273,6 +274,43 @@ def test_the_excitations_run_on_the_rig_with_the_twins_columns(tmp_path):
     head = rows[:20]  # the cart is mid-rack: no braking
     assert all(float(row["u_cmd"]) == pytest.approx(chirp(3, row), abs=1e-9) for row in head)
     assert max(abs(float(row["u_cmd"]) - chirp(0, row)) for row in head) > 0.5
+
+
+def test_an_excitation_waits_for_the_rod_to_hang_still_or_says_it_did_not(tmp_path):
+    """Back-to-back recordings, as the README's loop makes them: the first chirp leaves the
+    emulated rod swinging (its hinge has no damping, so it never stops). The next chirp waits
+    for the rod to come to rest, and after --still-timeout gives up with one clear line,
+    never arming the MCU; with --still-timeout 0 it records and warns that the log starts
+    with the rod swinging."""
+
+    def chirp(timeout: str):
+        return hardware(
+            emu.port,
+            "--scenario",
+            "chirp",
+            "--duration",
+            "2",
+            "--still-timeout",
+            timeout,
+            "--log",
+            str(tmp_path / f"chirp{timeout}.csv"),
+        )
+
+    with EmulatorProcess() as emu:  # held at rest until the first ARM, then free
+        first = chirp("5")
+        if first.returncode != 0:
+            excuse_stop(first, emu)
+        assert "the rod hangs still" in first.stdout
+        waited = chirp("2")
+        assert waited.returncode == 1, waited.stdout + waited.stderr
+        assert "did not come to rest within 2 s" in waited.stderr
+        assert "--still-timeout 0" in waited.stderr and "Traceback" not in waited.stderr
+        assert len(emu.events("^armed")) == 1  # the refused run never armed the MCU
+        anyway = chirp("0")
+        emu.settle()
+    if anyway.returncode != 0:
+        excuse_stop(anyway, emu)
+    assert "starts with it swinging" in anyway.stderr
 
 
 def test_hardware_shadow_reports_its_prediction_error(tmp_path):
