@@ -83,7 +83,7 @@ def main(argv: list[str] | None = None) -> int:
         values = ", ".join(f"{n} {f.values[n]:.4g} ±{f.intervals[n]:.2g}" for n in f.names)
         print(
             f"{f.structure:10s} {f.train_rms:10.3f} {f.validation_rms:10.3f}  {values}, "
-            f"latency {f.values['latency'] * 1e3:g} ms"
+            f"latency {f.values['latency'] * 1e3:g} ±{f.intervals['latency'] * 1e3:.2g} ms"
         )
     print(f"residuals in counts; the quantisation floor is {QUANTISATION_FLOOR:.3f}")
     if best.unidentified:

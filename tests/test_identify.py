@@ -124,6 +124,9 @@ def test_the_structure_that_made_the_log_fits_it_best(structure, changes, excita
     assert wrong.validation_rms > 1.5 * QUANTISATION_FLOOR
     for name, value in {**changes, **HIDDEN}.items():
         assert right.values[name] == pytest.approx(value, rel=0.05), name
+    # the latency has an interval (the cost's profile over the grid), and it covers the truth
+    half = right.intervals["latency"]
+    assert 0 < half <= 0.005 and abs(right.values["latency"] - HIDDEN["latency"]) <= half
 
 
 #: A rack whose friction varies along the rail (N, 7 knots 16 cm apart, added to 0.95 N).
@@ -165,6 +168,19 @@ def test_a_rack_whose_friction_varies_along_the_rail_is_fitted_by_the_rack_struc
     out = tmp_path / "fit.toml"
     out.write_text(to_toml([coulomb, rack], rack))
     assert load_params(out) == fitted.replace(latency=rack.values["latency"])
+
+
+def test_a_latency_at_the_end_of_the_grid_is_flagged():
+    """A rig whose command delay is a whole period (20 ms, the grid's last point): the fit's
+    least cost sits on the end of the grid, where the truth could lie beyond, and says so."""
+    truth = Params().replace(**{**HIDDEN, "latency": 0.02})
+    logs = []
+    for seed in (0, 1, 2):
+        _, log = run_scenario("chirp", truth, seed, duration=4.0)
+        logs.append(RigLog.from_arrays(f"chirp{seed}", log.arrays()))
+    result = fit(*split(logs), Params(), "coulomb")
+    assert result.values["latency"] == 0.02
+    assert any("latency (at the end of its grid, 20 ms" in u for u in result.unidentified)
 
 
 def test_a_log_without_motion_is_a_clear_error(tmp_path):

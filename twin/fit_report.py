@@ -122,5 +122,8 @@ def to_toml(fits: Sequence[Fit], best: Fit) -> str:
             lines.append(f"cart_friction = {p.cart_friction!r}  # the knots' mean level")
             lines.append(f"# rack_friction_map knots +/- {widths} N (95 %)")
             lines.append(f"rack_friction_map = [{', '.join(repr(v) for v in p.rack_friction_map)}]")
-    lines.append(f"latency = {best.values['latency']!r}  # scanned on the physics-step grid")
+    lines.append(
+        f"latency = {best.values['latency']!r}  # +/- {best.intervals['latency']:.3g} (95 %, "
+        "the profile of the fit's cost over the physics-step grid)"
+    )
     return "\n".join(lines) + "\n"

@@ -47,7 +47,7 @@ from scipy.optimize import least_squares
 from controller import encoder
 from controller.estimator import CLOCK_WRAP_US
 from controller.params import Params, param_fields
-from twin.fit_report import Fit, assign, misfit
+from twin.fit_report import MISFIT_FLOORS, QUANTISATION_FLOOR, Fit, assign, misfit
 import mujoco
 from mujoco import rollout
 
@@ -612,14 +612,38 @@ def fit(
             if tried[j][0].cost >= tried[j - direction][0].cost:
                 break
             j += direction
-    result, problem = min(tried.values(), key=lambda r: r[0].cost)
+    best = min(tried, key=lambda j: tried[j][0].cost)
+    result, problem = tried[best]
+    # The latency's interval, from the profile of the cost over the grid (each latency fitted
+    # anew): the latencies whose cost is within chi2(1, 95 %) = 3.84 variances of the least.
+    # The walk goes on while a neighbour is inside, so both ends of the interval are seen.
+    data = result.fun[: len(result.fun) - len(problem.penalty)]
+    variance = float(np.sum(data**2)) / max(len(data) - len(result.x), 1)
+    inside = lambda j: 2 * (tried[j][0].cost - result.cost) <= 3.84 * variance  # noqa: E731
+    misfitting = np.sqrt(np.mean(data**2)) > MISFIT_FLOORS * QUANTISATION_FLOOR
+    for direction in () if misfitting else (-1, 1):  # a misfit's profile says nothing
+        j = best + direction
+        while 0 <= j <= grid and (j not in tried or inside(j)):
+            if j not in tried:
+                tried[j] = at(j, near=tried[j - direction])
+                if not inside(j):
+                    break
+            j += direction
+    steps_in = [j for j in tried if inside(j)]
+    latency_half = (max(best - min(steps_in), max(steps_in) - best) + 0.5) * step
+    if misfitting:  # the whole grid
+        latency_half = (max(best, grid - best) + 0.5) * step
     p = len(names)
     values = dict(zip(names, (result.x[:p] * problem.scale).tolist()))
     values["latency"] = problem.base.latency
     fitted = problem.params(result.x)
     half, corr = _uncertainty(result, problem)
     unidentified = _unidentified(names, values, half, corr)
-    data = result.fun[: len(result.fun) - len(problem.penalty)]  # the logs' rows, counts
+    if best in (0, grid) and grid > 0:  # the least cost on an end: the truth may lie past it
+        unidentified.append(
+            f"latency (at the end of its grid, {values['latency'] * 1e3:g} ms: the rig's delay "
+            "may lie beyond it)"
+        )
     train_rms = float(np.sqrt(np.mean(data**2)))
     if validation:
         val = residual(validation, fitted, fit_offsets(validation, fitted))
@@ -629,7 +653,7 @@ def fit(
         structure,
         names,
         values,
-        dict(zip(names, half.tolist())),
+        {**dict(zip(names, half.tolist())), "latency": latency_half},
         corr,
         train_rms,
         float(np.sqrt(np.mean(val**2))),
