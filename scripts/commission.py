@@ -14,8 +14,8 @@ Steps, each PASS or FAIL with what to do; the first FAIL stops the run (motor at
    logged under rigs/NAME-chirpK.csv;
 7. the fit: scripts/identify.py's fit of those logs (the Coulomb structure, and the whole
    menu when it misses), written to rigs/NAME.toml, which --params rigs/NAME.toml then gives
-   every script. A fit that leaves more than the misfit gate (3 quantisation floors) is a
-   FAIL: the twin would not be this rig.
+   every script. A best fit past 50 quantisation floors is a FAIL (the twin would not be this
+   rig); past 3 it passes with the misfit warning on screen.
 """
 
 from __future__ import annotations
@@ -153,8 +153,9 @@ def _excite_once_more_if_lost(port: str, params, args, k: int, folder: Path) -> 
 
 def _fit(paths: list[Path], params, out: Path, structures) -> None:
     """Step 7 (twin.identify.fit_menu): Coulomb, and the whole menu when it misses. The fit is
-    written either way; past the misfit gate it is a FAIL (exit 1) with what to try."""
-    from twin.fit_report import choose, misfit, to_toml
+    written either way; past FAIL_FLOORS it is a FAIL (exit 1) with what to try, past the
+    misfit gate a PASS with the warning."""
+    from twin.fit_report import FAIL_FLOORS, QUANTISATION_FLOOR, choose, misfit, to_toml
     from twin.identify import RigLog, fit_menu, split
 
     def escalate(coulomb) -> None:
@@ -179,10 +180,17 @@ def _fit(paths: list[Path], params, out: Path, structures) -> None:
     )
     if result.unidentified:
         _say(f"not identified by these logs: {'; '.join(result.unidentified)}")
-    if warning := misfit(result):
+    warning = misfit(result)
+    if warning and result.validation_rms > FAIL_FLOORS * QUANTISATION_FLOOR:
         _say(f"[FAIL] {summary}")
         fail(f"{warning}. The fit is in {out} to look at; do not use it as this rig's twin")
     _say(f"[PASS] {summary}")
+    if warning:  # under the fail bar: timing jitter, or a small law outside the menu
+        _say(
+            f"WARNING: {warning}. Below {FAIL_FLOORS:g}x it passes (a real-time line's timing "
+            "jitter alone leaves up to ~30x); check the fit on a held-out log with "
+            "scripts/compare.py"
+        )
     _say(f"wrote {out}: use it with --params {out}")
 
 

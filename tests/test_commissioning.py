@@ -147,7 +147,8 @@ RIPPLED = tuple(0.5 * (-1) ** k for k in range(49))
 def test_the_fit_step_fails_a_fit_past_the_misfit_gate(tmp_path, rack, verdict, code):
     """commission.py --refit (step 7 alone) on chirp logs of a twin with hidden drive and
     friction: in-menu physics passes; a rippled rack, which no structure of the menu has,
-    makes Coulomb miss, the menu is tried, and the best is still past the gate: FAIL on
+    makes Coulomb miss, the menu is tried, and the best is still past the fail bar (147 floors
+    against twin.fit_report.FAIL_FLOORS, 50): FAIL on
     screen, exit 1, and the TOML written to look at. (The menu is cut to Coulomb and direction
     to save the test time: each structure of it misses a ripple alike.)"""
     from tests.common import run_script

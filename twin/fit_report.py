@@ -69,6 +69,14 @@ PARSIMONY = 0.02
 MISFIT_FLOORS = 3.0
 
 
+#: Commissioning fails a best fit past this many quantisation floors: it is not this rig's
+#: twin. Physics inside the menu, on logs of a real-time line with its timing jitter, left
+#: 8-29 floors (emulator logs over a pty; 10 in this project's end-to-end run), physics outside
+#: it 147-1479 (a rippled rack, a gain by direction). Between MISFIT_FLOORS and this the fit
+#: passes with the misfit warning on screen.
+FAIL_FLOORS = 50.0
+
+
 def misfit(best: Fit) -> str | None:
     """What to say when even the best structure leaves far more than the floor, else None."""
     ratio = best.validation_rms / QUANTISATION_FLOOR

@@ -29,8 +29,11 @@ friction set every physics step), which a residual function reproduces in a few 
 scipy gives the Jacobian for the intervals.
 
 Model structures (STRUCTURES): ``coulomb`` (C1, C2, F_c), ``deadband`` (+ drive_deadband),
-``stribeck`` (+ stribeck_friction, stribeck_velocity) and ``hinge`` (+ rod_damping); ``rod``
-adds rod_mass and rod_length to any. Each is fitted on the training logs and scored on the
+``stribeck`` (+ stribeck_friction, stribeck_velocity), ``hinge`` (+ rod_damping),
+``direction`` (+ reverse_gain_ratio) and ``rack`` (C1, C2 and the rack's friction as a map along
+the rail, rack_friction_map, in place of one level; fitted only when named); ``rod`` adds
+rod_mass and rod_length to any. The latency's interval is the profile of the cost over the
+physics-step grid. Each is fitted on the training logs and scored on the
 validation logs, whose starts are fitted with the parameters held. The result is a
 twin.fit_report.Fit; twin.fit_report chooses between structures (the simpler of two that score
 within 2 %) and writes the TOML."""
