@@ -413,6 +413,10 @@ class _Problem:
             self._cache = (key, [_residual_of(g, r) for g, r in zip(self.logs, replays)])
         return self._cache[1]
 
+    def data_rows(self, fun: np.ndarray) -> np.ndarray:
+        """The logs' rows (counts) of a residual :meth:`fun` gave, without the penalty rows."""
+        return fun[: len(fun) - len(self.penalty)]
+
     def fun(self, z: np.ndarray) -> np.ndarray:
         """The residual (counts) of every training log, then the map's penalty rows."""
         return np.concatenate([*self._pieces(z), self.penalty @ z])
@@ -518,7 +522,7 @@ def _uncertainty(result, problem: _Problem) -> tuple[np.ndarray, np.ndarray]:
     """The 95 % half-widths and the correlations of the model parameters of a solved
     ``problem`` (the start offsets are in the Jacobian, and out of the result)."""
     p = len(problem.names)
-    data = result.fun[: len(result.fun) - len(problem.penalty)]  # the logs' rows
+    data = problem.data_rows(result.fun)  # the logs' rows
     sigma2 = float(np.sum(data**2)) / max(len(data) - len(result.x), 1)
     unscale = np.concatenate([1.0 / problem.scale, np.ones(len(result.x) - p)])
     J = result.jac * unscale  # d residual / d parameter (physical units; offsets in counts)
@@ -620,7 +624,7 @@ def fit(
     # The latency's interval, from the profile of the cost over the grid (each latency fitted
     # anew): the latencies whose cost is within chi2(1, 95 %) = 3.84 variances of the least.
     # The walk goes on while a neighbour is inside, so both ends of the interval are seen.
-    data = result.fun[: len(result.fun) - len(problem.penalty)]
+    data = problem.data_rows(result.fun)
     variance = float(np.sum(data**2)) / max(len(data) - len(result.x), 1)
     inside = lambda j: 2 * (tried[j][0].cost - result.cost) <= 3.84 * variance  # noqa: E731
     misfitting = np.sqrt(np.mean(data**2)) > MISFIT_FLOORS * QUANTISATION_FLOOR

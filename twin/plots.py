@@ -50,9 +50,14 @@ def plot_run(log: dict[str, np.ndarray], params: Params, path: str | Path, title
     ax_m.set_ylim(-0.5, len(MODE_LEVELS) - 0.5)
     ax_m.set_ylabel("mode")
     ax_m.set_xlabel("t [s]")
+    fig.suptitle(title)
+    return _save(fig, axes, path)
+
+
+def _save(fig, axes, path: str | Path) -> Path:
+    """Grid every panel, lay the figure out and write it as a PNG at ``path``; return it."""
     for ax in axes:
         ax.grid(alpha=0.3)
-    fig.suptitle(title)
     fig.tight_layout()
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -106,12 +111,5 @@ def plot_fit(
     ax_p.set_ylabel("cart residual [counts]")
     for ax in (ax_x, ax_th, ax_r):
         ax.set_xlim(t[0], t[-1])
-    for ax in axes:
-        ax.grid(alpha=0.3)
     fig.suptitle(f"{title}\n{name}", fontsize=10)
-    fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=90)
-    plt.close(fig)
-    return path
+    return _save(fig, axes, path)
