@@ -239,24 +239,26 @@ def map_start(logs: Sequence[RigLog], params: Params, latency: float, knots: int
     return out
 
 
-def _schedule(log: RigLog, params: Params, dt: float) -> tuple[list[tuple[float, int]], list[int]]:
-    """How :func:`simulate_many` replays ``log``: the segments (volts, physics steps) in order,
-    and the number of steps done at each logged sample. On the log's own time base: a rig's
-    periods are not all 20 ms, and a command acts from its sample's time plus the latency
-    until the next command does. The steps to a time are counted on MuJoCo's own clock (its
-    time advances by ``dt`` a step, rounding included), as SimRig.step_to counts them."""
+def _schedule(log: RigLog, params: Params, dt: float) -> tuple[np.ndarray, np.ndarray, list[int]]:
+    """How :func:`simulate_many` replays ``log``: the segments in order (their volts, and their
+    physics steps), and the number of steps done at each logged sample. On the log's own time
+    base: a rig's periods are not all 20 ms, and a command acts from its sample's time plus the
+    latency until the next command does. The steps to a time are counted on MuJoCo's own clock
+    (its time advances by ``dt`` a step, rounding included, as SimRig.step_to counts them):
+    ``clocks[n]`` is that clock after n steps, a sequential sum as MuJoCo's."""
     times = np.append(log.t, log.t[-1] + params.control_period).tolist()
     volts = motor_volts(np.asarray(log.u, float), params).tolist()
-    clock, done, acting = 0.0, 0, 0.0
-    segments, at_sample = [], []
+    end = times[-1] + max(params.latency, 0.0)
+    clocks = np.concatenate([[0.0], np.cumsum(np.full(int(end / dt) + 2, dt))]).tolist()
+    done, acting = 0, 0.0
+    seg_volts, seg_steps, at_sample = [], [], []
 
     def run_to(t: float, v: float) -> None:
-        nonlocal clock, done
-        behind = int((t - clock) / dt + 1e-9)
+        nonlocal done
+        behind = int((t - clocks[done]) / dt + 1e-9)
         if behind > 0:
-            segments.append((v, behind))
-            for _ in range(behind):
-                clock += dt
+            seg_volts.append(v)
+            seg_steps.append(behind)
             done += behind
 
     for k, v in enumerate(volts):
@@ -264,7 +266,7 @@ def _schedule(log: RigLog, params: Params, dt: float) -> tuple[list[tuple[float,
         run_to(times[k] + params.latency, acting)
         acting = v
         run_to(times[k + 1], acting)
-    return segments, at_sample
+    return np.asarray(seg_volts, float), np.asarray(seg_steps, int), at_sample
 
 
 def simulate_many(jobs, nthread: int = 2) -> list[tuple[np.ndarray, np.ndarray]]:
@@ -297,21 +299,18 @@ def _counts(xs: np.ndarray, ths: np.ndarray, params: Params) -> tuple[np.ndarray
 
 def _on_rollout(plain: list, nthread: int, out: list) -> None:
     schedules = [_schedule(log, p, model.opt.timestep) for _, log, p, _, model in plain]
-    nstep = max(sum(n for _, n in segments) for segments, _ in schedules)
+    nstep = max(int(steps.sum()) for _, steps, _ in schedules)
     control = np.zeros((len(plain), max(nstep, 1), 1))
     states = []
-    for i, ((segments, _), (_, _, _, init, model)) in enumerate(zip(schedules, plain)):
-        start = 0
-        for volts, steps in segments:
-            control[i, start : start + steps, 0] = volts
-            start += steps
+    for i, ((volts, steps, _), (_, _, _, init, model)) in enumerate(zip(schedules, plain)):
+        control[i, : steps.sum(), 0] = np.repeat(volts, steps)
         states.append(_full_state(model, mujoco.MjData(model), init))
     initial = np.stack(states)
     result = np.zeros((len(plain), control.shape[1], initial.shape[1]))
     with rollout.Rollout(nthread=nthread) as pool:
         models = [model for *_, model in plain]
         rollout_models(pool, models, {}, nthread, initial, control, result)
-    for i, ((_, at_sample), (j, _, params, _, _)) in enumerate(zip(schedules, plain)):
+    for i, ((*_, at_sample), (j, _, params, _, _)) in enumerate(zip(schedules, plain)):
         every = np.concatenate([initial[i : i + 1], result[i]])  # the state after n steps
         rows = every[np.asarray(at_sample)]
         out[j] = _counts(rows[:, S_X], rows[:, S_TH], params)
