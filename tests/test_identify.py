@@ -281,3 +281,23 @@ def test_a_batch_of_replays_gives_the_bits_of_each_replay_on_its_own_simrig():
         ref_x, ref_th = _replay_on_simrig(glog, q, (x0, 0.0, th0 + 2 * math.pi * (th0 < 0), 0.0))
         assert np.array_equal(xs, ref_x) and np.array_equal(ths, ref_th)
         assert np.ptp(xs) > 10  # the cart travelled (counts): the laws acted
+
+
+def test_a_first_reading_that_noise_moved_by_two_counts_does_not_bias_the_fit():
+    """Sensor noise of half a count moves a log's first reading by up to 2 counts now and
+    then (the fit starts each replay from it, within twin.identify.START_OFFSET). With the
+    start held to 1 count, such a log settled 2 ms off in latency with C1 3 % off."""
+    truth = Params().replace(**HIDDEN)
+    logs = []
+    for seed in (0, 1, 2):
+        _, log = run_scenario("chirp", truth, seed, duration=6.0)
+        g = RigLog.from_arrays(f"chirp{seed}", log.arrays())
+        if seed == 0:  # cart and rod: the first reading only
+            g.x_counts[0] -= 1.7
+            g.theta_counts[0] += 1.6
+        logs.append(g)
+    train, validation = split(logs)
+    result = fit(train, validation, Params(), "coulomb")
+    assert result.values["latency"] == HIDDEN["latency"]
+    for name in ("motor_gain", "motor_damping", "cart_friction"):
+        assert result.values[name] == pytest.approx(HIDDEN[name], rel=0.01), name
