@@ -8,6 +8,8 @@ the tests run them in virtual time against the emulator as well as in real time.
 
 from __future__ import annotations
 
+import math
+
 import statistics
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -174,18 +176,26 @@ def wait_still(
     """Return once the rod's count has stayed within a count for ``still`` s.
 
     Raises:
-        RuntimeError: the rod did not come to rest within ``timeout`` s (steady it by hand).
+        RuntimeError: the rod did not come to rest within ``timeout`` s (steady it by hand);
+            the message gives the swing seen over the last ``still`` s, in counts and degrees.
     """
     t0 = clock.now()
     calm_since, last = clock.now(), rig.read().theta_counts
+    recent: list[tuple[float, int]] = []
     while clock.now() - calm_since < still:
         if clock.now() - t0 > timeout:
+            counts = [c for t, c in recent if t >= clock.now() - still] or [last]
+            swing = max(counts) - min(counts)
+            degrees = math.degrees(swing * rig.params.theta_resolution)
             raise RuntimeError(
-                f"the rod did not come to rest within {timeout:g} s; steady it by hand and "
-                "run again"
+                f"the rod did not come to rest within {timeout:g} s (it still swings by "
+                f"{swing} counts, {degrees:.2g} deg, over {still:g} s); steady it by hand and "
+                "run again. An emulated rig's hinge has no friction unless given some: start "
+                "scripts/emulate_rig.py with --set rod_damping=0.002, as a real bearing"
             )
         clock.sleep_until(clock.now() + 0.05)
         now = rig.read().theta_counts
+        recent = [(t, c) for t, c in recent if t >= clock.now() - still] + [(clock.now(), now)]
         if abs(now - last) > 1:
             calm_since, last = clock.now(), now
 

@@ -174,3 +174,30 @@ def test_the_fit_step_fails_a_fit_past_the_misfit_gate(tmp_path, rack, verdict, 
     if code:
         assert "fitting the other structures" in r.stdout
         assert "quantisation floor" in r.stderr and "do not use it" in r.stderr
+
+
+def test_a_rod_that_never_settles_is_a_fail_that_says_how_far_it_swings_and_what_to_do():
+    """The emulator's hinge, as the twin's, has no friction by default: after one chirp the
+    rod swings on for ever, and the second excitation gives up after 60 s with the swing it
+    saw and the fix; with a bearing's damping, the same excitations follow one another."""
+    from controller.runlog import RunLog
+
+    def two_chirps(params) -> str:
+        link = VirtualLink(Mcu(params, (0.0, 0.0, math.pi, 0.0), 0, parse_faults("")))
+        for k in range(2):
+            link.open()
+            rig = SerialRig(link, params, clock=link)
+            rig.connect()
+            try:
+                steps.excite(rig, params, 4.0, k, RunLog(None), clock=link)
+            except RuntimeError as exc:
+                return str(exc)
+            finally:
+                rig.close()
+        return "both ran"
+
+    said = two_chirps(P)
+    assert "did not come to rest within 60 s" in said and "rod_damping=0.002" in said, said
+    swing = int(said.split("swings by ")[1].split(" counts")[0])
+    assert swing > 10, said  # counts over the last second: the chirp's swing, undamped
+    assert two_chirps(P.replace(rod_damping=0.002)) == "both ran"
