@@ -9,14 +9,26 @@ from __future__ import annotations
 from collections import deque
 from collections.abc import Callable
 
+from controller.encoder import rail_counts
+from controller.params import Params
 from hardware import protocol as P
 from hardware.protocol import Fault, Frame, MsgType, Status
 
+#: Counts past an end stop's count before END_OF_TRAVEL latches (hardware/PROTOCOL.md D9): the
+#: count passes the stop's only when an impact compresses the stop or the encoder slipped.
+END_MARGIN_COUNTS = 20
 #: A command gap of this long (s) or more, while armed, latches WATCHDOG.
 WATCHDOG_S = 0.100
 #: The 11th rejected frame less than STORM_WINDOW_S after the first of them latches a storm.
 STORM_FRAMES = 10
 STORM_WINDOW_S = 1.0
+
+
+def travel_limit_counts(params: Params) -> int:
+    """|cart count| beyond which the MCU latches END_OF_TRAVEL: the end stop's count
+    (controller.encoder.rail_counts) plus END_MARGIN_COUNTS. The C firmware gets it through
+    the generated header (hardware/fw_header.py)."""
+    return rail_counts(params) + END_MARGIN_COUNTS
 
 
 class Firmware:

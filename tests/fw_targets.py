@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import ctypes
 import fcntl
-import math
 import os
 import shutil
 import subprocess
@@ -23,10 +22,10 @@ import pytest
 from controller.params import Params
 from hardware import protocol as P
 from hardware.emulator import Mcu
-from hardware.firmware import Firmware
+from hardware.firmware import Firmware, travel_limit_counts
 
 PARAMS = Params()
-X_LIMIT = math.ceil(PARAMS.x_limit / PARAMS.x_resolution) + 20  # 4475 counts
+X_LIMIT = travel_limit_counts(PARAMS)  # 4475 counts
 TICK_S = 0.0005
 #: Line errors a received byte can carry (fwsim.c's LINE_*).
 FRAMING, OVERRUN = 1, 2
@@ -183,7 +182,8 @@ class EmulatorTarget(Target):
 
 
 def make(args: list[str]) -> None:
-    """Build hardware/firmware targets, or skip (fail under CI) without the toolchain."""
+    """Build hardware/firmware targets, or skip (fail under CI) without the toolchain.
+    ``args`` may set make's variables too (``BUILD=DIR``, ``PARAMS=FILE.toml``)."""
     need = ["make", "gcc"] + (["avr-gcc"] if "all" in args or "sim" in args else [])
     missing = [tool for tool in need if shutil.which(tool) is None]
     if missing:
@@ -284,7 +284,8 @@ class AvrTarget(Target):
     decodes_encoders = True
     reply_s = 0.0045  # 7-byte request in, 21-byte reply out, at simavr's 11 bits a byte
 
-    def __init__(self) -> None:
+    def __init__(self, elf: str | None = None) -> None:
+        """``elf``: a firmware built elsewhere (default: hardware/firmware/build's, built)."""
         super().__init__()
         make(["all", "sim"])
         from hardware.emulator import avr
@@ -293,7 +294,7 @@ class AvrTarget(Target):
         self.lib = avr._library()
         with avr._quiet_stdout():
             self.sim = self.lib.fwsim_new(
-                os.path.join(BUILD, "rig.elf").encode(), avr.F_CPU, 115200
+                (elf or os.path.join(BUILD, "rig.elf")).encode(), avr.F_CPU, 115200
             )
         assert self.sim
         self.lib.fwsim_paint_stack(self.sim, avr._symbol(avr.DEFAULT_ELF, "__bss_end"))

@@ -95,6 +95,25 @@ def test_D4_D7_the_watchdog_trips_on_time_with_requests_in_flight(mcu, n):
     assert not mcu.request(P.state_request(201)).fields()[3] & Status.ARMED
 
 
+def test_D4_D7_under_a_flood_the_watchdog_trips_on_time_whatever_the_phase(mcu):
+    """The flood above, from 12 start times spread over the safety tick's period: where the
+    tick falls against the frames' hold-offs must not matter. (The ELF met the bar at the one
+    phase above, and was up to 4.1 ms late at others: simavr drops an interrupt raised while
+    masked, and the tick fell in the hold-offs period after period.)"""
+    late = []
+    for k in range(12):
+        mcu.wait(0.000053 * k)
+        armed(mcu)
+        command = P.motor_command(2, 200)
+        t_cmd = mcu.now + mcu.wire_s(len(command))
+        mcu.request(command)
+        watch(mcu, 0, t_cmd + 0.2, flood=True, stop=lambda: not mcu.duty)
+        late.append(round(1e3 * (mcu.now - t_cmd - WATCHDOG_S), 2))
+        mcu.wait(mcu.queued_s() + 0.03)
+        mcu.replies()
+    assert max(late) <= 1.0 + 1e3 * STEP_S and min(late) >= 0, f"ms past 100 ms: {late}"
+
+
 # --- D9: the end of travel under traffic ----------------------------------------------------
 def _drive_past_the_end(mcu) -> None:
     if isinstance(mcu, AvrTarget):  # edge by edge, 13.6 us apart

@@ -45,9 +45,9 @@ def reference_replies(stream: bytes, sample) -> tuple[bytes, Firmware]:
 
 
 def _x_limit() -> int:
-    import math
+    from hardware.firmware import travel_limit_counts
 
-    return math.ceil(PARAMS.x_limit / PARAMS.x_resolution) + 20
+    return travel_limit_counts(PARAMS)
 
 
 def emulator_replies(stream: bytes) -> tuple[bytes, Mcu]:

@@ -6,7 +6,7 @@ from __future__ import annotations
 import pytest
 
 from controller.params import Params
-from controller.encoder import rail_counts
+from hardware.firmware import travel_limit_counts
 from hardware.protocol import Fault
 from hardware.serial_rig import SerialRig
 
@@ -21,7 +21,7 @@ def test_the_rig_answers_disarmed_and_reads_counts(port):
     with SerialRig(port, Params()) as rig:
         first = rig.read()
         second = rig.read()
-        assert abs(first.x_counts) <= rail_counts(Params()) + 20, "the cart reads off the rail"
+        assert abs(first.x_counts) <= travel_limit_counts(Params()), "the cart reads off the rail"
         assert second.t_us != first.t_us, "the MCU clock should advance between samples"
         assert rig.last_faults == Fault(0)
 

@@ -18,6 +18,7 @@ from __future__ import annotations
 import contextlib
 import ctypes
 import os
+import struct
 import subprocess
 import sys
 from collections.abc import Callable, Sequence
@@ -116,26 +117,52 @@ def _symbol(elf: Path, name: str) -> int:
     raise RuntimeError(f"{elf} has no symbol {name!r}; is it the rig's firmware?")
 
 
-class _FirmwareView:
-    """The firmware's state as it sits in SRAM: the first members of fw_state (fw_core.h)."""
+def _initial_bytes(elf: Path, name: str, size: int) -> bytes:
+    """The first ``size`` bytes a constant of the ELF's data holds at start-up: read from the
+    file's ``.data`` section (ELF32, little-endian, as avr-gcc writes it)."""
+    blob = elf.read_bytes()
+    if blob[:4] != b"\x7fELF" or blob[4] != 1:
+        raise RuntimeError(f"{elf} is not a 32-bit ELF; is it the rig's firmware?")
+    (shoff,) = struct.unpack_from("<I", blob, 0x20)
+    shentsize, shnum, shstrndx = struct.unpack_from("<HHH", blob, 0x2E)
 
-    def __init__(self, lib, sim, address: int) -> None:
+    def section(i: int) -> tuple[int, int, int, int]:  # name, address, file offset, size
+        name_at, _, _, addr, offset, length = struct.unpack_from("<6I", blob, shoff + i * shentsize)
+        return name_at, addr, offset, length
+
+    names_at = section(shstrndx)[2]
+    address = _symbol(elf, name) | 0x800000  # the data space, as the ELF addresses it
+    for i in range(shnum):
+        name_at, addr, offset, length = section(i)
+        title = blob[names_at + name_at : blob.index(b"\0", names_at + name_at)]
+        if title == b".data" and addr <= address < addr + length:
+            start = offset + address - addr
+            return blob[start : start + size]
+    raise RuntimeError(f"{elf}: {name!r} is not in its .data section")
+
+
+class _FirmwareView:
+    """The firmware's state as it sits in SRAM: members of fw_state (fw_core.h), at the offsets
+    the firmware's own build put them (its ``fw_state_layout``: armed, faults, duty)."""
+
+    def __init__(self, lib, sim, address: int, layout: bytes) -> None:
         self._lib, self._sim, self._at = lib, sim, address
+        self._armed, self._faults, self._duty = layout
 
     def _byte(self, offset: int) -> int:
         return self._lib.fwsim_peek(self._sim, self._at + offset)
 
     @property
     def armed(self) -> bool:
-        return bool(self._byte(0))
+        return bool(self._byte(self._armed))
 
     @property
     def faults(self) -> Fault:
-        return Fault(self._byte(2))
+        return Fault(self._byte(self._faults))
 
     @property
     def duty(self) -> int:
-        raw = self._byte(3) | self._byte(4) << 8
+        raw = self._byte(self._duty) | self._byte(self._duty + 1) << 8
         return raw - 0x10000 if raw & 0x8000 else raw
 
 
@@ -187,7 +214,8 @@ class AvrMcu(Mcu):
             self.sim = self.lib.fwsim_new(str(self.elf).encode(), F_CPU, 115200)
         if not self.sim:
             raise RuntimeError(f"simavr could not load {self.elf} as an ATmega16 ELF")
-        return _FirmwareView(self.lib, self.sim, _symbol(self.elf, "state"))
+        layout = _initial_bytes(self.elf, "fw_state_layout", 3)
+        return _FirmwareView(self.lib, self.sim, _symbol(self.elf, "state"), layout)
 
     def __del__(self) -> None:
         if getattr(self, "sim", None):

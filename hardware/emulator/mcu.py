@@ -12,10 +12,9 @@ from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 
-from controller import encoder
 from controller.params import Params
 from hardware import protocol as P
-from hardware.firmware import Firmware
+from hardware.firmware import Firmware, travel_limit_counts
 from hardware.emulator.faults import FaultInjector, FaultPlan, parse_faults
 from hardware.protocol import Fault
 
@@ -131,7 +130,7 @@ class Mcu:
     def _make_firmware(self):
         """The firmware duties: the Python model (hardware/firmware.py)."""
         p = self.params
-        return Firmware(p.pwm_levels, encoder.rail_counts(p) + 20, self._sample, self.on_event)
+        return Firmware(p.pwm_levels, travel_limit_counts(p), self._sample, self.on_event)
 
     def _scheduled_faults(self, now: float) -> None:
         """The unplug, latch and reboot of the fault plan, each once, when its time comes."""

@@ -1,6 +1,9 @@
 # The rig's firmware: `make` builds build/rig.elf and build/rig.hex for the ATmega16 and
 # prints avr-size; `make host` builds the same protocol core for this PC (build/libfwcore.so,
 # used by the tests); `make sim` builds the simavr harness (build/libfwsim.so).
+# The rig's numbers (travel limit, PWM levels, watchdog) come from controller/params.py through
+# build/fw_params.h, which hardware/fw_header.py writes (Python with numpy; the project need
+# not be installed). `make PARAMS=rigs/lab.toml` builds for a rig of other parameters.
 MCU     ?= atmega16
 F_CPU   ?= 14745600UL
 BUILD   ?= build
@@ -9,15 +12,24 @@ CC      ?= gcc
 AVRFLAGS = -mmcu=$(MCU) -DF_CPU=$(F_CPU) -Os -std=gnu99 -Wall -Wextra -Werror \
            -ffunction-sections -fdata-sections -Wl,--gc-sections
 HOSTFLAGS = -O2 -std=gnu99 -Wall -Wextra -Werror -fPIC -shared
+PYTHON  ?= python3
+PARAMS  ?=
+ROOT    := $(abspath ../..)
+HEADER   = $(BUILD)/fw_params.h
 
-.PHONY: all host sim size clean
+.PHONY: all host sim size clean FORCE
 all: $(BUILD)/rig.elf $(BUILD)/rig.hex size
 
 $(BUILD):
 	mkdir -p $(BUILD)
 
-$(BUILD)/rig.elf: main.c fw_core.c fw_core.h | $(BUILD)
-	$(AVRCC) $(AVRFLAGS) -o $@ main.c fw_core.c
+# Always asked for; rewritten (and so a rebuild) only when its text changes.
+$(HEADER): FORCE | $(BUILD)
+	cd $(ROOT) && PYTHONPATH=$(ROOT) $(PYTHON) -m hardware.fw_header $(abspath $@) \
+	    $(if $(PARAMS),--params $(abspath $(PARAMS)))
+
+$(BUILD)/rig.elf: main.c fw_core.c fw_core.h $(HEADER) | $(BUILD)
+	$(AVRCC) $(AVRFLAGS) -I$(BUILD) -Wl,-u,fw_state_layout -o $@ main.c fw_core.c
 
 $(BUILD)/rig.hex: $(BUILD)/rig.elf
 	avr-objcopy -O ihex -R .eeprom $< $@
@@ -27,8 +39,8 @@ size: $(BUILD)/rig.elf
 
 host: $(BUILD)/libfwcore.so
 
-$(BUILD)/libfwcore.so: fw_core.c fw_core.h | $(BUILD)
-	$(CC) $(HOSTFLAGS) -o $@ fw_core.c
+$(BUILD)/libfwcore.so: fw_core.c fw_core.h $(HEADER) | $(BUILD)
+	$(CC) $(HOSTFLAGS) -I$(BUILD) -o $@ fw_core.c
 
 sim: $(BUILD)/libfwsim.so
 

@@ -7,15 +7,14 @@
 
 #include <stdint.h>
 
+#include "fw_params.h"  /* generated from controller/params.py: FW_X_LIMIT_COUNTS, ... */
+
 #define FW_VERSION_BYTE 1      /* the frame's version byte (v1 framing) */
 #define FW_PROTOCOL_MINOR 1    /* v1.1, reported by VERSION_REPLY */
 #define FW_MAX_DECODED 19      /* version + type + seq + 14 payload + CRC */
 #define FW_MAX_ENCODED 20      /* COBS adds one byte; the 0x00 delimiter is not counted */
 #define FW_MAX_REPLY 21        /* encoded reply with its delimiter */
 
-#define FW_WATCHDOG_US 100000UL
-#define FW_STORM_FRAMES 10     /* more than this many rejected frames within 1 s: a storm */
-#define FW_STORM_WINDOW_US 1000000UL
 
 enum { MSG_STATE_REQUEST = 0x01, MSG_MOTOR_COMMAND = 0x02, MSG_ARM = 0x03, MSG_DISARM = 0x04,
        MSG_VERSION_REQUEST = 0x05, MSG_STATE_REPLY = 0x81, MSG_ACK = 0x82,

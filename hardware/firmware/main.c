@@ -16,7 +16,8 @@
  *                            cut at once. Its vector outranks the USART's, so a busy line
  *                            cannot hold it pending; it runs with interrupts enabled, so the
  *                            encoders keep priority; the main loop holds it off only while it
- *                            handles one frame's 0x00.
+ *                            handles one frame's 0x00, and runs a tick that came due meanwhile
+ *                            itself at the hold's end.
  *   USART RX                 bytes into a ring with their line errors; the counts and clock at
  *                            each frame's 0x00 (T1), so the sample does not wait for the loop.
  *   USART UDRE               transmission from a ring; a reply that does not fit is lost (D11).
@@ -25,6 +26,8 @@
  *   main loop                one received byte a pass; the hardware WDT (30 ms) is kicked once a
  *                            pass and only if the safety tick has run since the last kick.
  */
+#include <stddef.h>
+
 #include <avr/interrupt.h>
 #include <avr/io.h>
 #include <avr/wdt.h>
@@ -37,8 +40,6 @@
 #endif
 #define BAUD 115200UL
 #define UBRR_VALUE ((F_CPU / (16UL * BAUD)) - 1)
-#define PWM_LEVELS 255
-#define X_LIMIT_COUNTS 4475   /* 0.486 m / 0.1091 mm + 20 */
 #define RX_RING 64            /* bytes; a power of two */
 #define TX_RING 128           /* bytes; a power of two */
 #define STAMPS 8              /* frames ended but not yet handled */
@@ -73,6 +74,10 @@ static int16_t applied = 0x7FFF;               /* the duty drive() last set (non
 static int32_t current_x, current_theta;       /* the sample of the frame being handled */
 static uint32_t current_t_us;
 static fw_state state;
+/* Where a simulator finds the state's members in SRAM (hardware/emulator/avr.py reads this from
+ * the ELF: the layout is this compiler's, not a copy). Kept by the linker's -u. */
+const uint8_t fw_state_layout[3] = {offsetof(fw_state, armed), offsetof(fw_state, faults),
+                                    offsetof(fw_state, duty)};
 
 /* x2 decoding of both encoders from one read of PIND, with the last levels of A kept: whichever
  * encoder's edge entered, the read decodes both, so coincident edges wait for nobody, and an
@@ -283,8 +288,9 @@ ISR(TIMER2_OVF_vect)
     TIMSK &= (uint8_t)~_BV(TOIE2);
 }
 
-/* The safety tick, every 625 us whatever the traffic. */
-ISR(TIMER1_COMPB_vect, ISR_NOBLOCK)
+/* The safety tick's work, every 625 us whatever the traffic: from its interrupt, or from
+ * handle_byte when it came due while held off. */
+static void safety_tick(void)
 {
     static uint8_t busy;
     if (busy)
@@ -301,6 +307,8 @@ ISR(TIMER1_COMPB_vect, ISR_NOBLOCK)
     ticked = 1;
     busy = 0;
 }
+
+ISR(TIMER1_COMPB_vect, ISR_NOBLOCK) { safety_tick(); }
 
 /* Handle one received byte. A 0x00 is handled with the safety tick held off, so the tick never
  * sees (or makes) half a change of the armed state, the duty or the storm window. */
@@ -327,7 +335,19 @@ static void handle_byte(void)
     }
     uint8_t n = fw_rx_byte(&state, 0, current_t_us, reply);
     drive(state.duty);
-    ATOMIC_BLOCK(ATOMIC_RESTORESTATE) { TIMSK |= _BV(OCIE1B); }
+    uint8_t due = 0;
+    ATOMIC_BLOCK(ATOMIC_RESTORESTATE) {
+        TIMSK |= _BV(OCIE1B);
+        /* A tick that came due while held off runs here, at once, rather than by its pending
+         * flag: simavr drops an interrupt raised while masked, and under a flood of frames
+         * the tick then fell in the hold-offs period after period (the watchdog 4 ms late). */
+        if (TIFR & _BV(OCF1B)) {
+            TIFR = _BV(OCF1B);
+            due = 1;
+        }
+    }
+    if (due)
+        safety_tick();
     if (n)
         send(reply, n);
 }
@@ -357,7 +377,7 @@ static void setup(void)
     UBRRL = (uint8_t)UBRR_VALUE;
     UCSRB = _BV(RXEN) | _BV(TXEN) | _BV(RXCIE);
     UCSRC = _BV(URSEL) | _BV(UCSZ1) | _BV(UCSZ0);  /* 8N1 */
-    fw_init(&state, X_LIMIT_COUNTS, PWM_LEVELS, sample);
+    fw_init(&state, FW_X_LIMIT_COUNTS, FW_PWM_LEVELS, sample);
     drive(0);
     sei();
 }

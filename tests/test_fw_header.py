@@ -1,0 +1,64 @@
+"""The firmware's numbers come from controller/params.py through the generated fw_params.h
+(hardware/fw_header.py): the header the build holds says what the parameters say, and a rig
+of another rail length gets an ELF whose travel limit, under simavr, is that rail's."""
+
+from __future__ import annotations
+
+import math
+import re
+from pathlib import Path
+
+from controller.params import Params
+from hardware import protocol as P
+from hardware.firmware import STORM_FRAMES, STORM_WINDOW_S, WATCHDOG_S
+from hardware.fw_header import header
+from hardware.protocol import Fault, Status
+from tests.fw_targets import BUILD, AvrTarget, make
+
+
+def _defines(text: str) -> dict[str, int]:
+    return {m[1]: int(m[2]) for m in re.finditer(r"^#define (FW_\w+) (\d+)(?:UL)?\b", text, re.M)}
+
+
+def _limit(params: Params) -> int:
+    """hardware/PROTOCOL.md D9: the half travel in counts, rounded up, plus 20."""
+    return math.ceil((params.rail_length - params.cart_length) / 2 / params.x_resolution) + 20
+
+
+def test_the_built_header_says_what_the_parameters_say():
+    make(["all"])
+    built = _defines((Path(BUILD) / "fw_params.h").read_text())
+    assert built == _defines(header(Params()))
+    assert built == {
+        "FW_X_LIMIT_COUNTS": 4475,  # the number PROTOCOL.md gives
+        "FW_PWM_LEVELS": Params().pwm_levels,
+        "FW_WATCHDOG_US": round(WATCHDOG_S * 1e6),
+        "FW_STORM_FRAMES": STORM_FRAMES,
+        "FW_STORM_WINDOW_US": round(STORM_WINDOW_S * 1e6),
+    }
+    other = Params().replace(rail_length=0.6, pwm_levels=200)
+    assert _defines(header(other))["FW_X_LIMIT_COUNTS"] == _limit(other) == 2770
+    assert _defines(header(other))["FW_PWM_LEVELS"] == 200
+
+
+def _end_of_travel_at(mcu: AvrTarget, counts: int) -> bool:
+    """Armed at the centre, the cart placed at ``counts``: does the MCU latch END_OF_TRAVEL?"""
+    status, faults, _ = mcu.request(P.arm(1)).fields()
+    assert status & Status.ARMED and faults == 0
+    mcu.set_cart(counts)
+    mcu.wait(0.002)
+    return bool(mcu.request(P.state_request(2)).fields()[4] & Fault.END_OF_TRAVEL)
+
+
+def test_a_shorter_rail_moves_the_elfs_travel_limit_under_simavr(tmp_path):
+    """make PARAMS=short.toml BUILD=...: a 0.6 m rack gives an ELF that latches END_OF_TRAVEL
+    past 2770 counts, not 4475; the default ELF does not latch there."""
+    toml = tmp_path / "short.toml"
+    toml.write_text("rail_length = 0.6\n")
+    build = tmp_path / "build"
+    make([f"BUILD={build}", f"PARAMS={toml}", "all"])
+    assert _defines((build / "fw_params.h").read_text())["FW_X_LIMIT_COUNTS"] == 2770
+    short = str(build / "rig.elf")
+    assert _end_of_travel_at(AvrTarget(short), 2771)
+    assert not _end_of_travel_at(AvrTarget(short), 2770)
+    assert not _end_of_travel_at(AvrTarget(), 2771)  # the default rail: 4475
