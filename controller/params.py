@@ -28,11 +28,13 @@ def _p(
     unit: str,
     source: str,
     lo: float | None = None,
-    hi: float | None = None,
+    hi: float | str | None = None,
     choices: tuple[str, ...] | None = None,
     lo_open: bool = False,
 ) -> Any:
-    """A dataclass field with its unit, source and allowed range as metadata."""
+    """A dataclass field with its unit, source and allowed range as metadata. ``hi`` may name
+    another parameter (or a derived quantity, such as ``x_limit``): the bound then follows it,
+    so that a 36 V rig's excitation may reach 36 V."""
     meta = {
         "unit": unit,
         "source": source,
@@ -140,7 +142,7 @@ class Params:
         "below this voltage; above it the motor sees u - sgn(u) * drive_deadband. 0 (the "
         "paper's eq. 9) turns it off",
         0.0,
-        24.0,
+        "voltage_limit",
     )
     rod_damping: float = _p(
         0.0,
@@ -215,7 +217,7 @@ class Params:
     bryson_u: float = _p(1.0, "V", "paper: R = 1", **POSITIVE)
 
     # --- stiction compensation, eq. (13) -------------------------------------------------
-    dither_amplitude: float = _p(1.5, "V", "paper, eq. (13); 0 turns it off", 0.0, 24.0)
+    dither_amplitude: float = _p(1.5, "V", "paper, eq. (13); 0 turns it off", 0.0, "voltage_limit")
     dither_width: float = _p(20.0, "s^2/m^2", "paper, eq. (13)", 0.0, 1e6)
     compensation: str = _p(
         "dither",
@@ -259,7 +261,7 @@ class Params:
         "this in the direction of its energy term, to overcome the "
         "rack's dry friction",
         0.0,
-        24.0,
+        "voltage_limit",
     )
     centred_x_gain: float = _p(
         5.0, "V/m", "this project, same sweep: the `centred` law's centring term -k x", 0.0, 1000.0
@@ -279,7 +281,7 @@ class Params:
         "assumption: the open-loop excitations (free, chirp, ramp) are capped at this voltage, "
         "and the supervisor's rail braking overrides them near the ends, also on the real rig",
         0.0,
-        24.0,
+        "voltage_limit",
         lo_open=True,
     )
     ramp_peak: float = _p(
@@ -288,7 +290,7 @@ class Params:
         "assumption: the breakaway `ramp` rises to this (capped at excitation_voltage); "
         "raise it for a rig whose static friction needs more than 3 V to break away",
         0.0,
-        24.0,
+        "voltage_limit",
         lo_open=True,
     )
     fallback: str = _p(
@@ -302,7 +304,9 @@ class Params:
     switch_angle: float = _p(0.4, "rad", "paper, section 5: LQR when |theta| < 0.4", **POSITIVE)
 
     # --- rail-end protection (paper section 5) -------------------------------------------
-    brake_zone: float = _p(0.1, "m", "assumption: the last 0.1 m of travel at each end", 0.0, 0.486)
+    brake_zone: float = _p(
+        0.1, "m", "assumption: the last 0.1 m of travel at each end", 0.0, "x_limit"
+    )
     brake_decel: float = _p(
         8.0,
         "m/s^2",
@@ -316,7 +320,7 @@ class Params:
 
     def __post_init__(self) -> None:
         for f in dataclasses.fields(self):
-            _check_field(f, getattr(self, f.name))
+            _check_field(f, getattr(self, f.name), self)
         self._check_combinations()
 
     def _check_combinations(self) -> None:
@@ -380,19 +384,38 @@ class Params:
         return dataclasses.replace(self, **changes)
 
 
-def range_text(meta: Mapping[str, Any]) -> str:
+def upper_bound(meta: Mapping[str, Any], params: Params | None = None) -> float | None:
+    """A field's upper bound as a number: its own, or the value in ``params`` (default: the
+    defaults) of the parameter it names."""
+    hi = meta["hi"]
+    if isinstance(hi, str):
+        try:
+            value = float(getattr(params if params is not None else Params(), hi))
+        except (TypeError, ValueError):  # that parameter is bad itself: its own check says so
+            return None
+        return value if math.isfinite(value) else None
+    return hi
+
+
+def range_text(meta: Mapping[str, Any], params: Params | None = None) -> str:
+    """The allowed range, as ``[lo, hi]`` (``(`` for an open lower end); a bound that names a
+    parameter shows its name, and with ``params`` its value there too."""
     if meta["choices"]:
         return "one of " + ", ".join(meta["choices"])
     lo, hi = meta["lo"], meta["hi"]
+    if isinstance(hi, str) and params is not None:
+        hi = f"{hi} = {upper_bound(meta, params):g}"
     left = "(" if meta["lo_open"] else "["
     return f"{left}{'-inf' if lo is None else lo}, {'inf' if hi is None else hi}]"
 
 
-def _check_field(f: dataclasses.Field, value: Any) -> None:
+def _check_field(f: dataclasses.Field, value: Any, params: Params) -> None:
     meta = f.metadata
     if meta["choices"]:
         if value not in meta["choices"]:
-            raise ParamError(f"{f.name} = {value!r} is not allowed; allowed: {range_text(meta)}")
+            raise ParamError(
+                f"{f.name} = {value!r} is not allowed; allowed: {range_text(meta, params)}"
+            )
         return
     if isinstance(value, tuple):
         if f.default != ():
@@ -400,31 +423,32 @@ def _check_field(f: dataclasses.Field, value: Any) -> None:
         if len(value) == 1:
             raise ParamError(
                 f"{f.name} = {value!r} has one knot; give none (off) or at least 2 "
-                f"(evenly spaced over the rail), each in {range_text(meta)} {meta['unit']}"
+                f"(evenly spaced over the rail), each in {range_text(meta, params)} {meta['unit']}"
             )
         for k, item in enumerate(value):
-            _check_number(f"{f.name}[{k}]", item, meta)
+            _check_number(f"{f.name}[{k}]", item, meta, params)
         return
     if f.default == ():
         raise ParamError(
             f"{f.name} = {value!r} is not a list of numbers; give knots (N) as 0,0.2,0 on the "
             "command line or an array in TOML"
         )
-    _check_number(f.name, value, meta)
+    _check_number(f.name, value, meta, params)
 
 
-def _check_number(name: str, value: Any, meta: Mapping[str, Any]) -> None:
+def _check_number(name: str, value: Any, meta: Mapping[str, Any], params: Params) -> None:
     if isinstance(value, bool) or not isinstance(value, (int, float)) or math.isnan(value):
         raise ParamError(
-            f"{name} = {value!r} is not a number; allowed range {range_text(meta)} {meta['unit']}"
+            f"{name} = {value!r} is not a number; allowed range "
+            f"{range_text(meta, params)} {meta['unit']}"
         )
-    lo, hi = meta["lo"], meta["hi"]
+    lo, hi = meta["lo"], upper_bound(meta, params)
     bad_lo = lo is not None and (value <= lo if meta["lo_open"] else value < lo)
     bad_hi = hi is not None and value > hi
     if bad_lo or bad_hi or math.isinf(value):
         raise ParamError(
             f"{name} = {value!r} {meta['unit']} is out of range; allowed range "
-            f"{range_text(meta)} {meta['unit']}"
+            f"{range_text(meta, params)} {meta['unit']}"
         )
 
 

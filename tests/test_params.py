@@ -64,3 +64,25 @@ def test_missing_and_broken_params_file(tmp_path):
 def test_params_are_frozen():
     with pytest.raises(AttributeError):
         Params().cart_mass = 2.0  # type: ignore[misc]
+
+
+def test_a_bound_that_names_a_parameter_follows_it():
+    """The volts a law or an excitation may ask for follow voltage_limit (a 36 V rig may
+    excite at 30 V; a 24 V one may not), and the brake zone follows the rail's half travel."""
+    from controller.params import ParamError
+
+    assert Params(voltage_limit=36.0, excitation_voltage=30.0).excitation_voltage == 30.0
+    with pytest.raises(
+        ParamError, match=r"excitation_voltage = 30.0 V is out of range.*voltage_limit = 24"
+    ):
+        Params(excitation_voltage=30.0)
+    for name in ("drive_deadband", "dither_amplitude", "centred_friction_ff", "ramp_peak"):
+        with pytest.raises(ParamError, match=name):
+            Params(voltage_limit=12.0, **{name: 13.0})
+        assert getattr(Params(voltage_limit=36.0, **{name: 13.0}), name) == 13.0
+    assert Params(rail_length=2.0, brake_zone=0.6).brake_zone == 0.6
+    with pytest.raises(ParamError, match=r"brake_zone = 0.6 m is out of range.*x_limit = 0.486"):
+        Params(brake_zone=0.6)
+    # a bad limit is reported as itself, not as a crash of the bound that names it
+    with pytest.raises(ParamError, match="voltage_limit"):
+        Params(voltage_limit="twelve")

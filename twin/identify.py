@@ -49,7 +49,7 @@ from scipy.optimize import least_squares
 
 from controller import encoder
 from controller.estimator import CLOCK_WRAP_US
-from controller.params import Params, param_fields
+from controller.params import Params, param_fields, upper_bound
 from twin.fit_report import MISFIT_FLOORS, QUANTISATION_FLOOR, Fit, assign, misfit
 import mujoco
 from mujoco import rollout
@@ -378,7 +378,7 @@ class _Problem:
         offsets0 = np.zeros(2 * len(self.logs)) if offsets0 is None else np.ravel(offsets0)
         self.z0 = np.concatenate([x0 / self.scale, offsets0])
         p = len(self.names)
-        lower, upper = fit_bounds(self.names)
+        lower, upper = fit_bounds(self.names, base)
         # x0 may sit on a bound (a term started at 0): keep it inside, as least_squares needs
         self.z0[:p] = np.clip(self.z0[:p], lower / self.scale, upper / self.scale)
         self.lower = np.concatenate(
@@ -503,16 +503,18 @@ def robust_start(
 FIT_RANGES: dict[str, tuple[float, float]] = {"stribeck_velocity": (1e-3, 0.5)}
 
 
-def fit_bounds(names: Sequence[str]) -> tuple[np.ndarray, np.ndarray]:
+def fit_bounds(names: Sequence[str], params: Params | None = None) -> tuple[np.ndarray, np.ndarray]:
     """(lower, upper) for each parameter: its allowed range in controller/params.py (just
-    above 0 where 0 is not allowed), or FIT_RANGES."""
+    above 0 where 0 is not allowed; a bound that names a parameter, at its value in
+    ``params``, by default the defaults), or FIT_RANGES."""
     fields = param_fields()
     lower, upper = [], []
     for name in names:
         meta = fields[name.partition("[")[0]].metadata
         lo = meta["lo"] if meta["lo"] is not None else -np.inf
         lo = lo + 1e-6 if meta["lo_open"] else lo
-        hi = meta["hi"] if meta["hi"] is not None else np.inf
+        hi = upper_bound(meta, params)
+        hi = hi if hi is not None else np.inf
         lo, hi = FIT_RANGES.get(name, (lo, hi))
         lower.append(lo)
         upper.append(hi)
