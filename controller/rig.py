@@ -56,7 +56,14 @@ def quantise_volts(u: Any, voltage_limit: float, pwm_levels: int) -> tuple[Any, 
     if not all_finite(u):
         raise ValueError(f"commanded voltage is {u!r}; a controller produced a non-finite value")
     duty = rint(clip(u / voltage_limit, -1.0, 1.0) * pwm_levels)
-    return duty * voltage_limit / pwm_levels, duty
+    return duty_volts(duty, voltage_limit, pwm_levels), duty
+
+
+def duty_volts(duty: Any, voltage_limit: float, pwm_levels: int) -> Any:
+    """The motor voltage (V) a signed PWM duty (of ``pwm_levels`` a full period) applies from
+    a supply of ``voltage_limit`` V: the one conversion the PC, the emulator and the firmware's
+    simulation share."""
+    return duty * voltage_limit / pwm_levels
 
 
 def check_state(state: Sequence[float], params: Params) -> tuple[float, float, float, float]:

@@ -14,7 +14,7 @@ import serial
 
 from controller.pacing import SYSTEM_CLOCK, Clock
 from controller.params import Params
-from controller.rig import Reading, Rig, quantise_volts
+from controller.rig import Reading, Rig, duty_volts, quantise_volts
 from hardware import protocol as P
 from hardware.protocol import Fault, MsgType, Status
 
@@ -212,7 +212,7 @@ class SerialRig(Rig):
         self._last_command_sent = now
         status, faults, applied = ack.fields()
         self._check_faults(status, faults)
-        return applied * p.voltage_limit / p.pwm_levels
+        return duty_volts(applied, p.voltage_limit, p.pwm_levels)
 
     def close(self) -> None:
         """Motor to 0 V and disarm (best effort: the port may be gone), then close the port."""

@@ -26,6 +26,7 @@ from pathlib import Path
 
 from controller import encoder
 from controller.params import Params
+from controller.rig import duty_volts
 from hardware import protocol as P
 from hardware.emulator.faults import FaultPlan
 from hardware.emulator.mcu import Mcu
@@ -261,7 +262,7 @@ class AvrMcu(Mcu):
     def volts(self) -> float:
         """The motor voltage the PWM and direction pins give, V."""
         p = self.params
-        return self.lib.fwsim_motor(self.sim) * p.voltage_limit / PWM_PERIOD
+        return duty_volts(self.lib.fwsim_motor(self.sim), p.voltage_limit, PWM_PERIOD)
 
     # --- wiring --------------------------------------------------------------------------------
     def _reboot(self, now: float) -> None:

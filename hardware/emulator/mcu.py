@@ -13,6 +13,7 @@ from __future__ import annotations
 from collections.abc import Callable, Sequence
 
 from controller.params import Params
+from controller.rig import duty_volts
 from hardware import protocol as P
 from hardware.firmware import Firmware, travel_limit_counts
 from hardware.emulator.faults import FaultInjector, FaultPlan, parse_faults
@@ -121,7 +122,7 @@ class Mcu:
     def volts(self) -> float:
         """The motor voltage the applied duty gives, V."""
         p = self.params
-        return self.firmware.duty * p.voltage_limit / p.pwm_levels
+        return duty_volts(self.firmware.duty, p.voltage_limit, p.pwm_levels)
 
     def _sample(self) -> tuple[int, int]:
         reading = self.rig.read()
