@@ -109,3 +109,28 @@ class Pulses:
         """The volts of the pulse or coast in force at ``obs.t``."""
         k = int(np.searchsorted(self._starts, obs.t, side="right")) - 1
         return (self.edges[k][1] if k >= 0 else 0.0), PULSES
+
+
+class FromRest:
+    """An excitation ``inner`` that commands 0 V in its first period (its mode unchanged).
+
+    On a rig, the first command of a run goes out with the ARM, so it acts sooner after its
+    sample than every later one (a slow MCU's 7.6 ms reply delay had not begun: 4.3 ms against
+    10.3 ms), and dry friction keeps the push it gave. A replay, which holds every command for
+    the same latency, then starts off by counts, which biased a fit by 4-8 %. From 0 V the
+    early command moves nothing. ``period`` (s) is the control period: the first period is
+    the one with ``obs.t`` under half of it. Scalar or batch observations alike."""
+
+    def __init__(self, inner, period: float) -> None:
+        self.inner, self.half = inner, 0.5 * period
+
+    def reset(self) -> None:
+        """Reset the inner excitation."""
+        self.inner.reset()
+
+    def __call__(self, obs: Observation) -> tuple:
+        """0 V in the first period, then the inner excitation's volts."""
+        u, mode = self.inner(obs)
+        if np.ndim(obs.t):
+            return np.where(np.asarray(obs.t) < self.half, 0.0, u), mode
+        return (0.0 if obs.t < self.half else u), mode

@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from controller.loop import Controller
-from controller.openloop import Chirp, Pulses, Ramp, ZeroVolts
+from controller.openloop import Chirp, FromRest, Pulses, Ramp, ZeroVolts
 from controller.params import Params
 from controller.supervisor import Shielded, Supervisor
 
@@ -148,7 +148,8 @@ def build_controller(
         ),
     }
     if scenario.controller in programmes:
-        return Shielded(programmes[scenario.controller](), params, params.excitation_voltage)
+        programme = FromRest(programmes[scenario.controller](), params.control_period)
+        return Shielded(programme, params, params.excitation_voltage)
     return Supervisor(params, linearisation=linearisation, amplitude=amplitude, width=width)
 
 

@@ -24,6 +24,7 @@ from twin.compare import (
     compare,
     excitation_warning,
     gate_failures,
+    horizon_note,
     plot,
     report_html,
     rmse_text,
@@ -68,6 +69,8 @@ def main(argv: list[str] | None = None) -> int:
         print(
             f"predicted {h:g} s ahead: x {e['x'] * 1e3:.2f} mm RMS, theta {e['theta']:.4f} rad RMS"
         )
+    if note := horizon_note(c):
+        print(note)
     png = plot(c, out / f"{name}.png", f"{name}: measured and twin")
     page = out / f"{name}.html"
     page.write_text(report_html(c, params, png, f"{name}: the twin against the log", verdict))

@@ -201,3 +201,37 @@ def test_a_rod_that_never_settles_is_a_fail_that_says_how_far_it_swings_and_what
     swing = int(said.split("swings by ")[1].split(" counts")[0])
     assert swing > 10, said  # counts over the last second: the chirp's swing, undamped
     assert two_chirps(P.replace(rod_damping=0.002)) == "both ran"
+
+
+def test_a_slow_mcus_logs_fit_within_3_percent_for_the_first_command_is_0_volts():
+    """An MCU whose replies come 7.6 ms late (``delay``): every command acts 10.3 ms after its
+    sample, but the first one, which goes out with the ARM before the delay begins, acted after
+    4.3 ms. The excitations command 0 V in that first period (controller.openloop.FromRest), so
+    nothing moves early, and the chirp logs (6 s, noise-free counts) fit within 3 % with the
+    latency at 10 ms. (With the first period at the chirp's 3 V, Stribeck fits of such logs
+    were 14-87 % off.)"""
+    from controller.loop import run
+    from controller.pacing import RealTimePacer
+    from controller.runlog import RunLog
+    from controller.scenarios import build_controller, get_scenario
+    from twin.identify import RigLog, fit, split
+
+    truth = P.replace(motor_gain=0.61, motor_damping=2.7, cart_friction=1.1, rod_damping=0.002)
+    link = VirtualLink(Mcu(truth, (0.0, 0.0, math.pi, 0.0), 0, parse_faults("delay=0.0076")))
+    pc = P.replace(rod_damping=0.002)
+    logs = []
+    for k in range(3):
+        link.open()
+        rig = SerialRig(link, pc, reply_timeout=0.03, clock=link)
+        rig.connect()
+        steps.wait_still(rig, link)
+        chirp = build_controller(get_scenario("chirp"), pc, seed=k, duration=6.0)
+        pacer = RealTimePacer(pc.control_period, clock=link)
+        log = run(rig, chirp, 6.0, pc, RunLog(None), pacer=pacer)
+        rig.close()
+        assert log.arrays()["u"][0] == 0.0 and log.arrays()["u"][1] != 0.0
+        logs.append(RigLog.from_arrays(f"chirp{k}", log.arrays()))
+    result = fit(*split(logs), pc, "coulomb")
+    for name in ("motor_gain", "motor_damping", "cart_friction"):
+        assert result.values[name] == pytest.approx(getattr(truth, name), rel=0.03), name
+    assert result.values["latency"] == pytest.approx(0.010)

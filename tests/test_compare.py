@@ -21,11 +21,25 @@ def test_a_twin_predicts_its_own_log_to_the_quantisation_and_a_drifted_one_does_
     assert gate_failures(drifted, 0.004, 0.02)
 
 
-def test_the_prediction_error_grows_with_the_horizon():
+def test_the_short_horizon_predicts_best_and_a_longer_one_that_does_better_is_explained():
+    """A drifted twin (friction 1.0 N against 0.95 N): 0.1 s ahead it predicts best. With dry
+    friction the error need not grow with the horizon (the cart stops where the friction holds
+    it): where 1 s ahead does better than 0.5 s ahead from the same starts, compare says why."""
+    from twin.compare import horizon_note
+
     p = Params()
-    _, log = run_scenario("chirp", p.replace(cart_friction=1.0), 0)
-    errors = [kstep_errors(log.arrays(), p, h)["x"] for h in (0.1, 0.5, 1.0)]
-    assert errors[0] < errors[1] < errors[2]
+    grew = []
+    for seed in (0, 1):
+        _, log = run_scenario("chirp", p.replace(cart_friction=1.0), seed)
+        c = compare(log.arrays(), p)
+        e = [c.kstep[h]["x"] for h in (0.1, 0.5, 1.0)]
+        assert e[0] < e[1] and e[0] < e[2]
+        assert (horizon_note(c) is None) == (e[0] < e[1] < e[2])
+        grew.append(e[1] < e[2])
+    assert grew == [False, True]  # both cases are met: the note is tested both ways
+    # its own twin predicts it to within the re-anchoring's own error (quantised counts)
+    own = compare(log.arrays(), p.replace(cart_friction=1.0)).kstep
+    assert own[0.5]["x"] < 0.2 * e[1] and own[1.0]["x"] < 0.2 * e[2]
 
 
 def test_a_log_shorter_than_the_horizon_is_a_clear_error():

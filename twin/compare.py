@@ -69,15 +69,21 @@ def replay(log: dict[str, np.ndarray], params: Params) -> dict[str, np.ndarray]:
     return dict(zip(("x", "x_dot", "theta", "theta_dot"), out.T))
 
 
-def kstep_errors(log: dict[str, np.ndarray], params: Params, horizon: float) -> dict[str, float]:
-    """RMS error (m, rad) of the twin's prediction ``horizon`` s ahead of a measured state, over
-    non-overlapping windows."""
+def kstep_errors(
+    log: dict[str, np.ndarray], params: Params, horizon: float, stride: float | None = None
+) -> dict[str, float]:
+    """RMS error (m, rad) of the twin's prediction ``horizon`` s ahead of a measured state,
+    from a start every ``stride`` s (default: the horizon, so windows that do not overlap).
+    With one stride for every horizon, the starts are the same, and a longer horizon's error
+    carries on each shorter one's; with each its own, the 1 s error was once under the 0.5 s
+    one, from other starts."""
     k = max(1, round(horizon * params.control_rate))
+    every = k if stride is None else max(1, round(stride * params.control_rate))
     m = measured_state(log)
     u = np.nan_to_num(log["u"])
     rig = _rig(params, [m[c][0] for c in ("x", "x_dot", "theta", "theta_dot")])
     ex, eth = [], []
-    for start in range(1, len(u) - k, k):
+    for start in range(1, len(u) - k, every):
         state = [m[c][start] for c in ("x", "x_dot", "theta", "theta_dot")]
         rig.reanchor(state, float(u[start - 1]))
         for j in range(start, start + k):
@@ -94,12 +100,26 @@ def kstep_errors(log: dict[str, np.ndarray], params: Params, horizon: float) -> 
     }
 
 
+def horizon_note(c: Comparison) -> str | None:
+    """Why a longer horizon's cart error can be less than a shorter one's (from the same
+    starts), when it is: None when the errors grow with the horizon."""
+    hs = sorted(c.kstep)
+    for short, long in zip(hs, hs[1:]):
+        if c.kstep[long]["x"] < c.kstep[short]["x"]:
+            return (
+                f"note: x is predicted better {long:g} s ahead than {short:g} s ahead. With dry "
+                "friction an error need not grow: the cart stops where the friction holds it, "
+                "in the twin and on the rig alike, and a reversal of the drive undoes some of it"
+            )
+    return None
+
+
 def compare(log: dict[str, np.ndarray], params: Params) -> Comparison:
     """Replay and k-step errors of ``log`` against the twin of ``params``."""
     m = measured_state(log)
     sim = replay(log, params)
     rmse = {c: float(np.sqrt(np.nanmean((sim[c] - m[c]) ** 2))) for c in m}
-    kstep = {h: kstep_errors(log, params, h) for h in HORIZONS}
+    kstep = {h: kstep_errors(log, params, h, stride=max(HORIZONS)) for h in HORIZONS}
     return Comparison(rmse, kstep, log["t"], m, sim)
 
 
@@ -229,6 +249,7 @@ __all__ = [
     "Comparison",
     "compare",
     "gate_failures",
+    "horizon_note",
     "kstep_errors",
     "plot",
     "replay",
