@@ -190,8 +190,8 @@ def wait_still(
             raise RuntimeError(
                 f"the rod did not come to rest within {timeout:g} s (it still swings by "
                 f"{swing} counts, {degrees:.2g} deg, over {still:g} s); steady it by hand and "
-                "run again. An emulated rig's hinge has no friction unless given some: start "
-                "scripts/emulate_rig.py with --set rod_damping=0.002, as a real bearing"
+                "run again. An emulated rig started with --set rod_damping=0 has a frictionless "
+                "hinge: leave that out (its default is a bearing's 0.002 N m s/rad)"
             )
         clock.sleep_until(clock.now() + 0.05)
         now = rig.read().theta_counts

@@ -96,14 +96,17 @@ def policy_from_args(args: argparse.Namespace, params: Params):
         fail(str(exc), code=2)
 
 
-def params_from_args(args: argparse.Namespace, scenario: Scenario | None = None) -> Params:
-    """The run's parameters: the defaults, the ``scenario``'s settings (its fallback), then
-    ``--params`` and ``--set``; prints a clear error and exits 2 on bad input."""
+def params_from_args(
+    args: argparse.Namespace, scenario: Scenario | None = None, base: Params | None = None
+) -> Params:
+    """The run's parameters: the defaults (or ``base``), the ``scenario``'s settings (its
+    fallback), then ``--params`` and ``--set``; prints a clear error and exits 2 on bad
+    input."""
     if getattr(args, "list_params", False):
         print(params_table())
         raise SystemExit(0)
     try:
-        base = scenario.base_params() if scenario is not None else None
+        base = scenario.base_params() if scenario is not None else base
         return load_params(args.params, args.set, base)
     except ParamError as exc:
         fail(f"bad parameter: {exc}", code=2)

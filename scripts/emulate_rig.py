@@ -31,6 +31,7 @@ from cli import add_param_args, fail, params_from_args, parse_state
 from controller.pacing import LOOP_PRIORITY, enter_realtime
 from controller.overrides import parse_set_args, read_params_file
 from hardware.emulator import Emulator, parse_faults
+from hardware.emulator.mcu import emulated_params
 from twin.simrig import HANGING_AT_REST
 
 
@@ -75,7 +76,7 @@ def main(argv: list[str] | None = None) -> int:
     )
     add_param_args(parser)
     args = parser.parse_args(argv)
-    params = params_from_args(args)
+    params = params_from_args(args, base=emulated_params())  # a bearing's hinge damping
     if _sets(args, "latency"):
         fail(
             f"latency = {params.latency:g} s has no effect here: the emulated MCU applies each "

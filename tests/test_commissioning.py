@@ -70,17 +70,22 @@ def test_no_port_that_answers_is_a_fail_with_the_fix():
     assert not step.ok and "/dev/nonexistent-rig-port" in step.seen and "firmware" in step.fix
 
 
-def test_the_whole_procedure_in_virtual_time_fits_the_emulator_within_5_percent(tmp_path):
-    """scripts/commission.py's steps in its order, on the emulator's MCU over the virtual line
-    (deterministic, so the bar does not depend on the machine's load): the hand steps, the
-    round trip, the motor pulse, 3 chirps of 8 s (each after the rod hangs still), then the
-    fit its step writes. C1, C2 and F_c come out within 5 % of the emulator's twin."""
+def test_the_whole_procedure_in_virtual_time_fits_the_emulators_defaults_within_3_percent(
+    tmp_path,
+):
+    """scripts/commission.py's steps in its order, on the emulator's MCU with its default
+    parameters over the virtual line (deterministic, so the bar does not depend on the
+    machine's load), the PC on the defaults as a user's first run: the hand steps, the round
+    trip, the motor pulse, 3 chirps of 8 s (each after the rod hangs still: the emulated hinge
+    has a bearing's damping), then the fit its step writes. C1, C2 and F_c come out within 3 %
+    of the emulator's twin."""
     from controller.runlog import RunLog, read_log
+    from hardware.emulator.mcu import emulated_params
     from twin.fit_report import choose, misfit
     from twin.identify import RigLog, fit_menu, split
 
-    params = P.replace(rod_damping=0.002)  # a bearing that lets the rod come to rest
-    mcu = Mcu(params, (0.0, 0.0, math.pi, 0.0), 0, parse_faults("push=0.5,tilt=2.0"))
+    params, truth = P, emulated_params()
+    mcu = Mcu(truth, (0.0, 0.0, math.pi, 0.0), 0, parse_faults("push=0.5,tilt=2.0"))
     link = VirtualLink(mcu)
 
     def session() -> SerialRig:  # the script opens the port anew for each phase
@@ -112,10 +117,11 @@ def test_the_whole_procedure_in_virtual_time_fits_the_emulator_within_5_percent(
     train, validation = split(logs)
     fits = fit_menu(train, validation, params)  # commission.py's fit step
     result = choose(fits)
-    assert misfit(result) is None and len(fits) == 1  # Coulomb passes the gate: a PASS
+    assert misfit(result) is None, [(f.structure, f.validation_rms) for f in fits]  # a PASS
     for name in ("motor_gain", "motor_damping", "cart_friction"):
-        assert result.values[name] == pytest.approx(getattr(P, name), rel=0.05), (
+        assert result.values[name] == pytest.approx(getattr(truth, name), rel=0.03), (
             name,
+            result.structure,
             result.values,
         )
 
@@ -197,7 +203,7 @@ def test_a_rod_that_never_settles_is_a_fail_that_says_how_far_it_swings_and_what
         return "both ran"
 
     said = two_chirps(P)
-    assert "did not come to rest within 60 s" in said and "rod_damping=0.002" in said, said
+    assert "did not come to rest within 60 s" in said and "rod_damping=0" in said, said
     swing = int(said.split("swings by ")[1].split(" counts")[0])
     assert swing > 10, said  # counts over the last second: the chirp's swing, undamped
     assert two_chirps(P.replace(rod_damping=0.002)) == "both ran"

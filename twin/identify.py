@@ -608,6 +608,29 @@ def _unidentified(names, values: dict[str, float], half: np.ndarray, corr: np.nd
     return out
 
 
+def _latency_spread(tried: dict, best: int, inside: Sequence[int], p: int) -> np.ndarray:
+    """How far the model parameters move over the latency's own uncertainty: the largest
+    change from the best fit to a fit at a latency inside its interval, and at least the change
+    to a neighbouring step (the rig's delay lies between grid steps, and varies from command to
+    command by as much: the MCU acts on a command at its next tick). Each entry is added in
+    quadrature to the interval at the best latency, which holds the latency fixed: on a slow
+    MCU's logs (10.25 ms, between grid steps) that interval alone held the truth in 4-8 of 14
+    seeded repeats, and with half a step's change in 6-11 of 11."""
+
+    def values(j: int) -> np.ndarray:
+        result, problem = tried[j]
+        return result.x[:p] * problem.scale[:p]
+
+    at_best = values(best)
+    spread = np.zeros(p)
+    for j in inside:
+        spread = np.maximum(spread, np.abs(values(j) - at_best))
+    for j in (best - 1, best + 1):
+        if j in tried:
+            spread = np.maximum(spread, np.abs(values(j) - at_best))
+    return spread
+
+
 def fit(
     train: Sequence[RigLog],
     validation: Sequence[RigLog],
@@ -699,6 +722,7 @@ def fit(
     values["latency"] = problem.base.latency
     fitted = problem.params(result.x)
     half, corr = _uncertainty(result, problem)
+    half = np.hypot(half, _latency_spread(tried, best, steps_in, p))
     unidentified = _unidentified(names, values, half, corr)
     if best in (0, grid) and grid > 0:  # the least cost on an end: the truth may lie past it
         unidentified.append(

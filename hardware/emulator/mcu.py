@@ -22,6 +22,17 @@ from hardware.protocol import Fault
 __all__ = ["HANDLING_S", "Mcu", "FaultPlan", "parse_faults"]
 from twin.simrig import HANGING_AT_REST, SimRig
 
+#: The emulated rod's hinge has a real bearing's damping (N m s/rad) unless the user says
+#: otherwise: the twin's, the paper's model, has none, and an undamped rod never comes to rest
+#: after an excitation, so commissioning, which waits for that, could never finish.
+BEARING_DAMPING = 0.002
+
+
+def emulated_params() -> Params:
+    """The emulator's default parameters: the twin's, with the bearing's damping."""
+    return Params().replace(rod_damping=BEARING_DAMPING)
+
+
 #: The MCU's time from the last byte of a request to the first byte of its reply, s.
 HANDLING_S = 50e-6
 
