@@ -613,9 +613,10 @@ def _latency_spread(tried: dict, best: int, inside: Sequence[int], p: int) -> np
     change from the best fit to a fit at a latency inside its interval, and at least the change
     to a neighbouring step (the rig's delay lies between grid steps, and varies from command to
     command by as much: the MCU acts on a command at its next tick). Each entry is added in
-    quadrature to the interval at the best latency, which holds the latency fixed: on a slow
-    MCU's logs (10.25 ms, between grid steps) that interval alone held the truth in 4-8 of 14
-    seeded repeats, and with half a step's change in 6-11 of 11."""
+    quadrature to the interval at the best latency, which holds the latency fixed. On a slow
+    MCU's logs (10.25 ms, between grid steps; chirp, pulses, chirp; Stribeck) that interval
+    alone held the truth in 4-8 of 14 seeded repeats; with this, C1, C2 and F_c in 20 of 20,
+    F_s in 16 and v_s in 19."""
 
     def values(j: int) -> np.ndarray:
         result, problem = tried[j]
