@@ -253,8 +253,21 @@ class SerialRig(Rig):
                 )
 
     def _send(self, data: bytes) -> None:
+        started = self.clock.now()
         try:
             self.ser.write(data)
+        except serial.SerialTimeoutException:
+            # The port is there, but its output did not drain: a full buffer, not a lost port.
+            took = (self.clock.now() - started) * 1e3
+            timeout = getattr(self.ser, "write_timeout", None)
+            limit = f"its write timeout of {timeout * 1e3:g} ms" if timeout else "its timeout"
+            raise RigFault(
+                f"writing {len(data)} bytes to serial port {self.port_name!r} took {took:.1f} ms, "
+                f"past {limit}: the port is open, but the line did not take them (its output "
+                "buffer is full: the MCU, or its USB adapter, is not reading, or this PC was "
+                f"paused); {self._timing_text()}. Check that the firmware runs and that the "
+                "baud rate is the MCU's"
+            ) from None
         except (serial.SerialException, OSError) as exc:
             raise RigFault(
                 f"serial port {self.port_name!r} vanished while writing ({exc}); "

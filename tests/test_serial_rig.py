@@ -332,3 +332,31 @@ def test_the_reply_time_is_the_wire_time_plus_handling():
     log, _ = bench.run(0.5)
     wire = (7 + 21) * 10 / 115200  # STATE_REQUEST + STATE_REPLY, 8N1
     assert log.column("rtt_ms")[1:] == pytest.approx((wire + HANDLING_S) * 1e3, rel=1e-6)
+
+
+def test_a_line_that_does_not_take_the_bytes_is_named_so_not_a_vanished_port():
+    """A real pty whose other end never reads (an MCU that hangs, an adapter that stalls):
+    the output buffer fills, pyserial's write times out, and the message says the port is
+    open but the line did not take the bytes, with how long the write took, not that the
+    port vanished."""
+    import os
+
+    import serial
+
+    master, slave = os.openpty()
+    try:
+        port = serial.Serial(os.ttyname(slave), 115200, timeout=0.001, write_timeout=0.05)
+        rig = SerialRig(port, Params())
+        rig.ser = port  # as connect() leaves it; no MCU answers here
+        with pytest.raises(RigFault) as caught:
+            for _ in range(64):
+                rig._send(b"\x55" * 4096)
+        text = str(caught.value)
+        assert "the port is open, but the line did not take them" in text, text
+        assert "vanished" not in text and re.search(
+            r"took \d+\.\d ms, past its write timeout", text
+        )
+        port.close()
+    finally:
+        os.close(master)
+        os.close(slave)
