@@ -248,7 +248,8 @@ def test_hardware_hold_waits_for_the_rod_instead_of_swinging_up(tmp_path):
 def test_the_excitations_run_on_the_rig_with_the_twins_columns(tmp_path):
     """hardware.py --scenario chirp --seed 3: the open-loop excitation over the line, inside
     the cap, with the columns a twin's chirp log has (then the rig's own); the seed reaches
-    the chirp, and the chirp spans the run's 3 s, as on the twin."""
+    the chirp, and the chirp spans the run's 3 s, as on the twin, from 0 V in its first
+    period."""
     from controller.estimator import Observation
     from controller.openloop import Chirp
     from controller.runlog import BASE_COLUMNS
@@ -271,7 +272,8 @@ def test_the_excitations_run_on_the_rig_with_the_twins_columns(tmp_path):
     def chirp(seed, row):  # the volts the chirp asks at the row's t
         return Chirp(duration=3.0, seed=seed)(Observation(float(row["t"]), 0, 0, 0, 0))[0]
 
-    head = rows[:20]  # the cart is mid-rack: no braking
+    assert float(rows[0]["u_cmd"]) == 0.0  # the first period, whose command arms: 0 V
+    head = rows[1:20]  # the cart is mid-rack: no braking
     assert all(float(row["u_cmd"]) == pytest.approx(chirp(3, row), abs=1e-9) for row in head)
     assert max(abs(float(row["u_cmd"]) - chirp(0, row)) for row in head) > 0.5
 
