@@ -124,6 +124,9 @@ def test_the_structure_that_made_the_log_fits_it_best(structure, changes, excita
     assert wrong.validation_rms > 1.5 * QUANTISATION_FLOOR
     for name, value in {**changes, **HIDDEN}.items():
         assert right.values[name] == pytest.approx(value, rel=0.05), name
+    if structure == "direction":  # the gains within 3 % (they land within 0.2 %)
+        for name in ("motor_gain", "reverse_gain_ratio"):
+            assert right.values[name] == pytest.approx(getattr(truth, name), rel=0.03), name
     # the latency has an interval (the cost's profile over the grid), and it covers the truth
     half = right.intervals["latency"]
     assert 0 < half <= 0.005 and abs(right.values["latency"] - HIDDEN["latency"]) <= half
