@@ -8,7 +8,8 @@ a gate that catches a drifted twin.
 It prints the replay's per-state RMSE and the prediction errors 0.1, 0.5 and 1 s ahead of
 measured states, writes OUT/NAME.png (measured against simulated, as the paper's Fig. 8) and
 OUT/NAME.html (the table, the plot and the parameters), and exits 1 when a prediction error
-passes its gate: x 0.5 s ahead (default 4 mm), theta 0.1 s ahead (default 0.02 rad).
+passes its gate: x 0.5 s ahead (default 4 mm), theta 0.1 s ahead (default 0.02 rad), and on
+an open-loop log (an excitation) the free replay's x within 50 quantisation floors.
 """
 
 from __future__ import annotations

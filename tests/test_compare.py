@@ -83,3 +83,24 @@ def test_a_log_that_hardly_moves_the_cart_is_warned_of():
     warning = excitation_warning(compare(still.arrays(), p))
     assert warning is not None and "hardly excites" in warning and "chirp" in warning
     assert excitation_warning(compare(moving.arrays(), p)) is None
+
+
+def test_an_excitation_logs_free_replay_is_gated_so_a_missed_rack_fails():
+    """A rack with two tight spots (0.4 N and 0.3 N): a ramp log of it, compared with a twin
+    that lacks them, passes the k-step gates (each window re-anchors to the measured state:
+    3.8 mm at 0.5 s against 4 mm) but its free replay is 46 mm off, some 1450 floors, past
+    the 50 at which commissioning fails a fit: FAIL. The rig's own twin passes. A balancing
+    log's free replay, which diverges whatever the model, is not gated."""
+    p = Params()
+    spots = tuple(0.4 if k == 4 else 0.3 if k == 9 else 0.0 for k in range(13))
+    truth = p.replace(rack_friction_map=spots)
+    _, log = run_scenario("ramp", truth, 1)
+    missed = compare(log.arrays(), p)
+    assert missed.open_loop and missed.kstep[0.5]["x"] < 0.004  # the k-step gate alone passes
+    (failed,) = gate_failures(missed, 0.004, 0.02)
+    assert "free replay" in failed and missed.free_replay_floors() > 1000
+    assert gate_failures(compare(log.arrays(), truth), 0.004, 0.02) == []
+    _, hold = run_scenario("hold", p, 0, duration=10.0)
+    balancing = compare(hold.arrays(), p.replace(cart_friction=1.2))
+    assert not balancing.open_loop and balancing.free_replay_floors() > 100
+    assert gate_failures(balancing, 0.004, 0.02) == []

@@ -21,8 +21,15 @@ from pathlib import Path
 import numpy as np
 
 from controller.estimator import wrap_angles
+from controller.modes import BRAKE, CHIRP, OFF, PULSES, RAMP
 from controller.params import Params
+from twin.fit_report import FAIL_FLOORS, QUANTISATION_FLOOR
 from twin.simrig import SimRig
+
+#: The modes of an open-loop log (an excitation on the hanging rod, with the shield's braking):
+#: its free replay, fed the logged volts, stays near the rig's with a right twin, so it is
+#: gated too. A balancing log's free replay diverges within a second whatever the model.
+OPEN_LOOP_MODES = frozenset({CHIRP, PULSES, RAMP, BRAKE, OFF})
 
 #: The horizons (s) of the k-step prediction errors.
 HORIZONS = (0.1, 0.5, 1.0)
@@ -37,6 +44,12 @@ class Comparison:
     t: np.ndarray
     measured: dict[str, np.ndarray]
     replayed: dict[str, np.ndarray]
+    open_loop: bool = False  # every mode of the log in OPEN_LOOP_MODES
+    x_resolution: float = Params().x_resolution  # m a count, for the free replay's floors
+
+    def free_replay_floors(self) -> float:
+        """The free replay's x error in quantisation floors (counts RMS / 1/sqrt(12))."""
+        return self.replay_rmse["x"] / self.x_resolution / QUANTISATION_FLOOR
 
 
 def measured_state(log: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
@@ -120,7 +133,9 @@ def compare(log: dict[str, np.ndarray], params: Params) -> Comparison:
     sim = replay(log, params)
     rmse = {c: float(np.sqrt(np.nanmean((sim[c] - m[c]) ** 2))) for c in m}
     kstep = {h: kstep_errors(log, params, h, stride=max(HORIZONS)) for h in HORIZONS}
-    return Comparison(rmse, kstep, log["t"], m, sim)
+    modes = set(np.asarray(log["mode"]).tolist()) if "mode" in log else set()
+    open_loop = bool(modes) and modes <= OPEN_LOOP_MODES
+    return Comparison(rmse, kstep, log["t"], m, sim, open_loop, params.x_resolution)
 
 
 def plot(c: Comparison, path: Path, title: str) -> Path:
@@ -226,12 +241,26 @@ def report_html(c: Comparison, params: Params, png: Path, title: str, verdict: s
     )
 
 
-def gate_failures(c: Comparison, x_gate: float, theta_gate: float) -> list[str]:
-    """The prediction errors past their gates: x 0.5 s ahead (m), theta 0.1 s ahead (rad).
+def gate_failures(
+    c: Comparison, x_gate: float, theta_gate: float, free_floors: float = FAIL_FLOORS
+) -> list[str]:
+    """The prediction errors past their gates: x 0.5 s ahead (m), theta 0.1 s ahead (rad),
+    and for an open-loop log the free replay's x past ``free_floors`` quantisation floors.
 
     The horizons are chosen so the gates hold on balancing runs too, where an upright rod's
-    prediction diverges within a second whatever the model."""
+    prediction diverges within a second whatever the model. The k-step gates re-anchor to the
+    measured state every window, so a twin that misses the rack's friction along the rail can
+    pass them (2.6 mm at 0.5 s against 4 mm) while its free replay is 17 mm off: on an
+    excitation log the free replay is gated too, at the floors past which commissioning fails
+    a fit (twin.fit_report.FAIL_FLOORS; a rig's timing jitter alone leaves up to about 30)."""
     failed = []
+    if c.open_loop and not c.free_replay_floors() <= free_floors:
+        failed.append(
+            f"the free replay's x is off by {c.replay_rmse['x'] * 1e3:.2f} mm RMS, "
+            f"{c.free_replay_floors():.0f}x the quantisation floor (gate {free_floors:g}x on "
+            "an open-loop log): the twin misses the physics, however well it predicts from "
+            "each measured state"
+        )
     x_err, th_err = c.kstep[0.5]["x"], c.kstep[0.1]["theta"]
     if not x_err <= x_gate:
         failed.append(
