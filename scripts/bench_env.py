@@ -17,6 +17,8 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
+from cli import description  # noqa: E402
+
 import numpy as np
 
 
@@ -29,7 +31,7 @@ def steps_per_second(env, actions: np.ndarray) -> float:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=description(__doc__))
     parser.add_argument("--envs", type=int, default=64)
     parser.add_argument("--steps", type=int, default=200, help="periods a round")
     parser.add_argument("--rounds", type=int, default=3)

@@ -19,6 +19,8 @@ from pathlib import Path
 sys.path[0] = str(Path(__file__).resolve().parent.parent)  # the packages, not scripts/
 sys.path.insert(1, str(Path(__file__).resolve().parent))  # scripts/cli.py
 
+from cli import description  # noqa: E402
+
 from controller.loop import run
 from controller.pacing import RealTimePacer
 from controller.params import Params
@@ -56,7 +58,7 @@ def in_the_loop(seconds: float) -> float:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=description(__doc__))
     parser.add_argument("--seconds", type=float, default=10.0, help="AVR seconds per case")
     args = parser.parse_args(argv)
     avr.build()

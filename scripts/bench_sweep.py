@@ -22,6 +22,8 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))  # the packages
 sys.path.insert(1, str(Path(__file__).resolve().parent))  # scripts/cli.py
 
+from cli import description  # noqa: E402
+
 import numpy as np  # noqa: E402
 
 
@@ -30,7 +32,7 @@ def _noop(k: int) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=description(__doc__))
     parser.add_argument("--grid", default="10x10")
     parser.add_argument("--duration", type=float, help="hold length, s (default 60)")
     parser.add_argument("--workers", type=int, default=2)

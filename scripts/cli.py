@@ -21,6 +21,12 @@ from controller.rig import check_state
 from controller.scenarios import Scenario
 
 
+def description(doc: str | None) -> str:
+    """A script's ``--help`` description: its docstring's first paragraph, as one line (its
+    first line alone stopped mid-sentence in three scripts)."""
+    return " ".join((doc or "").split("\n\n")[0].split())
+
+
 def add_param_args(parser: argparse.ArgumentParser) -> None:
     """Add ``--params FILE`` and repeatable ``--set key=value``."""
     parser.add_argument("--params", metavar="FILE", help="TOML file of parameter overrides")

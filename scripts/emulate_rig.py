@@ -23,7 +23,7 @@ sys.path.insert(1, str(Path(__file__).resolve().parent))  # scripts/cli.py
 import one_blas_thread  # noqa: E402, F401  (before numpy: see its docstring)
 import signal
 
-from cli import normal_interrupts, quiet_startup_interrupts
+from cli import description, normal_interrupts, quiet_startup_interrupts
 
 quiet_startup_interrupts("the emulator had not opened its port")
 
@@ -44,7 +44,7 @@ def _sets(args: argparse.Namespace, key: str) -> bool:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=description(__doc__))
     parser.add_argument(
         "--tcp",
         type=int,
@@ -59,7 +59,8 @@ def main(argv: list[str] | None = None) -> int:
         "--faults",
         help="faults to inject, comma-separated: drop=RATE, flip=RATE, delay=S, dup, mute=T, "
         "close=T, latch=T, reboot=T, start=T, push=T, tilt=T, hang=T (T: s after the first "
-        "ARM; push and tilt: s after the start); e.g. drop=0.01,flip=0.01 (default: none)",
+        "ARM; push and tilt: s after the PC's first frame); e.g. drop=0.01,flip=0.01 (default: "
+        "none)",
     )
     parser.add_argument("--duration", type=float, help="stop after this many seconds")
     parser.add_argument(

@@ -29,6 +29,7 @@ from cli import quiet_startup_interrupts
 quiet_startup_interrupts("the port was not opened and the motor was not driven")
 
 from cli import (
+    description,
     add_param_args,
     add_policy_arg,
     add_viewer_args,
@@ -83,7 +84,7 @@ class DrillStall(DrillFault):
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=description(__doc__))
     parser.add_argument(
         "--port",
         required=True,

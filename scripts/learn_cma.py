@@ -25,7 +25,7 @@ sys.path.insert(1, str(Path(__file__).resolve().parent))  # scripts/cli.py
 
 import numpy as np
 
-from cli import check_writable, fail
+from cli import check_writable, description, fail
 
 
 def episode_returns(venv, gains: np.ndarray, episodes: int, seed: int) -> np.ndarray:
@@ -44,7 +44,7 @@ def episode_returns(venv, gains: np.ndarray, episodes: int, seed: int) -> np.nda
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=description(__doc__))
     parser.add_argument("--out", default="runs/learnt_policy.py", help="the policy file")
     parser.add_argument("--episodes", type=int, default=8, help="per candidate and generation")
     parser.add_argument("--seconds", type=float, default=20.0, help="episode length, s")

@@ -19,6 +19,7 @@ from cli import normal_interrupts, quiet_startup_interrupts
 quiet_startup_interrupts("nothing was replayed or written")
 
 from cli import (
+    description,
     add_param_args,
     add_viewer_args,
     check_writable,
@@ -30,7 +31,7 @@ from controller.runlog import read_log
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=description(__doc__))
     parser.add_argument("log", help="a CSV run log")
     add_viewer_args(parser, default="meshcat", what="the replay")
     parser.add_argument("--speed", type=float, default=1.0, help="F times real time")

@@ -18,6 +18,7 @@ from cli import quiet_startup_interrupts
 quiet_startup_interrupts("the run had not started; nothing was written")
 
 from cli import (
+    description,
     add_param_args,
     add_policy_arg,
     add_viewer_args,
@@ -44,7 +45,7 @@ def export_html(log, params, path, vis):
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=description(__doc__))
     parser.add_argument("--scenario", default=DEFAULT_SCENARIO, choices=list(SCENARIOS))
     parser.add_argument("--duration", type=float, help="run length, s (scenario default)")
     parser.add_argument("--init", help="initial true state X,XDOT,THETA,THETADOT (SI)")

@@ -15,7 +15,7 @@ import argparse
 import itertools
 from tqdm import tqdm
 
-from cli import add_param_args, add_scheduler_arg, open_cluster, params_from_args
+from cli import add_param_args, add_scheduler_arg, description, open_cluster, params_from_args
 from controller.scenarios import CATCH_WITHIN, KICK_SETTLED
 from twin.scenarios import run_scenario
 
@@ -46,7 +46,7 @@ def _case(args):
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=description(__doc__))
     add_scheduler_arg(parser)
     add_param_args(parser)
     args = parser.parse_args(argv)

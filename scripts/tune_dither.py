@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from cli import add_param_args, add_scheduler_arg, fail, open_cluster, params_from_args
+from cli import add_param_args, add_scheduler_arg, description, fail, open_cluster, params_from_args
 from controller.scenarios import get_scenario
 from twin import tuning
 
@@ -69,7 +69,7 @@ def optimise(params, cases, trials: int, seed: int, amp_range, width_range, thre
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=description(__doc__))
     parser.add_argument("--grid", default="10x10", help="amplitudes x widths (default 10x10)")
     parser.add_argument(
         "--amplitude",

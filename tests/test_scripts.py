@@ -178,3 +178,33 @@ def test_ctrl_c_during_start_up_is_one_line():
     assert proc.returncode == 130, err
     assert "Traceback" not in err and "Ctrl-C" in err
     assert len(err.strip().splitlines()) == 1
+
+
+def test_every_scripts_help_describes_it_in_whole_sentences():
+    """--help's description is the docstring's first paragraph (cli.description), so it ends
+    a sentence; its first line alone stopped mid-sentence in compare, bench and bench_sweep."""
+    import ast
+    from pathlib import Path
+
+    sys_path = str(Path("scripts").resolve())
+    import sys
+
+    sys.path.insert(0, sys_path)
+    try:
+        from cli import description
+    finally:
+        sys.path.remove(sys_path)
+    for path in sorted(Path("scripts").glob("*.py")):
+        source = path.read_text()
+        if "ArgumentParser(" not in source:
+            continue
+        assert "description=description(__doc__)" in source, path
+        text = description(ast.get_docstring(ast.parse(source), clean=False))
+        assert text.endswith((".", ")", "?")), (path, text)
+
+
+def test_the_run_plot_has_a_row_for_every_mode():
+    from controller.modes import MODES
+    from twin.plots import MODE_LEVELS
+
+    assert set(MODE_LEVELS) == set(MODES)

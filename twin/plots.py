@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import textwrap
+
 from pathlib import Path
 
 import matplotlib
@@ -12,10 +14,11 @@ import numpy as np  # noqa: E402
 
 from controller.estimator import wrap_angles  # noqa: E402
 from controller.metrics import continuous_angle  # noqa: E402
-from controller.modes import BRAKE, CHIRP, LQR, OFF, SWINGUP  # noqa: E402
+from controller.modes import BRAKE, CHIRP, LQR, OFF, POLICY, PULSES, RAMP, SWINGUP  # noqa: E402
 from controller.params import Params  # noqa: E402
 
-MODE_LEVELS = (OFF, CHIRP, SWINGUP, BRAKE, LQR)
+#: A row of the mode panel for every mode (controller.modes.MODES), the open-loop ones first.
+MODE_LEVELS = (OFF, CHIRP, RAMP, PULSES, POLICY, SWINGUP, BRAKE, LQR)
 
 
 def plot_run(log: dict[str, np.ndarray], params: Params, path: str | Path, title: str) -> Path:
@@ -50,7 +53,7 @@ def plot_run(log: dict[str, np.ndarray], params: Params, path: str | Path, title
     ax_m.set_ylim(-0.5, len(MODE_LEVELS) - 0.5)
     ax_m.set_ylabel("mode")
     ax_m.set_xlabel("t [s]")
-    fig.suptitle(title)
+    fig.suptitle("\n".join(textwrap.wrap(title, 90)), fontsize=10)  # a long title whole
     return _save(fig, axes, path)
 
 
