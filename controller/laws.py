@@ -65,7 +65,8 @@ def swingup(
     rod_length: float,
     gravity: float,
 ) -> Any:
-    """Energy swing-up of eq. (14): u = K' dE sgn(theta_dot cos theta) + 4.5 x_dot, V.
+    """Energy swing-up of eq. (14): u = K' dE sgn(theta_dot cos theta) + damping x_dot, V (the
+    paper's damping is 4.5 V s/m).
 
     ``gain`` is K' (V/J) and ``damping`` the back-EMF term (V s/m). Where theta_dot cos theta is
     exactly 0, e.g. hanging at rest, the sign is taken as +1 so that the rest state gets a push

@@ -191,7 +191,7 @@ class Params:
 
     # --- simulation ----------------------------------------------------------------------
     physics_timestep: float = _p(
-        0.001, "s", "assumption: 20 MuJoCo steps a control period", **POSITIVE
+        0.001, "s", "assumption: 1 ms MuJoCo steps (20 a control period at 50 Hz)", **POSITIVE
     )
     noslip_iterations: int = _p(
         20,
