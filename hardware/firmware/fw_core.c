@@ -198,7 +198,7 @@ static uint8_t handle(fw_state *s, const uint8_t *body, uint8_t n, uint32_t now_
         return frame(MSG_STATE_REPLY, seq, p, 14, out);
     }
     if (type == MSG_VERSION_REQUEST) {
-        uint8_t p[4] = {1, FW_PROTOCOL_MINOR, (uint8_t)s->pwm_levels,
+        uint8_t p[4] = {FW_PROTOCOL_MAJOR, FW_PROTOCOL_MINOR, (uint8_t)s->pwm_levels,
                         (uint8_t)(s->pwm_levels >> 8)};
         return frame(MSG_VERSION_REPLY, seq, p, 4, out);
     }

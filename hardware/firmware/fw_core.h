@@ -10,7 +10,8 @@
 #include "fw_params.h"  /* generated from controller/params.py: FW_X_LIMIT_COUNTS, ... */
 
 #define FW_VERSION_BYTE 1      /* the frame's version byte (v1 framing) */
-#define FW_PROTOCOL_MINOR 1    /* v1.1, reported by VERSION_REPLY */
+#define FW_PROTOCOL_MAJOR 1    /* v1.1, reported by VERSION_REPLY */
+#define FW_PROTOCOL_MINOR 1
 #define FW_MAX_DECODED 19      /* version + type + seq + 14 payload + CRC */
 #define FW_MAX_ENCODED 20      /* COBS adds one byte; the 0x00 delimiter is not counted */
 #define FW_MAX_REPLY 21        /* encoded reply with its delimiter */
