@@ -280,7 +280,9 @@ def test_the_excitations_run_on_the_rig_with_the_twins_columns(tmp_path):
 
 def test_an_excitation_waits_for_the_rod_to_hang_still_or_says_it_did_not(tmp_path):
     """Back-to-back recordings, as the README's loop makes them: the first chirp leaves the
-    emulated rod swinging (its bearing's damping takes some 20 s to calm it). The next chirp waits
+    emulated rod swinging (a frictionless hinge, --set rod_damping=0, so it never stops: with
+    the emulator's default bearing the rod calms within seconds, and under load the third run
+    found it still). The next chirp waits
     for the rod to come to rest, and after --still-timeout gives up with one clear line,
     never arming the MCU; with --still-timeout 0 it records and warns that the log starts
     with the rod swinging."""
@@ -298,7 +300,8 @@ def test_an_excitation_waits_for_the_rod_to_hang_still_or_says_it_did_not(tmp_pa
             str(tmp_path / f"chirp{timeout}.csv"),
         )
 
-    with EmulatorProcess() as emu:  # held at rest until the first ARM, then free
+    # held at rest until the first ARM, then free
+    with EmulatorProcess("--set", "rod_damping=0") as emu:
         first = chirp("5")
         if first.returncode != 0:
             excuse_stop(first, emu)
