@@ -22,7 +22,6 @@ its cost, no bar).
 
 from __future__ import annotations
 
-import argparse
 import math
 import statistics
 import time
@@ -31,7 +30,7 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
-from cli import add_param_args, description, params_from_args
+from cli import add_param_args, parser_for, params_from_args
 from controller.loop import run
 from controller.params import Params
 from controller.runlog import RunLog
@@ -161,7 +160,7 @@ def one_round(params: Params, seconds: float, size: int, first: bool) -> list[fl
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=description(__doc__))
+    parser = parser_for(__doc__)
     parser.add_argument("--rounds", type=int, default=5, help="interleaved rounds (>= 1)")
     parser.add_argument("--seconds", type=float, default=20.0, help="simulated s per row")
     parser.add_argument("--batch", type=int, default=200, help="rigs in the batch rows")

@@ -9,7 +9,6 @@ and their ratio; the median of the rounds' ratios is the result.
 
 from __future__ import annotations
 
-import argparse
 import statistics
 import sys
 import time
@@ -17,7 +16,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from cli import description  # noqa: E402
+from cli import parser_for  # noqa: E402
 
 import numpy as np
 
@@ -31,7 +30,7 @@ def steps_per_second(env, actions: np.ndarray) -> float:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=description(__doc__))
+    parser = parser_for(__doc__)
     parser.add_argument("--envs", type=int, default=64)
     parser.add_argument("--steps", type=int, default=200, help="periods a round")
     parser.add_argument("--rounds", type=int, default=3)

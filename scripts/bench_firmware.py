@@ -11,7 +11,6 @@ A factor of at least 1 is what the real-time emulator needs to keep up.
 
 from __future__ import annotations
 
-import argparse
 import sys
 import time
 from pathlib import Path
@@ -19,7 +18,7 @@ from pathlib import Path
 sys.path[0] = str(Path(__file__).resolve().parent.parent)  # the packages, not scripts/
 sys.path.insert(1, str(Path(__file__).resolve().parent))  # scripts/cli.py
 
-from cli import description  # noqa: E402
+from cli import parser_for  # noqa: E402
 
 from controller.loop import run
 from controller.pacing import RealTimePacer
@@ -58,7 +57,7 @@ def in_the_loop(seconds: float) -> float:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=description(__doc__))
+    parser = parser_for(__doc__)
     parser.add_argument("--seconds", type=float, default=10.0, help="AVR seconds per case")
     args = parser.parse_args(argv)
     avr.build()

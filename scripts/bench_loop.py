@@ -9,7 +9,6 @@ p50/p99 of a state request, and the overruns.
 
 from __future__ import annotations
 
-import argparse
 import subprocess
 import sys
 from pathlib import Path
@@ -18,7 +17,7 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path[0] = str(ROOT)  # `hardware` is the package, not scripts/hardware.py
 sys.path.insert(1, str(Path(__file__).resolve().parent))  # scripts/cli.py
 
-from cli import add_param_args, description, params_from_args  # noqa: E402
+from cli import add_param_args, parser_for, params_from_args  # noqa: E402
 from controller.loop import run  # noqa: E402
 from controller.pacing import RealTimePacer, enter_realtime, is_realtime, timing_stats  # noqa: E402,E501
 from controller.runlog import RunLog  # noqa: E402
@@ -48,7 +47,7 @@ def measure(params, seconds: float, observers=()) -> dict:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=description(__doc__))
+    parser = parser_for(__doc__)
     parser.add_argument("--seconds", type=float, default=20.0)
     parser.add_argument(
         "--viewer",

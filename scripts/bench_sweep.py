@@ -13,7 +13,6 @@ gives the largest chunk a worker's memory holds.
 
 from __future__ import annotations
 
-import argparse
 import sys
 import time
 import tracemalloc
@@ -22,7 +21,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))  # the packages
 sys.path.insert(1, str(Path(__file__).resolve().parent))  # scripts/cli.py
 
-from cli import description  # noqa: E402
+from cli import parser_for  # noqa: E402
 
 import numpy as np  # noqa: E402
 
@@ -32,7 +31,7 @@ def _noop(k: int) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=description(__doc__))
+    parser = parser_for(__doc__)
     parser.add_argument("--grid", default="10x10")
     parser.add_argument("--duration", type=float, help="hold length, s (default 60)")
     parser.add_argument("--workers", type=int, default=2)

@@ -10,10 +10,9 @@ recommends the level in the middle of the band that meets both bars: 0.07 <= hun
 
 from __future__ import annotations
 
-import argparse
 from tqdm import tqdm
 
-from cli import add_param_args, add_scheduler_arg, description, open_cluster, params_from_args
+from cli import add_param_args, add_scheduler_arg, parser_for, open_cluster, params_from_args
 from controller.scenarios import HUNTING_BAND as HUNT_BAND
 from controller.scenarios import RELEASE_SETTLED as RELEASE_BAR
 from controller.scenarios import get_scenario
@@ -36,7 +35,7 @@ def _job(args):
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=description(__doc__))
+    parser = parser_for(__doc__)
     parser.add_argument(
         "--frictions", type=float, nargs="+", default=[1.1, 1.15, 1.2, 1.22, 1.25, 1.3, 1.4]
     )

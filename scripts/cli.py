@@ -27,6 +27,27 @@ def description(doc: str | None) -> str:
     return " ".join((doc or "").split("\n\n")[0].split())
 
 
+class HelpFormatter(argparse.RawDescriptionHelpFormatter):
+    """Every option that takes a value and has a default states it in ``--help``:
+    ``(default: X)`` is added where the help does not already say one. (A default of None
+    means something the help must say in words: the scenario's start, no file.)"""
+
+    def _get_help_string(self, action: argparse.Action) -> str:
+        text = action.help or ""
+        takes_value = action.nargs != 0 and action.option_strings
+        if not takes_value or "default" in text or action.default in (None, [], ()):
+            return text
+        if action.default is argparse.SUPPRESS:
+            return text
+        return f"{text} (default: %(default)s)"
+
+
+def parser_for(doc: str | None) -> argparse.ArgumentParser:
+    """The ``argparse`` parser every script starts from: its description (the docstring's first
+    paragraph) and help that states each option's default."""
+    return argparse.ArgumentParser(description=description(doc), formatter_class=HelpFormatter)
+
+
 def add_param_args(parser: argparse.ArgumentParser) -> None:
     """Add ``--params FILE`` and repeatable ``--set key=value``."""
     parser.add_argument("--params", metavar="FILE", help="TOML file of parameter overrides")

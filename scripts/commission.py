@@ -20,7 +20,6 @@ Steps, each PASS or FAIL with what to do; the first FAIL stops the run (motor at
 
 from __future__ import annotations
 
-import argparse
 import sys
 from pathlib import Path
 
@@ -28,7 +27,7 @@ sys.path[0] = str(Path(__file__).resolve().parent.parent)  # `hardware` is the p
 sys.path.insert(1, str(Path(__file__).resolve().parent))  # scripts/cli.py
 import one_blas_thread  # noqa: E402, F401  (before numpy: see its docstring)
 
-from cli import add_param_args, check_writable, description, fail, params_from_args, run_main  # noqa: E402
+from cli import add_param_args, check_writable, parser_for, fail, params_from_args, run_main  # noqa: E402
 
 from controller.loop import RunAborted  # noqa: E402
 from controller.runlog import RunLog, read_log  # noqa: E402
@@ -38,7 +37,7 @@ from twin.identify import DEFAULT_STRUCTURES, STRUCTURES  # noqa: E402
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=description(__doc__))
+    parser = parser_for(__doc__)
     parser.add_argument("--port", help="serial device or pyserial URL (default: search)")
     parser.add_argument("--name", required=True, help="the rig's name: rigs/NAME.toml")
     parser.add_argument("--baud", type=int, default=115200)

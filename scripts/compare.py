@@ -14,10 +14,9 @@ an open-loop log (an excitation) the free replay's x within 50 quantisation floo
 
 from __future__ import annotations
 
-import argparse
 from pathlib import Path
 
-from cli import add_param_args, check_writable, description, fail, params_from_args
+from cli import add_param_args, check_writable, parser_for, fail, params_from_args
 
 from controller.runlog import read_log
 from twin.compare import (
@@ -33,7 +32,7 @@ from twin.compare import (
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=description(__doc__))
+    parser = parser_for(__doc__)
     parser.add_argument("log", metavar="LOG.csv", help="a run log (hardware.py or sim.py)")
     parser.add_argument("--out", default="runs/compare", help="folder for the PNG and HTML")
     parser.add_argument(

@@ -23,7 +23,7 @@ sys.path.insert(1, str(Path(__file__).resolve().parent))  # scripts/cli.py
 import one_blas_thread  # noqa: E402, F401  (before numpy: see its docstring)
 import signal
 
-from cli import description, normal_interrupts, quiet_startup_interrupts
+from cli import parser_for, normal_interrupts, quiet_startup_interrupts
 
 quiet_startup_interrupts("the emulator had not opened its port")
 
@@ -44,7 +44,7 @@ def _sets(args: argparse.Namespace, key: str) -> bool:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=description(__doc__))
+    parser = parser_for(__doc__)
     parser.add_argument(
         "--tcp",
         type=int,

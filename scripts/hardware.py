@@ -12,7 +12,6 @@ vanished port, a rig fault) commands 0 V, disarms, flushes the log and closes th
 
 from __future__ import annotations
 
-import argparse
 import math
 import sys
 import time
@@ -29,7 +28,7 @@ from cli import quiet_startup_interrupts
 quiet_startup_interrupts("the port was not opened and the motor was not driven")
 
 from cli import (
-    description,
+    parser_for,
     add_param_args,
     add_policy_arg,
     add_viewer_args,
@@ -84,7 +83,7 @@ class DrillStall(DrillFault):
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=description(__doc__))
+    parser = parser_for(__doc__)
     parser.add_argument(
         "--port",
         required=True,
@@ -98,7 +97,13 @@ def main(argv: list[str] | None = None) -> int:
         metavar="S",
         help=f"wait this long for each reply (default {REPLY_TIMEOUT} s)",
     )
-    parser.add_argument("--scenario", choices=RIG_SCENARIOS, default="hold")
+    parser.add_argument(
+        "--scenario",
+        choices=RIG_SCENARIOS,
+        default="hold",
+        help="hold balances only (lift the rod by hand toward upright); swingup starts from "
+        "hanging at rest; free, chirp, pulses and ramp are the excitations for identify.py",
+    )
     parser.add_argument(
         "--duration",
         type=float,

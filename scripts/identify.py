@@ -18,13 +18,12 @@ fits the rod's mass and length.
 
 from __future__ import annotations
 
-import argparse
 import time
 from pathlib import Path
 
 import numpy as np
 
-from cli import add_param_args, check_writable, description, fail, params_from_args
+from cli import add_param_args, check_writable, parser_for, fail, params_from_args
 
 from controller.runlog import read_log
 from twin.fit_report import PARSIMONY, QUANTISATION_FLOOR, choose, misfit, to_toml
@@ -32,7 +31,7 @@ from twin.identify import DEFAULT_STRUCTURES, STRUCTURES, RigLog, fit, split
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=description(__doc__))
+    parser = parser_for(__doc__)
     parser.add_argument("logs", nargs="+", metavar="LOG.csv", help="run logs (sim.py/hardware.py)")
     parser.add_argument("--out", metavar="FIT.toml", required=True, help="where the fit goes")
     parser.add_argument(

@@ -15,7 +15,6 @@ episodes, ``--seconds`` long; the search stops when the best candidate's mean re
 
 from __future__ import annotations
 
-import argparse
 import sys
 import time
 from pathlib import Path
@@ -25,7 +24,7 @@ sys.path.insert(1, str(Path(__file__).resolve().parent))  # scripts/cli.py
 
 import numpy as np
 
-from cli import check_writable, description, fail
+from cli import check_writable, parser_for, fail
 
 
 def episode_returns(venv, gains: np.ndarray, episodes: int, seed: int) -> np.ndarray:
@@ -44,7 +43,7 @@ def episode_returns(venv, gains: np.ndarray, episodes: int, seed: int) -> np.nda
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=description(__doc__))
+    parser = parser_for(__doc__)
     parser.add_argument("--out", default="runs/learnt_policy.py", help="the policy file")
     parser.add_argument("--episodes", type=int, default=8, help="per candidate and generation")
     parser.add_argument("--seconds", type=float, default=20.0, help="episode length, s")

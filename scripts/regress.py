@@ -12,15 +12,14 @@ the per-seed changes is written too. The paper's bars are checked on every run.
 
 from __future__ import annotations
 
-import argparse
 from pathlib import Path
 
-from cli import add_param_args, description, params_from_args
+from cli import add_param_args, parser_for, params_from_args
 from twin import regress
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=description(__doc__))
+    parser = parser_for(__doc__)
     parser.add_argument(
         "--seeds",
         type=int,

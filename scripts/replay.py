@@ -6,7 +6,6 @@ python scripts/replay.py runs/rig.csv --record runs/rig.html
 
 from __future__ import annotations
 
-import argparse
 import sys
 import time
 from pathlib import Path
@@ -19,7 +18,7 @@ from cli import normal_interrupts, quiet_startup_interrupts
 quiet_startup_interrupts("nothing was replayed or written")
 
 from cli import (
-    description,
+    parser_for,
     add_param_args,
     add_viewer_args,
     check_writable,
@@ -31,7 +30,7 @@ from controller.runlog import read_log
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=description(__doc__))
+    parser = parser_for(__doc__)
     parser.add_argument("log", help="a CSV run log")
     add_viewer_args(parser, default="meshcat", what="the replay")
     parser.add_argument("--speed", type=float, default=1.0, help="F times real time")

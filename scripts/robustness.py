@@ -17,7 +17,6 @@ An interrupted study keeps every finished chunk; run the same command again to r
 
 from __future__ import annotations
 
-import argparse
 import csv
 import sys
 from pathlib import Path
@@ -27,7 +26,7 @@ sys.path.insert(1, str(Path(__file__).resolve().parent))  # scripts/cli.py
 
 from cli import (  # noqa: E402
     add_param_args,
-    description,
+    parser_for,
     add_scheduler_arg,
     fail,
     format_table,
@@ -40,7 +39,7 @@ DEFAULT_RANGES = {"cart_friction": 0.3, "motor_gain": 0.1, "motor_damping": 0.1}
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=description(__doc__))
+    parser = parser_for(__doc__)
     parser.add_argument("--scenario", default="swingup", choices=["swingup", "hold", "kick"])
     parser.add_argument("--draws", type=int, default=100, help="rigs per setting")
     parser.add_argument(

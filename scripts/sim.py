@@ -9,7 +9,6 @@ python scripts/sim.py --scenario swingup --record runs/swingup.html
 
 from __future__ import annotations
 
-import argparse
 import math
 import sys
 
@@ -18,7 +17,7 @@ from cli import quiet_startup_interrupts
 quiet_startup_interrupts("the run had not started; nothing was written")
 
 from cli import (
-    description,
+    parser_for,
     add_param_args,
     add_policy_arg,
     add_viewer_args,
@@ -45,10 +44,22 @@ def export_html(log, params, path, vis):
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=description(__doc__))
-    parser.add_argument("--scenario", default=DEFAULT_SCENARIO, choices=list(SCENARIOS))
-    parser.add_argument("--duration", type=float, help="run length, s (scenario default)")
-    parser.add_argument("--init", help="initial true state X,XDOT,THETA,THETADOT (SI)")
+    parser = parser_for(__doc__)
+    parser.add_argument(
+        "--scenario",
+        default=DEFAULT_SCENARIO,
+        choices=list(SCENARIOS),
+        help="what to run: the paper's closed-loop experiments (swingup, hold, release, kick) "
+        "or an open-loop excitation on the hanging rod (free, chirp, pulses, ramp); README's "
+        "table says what each does",
+    )
+    parser.add_argument(
+        "--duration", type=float, help="run length, s (default: the scenario's own)"
+    )
+    parser.add_argument(
+        "--init",
+        help="initial true state X,XDOT,THETA,THETADOT (SI) (default: the scenario's start)",
+    )
     parser.add_argument("--seed", type=int, default=0, help="seed of noise and perturbation")
     parser.add_argument("--log", metavar="PATH.csv", help="write the run log as CSV")
     parser.add_argument(

@@ -11,11 +11,10 @@ cases, then by the worst catch time.
 
 from __future__ import annotations
 
-import argparse
 import itertools
 from tqdm import tqdm
 
-from cli import add_param_args, add_scheduler_arg, description, open_cluster, params_from_args
+from cli import add_param_args, add_scheduler_arg, parser_for, open_cluster, params_from_args
 from controller.scenarios import CATCH_WITHIN, KICK_SETTLED
 from twin.scenarios import run_scenario
 
@@ -46,7 +45,7 @@ def _case(args):
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=description(__doc__))
+    parser = parser_for(__doc__)
     add_scheduler_arg(parser)
     add_param_args(parser)
     args = parser.parse_args(argv)

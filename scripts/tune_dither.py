@@ -14,14 +14,13 @@ sim.py or hardware.py.
 
 from __future__ import annotations
 
-import argparse
 import time
 from pathlib import Path
 
 import numpy as np
 from tqdm import tqdm
 
-from cli import add_param_args, add_scheduler_arg, description, fail, open_cluster, params_from_args
+from cli import add_param_args, add_scheduler_arg, parser_for, fail, open_cluster, params_from_args
 from controller.scenarios import get_scenario
 from twin import tuning
 
@@ -69,7 +68,7 @@ def optimise(params, cases, trials: int, seed: int, amp_range, width_range, thre
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=description(__doc__))
+    parser = parser_for(__doc__)
     parser.add_argument("--grid", default="10x10", help="amplitudes x widths (default 10x10)")
     parser.add_argument(
         "--amplitude",

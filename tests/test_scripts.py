@@ -181,8 +181,8 @@ def test_ctrl_c_during_start_up_is_one_line():
 
 
 def test_every_scripts_help_describes_it_in_whole_sentences():
-    """--help's description is the docstring's first paragraph (cli.description), so it ends
-    a sentence; its first line alone stopped mid-sentence in compare, bench and bench_sweep."""
+    """--help's description is the docstring's first paragraph (cli.parser_for), so it ends a
+    sentence; its first line alone stopped mid-sentence in compare, bench and bench_sweep."""
     import ast
     from pathlib import Path
 
@@ -196,9 +196,9 @@ def test_every_scripts_help_describes_it_in_whole_sentences():
         sys.path.remove(sys_path)
     for path in sorted(Path("scripts").glob("*.py")):
         source = path.read_text()
-        if "ArgumentParser(" not in source:
+        if path.name == "cli.py" or "parser" not in source:
             continue
-        assert "description=description(__doc__)" in source, path
+        assert "parser_for(__doc__)" in source, path
         text = description(ast.get_docstring(ast.parse(source), clean=False))
         assert text.endswith((".", ")", "?")), (path, text)
 
@@ -208,3 +208,18 @@ def test_the_run_plot_has_a_row_for_every_mode():
     from twin.plots import MODE_LEVELS
 
     assert set(MODE_LEVELS) == set(MODES)
+
+
+@pytest.mark.parametrize("script", ["scripts/sim.py", "scripts/hardware.py"])
+def test_help_states_the_default_of_every_option_that_has_one(script):
+    """cli.HelpFormatter: an option with a default says it; --scenario says what it chooses."""
+    import re
+
+    r = run_script(script, "--help", timeout=120)
+    assert r.returncode == 0, r.stderr
+    text = " ".join(r.stdout.split())
+    assert re.search(r"--scenario \{[a-z,]+\} \w", text), "--scenario has no help"
+    assert (
+        "(default: hold)" in text or "(default: swingup)" in text or script.endswith("regress.py")
+    )
+    assert "seed" not in text or re.search(r"--seed SEED [^-]*default", text)
