@@ -8,6 +8,7 @@ import math
 
 import numpy as np
 
+from controller.arrays import where
 from controller.estimator import Observation
 from controller.modes import CHIRP, OFF, PULSES, RAMP
 
@@ -119,7 +120,7 @@ class FromRest:
     10.3 ms), and dry friction keeps the push it gave. A replay, which holds every command for
     the same latency, then starts off by counts, which biased a fit by 4-8 %. From 0 V the
     early command moves nothing. ``period`` (s) is the control period: the first period is
-    the one with ``obs.t`` under half of it. Scalar or batch observations alike."""
+    the one with ``obs.t`` under half of it."""
 
     def __init__(self, inner, period: float) -> None:
         self.inner, self.half = inner, 0.5 * period
@@ -131,6 +132,4 @@ class FromRest:
     def __call__(self, obs: Observation) -> tuple:
         """0 V in the first period, then the inner excitation's volts."""
         u, mode = self.inner(obs)
-        if np.ndim(obs.t):
-            return np.where(np.asarray(obs.t) < self.half, 0.0, u), mode
-        return (0.0 if obs.t < self.half else u), mode
+        return where(obs.t < self.half, 0.0, u), mode

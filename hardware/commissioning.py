@@ -9,8 +9,8 @@ the tests run them in virtual time against the emulator as well as in real time.
 from __future__ import annotations
 
 import math
-
 import statistics
+from collections import deque
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
@@ -170,6 +170,10 @@ def round_trip(
     )
 
 
+#: How often (s) wait_still reads the rod.
+STILL_POLL_S = 0.05
+
+
 def wait_still(
     rig: SerialRig, clock: Clock = SYSTEM_CLOCK, still: float = 1.0, timeout: float = 60.0
 ) -> None:
@@ -181,11 +185,10 @@ def wait_still(
     """
     t0 = clock.now()
     calm_since, last = clock.now(), rig.read().theta_counts
-    recent: list[tuple[float, int]] = []
+    recent = deque([last], maxlen=round(still / STILL_POLL_S) + 1)  # the last ``still`` s
     while clock.now() - calm_since < still:
         if clock.now() - t0 > timeout:
-            counts = [c for t, c in recent if t >= clock.now() - still] or [last]
-            swing = max(counts) - min(counts)
+            swing = max(recent) - min(recent)
             degrees = math.degrees(swing * rig.params.theta_resolution)
             raise RuntimeError(
                 f"the rod did not come to rest within {timeout:g} s (it still swings by "
@@ -193,9 +196,9 @@ def wait_still(
                 "run again. An emulated rig started with --set rod_damping=0 has a frictionless "
                 "hinge: leave that out (its default is a bearing's 0.002 N m s/rad)"
             )
-        clock.sleep_until(clock.now() + 0.05)
+        clock.sleep_until(clock.now() + STILL_POLL_S)
         now = rig.read().theta_counts
-        recent = [(t, c) for t, c in recent if t >= clock.now() - still] + [(clock.now(), now)]
+        recent.append(now)
         if abs(now - last) > 1:
             calm_since, last = clock.now(), now
 

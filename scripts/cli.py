@@ -27,6 +27,9 @@ def description(doc: str | None) -> str:
     return " ".join((doc or "").split("\n\n")[0].split())
 
 
+SUPPRESS = argparse.SUPPRESS
+
+
 class HelpFormatter(argparse.RawDescriptionHelpFormatter):
     """Every option that takes a value and has a default states it in ``--help``:
     ``(default: X)`` is added where the help does not already say one. (A default of None
@@ -35,9 +38,7 @@ class HelpFormatter(argparse.RawDescriptionHelpFormatter):
     def _get_help_string(self, action: argparse.Action) -> str:
         text = action.help or ""
         takes_value = action.nargs != 0 and action.option_strings
-        if not takes_value or "default" in text or action.default in (None, [], ()):
-            return text
-        if action.default is argparse.SUPPRESS:
+        if not takes_value or "default" in text or action.default in (None, [], (), SUPPRESS):
             return text
         return f"{text} (default: %(default)s)"
 

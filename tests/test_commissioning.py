@@ -216,10 +216,7 @@ def test_a_slow_mcus_logs_fit_within_3_percent_for_the_first_command_is_0_volts(
     nothing moves early, and the chirp logs (6 s, noise-free counts) fit within 3 % with the
     latency at 10 ms. (With the first period at the chirp's 3 V, Stribeck fits of such logs
     were 14-87 % off.)"""
-    from controller.loop import run
-    from controller.pacing import RealTimePacer
     from controller.runlog import RunLog
-    from controller.scenarios import build_controller, get_scenario
     from twin.identify import RigLog, fit, split
 
     truth = P.replace(motor_gain=0.61, motor_damping=2.7, cart_friction=1.1, rod_damping=0.002)
@@ -230,10 +227,7 @@ def test_a_slow_mcus_logs_fit_within_3_percent_for_the_first_command_is_0_volts(
         link.open()
         rig = SerialRig(link, pc, reply_timeout=0.03, clock=link)
         rig.connect()
-        steps.wait_still(rig, link)
-        chirp = build_controller(get_scenario("chirp"), pc, seed=k, duration=6.0)
-        pacer = RealTimePacer(pc.control_period, clock=link)
-        log = run(rig, chirp, 6.0, pc, RunLog(None), pacer=pacer)
+        log = steps.excite(rig, pc, 6.0, k, RunLog(None), clock=link)  # commission.py's chirp
         rig.close()
         assert log.arrays()["u"][0] == 0.0 and log.arrays()["u"][1] != 0.0
         logs.append(RigLog.from_arrays(f"chirp{k}", log.arrays()))

@@ -51,6 +51,7 @@ from controller import encoder
 from controller.estimator import CLOCK_WRAP_US
 from controller.params import Params, param_fields, upper_bound
 from twin.fit_report import MISFIT_FLOORS, QUANTISATION_FLOOR, Fit, assign, misfit
+from twin.intervals import sandwich_covariance
 import mujoco
 from mujoco import rollout
 
@@ -388,9 +389,12 @@ class _Problem:
         self._cache: tuple[bytes, list[np.ndarray]] | None = None
         self.penalty = self._penalty_matrix()
 
+    def values(self, z: np.ndarray) -> np.ndarray:
+        """The fitted values of ``z`` in their own units (the start offsets left out)."""
+        return z[: len(self.names)] * self.scale[: len(self.names)]
+
     def params(self, z: np.ndarray) -> Params:
-        p = len(self.names)
-        return assign(self.base, dict(zip(self.names, (z[:p] * self.scale).tolist())))
+        return assign(self.base, dict(zip(self.names, self.values(z).tolist())))
 
     def _penalty_matrix(self) -> np.ndarray:
         """Rows (per scaled value) of the map's regularisation: MAP_SMOOTHING times each
@@ -521,61 +525,6 @@ def fit_bounds(names: Sequence[str], params: Params | None = None) -> tuple[np.n
     return np.array(lower, float), np.array(upper, float)
 
 
-#: The longest lag (samples) of the long-run covariance, as a share of a log's samples.
-MAX_BANDWIDTH_SHARE = 0.5
-
-
-def bartlett_long_run(h: np.ndarray, lags: int) -> np.ndarray:
-    """The Newey-West long-run covariance of the rows of ``h`` (T samples, k columns): the sum
-    of the autocovariances to ``lags``, weighted by Bartlett's 1 - l/(lags + 1) (positive
-    semi-definite by construction). Not centred: a fit's scores sum to zero anyway."""
-    out = h.T @ h
-    for lag in range(1, lags + 1):
-        gamma = h[lag:].T @ h[:-lag]
-        out += (1.0 - lag / (lags + 1.0)) * (gamma + gamma.T)
-    return out
-
-
-def andrews_bandwidth(r: np.ndarray) -> int:
-    """Andrews' (1991) rule for the Bartlett kernel, with his AR(1) plug-in: the lag of the
-    long-run covariance for a series whose first autocorrelation is that of ``r``'s
-    (clipped to 0.97, and the lag to MAX_BANDWIDTH_SHARE of the series)."""
-    n = len(r)
-    if n < 3 or not np.any(r):
-        return 0
-    rho = float(np.clip(np.sum(r[1:] * r[:-1]) / np.sum(r * r), 0.0, 0.97))
-    alpha = 4 * rho**2 / ((1 - rho) ** 2 * (1 + rho) ** 2)
-    return int(min(1.1447 * (alpha * n) ** (1 / 3), MAX_BANDWIDTH_SHARE * n))
-
-
-def sandwich_covariance(J: np.ndarray, data: np.ndarray, samples: Sequence[int]) -> np.ndarray:
-    """The covariance of a least-squares fit whose residual rows ``data`` (counts) are, log
-    after log, ``n`` cart rows then ``n`` rod rows for each ``n`` of ``samples``, with the
-    Jacobian ``J`` (rows: those rows, then any penalty rows; columns: the fitted values).
-
-    A replay's error is not white: timing jitter or a law the model lacks leaves residuals
-    that stay correlated for a second or more, and the textbook covariance sigma^2 (J^T J)^-1,
-    which counts every sample as independent, was 4-40x too narrow on such logs. So it is the
-    sandwich (J^T J)^-1 Omega (J^T J)^-1, with Omega the long-run covariance (Newey-West,
-    Andrews' bandwidth) of each log's scores J_t r_t (a sample's cart and rod rows summed),
-    summed over the logs (independent runs). On white residuals it is the textbook one."""
-    # (J^T J)^-1 from the SVD, keeping the small singular values: a direction the logs do not
-    # see gets a huge variance (a pseudo-inverse would give it none)
-    _, sv, vt = np.linalg.svd(J, full_matrices=False)
-    sv = np.maximum(sv, 1e-12 * max(sv.max(), 1e-300))
-    bread = (vt.T / sv**2) @ vt
-    omega = np.zeros((J.shape[1], J.shape[1]))
-    start = 0
-    for n in samples:
-        cart, rod = slice(start, start + n), slice(start + n, start + 2 * n)
-        h = J[cart] * data[cart, None] + J[rod] * data[rod, None]
-        lags = max(andrews_bandwidth(data[cart]), andrews_bandwidth(data[rod]))
-        omega += bartlett_long_run(h, lags)
-        start += 2 * n
-    dof = max(len(data) - J.shape[1], 1) / max(len(data), 1)  # as sigma^2's n - k
-    return bread @ omega @ bread / dof
-
-
 def _uncertainty(result, problem: _Problem) -> tuple[np.ndarray, np.ndarray]:
     """The 95 % half-widths and the correlations of the model parameters of a solved
     ``problem`` (the start offsets are in the Jacobian, and out of the result): from
@@ -608,7 +557,7 @@ def _unidentified(names, values: dict[str, float], half: np.ndarray, corr: np.nd
     return out
 
 
-def _latency_spread(tried: dict, best: int, inside: Sequence[int], p: int) -> np.ndarray:
+def _latency_spread(tried: dict, best: int, inside: Sequence[int]) -> np.ndarray:
     """How far the model parameters move over the latency's own uncertainty: the largest
     change from the best fit to a fit at a latency inside its interval, and at least the change
     to a neighbouring step (the rig's delay lies between grid steps, and varies from command to
@@ -620,15 +569,12 @@ def _latency_spread(tried: dict, best: int, inside: Sequence[int], p: int) -> np
 
     def values(j: int) -> np.ndarray:
         result, problem = tried[j]
-        return result.x[:p] * problem.scale[:p]
+        return problem.values(result.x)
 
     at_best = values(best)
-    spread = np.zeros(p)
-    for j in inside:
+    spread = np.zeros_like(at_best)
+    for j in {*inside, best - 1, best + 1} & tried.keys():
         spread = np.maximum(spread, np.abs(values(j) - at_best))
-    for j in (best - 1, best + 1):
-        if j in tried:
-            spread = np.maximum(spread, np.abs(values(j) - at_best))
     return spread
 
 
@@ -664,7 +610,7 @@ def fit(
             problem = _Problem(train, base, names, x0)
         else:
             result, other = near
-            x0 = result.x[: len(names)] * other.scale
+            x0 = other.values(result.x)
             problem = _Problem(train, base, names, x0, other.offsets(result.x))
         return problem.solve(), problem
 
@@ -718,12 +664,11 @@ def fit(
     latency_half = (max(best - min(steps_in), max(steps_in) - best) + 0.5) * step
     if misfitting:  # the whole grid
         latency_half = (max(best, grid - best) + 0.5) * step
-    p = len(names)
-    values = dict(zip(names, (result.x[:p] * problem.scale).tolist()))
+    values = dict(zip(names, problem.values(result.x).tolist()))
     values["latency"] = problem.base.latency
     fitted = problem.params(result.x)
     half, corr = _uncertainty(result, problem)
-    half = np.hypot(half, _latency_spread(tried, best, steps_in, p))
+    half = np.hypot(half, _latency_spread(tried, best, steps_in))
     unidentified = _unidentified(names, values, half, corr)
     if best in (0, grid) and grid > 0:  # the least cost on an end: the truth may lie past it
         unidentified.append(
