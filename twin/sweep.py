@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import contextlib
 import math
+import socket
 from collections.abc import Callable, Iterator, Sequence
 from typing import Any
 
@@ -57,6 +58,7 @@ def cluster(scheduler: str | None, threads_per_worker: int = 1) -> Iterator[Any]
             "scheduler) or local:N (N local workers)"
         )
     try:
+        _answers(scheduler)  # a port where nothing listens says so at once, not in 10 s
         client = Client(scheduler, timeout=10)
     except OSError as exc:
         raise RuntimeError(
@@ -65,6 +67,17 @@ def cluster(scheduler: str | None, threads_per_worker: int = 1) -> Iterator[Any]
         ) from None
     with client:
         yield client
+
+
+def _answers(scheduler: str, timeout: float = 2.0) -> None:
+    """Raise OSError unless something accepts a TCP connection at ``scheduler``
+    (``tcp://HOST:PORT``) within ``timeout`` seconds. Dask's Client retries a refused
+    connection until its own timeout; a plain connect is refused at once."""
+    host, _, port = scheduler.removeprefix("tcp://").rpartition(":")
+    if not port.isdigit():
+        host, port = scheduler.removeprefix("tcp://"), str(DASK_PORT)
+    with socket.create_connection((host.strip("[]"), int(port)), timeout=timeout):
+        pass
 
 
 def workers(client) -> int:
