@@ -149,7 +149,9 @@ DESIGN_INPUTS = (
 def _analytic_design(key: tuple) -> np.ndarray:
     """The design from eq. (7)+(9), once per distinct set of its inputs: a tuning sweep builds
     thousands of supervisors that share one design (control.lqr costs about 8 ms)."""
-    params = Params(**dict(zip(DESIGN_INPUTS, key)))
+    values = dict(zip(DESIGN_INPUTS, key))
+    # the physics step does not enter the design; one that fits any control rate
+    params = Params(**values, physics_timestep=1.0 / values["control_rate"], latency=0.0)
     A, B = analytic_linearisation(params)
     if params.lqr_design == "discrete":
         return discrete_gains(A, B, params)

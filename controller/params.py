@@ -302,6 +302,15 @@ class Params:
         choices=("swingup", "off"),
     )
     switch_angle: float = _p(0.4, "rad", "paper, section 5: LQR when |theta| < 0.4", **POSITIVE)
+    mcu_velocity_window: int = _p(
+        16,
+        "count",
+        "this project: the MCU law's finite differences span 16 ticks of 625 us (10 ms); in "
+        "the twin's 30 s hold it hunts 6.2 cm (8 ticks 6.2, 32 ticks 7.2, 64 ticks 7.3; the "
+        "PC's 50 Hz loop 7.5); controller/mcu_law.py",
+        1,
+        64,
+    )
 
     # --- rail-end protection (paper section 5) -------------------------------------------
     brake_zone: float = _p(

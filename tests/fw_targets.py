@@ -229,6 +229,9 @@ def core_library() -> ctypes.CDLL:
     lib.fw_cobs_decode.restype = ctypes.c_int16
     lib.fw_quad_step_exported.argtypes = [ctypes.c_uint8, ctypes.c_uint8]
     lib.fw_quad_step_exported.restype = ctypes.c_int8
+    vp = ctypes.c_void_p  # the balance law (fw_law.c): config, table, counts in, duties out
+    lib.fw_law_run.argtypes = [vp, ctypes.c_char_p, vp, vp, ctypes.c_int32, vp, vp]
+    lib.fw_law_run.restype = None
     return lib
 
 

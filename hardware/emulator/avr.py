@@ -78,6 +78,8 @@ def _library() -> ctypes.CDLL:
         ("fwsim_motor", ctypes.c_int, [vp]),
         ("fwsim_encoder", ctypes.c_int64, [vp, ctypes.c_int]),
         ("fwsim_peek", ctypes.c_uint8, [vp, ctypes.c_uint16]),
+        ("fwsim_write", None, [vp, ctypes.c_uint16, ctypes.c_char_p, ctypes.c_int]),
+        ("fwsim_read", None, [vp, ctypes.c_uint16, ctypes.c_void_p, ctypes.c_int]),
         ("fwsim_uart_write_line", None, [vp, ctypes.c_char_p, ctypes.c_int, ctypes.c_int]),
         ("fwsim_trace_bridge", None, [vp, ctypes.c_int]),
         ("fwsim_bridge_trace", ctypes.c_int, [vp, u64p, u8p, ctypes.c_int]),

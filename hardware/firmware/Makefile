@@ -1,6 +1,7 @@
 # The rig's firmware: `make` builds build/rig.elf and build/rig.hex for the ATmega16 and
 # prints avr-size; `make host` builds the same protocol core for this PC (build/libfwcore.so,
-# used by the tests); `make sim` builds the simavr harness (build/libfwsim.so).
+# used by the tests); `make sim` builds the simavr harness (build/libfwsim.so) and the balance
+# law alone for the ATmega16 (build/law_test.elf, its bit-exact test under simavr).
 # The rig's numbers (travel limit, PWM levels, watchdog) come from controller/params.py through
 # build/fw_params.h, which hardware/fw_header.py writes (Python with numpy; the project need
 # not be installed). `make PARAMS=rigs/lab.toml` builds for a rig of other parameters.
@@ -17,7 +18,7 @@ PARAMS  ?=
 ROOT    := $(abspath ../..)
 HEADER   = $(BUILD)/fw_params.h
 
-.PHONY: all host sim size clean FORCE
+.PHONY: all host sim law size clean FORCE
 all: $(BUILD)/rig.elf $(BUILD)/rig.hex size
 
 $(BUILD):
@@ -39,10 +40,16 @@ size: $(BUILD)/rig.elf
 
 host: $(BUILD)/libfwcore.so
 
-$(BUILD)/libfwcore.so: fw_core.c fw_core.h $(HEADER) | $(BUILD)
-	$(CC) $(HOSTFLAGS) -I$(BUILD) -o $@ fw_core.c
+$(BUILD)/libfwcore.so: fw_core.c fw_core.h fw_law.c fw_law.h $(HEADER) | $(BUILD)
+	$(CC) $(HOSTFLAGS) -I$(BUILD) -o $@ fw_core.c fw_law.c
 
-sim: $(BUILD)/libfwsim.so
+sim: $(BUILD)/libfwsim.so $(BUILD)/law_test.elf
+
+# The balance law alone on the ATmega16, for its bit-exact test under simavr.
+law: $(BUILD)/law_test.elf
+
+$(BUILD)/law_test.elf: sim/law_test.c fw_law.c fw_law.h | $(BUILD)
+	$(AVRCC) $(AVRFLAGS) -I. -o $@ sim/law_test.c fw_law.c
 
 $(BUILD)/libfwsim.so: sim/fwsim.c | $(BUILD)
 	$(CC) $(HOSTFLAGS) $(shell pkg-config --cflags simavr 2>/dev/null || echo -I/usr/include/simavr) \

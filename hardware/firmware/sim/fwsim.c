@@ -365,6 +365,17 @@ uint8_t fwsim_portc(fwsim *s) { return s->avr->data[PORTC_ADDR]; }
 /* A byte of the AVR's data space (SRAM from 0x60), for the harness's event trace. */
 uint8_t fwsim_peek(fwsim *s, uint16_t addr) { return s->avr->data[addr]; }
 
+/* Bytes of the AVR's data space: written (a test's inputs) and read back. */
+void fwsim_write(fwsim *s, uint16_t addr, const uint8_t *data, int n)
+{
+    memcpy(s->avr->data + addr, data, (size_t)n);
+}
+
+void fwsim_read(fwsim *s, uint16_t addr, uint8_t *out, int n)
+{
+    memcpy(out, s->avr->data + addr, (size_t)n);
+}
+
 /* Run to ``cycle``: feed RX bytes at the line rate, walk the encoders one edge at a time.
  * Returns 0, or the simavr state if the core stopped (crashed). */
 int fwsim_run_to(fwsim *s, uint64_t cycle)

@@ -1,0 +1,50 @@
+/* The MCU's balance law in integer arithmetic: counts in, PWM duty out, once a safety tick.
+ * controller/mcu_law.py is its reference (the module's docstring states the law); this C gives
+ * the same duty, bit for bit, for the same counts (tests/test_mcu_law.py, on the host build and
+ * under simavr). Every product is cast to int32: the ATmega16's int is 16 bits. */
+#ifndef FW_LAW_H
+#define FW_LAW_H
+
+#include <stdint.h>
+
+#define FW_LAW_DIFF_LIMIT 2047   /* a difference over the window is clamped to this */
+#define FW_LAW_X_CLAMP 8191      /* |x| is clamped to this before the products */
+#define FW_LAW_MAX_WINDOW 64
+#ifndef FW_LAW_RING
+#define FW_LAW_RING FW_LAW_MAX_WINDOW   /* the ring's length: the firmware sets its window's */
+#endif
+/* A dither table entry; the firmware keeps its table in flash (FW_LAW_PROGMEM). */
+#ifdef FW_LAW_PROGMEM
+#include <avr/pgmspace.h>
+#define FW_LAW_TABLE(table, i) pgm_read_byte(&(table)[i])
+#else
+#define FW_LAW_TABLE(table, i) ((table)[i])
+#endif
+
+/* The mode codes of controller/modes.py. */
+enum { FW_MODE_LQR = 0, FW_MODE_BRAKE = 2, FW_MODE_OFF = 3 };
+
+typedef struct {
+    int32_t kx, kv, kt, kw;      /* duty * 2^shift per count of x, dx, th, dc */
+    int32_t kb;                  /* duty * 2^brake_shift per count of dx */
+    int32_t stop_a, stop_b;      /* stopping distance, 2^stop_shift counts per dx^2 and dx */
+    int16_t turn, switch_counts, cap, x_limit, brake_zone;
+    uint8_t window, shift, stop_shift, brake_shift, feedforward, dither_len;
+    const uint8_t *dither;       /* duty by |dx|, dither_len entries */
+} fw_law_config;
+
+typedef struct {
+    uint16_t x[FW_LAW_RING], c[FW_LAW_RING];   /* the low 16 bits of the last window's counts */
+    uint8_t head, started;
+} fw_law_state;
+
+/* Start from the counts x, c (the ring holds them: the first velocities are 0). */
+void fw_law_reset(fw_law_state *s, const fw_law_config *k, int32_t x, int32_t c);
+/* The duty for this tick's counts (cart x; rod c, 0 hanging); *mode gets the mode's code. */
+int16_t fw_law_step(fw_law_state *s, const fw_law_config *k, int32_t x, int32_t c,
+                    uint8_t *mode);
+/* The config from a flat list, in the order of controller/mcu_law.py's FLAT (the host tests
+ * and the simavr test pass their tables so). */
+void fw_law_configure(fw_law_config *k, const int32_t *flat, const uint8_t *dither);
+
+#endif

@@ -1,0 +1,81 @@
+"""The twin with the MCU closing the loop: the integer balance law of controller/mcu_law.py at
+every safety tick (625 us), the PC's supervisor at 50 Hz beside it.
+
+The physics steps once a tick (``physics_timestep`` = TICK_S). Each tick the MCU reads the
+encoders (the twin's counts, with its sensor noise) and runs its law. Where its law is off (the
+rod outside the switch angle), it applies the PC's last MOTOR_COMMAND, which acts ``latency``
+after the PC's sample, as on the serial line: so the PC swings up, and the MCU catches and
+balances. With ``loop = "pc"`` the MCU only applies the PC's commands: the paper's loop, on the
+same physics, for a side-by-side comparison.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+
+from controller.estimator import Estimator
+from controller.mcu_law import TICK_S, McuLoop, design
+from controller.modes import CODE, OFF
+from controller.params import Params
+from controller.rig import Reading, duty_volts, quantise_volts
+from controller.supervisor import Supervisor
+from twin.simrig import SensorNoise, SimRig, sense
+
+
+def tick_params(params: Params) -> Params:
+    """``params`` with the physics stepped once an MCU tick and the latency rounded to whole
+    ticks (the PC's command acts at the tick after it arrives): the twin of the MCU loop."""
+    ticks = max(round(params.latency / TICK_S), 0)
+    return params.replace(physics_timestep=TICK_S, latency=ticks * TICK_S)
+
+
+def run(
+    params: Params,
+    init: Sequence[float],
+    duration: float,
+    seed: int = 0,
+    loop: str = "mcu",
+    kick: tuple[float, float] | None = None,
+) -> dict[str, np.ndarray]:
+    """Run the twin ``duration`` s from the true state ``init`` (SI) with ``loop`` = ``mcu``
+    (the MCU's law, the PC's commands where it is off) or ``pc`` (the PC's commands only).
+    ``kick`` = (t s, theta_dot rad/s) taps the rod. Returns per tick: t (s), x_counts,
+    theta_counts (what the MCU read), duty (applied), mode (code; the PC's where it applied
+    the PC's) and the true x (m) and theta (rad). ``params`` are taken through
+    :func:`tick_params`."""
+    if loop not in ("mcu", "pc"):
+        raise ValueError(f"loop = {loop!r}; give 'mcu' or 'pc'")
+    p = tick_params(params)
+    rig = SimRig(p, init, seed)
+    rig.connect()
+    noise = SensorNoise(p, seed)
+    estimator, supervisor = Estimator(p), Supervisor(p)
+    law = McuLoop(design(p))
+    per_period, late = p.steps_per_period, p.latency_steps
+    n = round(duration / TICK_S)
+    out = {k: np.zeros(n, dtype=int) for k in ("x_counts", "theta_counts", "duty", "mode")}
+    out.update({k: np.zeros(n) for k in ("t", "x", "theta")})
+    pc_duty, pc_mode, waiting = 0, CODE[OFF], None
+    for k in range(n):
+        x, _, theta, _ = rig.state()
+        if kick is not None and abs(rig.time - kick[0]) < TICK_S / 2:
+            rig.kick(kick[1])
+        xc, cc, t_us = sense(x, theta, rig.time, noise.next(), p)
+        if k % per_period == 0:  # the PC's sample: the MCU's counts of this tick
+            obs = estimator.update(Reading(xc, cc, t_us))
+            volts, mode = supervisor(obs)
+            waiting = (k + late, int(quantise_volts(volts, p.voltage_limit, p.pwm_levels)[1]))
+            waiting += (CODE[mode],)
+        if waiting is not None and k >= waiting[0]:
+            _, pc_duty, pc_mode = waiting
+            waiting = None
+        duty, mode = law.step(xc, cc) if loop == "mcu" else (0, CODE[OFF])
+        if mode == CODE[OFF]:
+            duty, mode = pc_duty, pc_mode
+        rig.set_volts(duty_volts(duty, p.voltage_limit, p.pwm_levels))
+        rig.step(1)
+        for key, value in zip(out, (xc, cc, duty, mode, k * TICK_S, x, theta)):
+            out[key][k] = value
+    return out
