@@ -20,6 +20,7 @@ from typing import Any
 
 import numpy as np
 
+from controller import laws
 from controller.estimator import Observation
 from controller.modes import POLICY
 from controller.params import Params
@@ -47,7 +48,9 @@ class LinearPolicy:
             )
 
     def __call__(self, obs: np.ndarray) -> Any:
-        u = -(np.asarray(obs, float) @ self.K)
+        """-K . obs (V): controller.laws.lqr, the supervisor's own law, element by element
+        over a batch (obs of shape (N, 4))."""
+        u = laws.lqr(self.K, *np.moveaxis(np.asarray(obs, float), -1, 0))
         return float(u) if np.ndim(u) == 0 else u
 
 

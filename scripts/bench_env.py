@@ -10,13 +10,10 @@ and their ratio; the median of the rounds' ratios is the result.
 from __future__ import annotations
 
 import statistics
-import sys
 import time
-from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from cli import parser_for  # noqa: E402
+from cli import parser_for
 
 import numpy as np
 

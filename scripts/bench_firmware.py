@@ -11,14 +11,10 @@ A factor of at least 1 is what the real-time emulator needs to keep up.
 
 from __future__ import annotations
 
-import sys
 import time
-from pathlib import Path
 
-sys.path[0] = str(Path(__file__).resolve().parent.parent)  # the packages, not scripts/
-sys.path.insert(1, str(Path(__file__).resolve().parent))  # scripts/cli.py
 
-from cli import parser_for  # noqa: E402
+from cli import parser_for
 
 from controller.loop import run
 from controller.pacing import RealTimePacer

@@ -14,15 +14,13 @@ import sys
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
-sys.path[0] = str(ROOT)  # `hardware` is the package, not scripts/hardware.py
-sys.path.insert(1, str(Path(__file__).resolve().parent))  # scripts/cli.py
 
-from cli import add_param_args, parser_for, params_from_args  # noqa: E402
-from controller.loop import run  # noqa: E402
-from controller.pacing import RealTimePacer, enter_realtime, is_realtime, timing_stats  # noqa: E402,E501
-from controller.runlog import RunLog  # noqa: E402
-from controller.supervisor import Supervisor  # noqa: E402
-from hardware.serial_rig import SerialRig  # noqa: E402
+from cli import add_param_args, parser_for, params_from_args
+from controller.loop import run
+from controller.pacing import RealTimePacer, enter_realtime, is_realtime, timing_stats  # noqa: E501
+from controller.runlog import RunLog
+from controller.supervisor import Supervisor
+from hardware.serial_rig import SerialRig
 
 
 def measure(params, seconds: float, observers=()) -> dict:

@@ -13,17 +13,13 @@ gives the largest chunk a worker's memory holds.
 
 from __future__ import annotations
 
-import sys
 import time
 import tracemalloc
-from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))  # the packages
-sys.path.insert(1, str(Path(__file__).resolve().parent))  # scripts/cli.py
 
-from cli import parser_for  # noqa: E402
+from cli import parser_for
 
-import numpy as np  # noqa: E402
+import numpy as np
 
 
 def _noop(k: int) -> int:

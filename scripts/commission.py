@@ -20,20 +20,17 @@ Steps, each PASS or FAIL with what to do; the first FAIL stops the run (motor at
 
 from __future__ import annotations
 
-import sys
 from pathlib import Path
 
-sys.path[0] = str(Path(__file__).resolve().parent.parent)  # `hardware` is the package
-sys.path.insert(1, str(Path(__file__).resolve().parent))  # scripts/cli.py
-import one_blas_thread  # noqa: E402, F401  (before numpy: see its docstring)
+import one_blas_thread  # noqa: F401  (before numpy: see its docstring)
 
-from cli import add_param_args, check_writable, parser_for, fail, params_from_args, run_main  # noqa: E402
+from cli import add_param_args, check_writable, parser_for, fail, params_from_args, run_main
 
-from controller.loop import RunAborted  # noqa: E402
-from controller.runlog import RunLog, read_log  # noqa: E402
-from hardware import commissioning as steps  # noqa: E402
-from hardware.serial_rig import RigFault, SerialRig  # noqa: E402
-from twin.identify import DEFAULT_STRUCTURES, STRUCTURES  # noqa: E402
+from controller.loop import RunAborted
+from controller.runlog import RunLog, read_log
+from hardware import commissioning as steps
+from hardware.serial_rig import RigFault, SerialRig
+from twin.identify import DEFAULT_STRUCTURES, STRUCTURES
 
 
 def main(argv: list[str] | None = None) -> int:

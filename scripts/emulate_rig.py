@@ -14,13 +14,8 @@ from __future__ import annotations
 
 import argparse
 import sys
-from pathlib import Path
 
-# This file is called hardware.py like the package it uses: put the repository, not scripts/,
-# first on the path so that `import hardware` finds the package.
-sys.path[0] = str(Path(__file__).resolve().parent.parent)
-sys.path.insert(1, str(Path(__file__).resolve().parent))  # scripts/cli.py
-import one_blas_thread  # noqa: E402, F401  (before numpy: see its docstring)
+import one_blas_thread  # noqa: F401  (before numpy: see its docstring)
 import signal
 
 from cli import parser_for, normal_interrupts, quiet_startup_interrupts

@@ -15,12 +15,8 @@ episodes, ``--seconds`` long; the search stops when the best candidate's mean re
 
 from __future__ import annotations
 
-import sys
 import time
 from pathlib import Path
-
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))  # the packages
-sys.path.insert(1, str(Path(__file__).resolve().parent))  # scripts/cli.py
 
 import numpy as np
 
@@ -29,13 +25,18 @@ from cli import check_writable, parser_for, fail
 
 def episode_returns(venv, gains: np.ndarray, episodes: int, seed: int) -> np.ndarray:
     """Each candidate's mean return over ``episodes`` episodes: ``gains`` is (candidates, 4),
-    the vector env has candidates * episodes sub-envs, candidate-major."""
+    the vector env has candidates * episodes sub-envs, candidate-major. Each sub-env's policy
+    is the supervisor's LQR law (controller.laws.lqr) with its candidate's K, capped at the
+    voltage limit."""
+    from controller import laws
+
     obs, _ = venv.reset(seed=seed)
-    K = np.repeat(gains, episodes, axis=0)
+    K = np.repeat(gains, episodes, axis=0).T  # (4, sub-envs): each law term element-wise
+    limit = venv.params.voltage_limit
     total = np.zeros(venv.num_envs)
     running = np.ones(venv.num_envs, bool)
     while running.any():
-        u = np.clip(-np.einsum("ij,ij->i", obs, K), -24.0, 24.0)
+        u = np.clip(laws.lqr(K, *obs.T), -limit, limit)
         obs, reward, terminated, truncated, _ = venv.step(u[:, None])
         total += np.where(running, reward, 0.0)
         running &= ~(terminated | truncated)

@@ -8,10 +8,7 @@ from __future__ import annotations
 
 import sys
 import time
-from pathlib import Path
 
-sys.path[0] = str(Path(__file__).resolve().parent.parent)  # the packages, not scripts/
-sys.path.insert(1, str(Path(__file__).resolve().parent))  # scripts/cli.py
 
 from cli import normal_interrupts, quiet_startup_interrupts
 

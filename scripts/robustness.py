@@ -18,13 +18,10 @@ An interrupted study keeps every finished chunk; run the same command again to r
 from __future__ import annotations
 
 import csv
-import sys
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))  # the packages
-sys.path.insert(1, str(Path(__file__).resolve().parent))  # scripts/cli.py
 
-from cli import (  # noqa: E402
+from cli import (
     add_param_args,
     parser_for,
     add_scheduler_arg,

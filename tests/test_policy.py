@@ -45,7 +45,7 @@ def test_a_linear_policy_with_the_lqr_gains_commands_the_lqr_law():
         expected = -(sup.K[0] * x + sup.K[1] * x_dot + sup.K[2] * theta + sup.K[3] * theta_dot)
         assert mode == POLICY
         assert u == pytest.approx(expected, rel=1e-12, abs=1e-12)
-        assert u == pytest.approx(sup(obs)[0], rel=1e-12, abs=1e-12)
+        assert u == sup(obs)[0]  # one law: controller.laws.lqr
 
 
 @pytest.mark.parametrize("K", [[1, 2, 3], [1, 2, math.nan, 4]])
