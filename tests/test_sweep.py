@@ -36,8 +36,9 @@ def _loopback(address: str) -> bool:
     return address.startswith(("tcp://127.0.0.1:", "http://127.0.0.1:"))
 
 
-def test_the_clusters_listen_on_loopback_only(cluster):
+def test_the_clusters_listen_on_loopback_only(cluster, capfd):
     with sweep.cluster("local:2") as client:
+        assert f"Dask dashboard: {client.dashboard_link}" in capfd.readouterr().err
         info = client.scheduler_info()
         assert _loopback(info["address"]) and len(info["workers"]) == 2
         assert all(_loopback(w) for w in info["workers"])
@@ -135,6 +136,7 @@ def test_killing_a_worker_mid_study_loses_no_result(tmp_path):
     [
         ("tcp://127.0.0.1:9", "no Dask scheduler answers at tcp://127.0.0.1:9"),
         ("lab-pc", "give tcp://HOST:8786"),
+        ("local:abc", "give local:N with N a whole number of workers"),
     ],
 )
 def test_a_wrong_scheduler_is_one_clear_line(tmp_path, scheduler, words):

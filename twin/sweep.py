@@ -18,6 +18,7 @@ from __future__ import annotations
 import contextlib
 import math
 import socket
+import sys
 from collections.abc import Callable, Iterator, Sequence
 from typing import Any
 
@@ -39,10 +40,15 @@ def cluster(scheduler: str | None, threads_per_worker: int = 1) -> Iterator[Any]
             "--scheduler needs Dask distributed: pip install -e '.[cluster]'"
         ) from None
     if scheduler.startswith("local:"):
-        workers = int(scheduler.removeprefix("local:"))
+        workers = scheduler.removeprefix("local:")
+        if not workers.isdigit() or int(workers) < 1:
+            raise ValueError(
+                f"--scheduler {scheduler!r}: give local:N with N a whole number of workers, "
+                "e.g. local:2"
+            )
         with (
             LocalCluster(
-                n_workers=workers,
+                n_workers=int(workers),
                 threads_per_worker=threads_per_worker,
                 host="127.0.0.1",
                 dashboard_address="127.0.0.1:0",
@@ -50,6 +56,7 @@ def cluster(scheduler: str | None, threads_per_worker: int = 1) -> Iterator[Any]
             ) as local,
             Client(local) as client,
         ):
+            print(f"Dask dashboard: {client.dashboard_link}", file=sys.stderr, flush=True)
             yield client
         return
     if not scheduler.startswith("tcp://"):
