@@ -17,7 +17,7 @@ from typing import Any
 import numpy as np
 
 from controller.estimator import wrap_angles
-from controller.modes import LQR
+from controller.modes import LQR, POLICY
 from controller.params import Params
 
 #: A sample within this distance (m) of an end stop counts as touching it.
@@ -55,10 +55,17 @@ def continuous_angle(theta: np.ndarray) -> np.ndarray:
     return smooth - 2.0 * np.pi * np.round((last - wrap_angles(last)) / (2.0 * np.pi))
 
 
-def caught_at(t: np.ndarray, mode: np.ndarray, params: Params) -> Any:
-    """The first time (s) LQR takes over and then holds for CATCH_HOLD s, or None."""
+def holding(mode: np.ndarray, theta: np.ndarray, params: Params) -> np.ndarray:
+    """Where the rod is being balanced: LQR in command (which the supervisor gives only inside
+    the switch angle), or a user's policy with the rod inside the switch angle (rad)."""
+    return (mode == LQR) | ((mode == POLICY) & (np.abs(theta) < params.switch_angle))
+
+
+def caught_at(t: np.ndarray, held: np.ndarray, params: Params) -> Any:
+    """The first time (s) the rod is caught (``held``, see :func:`holding`) and then held for
+    CATCH_HOLD s, or None."""
     n = _rows(CATCH_HOLD, params)
-    lqr = (mode == LQR).astype(int)
+    lqr = np.asarray(held).astype(int)
     if len(lqr) < n:
         return np.full(lqr.shape[1:], None, dtype=object)
     total = np.concatenate([np.zeros((1, *lqr.shape[1:]), int), np.cumsum(lqr, axis=0)])
@@ -95,11 +102,12 @@ def compute_metrics(
     """The metrics of a run (SI units) from what every rig logs: JSON-ready for one rig."""
     t, x, mode, u = log["t"], log["x_meas"], log["mode"], log["u"]
     theta = wrap_angles(log["theta_meas"])
-    balanced = (mode == LQR).any(axis=0)
+    held = holding(mode, theta, params)
+    balanced = held.any(axis=0)
     fell = np.abs(theta[-_rows(FALL_WINDOW, params) :]).max(axis=0) >= params.switch_angle
     out = {
         "duration": t[-1] + params.control_period,
-        "caught_at": caught_at(t, mode, params),
+        "caught_at": caught_at(t, held, params),
         # None: the rod was never balanced (an open-loop run, a hanging rod), so it cannot fall.
         "fell": np.where(balanced, fell, None).astype(object),
         **_position_metrics(x, theta, params),

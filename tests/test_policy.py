@@ -92,3 +92,13 @@ def test_without_the_shield_the_same_policy_hits_the_stop():
     bare = PolicyController(lambda obs: 24.0)
     metrics, _ = run_scenario("hold", P, controller=bare)
     assert metrics["true_endstop_hits"] > 0
+
+
+def test_a_policy_that_balances_is_caught_and_one_that_does_not_fell():
+    """caught_at and fell judge a policy by the rod (inside the switch angle while it is in
+    command), as they judge the supervisor by its LQR mode."""
+    sup = Supervisor(P)
+    held, _ = run_scenario("hold", P, controller=shielded(LinearPolicy(sup.K), P), duration=10.0)
+    assert held["caught_at"] == 0.0 and held["fell"] is False
+    dropped, _ = run_scenario("hold", P, controller=shielded(lambda obs: 0.0, P), duration=10.0)
+    assert dropped["caught_at"] is None and dropped["fell"] is True
