@@ -23,7 +23,17 @@ from pathlib import Path
 
 import numpy as np
 
-from cli import add_param_args, check_writable, parser_for, fail, params_from_args
+from cli import (
+    add_param_args,
+    check_writable,
+    fail,
+    normal_interrupts,
+    params_from_args,
+    parser_for,
+    quiet_startup_interrupts,
+)
+
+quiet_startup_interrupts("nothing was fitted or written")
 
 from controller.runlog import read_log
 from twin.fit_report import PARSIMONY, QUANTISATION_FLOOR, choose, misfit, to_toml
@@ -65,12 +75,7 @@ def main(argv: list[str] | None = None) -> int:
             fail(f"cannot use {path}: {exc}", code=2)
     train, validation = split(logs)
     t0 = time.perf_counter()
-    fits = []
-    for structure in args.structures:
-        try:
-            fits.append(fit(train, validation, params, structure, rod=args.rod))
-        except ValueError as exc:
-            fail(str(exc), code=1)
+    fits = _fit_all(train, validation, params, args)
     wall = time.perf_counter() - t0
     best = choose(fits)
     print(
@@ -98,6 +103,40 @@ def main(argv: list[str] | None = None) -> int:
         f"validation residual); wrote {args.out} ({wall:.1f} s)"
     )
     return 0
+
+
+def _fit_all(train, validation, params, args) -> list:
+    """Each structure's fit, in turn, with a line of progress each. Ctrl-C is one line, exit
+    130, and keeps the fits that finished: their TOML goes to --out, marked as interrupted."""
+    normal_interrupts()
+    fits = []
+    for k, structure in enumerate(args.structures):
+        print(f"fitting {structure} ({k + 1} of {len(args.structures)}) ...", end="", flush=True)
+        start = time.perf_counter()
+        try:
+            fits.append(fit(train, validation, params, structure, rod=args.rod))
+        except ValueError as exc:
+            print()
+            fail(str(exc), code=1)
+        except KeyboardInterrupt:
+            print()
+            if not fits:
+                fail(f"interrupted by Ctrl-C while fitting {structure}; nothing was written", 130)
+            best = choose(fits)
+            note = f"# interrupted by Ctrl-C while fitting {structure}: not every structure ran\n"
+            Path(args.out).write_text(note + to_toml(fits, best))
+            done = ", ".join(f.structure for f in fits)
+            fail(
+                f"interrupted by Ctrl-C while fitting {structure}; the finished fits ({done}) "
+                f"are in {args.out}, best {best.structure}",
+                130,
+            )
+        print(
+            f" {time.perf_counter() - start:.1f} s, validation {fits[-1].validation_rms:.3f} "
+            "counts",
+            flush=True,
+        )
+    return fits
 
 
 def _plots(logs, best, params, out: Path) -> list[Path]:

@@ -53,7 +53,9 @@ def main(argv: list[str] | None = None) -> int:
     add_scheduler_arg(parser)
     add_param_args(parser)
     args = parser.parse_args(argv)
-    return run_main(_run, args, "the finished chunks are kept in the results; run again to resume")
+    return run_main(
+        _run, args, "during the study; the finished chunks are kept in the results: run again"
+    )
 
 
 def _run(args) -> int:

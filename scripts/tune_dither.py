@@ -143,39 +143,52 @@ def main(argv: list[str] | None = None) -> int:
         tqdm(total=total, desc="control periods (all candidates at once)") as bar,
     ):
         threads = args.threads if client is None else 1  # a worker's threads run its chunks
-        scores = tuning.score(params, amps, widths, cases, threads, bar.update, hold_s, client)
-        extra = (
-            optimise(
-                params,
-                cases,
-                args.optimise,
-                args.seed,
-                tuple(args.amplitude),
-                tuple(args.width),
-                args.threads,
-                bar,
-                client,
+        try:
+            scores = tuning.score(params, amps, widths, cases, threads, bar.update, hold_s, client)
+        except KeyboardInterrupt:
+            bar.close()
+            fail(
+                "interrupted by Ctrl-C while scoring the grid (one batch); nothing was written", 130
             )
-            if args.optimise
-            else []
-        )
-        paper_scores = (
-            scores
-            if paper_in_batch
-            else tuning.score(
-                params.replace(compensation="dither"),
-                [tuning.PAPER[0]],
-                [tuning.PAPER[1]],
-                cases,
-                threads,
-                bar.update,
-                hold_s,
-                client,
+        out = Path(args.out)
+        csv = out / f"{params.compensation}.csv"
+        try:
+            scores.write_csv(csv, params.compensation)  # kept whatever comes next
+            extra = (
+                optimise(
+                    params,
+                    cases,
+                    args.optimise,
+                    args.seed,
+                    tuple(args.amplitude),
+                    tuple(args.width),
+                    args.threads,
+                    bar,
+                    client,
+                )
+                if args.optimise
+                else []
             )
-        )
+            paper_scores = (
+                scores
+                if paper_in_batch
+                else tuning.score(
+                    params.replace(compensation="dither"),
+                    [tuning.PAPER[0]],
+                    [tuning.PAPER[1]],
+                    cases,
+                    threads,
+                    bar.update,
+                    hold_s,
+                    client,
+                )
+            )
+        except KeyboardInterrupt:
+            bar.close()
+            if not csv.exists():
+                fail("interrupted by Ctrl-C as the grid's scores were written; none were", 130)
+            fail(f"interrupted by Ctrl-C after the grid; its scores are in {csv}", 130)
     wall = time.perf_counter() - t0
-    out = Path(args.out)
-    scores.write_csv(out / f"{params.compensation}.csv", params.compensation)
     png = tuning.heatmap(
         scores,
         n_amp,

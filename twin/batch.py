@@ -14,7 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from controller.loop import run
+from controller.loop import RunAborted, run
 from controller.metrics import compute_metrics
 from controller.params import Params
 from controller.runlog import RunLog
@@ -114,7 +114,12 @@ def run_batch(
         observers.append(lambda row, log: progress(1))
     log = log if log is not None else RunLog(keep=METRIC_COLUMNS)
     with rig:
-        run(rig, controller, duration, params, log, observers=observers)
+        try:
+            run(rig, controller, duration, params, log, observers=observers)
+        except RunAborted as exc:
+            if exc.interrupted:  # Ctrl-C: a study's, not a rig's (no motor to stop)
+                raise KeyboardInterrupt from None
+            raise
     metrics = compute_metrics(log.arrays(), params)
     return {
         name: np.asarray(v).reshape(shape) for name, v in metrics.items() if name != "lqr_gains"

@@ -130,9 +130,11 @@ class Scores:
         return out
 
     def write_csv(self, path: Path, compensation: str) -> None:
-        """One row per candidate x case."""
+        """One row per candidate x case. Written whole or not at all (a temporary file,
+        then renamed), so an interrupted write leaves no half a CSV."""
         path.parent.mkdir(parents=True, exist_ok=True)
-        with path.open("w", newline="") as fh:
+        part = path.with_name(path.name + ".part")
+        with part.open("w", newline="") as fh:
             w = csv.writer(fh)
             w.writerow(
                 [
@@ -169,6 +171,7 @@ class Scores:
                                 int(r["endstop_hits"][i, j]),
                             ]
                         )
+        part.replace(path)
 
 
 def score(

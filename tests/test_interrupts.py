@@ -1,0 +1,107 @@
+"""Ctrl-C in the long scripts (identify.py, tune_dither.py, robustness.py): one line, exit
+130, no traceback, and what had finished is kept. Each is interrupted at a moment it reports
+(a line on its output, a file it wrote), not after a guessed delay."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+from controller.params import Params
+from controller.runlog import RunLog
+from tests.common import ROOT
+from twin.scenarios import run_scenario
+
+
+def _interrupt_when(args, ready, folder: Path, timeout: float = 240.0) -> tuple[int, str, str]:
+    """Start ``python ARGS`` (its output into files in ``folder``); send SIGINT once
+    ``ready(stdout so far)`` is true; return its exit code, stdout and stderr."""
+    out_path, err_path = folder / "stdout.txt", folder / "stderr.txt"
+    with open(out_path, "w") as out, open(err_path, "w") as err:
+        proc = subprocess.Popen(
+            [sys.executable, *args],
+            cwd=ROOT,
+            stdout=out,
+            stderr=err,
+            env={**os.environ, "PYTHONUNBUFFERED": "1"},
+        )
+    deadline = time.monotonic() + timeout
+    try:
+        while not ready(out_path.read_text()):
+            assert proc.poll() is None, (out_path.read_text(), err_path.read_text())
+            assert time.monotonic() < deadline, out_path.read_text()
+            time.sleep(0.05)
+        proc.send_signal(signal.SIGINT)
+        proc.wait(timeout=120)
+    finally:
+        proc.kill()
+    return proc.returncode, out_path.read_text(), err_path.read_text()
+
+
+def _one_line(code: int, err: str) -> str:
+    assert code == 130, err
+    lines = err.strip().splitlines()  # a progress bar (tqdm, on stderr) may come first
+    assert "Traceback" not in err and lines[-1].startswith("error: "), err
+    assert sum(line.startswith("error: ") for line in lines) == 1, err
+    return lines[-1]
+
+
+def test_ctrl_c_in_identify_keeps_the_fits_that_finished(tmp_path):
+    paths = []
+    for seed in (0, 1, 2):
+        log = RunLog(tmp_path / f"chirp{seed}.csv")
+        run_scenario("chirp", Params(), seed, duration=6.0, log=log)
+        log.close()
+        paths.append(str(log.path))
+    out = tmp_path / "fit.toml"
+    code, stdout, err = _interrupt_when(
+        ["scripts/identify.py", *paths, "--out", str(out), "--no-plots"],
+        lambda seen: "fitting deadband" in seen,  # coulomb has finished
+        tmp_path,
+    )
+    assert "interrupted by Ctrl-C while fitting deadband" in _one_line(code, err)
+    assert "finished fits (coulomb)" in err and str(out) in err
+    text = out.read_text()
+    assert text.startswith("# interrupted by Ctrl-C") and "cart_friction = " in text
+
+
+def test_ctrl_c_in_identify_before_a_fit_finished_writes_nothing(tmp_path):
+    log = RunLog(tmp_path / "chirp.csv")
+    run_scenario("chirp", Params(), 0, duration=6.0, log=log)
+    log.close()
+    out = tmp_path / "fit.toml"
+    code, _, err = _interrupt_when(
+        ["scripts/identify.py", str(log.path), "--out", str(out)],
+        lambda seen: "fitting coulomb" in seen,
+        tmp_path,
+    )
+    assert "nothing was written" in _one_line(code, err) and not out.exists()
+
+
+def test_ctrl_c_in_tune_dither_keeps_the_grid_once_it_is_scored(tmp_path):
+    csv = tmp_path / "dither.csv"
+    code, _, err = _interrupt_when(
+        ["scripts/tune_dither.py", "--out", str(tmp_path), "--grid", "2x2", "--optimise", "40"],
+        lambda seen: csv.exists(),  # written whole, then renamed
+        tmp_path,
+    )
+    assert f"its scores are in {csv}" in _one_line(code, err)
+    rows = [line.split(",") for line in csv.read_text().splitlines()[1:]]
+    assert len({(r[1], r[2]) for r in rows}) == 5  # the 2x2 grid and the paper's point
+    assert len(rows) % 5 == 0 and len(rows) > 5
+
+
+def test_ctrl_c_in_tune_dither_while_scoring_says_nothing_was_written(tmp_path):
+    out = tmp_path / "tune"
+    code, _, err = _interrupt_when(
+        ["scripts/tune_dither.py", "--out", str(out)],
+        lambda seen: "objective:" in seen,  # printed just before the grid's batch starts
+        tmp_path,
+    )
+    assert "nothing was written" in _one_line(code, err)
+    assert "motor" not in err  # a study has no motor to stop
+    assert not out.exists() or not list(out.iterdir())
