@@ -17,10 +17,22 @@ from __future__ import annotations
 import time
 from pathlib import Path
 
+from cli import quiet_startup_interrupts
+
+quiet_startup_interrupts("nothing was scored or written")
+
 import numpy as np
 from tqdm import tqdm
 
-from cli import add_param_args, add_scheduler_arg, parser_for, fail, open_cluster, params_from_args
+from cli import (
+    add_param_args,
+    add_scheduler_arg,
+    fail,
+    normal_interrupts,
+    open_cluster,
+    params_from_args,
+    parser_for,
+)
 from controller.scenarios import get_scenario
 from twin import tuning
 
@@ -138,56 +150,63 @@ def main(argv: list[str] | None = None) -> int:
     )
     print(f"objective: {tuning.OBJECTIVE}")
     t0 = time.perf_counter()
-    with (
-        open_cluster(args.scheduler, args.threads) as client,
-        tqdm(total=total, desc="control periods (all candidates at once)") as bar,
-    ):
-        threads = args.threads if client is None else 1  # a worker's threads run its chunks
-        try:
-            scores = tuning.score(params, amps, widths, cases, threads, bar.update, hold_s, client)
-        except KeyboardInterrupt:
-            bar.close()
-            fail(
-                "interrupted by Ctrl-C while scoring the grid (one batch); nothing was written", 130
-            )
-        out = Path(args.out)
-        csv = out / f"{params.compensation}.csv"
-        try:
-            scores.write_csv(csv, params.compensation)  # kept whatever comes next
-            extra = (
-                optimise(
-                    params,
-                    cases,
-                    args.optimise,
-                    args.seed,
-                    tuple(args.amplitude),
-                    tuple(args.width),
-                    args.threads,
-                    bar,
-                    client,
+    out = Path(args.out)
+    csv = out / f"{params.compensation}.csv"
+    try:
+        with (
+            open_cluster(args.scheduler, args.threads) as client,
+            tqdm(total=total, desc="control periods (all candidates at once)") as bar,
+        ):
+            threads = args.threads if client is None else 1  # a worker's threads run its chunks
+            try:
+                scores = tuning.score(
+                    params, amps, widths, cases, threads, bar.update, hold_s, client
                 )
-                if args.optimise
-                else []
-            )
-            paper_scores = (
-                scores
-                if paper_in_batch
-                else tuning.score(
-                    params.replace(compensation="dither"),
-                    [tuning.PAPER[0]],
-                    [tuning.PAPER[1]],
-                    cases,
-                    threads,
-                    bar.update,
-                    hold_s,
-                    client,
+            except KeyboardInterrupt:
+                bar.close()
+                fail(
+                    "interrupted by Ctrl-C while scoring the grid (one batch); nothing was written",
+                    130,
                 )
-            )
-        except KeyboardInterrupt:
-            bar.close()
-            if not csv.exists():
-                fail("interrupted by Ctrl-C as the grid's scores were written; none were", 130)
-            fail(f"interrupted by Ctrl-C after the grid; its scores are in {csv}", 130)
+            try:
+                scores.write_csv(csv, params.compensation)  # kept whatever comes next
+                extra = (
+                    optimise(
+                        params,
+                        cases,
+                        args.optimise,
+                        args.seed,
+                        tuple(args.amplitude),
+                        tuple(args.width),
+                        args.threads,
+                        bar,
+                        client,
+                    )
+                    if args.optimise
+                    else []
+                )
+                paper_scores = (
+                    scores
+                    if paper_in_batch
+                    else tuning.score(
+                        params.replace(compensation="dither"),
+                        [tuning.PAPER[0]],
+                        [tuning.PAPER[1]],
+                        cases,
+                        threads,
+                        bar.update,
+                        hold_s,
+                        client,
+                    )
+                )
+            except KeyboardInterrupt:
+                bar.close()
+                if not csv.exists():
+                    fail("interrupted by Ctrl-C as the grid's scores were written; none were", 130)
+                fail(f"interrupted by Ctrl-C after the grid; its scores are in {csv}", 130)
+    except KeyboardInterrupt:  # outside the scoring's own handlers: starting up, closing
+        kept = f"the grid's scores are in {csv}" if csv.exists() else "nothing was written"
+        fail(f"interrupted by Ctrl-C; {kept}", 130)
     wall = time.perf_counter() - t0
     png = tuning.heatmap(
         scores,
@@ -233,4 +252,8 @@ def _print_summary(label: str, s: dict) -> None:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    normal_interrupts()
+    try:
+        raise SystemExit(main())
+    except KeyboardInterrupt:  # before the scoring, or after it (the heat map, the summary)
+        fail("interrupted by Ctrl-C; a CSV in --out, if there is one, is whole", 130)
