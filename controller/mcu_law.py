@@ -8,8 +8,9 @@ out. This module is the one reference of that arithmetic. The firmware's C
 
 One design, two places: :func:`design` turns the PC's design (K from python-control, the dither
 term, the rail-end braking, the voltage cap, all from :class:`~controller.params.Params`) into
-the integer tables of :class:`McuLaw`. ``hardware/fw_header.py`` writes those tables into the
-firmware's build, and the twin steps :class:`McuLoop` at the MCU's rate (twin/mcu_loop.py).
+the integer tables of :class:`McuLaw`, and the twin steps :class:`McuLoop` at the MCU's rate
+(twin/mcu_loop.py). The firmware does not run the law yet (#24): its tables are not in the
+build, and the protocol cannot hand it the loop.
 
 The law, each tick, for the counts ``x`` (cart) and ``c`` (rod, 0 hanging):
 
@@ -97,8 +98,7 @@ class McuLaw:
                 "entries of 0 .. 255"
             )
         bounds = (X_CLAMP, DIFF_LIMIT, self.switch, DIFF_LIMIT)
-        worst = sum(abs(k) * b for k, b in zip(self.gains, bounds))
-        if worst >= SUM_LIMIT or abs(self.kb) * DIFF_LIMIT >= SUM_LIMIT:
+        if _worst(self.gains, bounds) >= SUM_LIMIT or _worst([self.kb], [DIFF_LIMIT]) >= SUM_LIMIT:
             raise ValueError(
                 f"gains {self.gains} (brake {self.kb}) overflow int32 over the clamped "
                 "inputs; use a smaller shift"
@@ -132,12 +132,17 @@ class McuLaw:
         return (self.kx, self.kv, self.kt, self.kw)
 
 
+def _worst(gains, bounds) -> int:
+    """The largest |sum of gain * input| over inputs within +/-bound."""
+    return sum(abs(k) * b for k, b in zip(gains, bounds))
+
+
 def _fixed(values: list[float], bounds: list[int]) -> tuple[list[int], int]:
     """The values as integers with the most fraction bits (up to MAX_SHIFT) for which the sum
     of |value| * bound stays below SUM_LIMIT, and that shift."""
     for shift in range(MAX_SHIFT, -1, -1):
         ints = [round(v * (1 << shift)) for v in values]
-        if sum(abs(k) * b for k, b in zip(ints, bounds)) < SUM_LIMIT:
+        if _worst(ints, bounds) < SUM_LIMIT:
             return ints, shift
     raise ValueError(f"gains {values} are too large for int32 even as whole numbers")
 

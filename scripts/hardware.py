@@ -1,14 +1,6 @@
-"""Run the controller on the real rig (or its emulator) over RS-232.
-
-    python scripts/hardware.py --port /dev/ttyUSB0                 # hold: lift the rod first
-    python scripts/hardware.py --port /dev/ttyUSB0 --scenario swingup --log runs/rig.csv
-    python scripts/emulate_rig.py &  python scripts/hardware.py --port /dev/pts/N
-    python scripts/hardware.py --port /dev/ttyUSB0 --viewer meshcat --shadow
-
-The supervisor, the controllers, the estimator and the loop are the ones sim.py uses. The loop
-runs at control_rate on absolute deadlines. Every exit (the end, Ctrl-C, a controller error, a
-vanished port, a rig fault) commands 0 V, disarms, flushes the log and closes the port.
-"""
+"""Run the controller on the real rig (or its emulator) over RS-232:
+``python scripts/hardware.py --port /dev/ttyUSB0``. The body, with its examples (--help),
+is scripts/rig_main.py."""
 
 import sys
 from pathlib import Path

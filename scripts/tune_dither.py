@@ -151,62 +151,47 @@ def main(argv: list[str] | None = None) -> int:
     print(f"objective: {tuning.OBJECTIVE}")
     t0 = time.perf_counter()
     out = Path(args.out)
-    csv = out / f"{params.compensation}.csv"
+    csv, kept = out / f"{params.compensation}.csv", None
     try:
         with (
             open_cluster(args.scheduler, args.threads) as client,
             tqdm(total=total, desc="control periods (all candidates at once)") as bar,
         ):
             threads = args.threads if client is None else 1  # a worker's threads run its chunks
-            try:
-                scores = tuning.score(
-                    params, amps, widths, cases, threads, bar.update, hold_s, client
+            scores = tuning.score(params, amps, widths, cases, threads, bar.update, hold_s, client)
+            scores.write_csv(csv, params.compensation)  # whole or not at all; kept from here
+            kept = f"the grid is scored: its scores are in {csv}"
+            extra = (
+                optimise(
+                    params,
+                    cases,
+                    args.optimise,
+                    args.seed,
+                    tuple(args.amplitude),
+                    tuple(args.width),
+                    args.threads,
+                    bar,
+                    client,
                 )
-            except KeyboardInterrupt:
-                bar.close()
-                fail(
-                    "interrupted by Ctrl-C while scoring the grid (one batch); nothing was written",
-                    130,
+                if args.optimise
+                else []
+            )
+            paper_scores = (
+                scores
+                if paper_in_batch
+                else tuning.score(
+                    params.replace(compensation="dither"),
+                    [tuning.PAPER[0]],
+                    [tuning.PAPER[1]],
+                    cases,
+                    threads,
+                    bar.update,
+                    hold_s,
+                    client,
                 )
-            try:
-                scores.write_csv(csv, params.compensation)  # kept whatever comes next
-                extra = (
-                    optimise(
-                        params,
-                        cases,
-                        args.optimise,
-                        args.seed,
-                        tuple(args.amplitude),
-                        tuple(args.width),
-                        args.threads,
-                        bar,
-                        client,
-                    )
-                    if args.optimise
-                    else []
-                )
-                paper_scores = (
-                    scores
-                    if paper_in_batch
-                    else tuning.score(
-                        params.replace(compensation="dither"),
-                        [tuning.PAPER[0]],
-                        [tuning.PAPER[1]],
-                        cases,
-                        threads,
-                        bar.update,
-                        hold_s,
-                        client,
-                    )
-                )
-            except KeyboardInterrupt:
-                bar.close()
-                if not csv.exists():
-                    fail("interrupted by Ctrl-C as the grid's scores were written; none were", 130)
-                fail(f"interrupted by Ctrl-C after the grid; its scores are in {csv}", 130)
-    except KeyboardInterrupt:  # outside the scoring's own handlers: starting up, closing
-        kept = f"the grid's scores are in {csv}" if csv.exists() else "nothing was written"
-        fail(f"interrupted by Ctrl-C; {kept}", 130)
+            )
+    except KeyboardInterrupt:  # the grid's batch, the optimiser, the cluster or bar's start
+        fail(f"interrupted by Ctrl-C; {kept or 'nothing was written'}", 130)
     wall = time.perf_counter() - t0
     png = tuning.heatmap(
         scores,

@@ -154,9 +154,8 @@ def test_the_atmega16_build_gives_the_models_duty_bit_for_bit_under_simavr(recor
     elf = BUILD + "/law_test.elf"
     lib = avr._library()
     sim = lib.fwsim_new(elf.encode(), avr.F_CPU, 115200)
-    at = {name: avr._symbol(elf, name) for name in ("law_flat", "law_dither", "law_x")}
-    at.update({name: avr._symbol(elf, name) for name in ("law_c", "law_duty", "law_mode")})
-    at.update({name: avr._symbol(elf, name) for name in ("law_n", "law_go")})
+    names = ("law_flat", "law_dither", "law_x", "law_c", "law_duty", "law_mode", "law_n", "law_go")
+    at = {name: avr._symbol(elf, name) for name in names}
     law = design(P)
 
     def run(go: int) -> int:

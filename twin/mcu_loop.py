@@ -66,8 +66,8 @@ def run(
         if k % per_period == 0:  # the PC's sample: the MCU's counts of this tick
             obs = estimator.update(Reading(xc, cc, t_us))
             volts, mode = supervisor(obs)
-            waiting = (k + late, int(quantise_volts(volts, p.voltage_limit, p.pwm_levels)[1]))
-            waiting += (CODE[mode],)
+            duty = int(quantise_volts(volts, p.voltage_limit, p.pwm_levels)[1])
+            waiting = (k + late, duty, CODE[mode])  # it acts after the latency
         if waiting is not None and k >= waiting[0]:
             _, pc_duty, pc_mode = waiting
             waiting = None

@@ -53,7 +53,7 @@ int16_t fw_law_step(fw_law_state *s, const fw_law_config *k, int32_t x, int32_t 
         int16_t by = k->feedforward ? (u > 0) - (u < 0) : (dx > 0) - (dx < 0);
         int16_t speed = dx < 0 ? -dx : dx;
         uint8_t at = (uint8_t)(speed < k->dither_len ? speed : k->dither_len - 1);
-        u += by * (int16_t)FW_LAW_TABLE(k->dither, at);
+        u += by * (int16_t)k->dither[at];
         *mode = FW_MODE_LQR;
     }
     int16_t out = xc > 0 ? dx : -dx;

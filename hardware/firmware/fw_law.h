@@ -10,16 +10,6 @@
 #define FW_LAW_DIFF_LIMIT 2047   /* a difference over the window is clamped to this */
 #define FW_LAW_X_CLAMP 8191      /* |x| is clamped to this before the products */
 #define FW_LAW_MAX_WINDOW 64
-#ifndef FW_LAW_RING
-#define FW_LAW_RING FW_LAW_MAX_WINDOW   /* the ring's length: the firmware sets its window's */
-#endif
-/* A dither table entry; the firmware keeps its table in flash (FW_LAW_PROGMEM). */
-#ifdef FW_LAW_PROGMEM
-#include <avr/pgmspace.h>
-#define FW_LAW_TABLE(table, i) pgm_read_byte(&(table)[i])
-#else
-#define FW_LAW_TABLE(table, i) ((table)[i])
-#endif
 
 /* The mode codes of controller/modes.py. */
 enum { FW_MODE_LQR = 0, FW_MODE_BRAKE = 2, FW_MODE_OFF = 3 };
@@ -34,7 +24,7 @@ typedef struct {
 } fw_law_config;
 
 typedef struct {
-    uint16_t x[FW_LAW_RING], c[FW_LAW_RING];   /* the low 16 bits of the last window's counts */
+    uint16_t x[FW_LAW_MAX_WINDOW], c[FW_LAW_MAX_WINDOW];   /* the low 16 bits of the last window's counts */
     uint8_t head, started;
 } fw_law_state;
 
