@@ -9,8 +9,10 @@ out. This module is the one reference of that arithmetic. The firmware's C
 One design, two places: :func:`design` turns the PC's design (K from python-control, the dither
 term, the rail-end braking, the voltage cap, all from :class:`~controller.params.Params`) into
 the integer tables of :class:`McuLaw`, and the twin steps :class:`McuLoop` at the MCU's rate
-(twin/mcu_loop.py). The firmware does not run the law yet (#24): its tables are not in the
-build, and the protocol cannot hand it the loop.
+(twin/mcu_loop.py). The firmware runs the same tables: hardware/fw_header.py generates them
+into its build from the same :class:`~controller.params.Params`, and the PC hands it the loop
+with protocol v1.2's LOOP_SELECT, naming the :class:`Deployment` it designed by its
+:meth:`~Deployment.ident` (hardware/PROTOCOL.md).
 
 The law, each tick, for the counts ``x`` (cart) and ``c`` (rod, 0 hanging):
 
@@ -32,7 +34,9 @@ every sum stays below 2^31 (int32 on the ATmega16, whose ``int`` is 16 bits: the
 
 from __future__ import annotations
 
+import binascii
 import math
+import struct
 from collections import deque
 from dataclasses import dataclass
 
@@ -90,6 +94,8 @@ class McuLaw:
     brake_shift: int
 
     def __post_init__(self) -> None:
+        if not 2 <= self.turn <= 16383:
+            raise ValueError(f"turn = {self.turn} counts; the firmware keeps 2 .. 16383 (int16)")
         if not 1 <= self.window <= MAX_WINDOW:
             raise ValueError(f"window = {self.window} ticks; allowed 1 .. {MAX_WINDOW}")
         if not 1 <= len(self.dither) <= MAX_TABLE or not all(0 <= d <= 255 for d in self.dither):
@@ -130,6 +136,50 @@ class McuLaw:
     def gains(self) -> tuple[int, int, int, int]:
         """(kx, kv, kt, kw): duty 2^shift per count of x, of dx, of th and of dc."""
         return (self.kx, self.kv, self.kt, self.kw)
+
+
+#: Ticks without a count of the cart over the window that make the cart "at rest" (0.1 s).
+STILL_TICKS = 160
+
+
+@dataclass(frozen=True)
+class Deployment:
+    """What the firmware runs when it closes the loop: the law's tables and what it does when
+    the PC falls silent. For ``hold`` ticks it keeps balancing, then for at most ``rest``
+    ticks it brakes the cart (``u = -kb dx``) until it has stood still for STILL_TICKS, then
+    it disarms (hardware/PROTOCOL.md, v1.2)."""
+
+    law: McuLaw
+    hold: int
+    rest: int
+
+    def __post_init__(self) -> None:
+        for name in ("hold", "rest"):
+            if not 0 <= getattr(self, name) <= 0xFFFF:
+                raise ValueError(f"{name} = {getattr(self, name)} ticks; allowed 0 .. 65535")
+
+    def image(self) -> bytes:
+        """The bytes the identity covers, as the firmware holds them: the flat tables as
+        little-endian int32, the dither table, then hold and rest as little-endian uint16."""
+        law = self.law
+        return (
+            struct.pack(f"<{len(law.flat())}i", *law.flat())
+            + bytes(law.dither)
+            + struct.pack("<HH", self.hold, self.rest)
+        )
+
+    def ident(self) -> int:
+        """CRC-16/CCITT-FALSE of :meth:`image`: the LOOP_SELECT's law identity. The firmware
+        computes it from its own tables at boot and refuses the loop on any other."""
+        return binascii.crc_hqx(self.image(), 0xFFFF)
+
+
+def deployment(params: Params) -> Deployment:
+    """The :class:`Deployment` for ``params``: :func:`design`'s tables, and ``mcu_hold_time``
+    and ``mcu_rest_time`` in whole ticks."""
+    return Deployment(
+        design(params), round(params.mcu_hold_time / TICK_S), round(params.mcu_rest_time / TICK_S)
+    )
 
 
 def _worst(gains, bounds) -> int:
@@ -248,15 +298,28 @@ class McuLoop:
         self._x.extend([x & 0xFFFF] * self.law.window)
         self._c.extend([c & 0xFFFF] * self.law.window)
 
-    def step(self, x: int, c: int) -> tuple[int, int]:
-        """The duty (of pwm_levels) and mode code (controller.modes) for the counts of this
-        tick (cart ``x``, rod ``c``, 0 hanging); the ring moves on by one."""
-        law = self.law
+    def _advance(self, x: int, c: int) -> tuple[int, int]:
+        """The differences over the window to this tick's counts; the ring moves on."""
         if not self._x:
             self.reset(x, c)
         dx, dc = _diff(x, self._x[0]), _diff(c, self._c[0])
         self._x.append(x & 0xFFFF)
         self._c.append(c & 0xFFFF)
+        return dx, dc
+
+    def rest(self, x: int, c: int) -> tuple[int, int]:
+        """The braking duty ``-((kb dx + half) >> brake_shift)``, clipped to +/-cap, that brings
+        the cart to rest once the hold is over, and ``dx`` (counts over the window); the ring
+        moves on by one, as :meth:`step`'s."""
+        dx, _ = self._advance(x, c)
+        law = self.law
+        return _clamp(-_rshift(law.kb * dx, law.brake_shift), law.cap), dx
+
+    def step(self, x: int, c: int) -> tuple[int, int]:
+        """The duty (of pwm_levels) and mode code (controller.modes) for the counts of this
+        tick (cart ``x``, rod ``c``, 0 hanging); the ring moves on by one."""
+        law = self.law
+        dx, dc = self._advance(x, c)
         xc = _clamp(x, X_CLAMP)
         th = c % law.turn - law.turn // 2
         u, mode = 0, CODE[OFF]

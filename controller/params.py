@@ -311,6 +311,23 @@ class Params:
         1,
         64,
     )
+    mcu_hold_time: float = _p(
+        3.0,
+        "s",
+        "this project: with the MCU closing the loop, how long it keeps the rod up after the "
+        "PC falls silent (100 ms without a frame) before it brings the cart to rest and "
+        "disarms; hardware/PROTOCOL.md, v1.2",
+        0.0,
+        30.0,
+    )
+    mcu_rest_time: float = _p(
+        2.0,
+        "s",
+        "this project: the longest the MCU brakes the cart toward rest after the hold "
+        "(it disarms sooner once the cart stands still for 0.1 s)",
+        0.0,
+        30.0,
+    )
 
     # --- rail-end protection (paper section 5) -------------------------------------------
     brake_zone: float = _p(

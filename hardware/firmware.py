@@ -1,7 +1,9 @@
-"""The microcontroller's duties (hardware/PROTOCOL.md v1.1, "Firmware duties") as a pure state
-machine: frames and time in, reply bytes and the PWM duty out. The emulator runs it in front of
-the twin; the C firmware (hardware/firmware/fw_core.c) implements the same rules, and the
-conformance suite (tests/test_conformance.py) holds both to them.
+"""The microcontroller's duties (hardware/PROTOCOL.md v1.2, "Firmware duties") as a pure state
+machine: frames and time in, reply bytes and the PWM duty out. With a
+:class:`~controller.mcu_law.Deployment` it also closes the loop itself when the PC selects it
+(v1.2's LOOP_SELECT), with the integer law of controller/mcu_law.py at every tick. The
+emulator runs it in front of the twin; the C firmware (hardware/firmware/fw_core.c) implements
+the same rules, and the conformance suite (tests/test_conformance*.py) holds both to them.
 """
 
 from __future__ import annotations
@@ -10,9 +12,11 @@ from collections import deque
 from collections.abc import Callable
 
 from controller.encoder import rail_counts
+from controller.mcu_law import STILL_TICKS, Deployment, McuLoop
+from controller.modes import CODE, OFF
 from controller.params import Params
 from hardware import protocol as P
-from hardware.protocol import Fault, Frame, MsgType, Status
+from hardware.protocol import Fault, Frame, Loop, MsgType, Status
 
 #: Counts past an end stop's count before END_OF_TRAVEL latches (hardware/PROTOCOL.md D9): the
 #: count passes the stop's only when an impact compresses the stop or the encoder slipped.
@@ -22,6 +26,14 @@ WATCHDOG_S = 0.100
 #: The 11th rejected frame less than STORM_WINDOW_S after the first of them latches a storm.
 STORM_FRAMES = 10
 STORM_WINDOW_S = 1.0
+#: The phases of the MCU's loop: the PC linked; the PC lost, the rod held; the cart braked.
+LINKED, HOLD, REST = 0, 1, 2
+#: The events of the MCU's loop, as every implementation reports them.
+MCU_LOOP_ON = "mcu loop: the MCU's law closes the loop"
+PC_LOOP_ON = "pc loop: the PC closes the loop"
+PC_LOST = "pc lost: the MCU holds the rod"
+RESTING = "resting: the MCU brakes the cart"
+LOOP_EVENTS = (MCU_LOOP_ON, PC_LOOP_ON, PC_LOST, RESTING)
 
 
 def travel_limit_counts(params: Params) -> int:
@@ -39,6 +51,9 @@ class Firmware:
         x_limit_counts: |cart count| beyond this latches END_OF_TRAVEL.
         sample: returns (x_counts, theta_counts) of the encoders now.
         on_event: called with (time s, a short text) on every change (arm, disarm, fault...).
+        deployment: the law the MCU runs when the PC hands it the loop (None: a firmware
+            without one, which refuses LOOP_SELECT's MCU loop). Its ticks are :meth:`tick`'s
+            calls, which must then come every TICK_S.
     """
 
     def __init__(
@@ -47,11 +62,14 @@ class Firmware:
         x_limit_counts: int,
         sample: Callable[[], tuple[int, int]],
         on_event: Callable[[float, str], None] = lambda t, text: None,
+        deployment: Deployment | None = None,
     ) -> None:
         self.pwm_levels = pwm_levels
         self.x_limit_counts = x_limit_counts
         self.sample = sample
         self.on_event = on_event
+        self.deployment = deployment
+        self.ident = None if deployment is None else deployment.ident()
         self.reboot(0.0, quiet=True)
 
     @property
@@ -66,11 +84,23 @@ class Firmware:
             s |= Status.FAULT
         if self.booted:
             s |= Status.BOOTED
+        if self.loop == Loop.MCU:
+            s |= Status.MCU_LOOP
+            if self.phase >= HOLD:
+                s |= Status.PC_LOST
+            if self.phase == REST:
+                s |= Status.RESTING
         return s
 
     def handle(self, frame: Frame, now: float, now_us: int) -> bytes | None:
         """Act on one frame that decoded at time ``now`` (s); return the reply's bytes, or None
         (a reply type, which the MCU ignores, or a duty out of range, which it rejects)."""
+        reply = self._answer(frame, now, now_us)
+        if reply is not None and self.loop == Loop.MCU and self.phase == LINKED:
+            self.last_command_t = now  # in the MCU's loop every request shows the PC is there
+        return reply
+
+    def _answer(self, frame: Frame, now: float, now_us: int) -> bytes | None:
         if frame.type in P.REPLY_TYPES:
             return None
         if frame.type == MsgType.STATE_REQUEST:
@@ -83,9 +113,19 @@ class Firmware:
             if abs(duty) > self.pwm_levels:
                 self.bad_frame(now)  # rejected, never clipped
                 return None
-            if self.armed:
+            if self.armed and self.loop == Loop.PC:
                 self.duty = duty
                 self.last_command_t = now
+            elif self.armed and self.phase == LINKED:
+                self.pc_duty = duty  # the MCU applies it where its law is off
+                if self.law_mode == CODE[OFF]:
+                    self.duty = duty
+        elif frame.type == MsgType.LOOP_SELECT:
+            loop, ident = frame.fields()
+            if loop not in (Loop.PC, Loop.MCU):
+                self.bad_frame(now)  # rejected, as a duty out of range
+                return None
+            self._select(Loop(loop), ident, now)
         elif frame.type == MsgType.ARM:
             self._arm(now)
         elif frame.type == MsgType.DISARM:
@@ -100,16 +140,64 @@ class Firmware:
         if len(self._bad_times) > STORM_FRAMES and now - self._bad_times[0] < STORM_WINDOW_S:
             self.latch(Fault.FRAMING_STORM, now)
 
-    def tick(self, now: float, x_counts: int, driver_ok: bool = True) -> None:
-        """Periodic duties, at least every 1 ms whatever the traffic: the watchdog, the
-        end-of-travel check (whether armed or not) and the driver's fault lines
-        (``driver_ok`` False: DIAGA/ENA or DIAGB/ENB pulled low)."""
-        if self.armed and now - self.last_command_t >= WATCHDOG_S - 1e-9:
+    def tick(
+        self, now: float, x_counts: int, theta_counts: int = 0, driver_ok: bool = True
+    ) -> None:
+        """Periodic duties, at least every 1 ms whatever the traffic (every TICK_S in the
+        MCU's loop): the watchdog, the end-of-travel check (whether armed or not), the
+        driver's fault lines (``driver_ok`` False: DIAGA/ENA or DIAGB/ENB pulled low), and in
+        the MCU's loop its law on the counts (cart ``x_counts``, rod ``theta_counts``)."""
+        silent = self.armed and now - self.last_command_t >= WATCHDOG_S - 1e-9
+        if silent and self.loop == Loop.PC:
             self.latch(Fault.WATCHDOG, now)
+        elif silent and self.phase == LINKED:
+            self.phase, self.phase_ticks, self.pc_duty = HOLD, 0, 0
+            self.on_event(now, PC_LOST)
         if abs(x_counts) > self.x_limit_counts:
             self.latch(Fault.END_OF_TRAVEL, now)
         if not driver_ok:
             self.latch(Fault.DRIVER, now)
+        if self.armed and self.loop == Loop.MCU:
+            self._loop_tick(now, x_counts, theta_counts)
+
+    def _loop_tick(self, now: float, x: int, c: int) -> None:
+        """One tick of the MCU's loop: its law, the PC's duty where the law is off, and after
+        the PC is lost the hold, the rest and the disarm."""
+        dep = self.deployment
+        if self.phase != REST:
+            duty, self.law_mode = self._law.step(x, c)
+            if self.phase == LINKED:
+                self.duty = self.pc_duty if self.law_mode == CODE[OFF] else duty
+                return
+            self.phase_ticks += 1
+            if self.law_mode != CODE[OFF] and self.phase_ticks <= dep.hold:
+                self.duty = duty
+                return
+            self.phase, self.phase_ticks, self.still = REST, 0, 0
+            self.on_event(now, RESTING)
+        self.duty, dx = self._law.rest(x, c)
+        self.phase_ticks += 1
+        self.still = self.still + 1 if dx == 0 else 0
+        if self.still >= STILL_TICKS or self.phase_ticks >= dep.rest:
+            self.latch(Fault.WATCHDOG, now)
+
+    def _select(self, loop: Loop, ident: int, now: float) -> None:
+        """LOOP_SELECT: the MCU's loop is taken only armed, linked, and for the law it holds;
+        the PC's loop back only while the PC is linked. Anything else changes nothing."""
+        if loop == self.loop or not self.armed or self.phase != LINKED:
+            return
+        if loop == Loop.MCU:
+            if self.ident is None or ident != self.ident:
+                self.on_event(now, f"loop select refused: law 0x{ident:04x} is not this MCU's")
+                return
+            self.loop, self.pc_duty, self.law_mode = Loop.MCU, self.duty, CODE[OFF]
+            self._law = McuLoop(self.deployment.law)  # its ring starts at the next tick
+            self.last_command_t = now
+            self.on_event(now, MCU_LOOP_ON)
+        else:
+            self.loop, self.duty = Loop.PC, self.pc_duty
+            self.last_command_t = now
+            self.on_event(now, PC_LOOP_ON)
 
     def latch(self, fault: Fault, now: float) -> None:
         """Latch ``fault``: motor off and disarmed until the next ARM. A fault that is already
@@ -128,6 +216,7 @@ class Firmware:
         self.duty = 0
         self.faults = Fault(0)
         self.last_command_t = now
+        self._leave_loop()
         self._bad_times: deque[float] = deque()
         if not quiet:
             self.on_event(now, "reboot")
@@ -153,5 +242,11 @@ class Firmware:
         was = self.armed
         self.armed = False
         self.duty = 0
+        self._leave_loop()
         if was:
             self.on_event(now, why)
+
+    def _leave_loop(self) -> None:
+        """Back to the PC's loop (every disarm, fault and reboot)."""
+        self.loop, self.phase, self.phase_ticks, self.still = Loop.PC, LINKED, 0, 0
+        self.pc_duty, self.law_mode = 0, CODE[OFF]

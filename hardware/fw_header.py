@@ -1,5 +1,6 @@
 """The firmware's numbers from their one home: ``fw_params.h``, generated for the C firmware
-(hardware/firmware/) from controller/params.py and hardware/firmware.py.
+(hardware/firmware/) from controller/params.py and hardware/firmware.py, with the MCU law's
+tables from controller/mcu_law.py (the same design the PC runs: python-control's K).
 
 ``make -C hardware/firmware`` runs ``python -m hardware.fw_header build/fw_params.h`` before it
 compiles, so a change of ``rail_length`` or ``pwm_levels`` reaches the MCU's travel limit and
@@ -14,6 +15,7 @@ import argparse
 import sys
 from pathlib import Path
 
+from controller.mcu_law import STILL_TICKS, TICK_S, deployment
 from controller.overrides import load_params
 from controller.params import Params
 from hardware.firmware import STORM_FRAMES, STORM_WINDOW_S, WATCHDOG_S, travel_limit_counts
@@ -35,6 +37,32 @@ def constants(params: Params) -> dict[str, tuple[int, str]]:
     }
 
 
+def law_constants(params: Params) -> dict[str, tuple[str, str]]:
+    """The MCU law's tables (controller.mcu_law.deployment of ``params``), as C initialisers
+    and numbers: the law the firmware runs when the PC hands it the loop (v1.2)."""
+    dep = deployment(params)
+    law = dep.law
+    return {
+        "FW_LAW_FLAT": (
+            "{" + ", ".join(f"{v}L" for v in law.flat()) + "}",
+            "the law's tables in the order of fw_law_configure (controller/mcu_law.py FLAT)",
+        ),
+        "FW_LAW_DITHER": ("{" + ", ".join(map(str, law.dither)) + "}", "duty by |dx|"),
+        "FW_LAW_DITHER_LEN": (str(len(law.dither)), "entries of FW_LAW_DITHER"),
+        "FW_LAW_WINDOW": (str(law.window), "ticks of the finite differences (the rings)"),
+        "FW_MCU_HOLD_TICKS": (
+            str(dep.hold),
+            f"ticks of {TICK_S * 1e6:g} us the MCU holds the rod after the PC is lost: "
+            f"mcu_hold_time {params.mcu_hold_time:g} s",
+        ),
+        "FW_MCU_REST_TICKS": (
+            str(dep.rest),
+            f"the longest it then brakes the cart: mcu_rest_time {params.mcu_rest_time:g} s",
+        ),
+        "FW_MCU_STILL_TICKS": (str(STILL_TICKS), "ticks without a cart count: at rest"),
+    }
+
+
 def header(params: Params) -> str:
     """The text of ``fw_params.h`` for ``params``."""
     lines = [
@@ -47,6 +75,9 @@ def header(params: Params) -> str:
     for name, (value, what) in constants(params).items():
         suffix = "UL" if name.endswith("_US") else ""
         lines.append(f"#define {name} {value}{suffix}  /* {what} */")
+    for name, (value, what) in law_constants(params).items():
+        lines.append(f"/* {what} */")
+        lines.append(f"#define {name} {value}")
     return "\n".join([*lines, "", "#endif", ""])
 
 

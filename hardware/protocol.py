@@ -1,4 +1,4 @@
-"""Wire protocol v1.1 between the PC and the rig's microcontroller (see hardware/PROTOCOL.md).
+"""Wire protocol v1.2 between the PC and the rig's microcontroller (see hardware/PROTOCOL.md).
 
 Pure functions and a streaming decoder; no I/O. A frame on the wire is
 
@@ -19,8 +19,13 @@ from enum import IntEnum, IntFlag
 from cobs import cobs
 
 VERSION = 1
-#: The protocol's minor version (v1.1), reported by VERSION_REPLY; frames carry VERSION only.
-MINOR = 1
+#: The protocol's minor version (v1.2), reported by VERSION_REPLY; frames carry VERSION only.
+MINOR = 2
+#: The oldest minor version a PC works with: v1.1 firmware has every message but LOOP_SELECT,
+#: so a PC runs its own loop against it, and refuses only the MCU's loop.
+OLDEST_MINOR = 1
+#: The first minor version with LOOP_SELECT (the MCU closing the loop).
+LOOP_MINOR = 2
 #: Longest decoded frame (version + type + seq + payload + CRC), bytes: a STATE_REPLY.
 MAX_FRAME = 19
 #: Longest encoded frame without its 0x00 delimiter (COBS adds 1 byte per 254).
@@ -40,6 +45,7 @@ class MsgType(IntEnum):
     ARM = 0x03
     DISARM = 0x04
     VERSION_REQUEST = 0x05
+    LOOP_SELECT = 0x06  # v1.2
     STATE_REPLY = 0x81
     ACK = 0x82
     VERSION_REPLY = 0x83
@@ -52,12 +58,22 @@ class Status(IntFlag):
     MOTOR_ON = 0x02
     FAULT = 0x04
     BOOTED = 0x08  # set at every reset, cleared by the first successful ARM
+    MCU_LOOP = 0x10  # v1.2: the MCU's own law closes the loop (LOOP_SELECT)
+    PC_LOST = 0x20  # v1.2: ... and the PC fell silent: the MCU holds the rod by itself
+    RESTING = 0x40  # v1.2: ... and the hold is over: it brakes the cart to rest, then disarms
+
+
+class Loop(IntEnum):
+    """Who closes the loop (LOOP_SELECT's first byte)."""
+
+    PC = 0
+    MCU = 1
 
 
 class Fault(IntFlag):
     """Latched faults; they stay set until an ARM clears them."""
 
-    WATCHDOG = 0x01  # no valid MOTOR_COMMAND for 100 ms while armed
+    WATCHDOG = 0x01  # armed, 100 ms without a MOTOR_COMMAND (the MCU's loop: without a frame)
     END_OF_TRAVEL = 0x02  # cart count beyond the rail
     FRAMING_STORM = 0x04  # more than 10 bad frames within 1 s
     DRIVER = 0x08  # the motor driver pulled a fault line (DIAGA/ENA or DIAGB/ENB) low
@@ -70,6 +86,7 @@ PAYLOAD = {
     MsgType.ARM: struct.Struct("<"),
     MsgType.DISARM: struct.Struct("<"),
     MsgType.VERSION_REQUEST: struct.Struct("<"),
+    MsgType.LOOP_SELECT: struct.Struct("<BH"),  # Loop, the law's identity (CRC-16)
     MsgType.STATE_REPLY: struct.Struct("<iiIBB"),  # x, theta, t_us, status, faults
     MsgType.ACK: struct.Struct("<BBh"),  # status, faults, applied duty
     MsgType.VERSION_REPLY: struct.Struct("<BBH"),  # major, minor, pwm_levels
@@ -250,3 +267,12 @@ def state_reply(
 def ack(seq: int, status: int, faults: int, duty: int) -> bytes:
     """MCU -> PC: a command was handled; ``duty`` is the one now applied."""
     return encode_frame(MsgType.ACK, seq, PAYLOAD[MsgType.ACK].pack(status, faults, duty))
+
+
+def loop_select(seq: int, loop: int, law_id: int) -> bytes:
+    """PC -> MCU (v1.2): who closes the loop. ``loop`` = Loop.MCU hands it to the MCU's law
+    if ``law_id`` (controller.mcu_law.Deployment.ident) names the law the firmware holds;
+    Loop.PC takes it back. The ACK's status says which loop runs."""
+    return encode_frame(
+        MsgType.LOOP_SELECT, seq, PAYLOAD[MsgType.LOOP_SELECT].pack(loop, law_id & 0xFFFF)
+    )

@@ -144,11 +144,11 @@ class SerialRig(Rig):
                 "(README, 'Flashing the firmware')"
             ) from None
         major, minor, levels = reply.fields()
-        if major != P.VERSION or minor < P.MINOR:
+        if major != P.VERSION or minor < P.OLDEST_MINOR:
             self._safe_stop()
             raise RigFault(
                 f"the MCU speaks protocol v{major}.{minor}, this PC v{P.VERSION}."
-                f"{P.MINOR}; flash the firmware of this version"
+                f"{P.MINOR} (and v{P.VERSION}.{P.OLDEST_MINOR}); flash the firmware of this version"
             )
         if levels != self.params.pwm_levels:
             self._safe_stop()

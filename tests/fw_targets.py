@@ -1,4 +1,4 @@
-"""The MCU implementations the conformance suite holds to protocol v1.1, behind one small
+"""The MCU implementations the conformance suite holds to protocol v1.2, behind one small
 interface: send bytes now, let time pass, collect the replies, read the motor duty, place the
 encoders.
 
@@ -19,6 +19,8 @@ import subprocess
 
 import pytest
 
+from controller.mcu_law import TICK_S as FW_TICK_S
+from controller.mcu_law import deployment
 from controller.params import Params
 from hardware import protocol as P
 from hardware.emulator import Mcu
@@ -26,7 +28,9 @@ from hardware.firmware import Firmware, travel_limit_counts
 
 PARAMS = Params()
 X_LIMIT = travel_limit_counts(PARAMS)  # 4475 counts
-TICK_S = 0.0005
+TICK_S = 0.0005  # the tests' step of time; the firmware ticks every FW_TICK_S (625 us)
+#: The law the firmware's build holds (generated from the same parameters).
+DEPLOYMENT = deployment(PARAMS)
 #: Line errors a received byte can carry (fwsim.c's LINE_*).
 FRAMING, OVERRUN = 1, 2
 FIRMWARE = os.path.join(
@@ -71,6 +75,20 @@ class Target:
     def wait(self, dt: float) -> None:
         raise NotImplementedError
 
+    def _run(self, dt: float, tick) -> None:
+        """Let ``dt`` s pass in steps of TICK_S, calling ``tick()`` at each of the firmware's
+        ticks (every FW_TICK_S from 0) on the way, with ``self.now`` at the tick."""
+        end = self.now + dt
+        while self.now < end - 1e-12:
+            step_end = min(end, self.now + TICK_S)
+            while self._next_tick * FW_TICK_S <= step_end + 1e-12:
+                self.now = self._next_tick * FW_TICK_S
+                self._next_tick += 1
+                tick()
+            self.now = step_end
+
+    _next_tick = 0
+
     def replies(self) -> list[P.Frame]:
         """The valid frames the MCU sent since the last call."""
         out, self._frames = self._frames, []
@@ -102,6 +120,10 @@ class Target:
         """Put the cart encoder at ``counts``."""
         raise NotImplementedError
 
+    def set_rod(self, counts: int) -> None:
+        """Put the rod encoder at ``counts`` (0 hanging, as at power-up)."""
+        self.counts[1] = counts
+
     @property
     def duty(self) -> int:
         raise NotImplementedError
@@ -115,7 +137,9 @@ class ModelTarget(Target):
     def __init__(self) -> None:
         super().__init__()
         self.counts = [0, 0]
-        self.fw = Firmware(PARAMS.pwm_levels, X_LIMIT, lambda: tuple(self.counts))
+        self.fw = Firmware(
+            PARAMS.pwm_levels, X_LIMIT, lambda: tuple(self.counts), deployment=DEPLOYMENT
+        )
         self._rx = P.StreamDecoder()
 
     def send(self, data: bytes) -> None:
@@ -129,10 +153,7 @@ class ModelTarget(Target):
         self._rx.line_error()
 
     def wait(self, dt: float) -> None:
-        end = self.now + dt
-        while self.now < end - 1e-12:
-            self.now = min(end, self.now + TICK_S)
-            self.fw.tick(self.now, self.counts[0], self.driver_ok)
+        self._run(dt, lambda: self.fw.tick(self.now, *self.counts, self.driver_ok))
 
     def set_cart(self, counts: int) -> None:
         self.counts[0] = counts
@@ -217,7 +238,17 @@ def core_library() -> ctypes.CDLL:
     lib.fw_init.argtypes = [ctypes.c_void_p, ctypes.c_int32, ctypes.c_int16, _SAMPLE]
     lib.fw_rx_byte.argtypes = [ctypes.c_void_p, ctypes.c_uint8, ctypes.c_uint32, ctypes.c_void_p]
     lib.fw_rx_byte.restype = ctypes.c_uint8
-    lib.fw_tick.argtypes = [ctypes.c_void_p, ctypes.c_uint32, ctypes.c_int32, ctypes.c_uint8]
+    lib.fw_tick.argtypes = [
+        ctypes.c_void_p,
+        ctypes.c_uint32,
+        ctypes.c_int32,
+        ctypes.c_int32,
+        ctypes.c_uint8,
+    ]
+    lib.fw_status.argtypes = [ctypes.c_void_p]
+    lib.fw_status.restype = ctypes.c_uint8
+    lib.fw_law_ident.argtypes = [ctypes.c_void_p]
+    lib.fw_law_ident.restype = ctypes.c_uint16
     lib.fw_rx_line_error.argtypes = [ctypes.c_void_p]
     lib.fw_duty.argtypes = [ctypes.c_void_p]
     lib.fw_duty.restype = ctypes.c_int16
@@ -266,10 +297,9 @@ class CoreTarget(Target):
         self.lib.fw_rx_line_error(self.state)
 
     def wait(self, dt: float) -> None:
-        end = self.now + dt
-        while self.now < end - 1e-12:
-            self.now = min(end, self.now + TICK_S)
-            self.lib.fw_tick(self.state, self._us(), self.counts[0], self.driver_ok)
+        self._run(
+            dt, lambda: self.lib.fw_tick(self.state, self._us(), *self.counts, self.driver_ok)
+        )
 
     def set_cart(self, counts: int) -> None:
         self.counts[0] = counts
@@ -339,6 +369,9 @@ class AvrTarget(Target):
 
     def set_cart(self, counts: int) -> None:
         self.move(0, 2 * counts)
+
+    def set_rod(self, counts: int) -> None:
+        self.move(1, 2 * counts)
 
     def move(self, which: int, quarter_steps: int, gap: int = 200) -> None:
         """Drive encoder ``which`` (0 cart, 1 rod) to ``quarter_steps``, one edge every

@@ -1,7 +1,7 @@
-"""Protocol v1.1 conformance: every rule of hardware/PROTOCOL.md, each test named by the rule
-it checks (F framing, M messages, D duties, T timing, E encoders), run against every MCU
-implementation: the Python model, the emulator, the C core on this PC and the firmware ELF
-under simavr (tests/fw_targets.py)."""
+"""Protocol v1.2 conformance: every rule of hardware/PROTOCOL.md, each test named by the rule
+it checks (F framing, M messages, D duties, T timing, E encoders; L, the MCU's loop, in
+tests/test_conformance_loop.py), run against every MCU implementation: the Python model, the
+emulator, the C core on this PC and the firmware ELF under simavr (tests/fw_targets.py)."""
 
 from __future__ import annotations
 
@@ -109,9 +109,9 @@ def test_M3_reply_types_sent_to_the_mcu_are_ignored(mcu):
     assert mcu.request(P.state_request(1)).fields()[4] == 0
 
 
-def test_M4_version_request_names_v1_1(mcu):
+def test_M4_version_request_names_v1_2(mcu):
     reply = mcu.request(P.version_request(4))
-    assert reply.type == MsgType.VERSION_REPLY and reply.fields() == (1, 1, 255)
+    assert reply.type == MsgType.VERSION_REPLY and reply.fields() == (1, 2, 255)
 
 
 # --- D: duties ------------------------------------------------------------------------------

@@ -459,5 +459,20 @@ def test_the_readme_s_flash_and_stack_figures_are_the_measured_ones():
         mcu.lib.fwsim_set_encoder(mcu.sim, 1, -300 * (-1) ** k)
         watch(mcu, 0, mcu.now + 0.02, flood=True)
         mcu.send(b"\x11" * 30 + b"\x00")
-    stated = int(re.search(r"\*\*(\d+) bytes\*\*", readme).group(1))
+    stated, in_loop = (int(n) for n in re.findall(r"\*\*(\d+) bytes\*\*", readme)[:2])
     assert deepest_stack(mcu) <= stated, f"the stack reached {deepest_stack(mcu)} bytes"
+    # The same with the MCU's law closing the loop (v1.2), the rod upright.
+    from tests.fw_targets import DEPLOYMENT
+
+    mcu = AvrTarget()
+    mcu.set_rod(DEPLOYMENT.law.turn // 2 + 10)
+    armed(mcu)
+    assert mcu.request(P.loop_select(3, 1, DEPLOYMENT.ident())).fields()[0] & Status.MCU_LOOP
+    for k in range(30):
+        mcu.request(P.motor_command(k, (-1) ** k * 200))
+        mcu.lib.fwsim_set_edge_gap(mcu.sim, 150)
+        mcu.lib.fwsim_set_encoder(mcu.sim, 0, 400 * (-1) ** k)
+        mcu.lib.fwsim_set_encoder(mcu.sim, 1, 2 * (DEPLOYMENT.law.turn // 2 + 10) + 100 * (-1) ** k)
+        watch(mcu, 0, mcu.now + 0.02, flood=True)
+    assert deepest_stack(mcu) <= in_loop, f"in the MCU's loop: {deepest_stack(mcu)} bytes"
+    assert 1024 - in_loop - int(re.search(r"Data:\s+(\d+)", size).group(1)) > 32

@@ -8,6 +8,7 @@ import math
 import re
 from pathlib import Path
 
+from controller.mcu_law import design
 from controller.params import Params
 from hardware import protocol as P
 from hardware.firmware import STORM_FRAMES, STORM_WINDOW_S, WATCHDOG_S
@@ -35,7 +36,15 @@ def test_the_built_header_says_what_the_parameters_say():
         "FW_WATCHDOG_US": round(WATCHDOG_S * 1e6),
         "FW_STORM_FRAMES": STORM_FRAMES,
         "FW_STORM_WINDOW_US": round(STORM_WINDOW_S * 1e6),
+        # The MCU law's numbers (its tables are checked bit for bit in test_mcu_law.py and by
+        # LOOP_SELECT's identity in test_conformance_loop.py): 625 us ticks.
+        "FW_LAW_WINDOW": Params().mcu_velocity_window,
+        "FW_LAW_DITHER_LEN": len(design(Params()).dither),
+        "FW_MCU_HOLD_TICKS": round(Params().mcu_hold_time / 625e-6),  # 3 s: 4800
+        "FW_MCU_REST_TICKS": round(Params().mcu_rest_time / 625e-6),
+        "FW_MCU_STILL_TICKS": 160,  # 0.1 s without a count
     }
+    assert built["FW_MCU_HOLD_TICKS"] == 4800
     other = Params().replace(rail_length=0.6, pwm_levels=200)
     assert _defines(header(other))["FW_X_LIMIT_COUNTS"] == _limit(other) == 2770
     assert _defines(header(other))["FW_PWM_LEVELS"] == 200

@@ -29,6 +29,7 @@ from controller.params import Params
 from controller.rig import duty_volts
 from hardware import protocol as P
 from hardware.emulator.faults import FaultPlan
+from hardware.firmware import HOLD, LINKED, MCU_LOOP_ON, PC_LOOP_ON, PC_LOST, REST, RESTING
 from hardware.emulator.mcu import Mcu
 from hardware.protocol import Fault
 from twin.simrig import HANGING_AT_REST
@@ -146,11 +147,12 @@ def _initial_bytes(elf: Path, name: str, size: int) -> bytes:
 
 class _FirmwareView:
     """The firmware's state as it sits in SRAM: members of fw_state (fw_core.h), at the offsets
-    the firmware's own build put them (its ``fw_state_layout``: armed, faults, duty)."""
+    the firmware's own build put them (its ``fw_state_layout``: armed, faults, duty, loop,
+    phase)."""
 
     def __init__(self, lib, sim, address: int, layout: bytes) -> None:
         self._lib, self._sim, self._at = lib, sim, address
-        self._armed, self._faults, self._duty = layout
+        self._armed, self._faults, self._duty, self._loop, self._phase = layout
 
     def _byte(self, offset: int) -> int:
         return self._lib.fwsim_peek(self._sim, self._at + offset)
@@ -167,6 +169,15 @@ class _FirmwareView:
     def duty(self) -> int:
         raw = self._byte(self._duty) | self._byte(self._duty + 1) << 8
         return raw - 0x10000 if raw & 0x8000 else raw
+
+    @property
+    def loop(self) -> P.Loop:
+        return P.Loop(self._byte(self._loop))
+
+    @property
+    def phase(self) -> int:
+        """hardware.firmware's LINKED, HOLD or REST."""
+        return self._byte(self._phase)
 
 
 class AvrMcu(Mcu):
@@ -204,6 +215,7 @@ class AvrMcu(Mcu):
         self.lib = _library()
         super().__init__(params, init, seed, faults, trace, on_event)  # _make_firmware()
         self._seen = (False, Fault(0))
+        self._loop_seen = (P.Loop.PC, LINKED)
         self._pc_frames = P.StreamDecoder()
         self._mcu_frames = P.StreamDecoder()
         self._asked: dict[int, int] = {}
@@ -217,7 +229,7 @@ class AvrMcu(Mcu):
             self.sim = self.lib.fwsim_new(str(self.elf).encode(), F_CPU, 115200)
         if not self.sim:
             raise RuntimeError(f"simavr could not load {self.elf} as an ATmega16 ELF")
-        layout = _initial_bytes(self.elf, "fw_state_layout", 3)
+        layout = _initial_bytes(self.elf, "fw_state_layout", 5)
         return _FirmwareView(self.lib, self.sim, _symbol(self.elf, "state"), layout)
 
     def __del__(self) -> None:
@@ -312,3 +324,15 @@ class AvrMcu(Mcu):
         elif was_armed and not armed:
             self.on_event(t, "disarmed by fault" if faults & ~had else "disarmed")
         self._seen = (armed, faults)
+        loop = (self.firmware.loop, self.firmware.phase)
+        if loop != self._loop_seen:
+            was, phase_was = self._loop_seen
+            if loop[0] == P.Loop.MCU and was == P.Loop.PC:
+                self._event(t, MCU_LOOP_ON)
+            elif loop[0] == P.Loop.PC and was == P.Loop.MCU and armed:
+                self._event(t, PC_LOOP_ON)
+            if loop[0] == P.Loop.MCU and loop[1] >= HOLD > phase_was:
+                self._event(t, PC_LOST)
+            if loop[0] == P.Loop.MCU and loop[1] == REST > phase_was:
+                self._event(t, RESTING)
+            self._loop_seen = loop

@@ -10,12 +10,14 @@ twin only through SimRig's own methods (hold_still, step_to, set_volts, read, st
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Sequence
 
+from controller.mcu_law import TICK_S, deployment
 from controller.params import Params
 from controller.rig import duty_volts
 from hardware import protocol as P
-from hardware.firmware import Firmware, travel_limit_counts
+from hardware.firmware import LOOP_EVENTS, Firmware, travel_limit_counts
 from hardware.emulator.faults import FaultInjector, FaultPlan, parse_faults
 from hardware.protocol import Fault
 
@@ -76,6 +78,7 @@ class Mcu:
         self._boot_time = 0.0  # time (s) of the last (re)boot: t_us counts from it
         self._origin = (0, 0)  # encoder counts at the last reboot
         self._outbox: list[tuple[float, bytes]] = []
+        self._next_tick = 0  # the firmware's next tick in the MCU's loop, in TICK_S from 0
 
     # --- what the caller drives ---------------------------------------------------------------
     def receive(self, data: bytes, now: float) -> None:
@@ -98,11 +101,22 @@ class Mcu:
 
     def update(self, now: float) -> None:
         """Let time run to ``now``: scheduled faults, the physics, the firmware's periodic
-        duties (watchdog, end of travel) and the motor voltage they leave."""
+        duties (watchdog, end of travel) and the motor voltage they leave. While the MCU's law
+        closes the loop, they run at each of its ticks (every TICK_S) up to ``now``, the
+        physics in its own steps between them."""
         self._scheduled_faults(now)
+        while self.firmware.loop == P.Loop.MCU and self._next_tick * TICK_S <= now + 1e-12:
+            self._tick(self._next_tick * TICK_S)
+            self._next_tick += 1
         self._step_to(now)
-        x_counts, _ = self._sample()
-        self.firmware.tick(now, x_counts, self.driver_ok)
+        if self.firmware.loop == P.Loop.PC:
+            self._tick(now)
+            self._next_tick = math.floor(now / TICK_S + 1e-9) + 1
+
+    def _tick(self, now: float) -> None:
+        self._step_to(now)
+        x_counts, theta_counts = self._sample()
+        self.firmware.tick(now, x_counts, theta_counts, self.driver_ok)
         self.rig.set_volts(self.volts())
 
     def transmit(self, now: float) -> bytes:
@@ -140,9 +154,21 @@ class Mcu:
         return reading.x_counts - self._origin[0], reading.theta_counts - self._origin[1]
 
     def _make_firmware(self):
-        """The firmware duties: the Python model (hardware/firmware.py)."""
+        """The firmware duties: the Python model (hardware/firmware.py), with the MCU's law
+        designed from the emulator's parameters (the firmware's build does the same)."""
         p = self.params
-        return Firmware(p.pwm_levels, travel_limit_counts(p), self._sample, self.on_event)
+        return Firmware(
+            p.pwm_levels, travel_limit_counts(p), self._sample, self._event, deployment(p)
+        )
+
+    def _event(self, now: float, text: str) -> None:
+        """An event of the firmware; those of the MCU's loop carry where the twin is, so the
+        trace shows the rod up (or not) and the cart's place at each step."""
+        if text in LOOP_EVENTS:
+            x, x_dot, theta, _ = self.rig.state()
+            lean = (theta - math.pi) % (2 * math.pi) - math.pi  # from upright
+            text += f" (x {x:+.3f} m, x_dot {x_dot:+.3f} m/s, theta {lean:+.3f} rad)"
+        self.on_event(now, text)
 
     def _scheduled_faults(self, now: float) -> None:
         """The unplug, latch and reboot of the fault plan, each once, when its time comes."""

@@ -2,8 +2,9 @@
 # prints avr-size; `make host` builds the same protocol core for this PC (build/libfwcore.so,
 # used by the tests); `make sim` builds the simavr harness (build/libfwsim.so) and the balance
 # law alone for the ATmega16 (build/law_test.elf, its bit-exact test under simavr).
-# The rig's numbers (travel limit, PWM levels, watchdog) come from controller/params.py through
-# build/fw_params.h, which hardware/fw_header.py writes (Python with numpy; the project need
+# The rig's numbers (travel limit, PWM levels, watchdog) and the MCU law's tables come from
+# controller/params.py through build/fw_params.h, which hardware/fw_header.py writes (Python
+# with the project's dependencies: numpy and python-control design the law; the project need
 # not be installed). `make PARAMS=rigs/lab.toml` builds for a rig of other parameters.
 MCU     ?= atmega16
 F_CPU   ?= 14745600UL
@@ -29,8 +30,8 @@ $(HEADER): FORCE | $(BUILD)
 	cd $(ROOT) && PYTHONPATH=$(ROOT) $(PYTHON) -m hardware.fw_header $(abspath $@) \
 	    $(if $(PARAMS),--params $(abspath $(PARAMS)))
 
-$(BUILD)/rig.elf: main.c fw_core.c fw_core.h $(HEADER) | $(BUILD)
-	$(AVRCC) $(AVRFLAGS) -I$(BUILD) -Wl,-u,fw_state_layout -o $@ main.c fw_core.c
+$(BUILD)/rig.elf: main.c fw_core.c fw_core.h fw_law.c fw_law.h $(HEADER) | $(BUILD)
+	$(AVRCC) $(AVRFLAGS) -I$(BUILD) -Wl,-u,fw_state_layout -o $@ main.c fw_core.c fw_law.c
 
 $(BUILD)/rig.hex: $(BUILD)/rig.elf
 	avr-objcopy -O ihex -R .eeprom $< $@

@@ -1,19 +1,53 @@
-/* Protocol v1.1 and the MCU duties; see fw_core.h and hardware/PROTOCOL.md. */
+/* Protocol v1.2 and the MCU duties; see fw_core.h and hardware/PROTOCOL.md. */
 #include "fw_core.h"
 
 #include <string.h>
+
+uint16_t fw_crc16_byte(uint16_t crc, uint8_t byte)
+{
+    crc ^= (uint16_t)byte << 8;
+    for (uint8_t bit = 0; bit < 8; bit++)
+        crc = (crc & 0x8000) ? (uint16_t)((crc << 1) ^ 0x1021) : (uint16_t)(crc << 1);
+    return crc;
+}
 
 uint16_t fw_crc16(const uint8_t *data, uint8_t n)
 {
     /* CRC-16/CCITT-FALSE: poly 0x1021, init 0xFFFF, no reflection, no final XOR. */
     uint16_t crc = 0xFFFF;
-    for (uint8_t i = 0; i < n; i++) {
-        crc ^= (uint16_t)data[i] << 8;
-        for (uint8_t bit = 0; bit < 8; bit++)
-            crc = (crc & 0x8000) ? (uint16_t)((crc << 1) ^ 0x1021) : (uint16_t)(crc << 1);
-    }
+    for (uint8_t i = 0; i < n; i++)
+        crc = fw_crc16_byte(crc, data[i]);
     return crc;
 }
+
+static void leave_loop(fw_state *s);
+
+/* The law of this build, generated from controller/params.py (hardware/fw_header.py). */
+static const int32_t law_flat[] = FW_LAW_FLAT;
+static const uint8_t law_dither[FW_LAW_DITHER_LEN] = FW_LAW_DITHER;
+
+static uint16_t crc_le(uint16_t crc, uint32_t v, uint8_t bytes)
+{
+    for (uint8_t i = 0; i < bytes; i++, v >>= 8)
+        crc = fw_crc16_byte(crc, (uint8_t)v);
+    return crc;
+}
+
+/* The identity of the law the MCU holds: the CRC of its tables as little-endian int32, its
+ * dither table, then the hold and rest ticks as little-endian uint16 (controller/mcu_law.py,
+ * Deployment.image). Computed from the tables themselves, so it names what runs. */
+static uint16_t compute_ident(void)
+{
+    uint16_t crc = 0xFFFF;
+    for (uint8_t i = 0; i < sizeof law_flat / sizeof law_flat[0]; i++)
+        crc = crc_le(crc, (uint32_t)law_flat[i], 4);
+    for (uint8_t i = 0; i < FW_LAW_DITHER_LEN; i++)
+        crc = fw_crc16_byte(crc, law_dither[i]);
+    crc = crc_le(crc, FW_MCU_HOLD_TICKS, 2);
+    return crc_le(crc, FW_MCU_REST_TICKS, 2);
+}
+
+uint16_t fw_law_ident(const fw_state *s) { return s->ident; }
 
 uint8_t fw_cobs_encode(const uint8_t *in, uint8_t n, uint8_t *out)
 {
@@ -59,22 +93,43 @@ void fw_init(fw_state *s, int32_t x_limit, int16_t pwm_levels, fw_sample_fn samp
     s->x_limit = x_limit;
     s->pwm_levels = pwm_levels;
     s->sample = sample;
+    fw_law_configure(&s->law, law_flat, law_dither);
+    s->law_state.x = s->ring_x;
+    s->law_state.c = s->ring_c;
+    leave_loop(s);
+    s->ident = compute_ident();
 }
 
 uint8_t fw_status(const fw_state *s)
 {
-    return (s->armed ? ST_ARMED : 0) | (s->duty ? ST_MOTOR_ON : 0) |
-           (s->faults ? ST_FAULT : 0) | (s->booted ? ST_BOOTED : 0);
+    uint8_t st = (s->armed ? ST_ARMED : 0) | (s->duty ? ST_MOTOR_ON : 0) |
+                 (s->faults ? ST_FAULT : 0) | (s->booted ? ST_BOOTED : 0);
+    if (s->loop == LOOP_MCU)
+        st |= ST_MCU_LOOP | (s->phase >= PHASE_HOLD ? ST_PC_LOST : 0) |
+              (s->phase == PHASE_REST ? ST_RESTING : 0);
+    return st;
 }
 
 uint16_t fw_state_size(void) { return (uint16_t)sizeof(fw_state); }
 
 int16_t fw_duty(const fw_state *s) { return s->duty; }
 
+/* Back to the PC's loop: every disarm, fault and boot. */
+static void leave_loop(fw_state *s)
+{
+    s->loop = LOOP_PC;
+    s->phase = PHASE_LINKED;
+    s->phase_ticks = 0;
+    s->still = 0;
+    s->pc_duty = 0;
+    s->law_mode = FW_MODE_OFF;
+}
+
 static void disarm(fw_state *s)
 {
     s->armed = 0;
     s->duty = 0;
+    leave_loop(s);
 }
 
 static void latch(fw_state *s, uint8_t fault)
@@ -158,10 +213,31 @@ static void arm(fw_state *s, uint32_t now_us)
     s->bad_count = 0;            /* a fresh storm window */
 }
 
+/* LOOP_SELECT: the MCU's loop is taken only armed, linked and for the law it holds; the
+ * PC's loop back only while the PC is linked. Anything else changes nothing. */
+static void select_loop(fw_state *s, uint8_t loop, uint16_t ident, uint32_t now_us)
+{
+    if (loop == s->loop || !s->armed || s->phase != PHASE_LINKED)
+        return;
+    if (loop == LOOP_MCU) {
+        if (ident != s->ident)
+            return;
+        s->loop = LOOP_MCU;
+        s->pc_duty = s->duty;
+        s->law_mode = FW_MODE_OFF;
+        s->law_state.started = 0;        /* its ring starts at the next tick */
+        s->law_state.head = 0;
+    } else {
+        s->loop = LOOP_PC;
+        s->duty = s->pc_duty;
+    }
+    s->last_command_us = now_us;
+}
+
 static uint8_t handle(fw_state *s, const uint8_t *body, uint8_t n, uint32_t now_us,
                       uint8_t *out)
 {
-    static const int8_t payload_len[6] = {-1, 0, 2, 0, 0, 0};
+    static const int8_t payload_len[7] = {-1, 0, 2, 0, 0, 0, 3};
     static const int8_t reply_len[3] = {14, 4, 4};   /* STATE_REPLY, ACK, VERSION_REPLY */
     uint8_t type = body[1], seq = body[2], plen = (uint8_t)(n - 3);
     if (type >= MSG_STATE_REPLY && type <= MSG_VERSION_REPLY) {
@@ -169,7 +245,7 @@ static uint8_t handle(fw_state *s, const uint8_t *body, uint8_t n, uint32_t now_
             bad_frame(s, now_us); /* F4 before M3: a reply type of the wrong length */
         return 0;                /* a valid reply type sent to the MCU: ignored (M3) */
     }
-    if (type < 1 || type > 5 || payload_len[type] != plen) {
+    if (type < 1 || type > MSG_LOOP_SELECT || payload_len[type] != plen) {
         bad_frame(s, now_us);
         return 0;
     }
@@ -179,10 +255,24 @@ static uint8_t handle(fw_state *s, const uint8_t *body, uint8_t n, uint32_t now_
             bad_frame(s, now_us);         /* out of range: rejected, not clipped */
             return 0;
         }
-        if (s->armed) {
+        if (s->armed && s->loop == LOOP_PC) {
             s->duty = duty;
             s->last_command_us = now_us;
+        } else if (s->armed && s->phase == PHASE_LINKED) {
+            s->pc_duty = duty;           /* the MCU applies it where its law is off */
+            if (s->law_mode == FW_MODE_OFF)
+                s->duty = duty;
         }
+        return ack(s, seq, out);
+    }
+    if (type == MSG_LOOP_SELECT) {
+        uint8_t loop = body[3];
+        uint16_t ident = (uint16_t)(body[4] | (body[5] << 8));
+        if (loop > LOOP_MCU) {
+            bad_frame(s, now_us);         /* rejected, as a duty out of range */
+            return 0;
+        }
+        select_loop(s, loop, ident, now_us);
         return ack(s, seq, out);
     }
     if (type == MSG_STATE_REQUEST) {
@@ -224,7 +314,10 @@ static uint8_t end_of_frame(fw_state *s, uint32_t now_us, uint8_t *out)
         bad_frame(s, now_us);
         return 0;
     }
-    return handle(s, body, (uint8_t)(n - 2), now_us, out);
+    uint8_t len = handle(s, body, (uint8_t)(n - 2), now_us, out);
+    if (len && s->loop == LOOP_MCU && s->phase == PHASE_LINKED)
+        s->last_command_us = now_us;     /* in the MCU's loop every request shows the PC */
+    return len;
 }
 
 uint8_t fw_rx_byte(fw_state *s, uint8_t byte, uint32_t now_us, uint8_t *out)
@@ -244,13 +337,52 @@ uint8_t fw_rx_byte(fw_state *s, uint8_t byte, uint32_t now_us, uint8_t *out)
 
 void fw_rx_line_error(fw_state *s) { s->rx_overflow = 1; }
 
-void fw_tick(fw_state *s, uint32_t now_us, int32_t x, uint8_t driver_ok)
+/* One tick of the MCU's loop: its law, the PC's duty where the law is off, and after the PC
+ * is lost the hold, the rest and the disarm (hardware/firmware.py's _loop_tick). */
+static void loop_tick(fw_state *s, int32_t x, int32_t theta)
 {
-    if (s->armed && (uint32_t)(now_us - s->last_command_us) >= FW_WATCHDOG_US)
+    if (s->phase != PHASE_REST) {
+        int16_t duty = fw_law_step(&s->law_state, &s->law, x, theta, &s->law_mode);
+        if (s->phase == PHASE_LINKED) {
+            s->duty = s->law_mode == FW_MODE_OFF ? s->pc_duty : duty;
+            return;
+        }
+        s->phase_ticks++;
+        if (s->law_mode != FW_MODE_OFF && s->phase_ticks <= FW_MCU_HOLD_TICKS) {
+            s->duty = duty;
+            return;
+        }
+        s->phase = PHASE_REST;
+        s->phase_ticks = 0;
+        s->still = 0;
+    }
+    int16_t dx;
+    s->duty = fw_law_rest(&s->law_state, &s->law, x, theta, &dx);
+    s->phase_ticks++;
+    s->still = dx == 0 ? (uint16_t)(s->still + 1) : 0;
+    if (s->still >= FW_MCU_STILL_TICKS || s->phase_ticks >= FW_MCU_REST_TICKS)
         latch(s, F_WATCHDOG);
+}
+
+void fw_tick(fw_state *s, uint32_t now_us, int32_t x, int32_t theta, uint8_t driver_ok)
+{
+    /* Signed: a stamp a few us after this tick's clock read (a frame ended as the tick began,
+     * or under simavr a read at Timer1's wrap before its compare flag) is not a silence of
+     * 2^32 us. Under simavr that latched WATCHDOG 1 ms after a command, at one phase of 12. */
+    int32_t since = (int32_t)(now_us - s->last_command_us);
+    uint8_t silent = s->armed && since >= (int32_t)FW_WATCHDOG_US;
+    if (silent && s->loop == LOOP_PC) {
+        latch(s, F_WATCHDOG);
+    } else if (silent && s->phase == PHASE_LINKED) {
+        s->phase = PHASE_HOLD;           /* the PC is lost: the MCU holds the rod */
+        s->phase_ticks = 0;
+        s->pc_duty = 0;
+    }
     if (x > s->x_limit || x < -s->x_limit)
         latch(s, F_END_OF_TRAVEL);
     if (!driver_ok)
         latch(s, F_DRIVER);
     expire_bad_frames(s, now_us);
+    if (s->armed && s->loop == LOOP_MCU)
+        loop_tick(s, x, theta);
 }

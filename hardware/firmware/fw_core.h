@@ -1,4 +1,4 @@
-/* The rig's MCU duties, protocol v1.1 (hardware/PROTOCOL.md), free of any hardware: framing,
+/* The rig's MCU duties, protocol v1.2 (hardware/PROTOCOL.md), free of any hardware: framing,
  * CRC, the message handlers, the watchdog, latched faults and the quadrature step. main.c
  * runs it on the ATmega16; the tests build the same file for the host (tests/test_fw_core.py)
  * and the simulator runs main.c's ELF (hardware/firmware/sim). */
@@ -8,19 +8,24 @@
 #include <stdint.h>
 
 #include "fw_params.h"  /* generated from controller/params.py: FW_X_LIMIT_COUNTS, ... */
+#include "fw_law.h"
 
 #define FW_VERSION_BYTE 1      /* the frame's version byte (v1 framing) */
-#define FW_PROTOCOL_MAJOR 1    /* v1.1, reported by VERSION_REPLY */
-#define FW_PROTOCOL_MINOR 1
+#define FW_PROTOCOL_MAJOR 1    /* v1.2, reported by VERSION_REPLY */
+#define FW_PROTOCOL_MINOR 2
 #define FW_MAX_DECODED 19      /* version + type + seq + 14 payload + CRC */
 #define FW_MAX_ENCODED 20      /* COBS adds one byte; the 0x00 delimiter is not counted */
 #define FW_MAX_REPLY 21        /* encoded reply with its delimiter */
 
 
 enum { MSG_STATE_REQUEST = 0x01, MSG_MOTOR_COMMAND = 0x02, MSG_ARM = 0x03, MSG_DISARM = 0x04,
-       MSG_VERSION_REQUEST = 0x05, MSG_STATE_REPLY = 0x81, MSG_ACK = 0x82,
+       MSG_VERSION_REQUEST = 0x05, MSG_LOOP_SELECT = 0x06, MSG_STATE_REPLY = 0x81, MSG_ACK = 0x82,
        MSG_VERSION_REPLY = 0x83 };
-enum { ST_ARMED = 0x01, ST_MOTOR_ON = 0x02, ST_FAULT = 0x04, ST_BOOTED = 0x08 };
+enum { ST_ARMED = 0x01, ST_MOTOR_ON = 0x02, ST_FAULT = 0x04, ST_BOOTED = 0x08,
+       ST_MCU_LOOP = 0x10, ST_PC_LOST = 0x20, ST_RESTING = 0x40 };
+/* Who closes the loop, and the phases of the MCU's loop (hardware/firmware.py: the same). */
+enum { LOOP_PC = 0, LOOP_MCU = 1 };
+enum { PHASE_LINKED = 0, PHASE_HOLD = 1, PHASE_REST = 2 };
 enum { F_WATCHDOG = 0x01, F_END_OF_TRAVEL = 0x02, F_FRAMING_STORM = 0x04, F_DRIVER = 0x08 };
 
 /* The encoders and the clock, read by the platform at the moment of a request. */
@@ -37,6 +42,14 @@ typedef struct {
     int16_t pwm_levels;
     int32_t x_limit;             /* |x| above this many counts is beyond the rail */
     fw_sample_fn sample;
+    /* v1.2: the MCU's own loop, its law (generated into the build) and its phases. */
+    uint8_t loop, phase, law_mode;
+    int16_t pc_duty;             /* the PC's last duty: applied where the law is off */
+    uint16_t phase_ticks, still;
+    uint16_t ident;              /* CRC-16 of the law's tables, computed at fw_init */
+    fw_law_config law;
+    fw_law_state law_state;
+    uint16_t ring_x[FW_LAW_WINDOW], ring_c[FW_LAW_WINDOW];
 } fw_state;
 
 void fw_init(fw_state *s, int32_t x_limit, int16_t pwm_levels, fw_sample_fn sample);
@@ -46,16 +59,19 @@ uint8_t fw_rx_byte(fw_state *s, uint8_t byte, uint32_t now_us, uint8_t *out);
 /* A line error (framing error, overrun, a byte lost to a full ring) at the next byte: the frame
  * that byte belongs to, or ends if it is the 0x00, is rejected (F4), counted once. */
 void fw_rx_line_error(fw_state *s);
-/* Periodic duties (at least every 1 ms, from a timer interrupt on the MCU): the watchdog, the
- * end-of-travel check, the driver's fault lines (driver_ok 0: DIAGA/ENA or DIAGB/ENB low) and
- * the expiry of the storm window's old entries. */
-void fw_tick(fw_state *s, uint32_t now_us, int32_t x, uint8_t driver_ok);
+/* Periodic duties, every safety tick (625 us, from a timer interrupt on the MCU): the watchdog,
+ * the end-of-travel check, the driver's fault lines (driver_ok 0: DIAGA/ENA or DIAGB/ENB low),
+ * the expiry of the storm window's old entries, and in the MCU's loop its law on the counts
+ * (cart x, rod theta: 0 hanging) with the hold, rest and disarm after the PC is lost. */
+void fw_tick(fw_state *s, uint32_t now_us, int32_t x, int32_t theta, uint8_t driver_ok);
 uint8_t fw_status(const fw_state *s);
 /* For callers that cannot see the struct (the host tests over ctypes). */
 uint16_t fw_state_size(void);
 int16_t fw_duty(const fw_state *s);
 
 uint16_t fw_crc16(const uint8_t *data, uint8_t n);
+uint16_t fw_crc16_byte(uint16_t crc, uint8_t byte);   /* one byte more of a CRC-16 */
+uint16_t fw_law_ident(const fw_state *s);            /* the law's identity (LOOP_SELECT) */
 uint8_t fw_cobs_encode(const uint8_t *in, uint8_t n, uint8_t *out);
 /* Returns the decoded length, or -1 if the input is not valid COBS. */
 int16_t fw_cobs_decode(const uint8_t *in, uint8_t n, uint8_t *out);

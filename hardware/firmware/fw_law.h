@@ -24,7 +24,10 @@ typedef struct {
 } fw_law_config;
 
 typedef struct {
-    uint16_t x[FW_LAW_MAX_WINDOW], c[FW_LAW_MAX_WINDOW];   /* the low 16 bits of the last window's counts */
+    uint16_t *x, *c;             /* rings of the last window's counts (their low 16 bits): the
+                                    caller's arrays of at least the config's window entries */
+    int32_t c_last;              /* the rod's count at the last tick, */
+    int16_t r;                   /* ... and its remainder mod turn (kept without a division) */
     uint8_t head, started;
 } fw_law_state;
 
@@ -33,6 +36,10 @@ void fw_law_reset(fw_law_state *s, const fw_law_config *k, int32_t x, int32_t c)
 /* The duty for this tick's counts (cart x; rod c, 0 hanging); *mode gets the mode's code. */
 int16_t fw_law_step(fw_law_state *s, const fw_law_config *k, int32_t x, int32_t c,
                     uint8_t *mode);
+/* After the hold: the duty that brakes the cart, -kb dx (clipped to the cap), and in *dx the
+ * cart's count difference over the window; the ring moves on as fw_law_step's. */
+int16_t fw_law_rest(fw_law_state *s, const fw_law_config *k, int32_t x, int32_t c,
+                    int16_t *dx);
 /* The config from a flat list, in the order of controller/mcu_law.py's FLAT (the host tests
  * and the simavr test pass their tables so). */
 void fw_law_configure(fw_law_config *k, const int32_t *flat, const uint8_t *dither);

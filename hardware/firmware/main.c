@@ -1,4 +1,4 @@
-/* The rig's ATmega16 firmware: protocol v1.1 over the USART, two x2 quadrature encoders on
+/* The rig's ATmega16 firmware: protocol v1.2 over the USART, two x2 quadrature encoders on
  * INT0/INT1, the VNH3SP30's PWM, direction and fault lines, and the MCU duties of fw_core.c.
  * Pins and clocks are the hardware annex of hardware/PROTOCOL.md:
  *   PD0 RXD, PD1 TXD        115200 8N1 (14.7456 MHz crystal: UBRR 7, 0 % baud error)
@@ -69,6 +69,9 @@ static volatile uint8_t stamp_head, stamp_tail;
 static volatile uint8_t tx_ring[TX_RING];
 static volatile uint8_t tx_head, tx_tail;
 static volatile uint8_t ticked;
+static volatile uint8_t frame_busy;            /* the main loop handles a frame's 0x00 */
+static volatile uint8_t tick_due;              /* a tick came while it did: run it after */
+static volatile uint8_t skip_overflow;         /* a reversal's brake began after this one */
 static volatile int8_t dir_now, dir_pending;
 static int16_t applied = 0x7FFF;               /* the duty drive() last set (none yet) */
 static int32_t current_x, current_theta;       /* the sample of the frame being handled */
@@ -76,8 +79,9 @@ static uint32_t current_t_us;
 static fw_state state;
 /* Where a simulator finds the state's members in SRAM (hardware/emulator/avr.py reads this from
  * the ELF: the layout is this compiler's, not a copy). Kept by the linker's -u. */
-const uint8_t fw_state_layout[3] = {offsetof(fw_state, armed), offsetof(fw_state, faults),
-                                    offsetof(fw_state, duty)};
+const uint8_t fw_state_layout[5] = {offsetof(fw_state, armed), offsetof(fw_state, faults),
+                                    offsetof(fw_state, duty), offsetof(fw_state, loop),
+                                    offsetof(fw_state, phase)};
 
 /* x2 decoding of both encoders from one read of PIND, with the last levels of A kept: whichever
  * encoder's edge entered, the read decodes both, so coincident edges wait for nobody, and an
@@ -262,37 +266,48 @@ static void drive(int16_t duty)
             if (dir == 0) {
                 brake();
                 dir_pending = 0;
-                TIMSK &= (uint8_t)~_BV(TOIE2);
             } else if (dir == dir_now) {
                 OCR2 = (uint8_t)(mag - 1);
             } else {
                 brake();
                 OCR2 = (uint8_t)(mag - 1);
                 dir_pending = dir;
-                TIFR = _BV(TOV2);        /* wait for a period that starts from here */
-                TIMSK |= _BV(TOIE2);
+                /* An overflow already pending began its period before this brake: the new
+                 * direction waits for the next one (read only: see the overflow's note). */
+                skip_overflow = (TIFR & _BV(TOV2)) != 0;
             }
         }
         lamps();
     }
 }
 
-ISR(TIMER2_OVF_vect)
+/* Every PWM period's start (7.2 kHz, enabled always, so its flag is never stale and the
+ * firmware never writes TIFR: TIFR is shared by the three timers, and simavr's write of it
+ * drops the other timers' flags raised meanwhile; a Timer1 compare A lost so cost the clock
+ * 625 us, a WATCHDOG 1 ms after a command at one phase of a flood). */
+ISR(TIMER2_OVF_vect, ISR_NOBLOCK)
 {
-    if (dir_pending) {
-        TCCR2 |= _BV(COM21);         /* OC2 was set at this period's start: the pin stays high */
-        PORTC |= dir_pending > 0 ? _BV(PC0) : _BV(PC1);
-        dir_now = dir_pending;
-        dir_pending = 0;
+    if (!dir_pending)
+        return;
+    if (skip_overflow) {
+        skip_overflow = 0;
+        return;
     }
-    TIMSK &= (uint8_t)~_BV(TOIE2);
+    TCCR2 |= _BV(COM21);             /* OC2 was set at this period's start: the pin stays high */
+    PORTC |= dir_pending > 0 ? _BV(PC0) : _BV(PC1);
+    dir_now = dir_pending;
+    dir_pending = 0;
 }
 
 /* The safety tick's work, every 625 us whatever the traffic: from its interrupt, or from
- * handle_byte when it came due while held off. */
+ * handle_byte when it came while a frame was handled. */
 static void safety_tick(void)
 {
     static uint8_t busy;
+    if (frame_busy) {
+        tick_due = 1;                /* handle_byte runs it the moment it is done */
+        return;
+    }
     if (busy)
         return;                      /* interrupts kept it past a whole period: never nest */
     busy = 1;
@@ -302,7 +317,7 @@ static void safety_tick(void)
     theta_base = extend(theta_base, theta16_base, ct);
     x16_base = cx;
     theta16_base = ct;
-    fw_tick(&state, now_us(), x_base, (PINC & DIAG_MASK) == DIAG_MASK);
+    fw_tick(&state, now_us(), x_base, theta_base, (PINC & DIAG_MASK) == DIAG_MASK);
     drive(state.duty);
     ticked = 1;
     busy = 0;
@@ -310,8 +325,9 @@ static void safety_tick(void)
 
 ISR(TIMER1_COMPB_vect, ISR_NOBLOCK) { safety_tick(); }
 
-/* Handle one received byte. A 0x00 is handled with the safety tick held off, so the tick never
- * sees (or makes) half a change of the armed state, the duty or the storm window. */
+/* Handle one received byte. A 0x00 is handled with the safety tick held off (frame_busy: its
+ * interrupt still comes, and leaves the tick to run here after), so the tick never sees (or
+ * makes) half a change of the armed state, the duty, the counts' bases or the storm window. */
 static void handle_byte(void)
 {
     uint8_t reply[FW_MAX_REPLY];
@@ -323,7 +339,7 @@ static void handle_byte(void)
         fw_rx_byte(&state, (uint8_t)entry, 0, reply);   /* buffered: never a reply */
         return;
     }
-    ATOMIC_BLOCK(ATOMIC_RESTORESTATE) { TIMSK &= (uint8_t)~_BV(OCIE1B); }
+    frame_busy = 1;
     if (entry & RX_STAMPED) {
         stamp_t *f = (stamp_t *)&stamps[stamp_tail];
         current_x = extend(x_base, x16_base, f->x16);
@@ -335,16 +351,14 @@ static void handle_byte(void)
     }
     uint8_t n = fw_rx_byte(&state, 0, current_t_us, reply);
     drive(state.duty);
-    uint8_t due = 0;
+    uint8_t due;
     ATOMIC_BLOCK(ATOMIC_RESTORESTATE) {
-        TIMSK |= _BV(OCIE1B);
-        /* A tick that came due while held off runs here, at once, rather than by its pending
-         * flag: simavr drops an interrupt raised while masked, and under a flood of frames
-         * the tick then fell in the hold-offs period after period (the watchdog 4 ms late). */
-        if (TIFR & _BV(OCF1B)) {
-            TIFR = _BV(OCF1B);
-            due = 1;
-        }
+        /* A tick that came meanwhile runs here, at once. (It is never masked: simavr drops an
+         * interrupt raised while masked, and under a flood the tick then fell in the hold-offs
+         * period after period, the watchdog 4 ms late.) */
+        frame_busy = 0;
+        due = tick_due;
+        tick_due = 0;
     }
     if (due)
         safety_tick();
@@ -363,13 +377,16 @@ static void setup(void)
     DDRC |= _BV(PC0) | _BV(PC1) | _BV(PC2) | _BV(PC3);   /* PC4/PC5 stay inputs, no pull-up */
     /* The encoders drive their lines push-pull (5 V TTL): no pull-ups on PD2..PD5. */
     a_last = PIND;
+    /* Before the timers start: fw_init computes the law's identity (a CRC of its tables, about
+     * 0.5 ms), which must not hold off Timer1's first periods. */
+    fw_init(&state, FW_X_LIMIT_COUNTS, FW_PWM_LEVELS, sample);
     TCCR2 = _BV(WGM20) | _BV(WGM21) | _BV(CS21);   /* fast PWM, clk/8: 7.2 kHz, OC2 off */
     OCR2 = 0;
     TCCR1A = 0;
     OCR1A = CLOCK_TOP;
     TCCR1B = _BV(WGM12) | _BV(CS11);             /* CTC, clk/8 */
     OCR1B = TICK_AT;
-    TIMSK |= _BV(OCIE1A) | _BV(OCIE1B);
+    TIMSK |= _BV(OCIE1A) | _BV(OCIE1B) | _BV(TOIE2);
     MCUCR |= _BV(ISC00) | _BV(ISC10);            /* INT0, INT1 on any edge */
     GIFR = _BV(INTF0) | _BV(INTF1);              /* forget edges from before the set-up */
     GICR |= _BV(INT0) | _BV(INT1);
@@ -377,7 +394,6 @@ static void setup(void)
     UBRRL = (uint8_t)UBRR_VALUE;
     UCSRB = _BV(RXEN) | _BV(TXEN) | _BV(RXCIE);
     UCSRC = _BV(URSEL) | _BV(UCSZ1) | _BV(UCSZ0);  /* 8N1 */
-    fw_init(&state, FW_X_LIMIT_COUNTS, FW_PWM_LEVELS, sample);
     drive(0);
     sei();
 }

@@ -18,7 +18,8 @@ volatile uint8_t law_n;
 volatile uint8_t law_go;          /* 1: configure and restart; 2: step law_n ticks */
 
 static fw_law_config config;
-static fw_law_state state;
+static uint16_t ring_x[FW_LAW_MAX_WINDOW], ring_c[FW_LAW_MAX_WINDOW];
+static fw_law_state state = {ring_x, ring_c, 0, 0, 0, 0};
 
 int main(void)
 {
