@@ -1,6 +1,8 @@
 """SerialRig: the real rig (or its emulator) over RS-232 with protocol v1, behind the Rig
 interface. Each control period costs two transactions: STATE_REQUEST -> STATE_REPLY in read(),
-MOTOR_COMMAND -> ACK in write().
+MOTOR_COMMAND -> ACK in write(). With ``loop="mcu"`` (protocol v1.2) the MCU's own law closes
+the loop where the rod is within the switch angle, and the PC's commands drive elsewhere (the
+swing-up); the PC observes, and its log's ``applied_volts`` are the MCU's duty.
 """
 
 from __future__ import annotations
@@ -12,11 +14,12 @@ from pathlib import Path
 
 import serial
 
+from controller.mcu_law import deployment
 from controller.pacing import SYSTEM_CLOCK, Clock
 from controller.params import Params
 from controller.rig import Reading, Rig, duty_volts, quantise_volts
 from hardware import protocol as P
-from hardware.protocol import Fault, MsgType, Status
+from hardware.protocol import Fault, Loop, MsgType, Status
 
 #: How long (s) the PC waits for each reply: wire time ~2 ms at 115200, plus margin for the
 #: MCU and a USB adapter's 1 ms latency timer.
@@ -67,6 +70,9 @@ class SerialRig(Rig):
         max_misses: consecutive missed or corrupt replies that trigger the safe stop.
         clock: where time is read (s) for deadlines and timing; the wall clock by default, a
             virtual one with an in-process port.
+        loop: ``pc`` (the PC closes the loop, protocol v1.1 and on) or ``mcu`` (the MCU's law
+            does, v1.2: LOOP_SELECT right after the ARM, naming the law these ``params``
+            design; the MCU refuses another).
 
     Arming: the first write() of a session arms the MCU, so its 100 ms watchdog starts with
     the first command. Nothing else ever arms: after a fault, a safe stop or a disarm, writes
@@ -82,7 +88,12 @@ class SerialRig(Rig):
         reply_timeout: float = REPLY_TIMEOUT,
         max_misses: int = 3,
         clock: Clock = SYSTEM_CLOCK,
+        loop: str = "pc",
     ) -> None:
+        if loop not in ("pc", "mcu"):
+            raise ValueError(f"loop = {loop!r}; give 'pc' or 'mcu'")
+        self.loop = loop
+        self._ident = deployment(params).ident() if loop == "mcu" else None
         if isinstance(port, str):
             self.port_name, self._port_object = port, None
         else:
@@ -150,6 +161,13 @@ class SerialRig(Rig):
                 f"the MCU speaks protocol v{major}.{minor}, this PC v{P.VERSION}."
                 f"{P.MINOR} (and v{P.VERSION}.{P.OLDEST_MINOR}); flash the firmware of this version"
             )
+        if self.loop == "mcu" and minor < P.LOOP_MINOR:
+            self._safe_stop()
+            raise RigFault(
+                f"the MCU speaks protocol v{major}.{minor}, which has no LOOP_SELECT: its "
+                f"firmware cannot close the loop itself; flash v{P.VERSION}.{P.LOOP_MINOR} "
+                "firmware (make -C hardware/firmware), or run with --loop pc"
+            )
         if levels != self.params.pwm_levels:
             self._safe_stop()
             raise RigFault(
@@ -170,6 +188,18 @@ class SerialRig(Rig):
                 "check the cart is within the rail and try again"
             )
         self._armed = True
+        if self.loop == "mcu":
+            ack = self._transact(
+                lambda seq: P.loop_select(seq, Loop.MCU, self._ident), MsgType.ACK
+            )
+            if not ack.fields()[0] & Status.MCU_LOOP:
+                self._safe_stop()
+                raise RigFault(
+                    f"the MCU refused to close the loop: the law its firmware holds is not "
+                    f"the one these parameters design (identity 0x{self._ident:04x}); rebuild "
+                    "and flash the firmware with the same parameters (make -C hardware/"
+                    "firmware PARAMS=your.toml), or run with --loop pc"
+                )
 
     def read(self) -> Reading:
         """Ask for the counts; returns them with the MCU time and the round-trip time."""
@@ -294,6 +324,15 @@ class SerialRig(Rig):
 
     def _check_faults(self, status: int, faults: int) -> None:
         self.last_faults = Fault(faults)
+        if self._armed and status & Status.PC_LOST:
+            self._safe_stop()
+            step = "braking the cart to rest" if status & Status.RESTING else "holding the rod"
+            raise RigFault(
+                f"the MCU lost this PC (100 ms without a frame; {self._timing_text()}) and "
+                f"was {step} by itself (status {Status(status).name}); the PC stopped the run "
+                "(0 V, disarmed). Check the PC's load, the cable and the USB adapter's "
+                "latency, then re-run"
+            )
         if faults:
             self._safe_stop()
             fault = Fault(faults)

@@ -4,6 +4,7 @@
     python scripts/hardware.py --port /dev/ttyUSB0 --scenario swingup --log runs/rig.csv
     python scripts/emulate_rig.py &  python scripts/hardware.py --port /dev/pts/N
     python scripts/hardware.py --port /dev/ttyUSB0 --viewer meshcat --shadow
+    python scripts/hardware.py --port /dev/ttyUSB0 --scenario swingup --loop mcu
 
 The supervisor, the controllers, the estimator and the loop are the ones sim.py uses. The loop
 runs at control_rate on absolute deadlines. Every exit (the end, Ctrl-C, a controller error, a
@@ -116,6 +117,16 @@ def main(argv: list[str] | None = None) -> int:
         help="seeds the excitation (chirp's phase and amplitude, the pulses): a different "
         "seed a log gives the identification different excitations",
     )
+    parser.add_argument(
+        "--loop",
+        choices=("pc", "mcu"),
+        default="pc",
+        help="who closes the loop: pc (default: the PC at 50 Hz, as in the paper) or mcu (the "
+        "firmware's own integer law at 1600 Hz wherever the rod is within the switch angle, "
+        "the PC's commands elsewhere; protocol v1.2, firmware built from the same "
+        "parameters; if the PC falls silent the MCU holds the rod mcu_hold_time s, brings the "
+        "cart to rest and disarms)",
+    )
     parser.add_argument("--log", metavar="PATH.csv", help="write the run log as CSV")
     parser.add_argument("--json", action="store_true", help="last line: metrics as JSON")
     parser.add_argument(
@@ -222,7 +233,9 @@ def _run(args) -> int:
     if args.drill_stall_at is not None:
         controller = DrillStall(controller, args.drill_stall_at)
     pacer = RealTimePacer(params.control_period)
-    rig = SerialRig(args.port, params, baud=args.baud, reply_timeout=args.reply_timeout)
+    rig = SerialRig(
+        args.port, params, baud=args.baud, reply_timeout=args.reply_timeout, loop=args.loop
+    )
     log = RunLog(args.log)
     shadow = start_shadow(params) if args.shadow else None
     observers = [shadow] if shadow else []
@@ -250,6 +263,7 @@ def _run(args) -> int:
     metrics = {
         "scenario": args.scenario,
         "port": args.port,
+        "loop": args.loop,
         **metrics,
         **timing_stats(pacer.periods, log.column("rtt_ms"), params.control_period),
         "overruns": pacer.overruns,

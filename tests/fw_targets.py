@@ -249,6 +249,7 @@ def core_library() -> ctypes.CDLL:
     lib.fw_status.restype = ctypes.c_uint8
     lib.fw_law_ident.argtypes = [ctypes.c_void_p]
     lib.fw_law_ident.restype = ctypes.c_uint16
+    lib.fw_law_identify.argtypes = [ctypes.c_void_p]
     lib.fw_rx_line_error.argtypes = [ctypes.c_void_p]
     lib.fw_duty.argtypes = [ctypes.c_void_p]
     lib.fw_duty.restype = ctypes.c_int16
@@ -282,6 +283,7 @@ class CoreTarget(Target):
 
         self._sample = _SAMPLE(sample)  # kept alive as long as the state
         self.lib.fw_init(self.state, X_LIMIT, PARAMS.pwm_levels, self._sample)
+        self.lib.fw_law_identify(self.state)
         self._out = ctypes.create_string_buffer(32)
 
     def _us(self) -> int:

@@ -46,6 +46,10 @@ CHUNK_S = 0.0005
 SAFETY_TICK_S = 0.000625
 #: Timer2's fast-PWM period, counts: duty d drives d/PWM_PERIOD of the supply (OCR2 = d - 1).
 PWM_PERIOD = 256
+#: The firmware's boot (the C start-up, its set-up and the law's identity), s: a rig's MCU has
+#: been up long before a PC opens the port, so bytes that come sooner wait for it here (the
+#: UART is off until the set-up enables it, and would lose them).
+BOOT_S = 0.005
 
 
 def build(targets: Sequence[str] = ("all", "sim")) -> None:
@@ -239,8 +243,9 @@ class AvrMcu(Mcu):
 
     # --- the Mcu interface -------------------------------------------------------------------
     def receive(self, data: bytes, now: float) -> None:
-        """Bytes from the PC at ``now``: onto the AVR's RX line, at the line rate."""
-        self.update(now)
+        """Bytes from the PC at ``now``: onto the AVR's RX line, at the line rate (not before
+        the firmware has booted: BOOT_S)."""
+        self.update(max(now, BOOT_S))
         data = self.faults.corrupt(data, now)
         if data:
             self.faults.heard(now)  # the hand's clock (push, tilt) starts at the PC's first bytes

@@ -97,7 +97,12 @@ void fw_init(fw_state *s, int32_t x_limit, int16_t pwm_levels, fw_sample_fn samp
     s->law_state.x = s->ring_x;
     s->law_state.c = s->ring_c;
     leave_loop(s);
+}
+
+void fw_law_identify(fw_state *s)
+{
     s->ident = compute_ident();
+    s->identified = 1;
 }
 
 uint8_t fw_status(const fw_state *s)
@@ -220,7 +225,7 @@ static void select_loop(fw_state *s, uint8_t loop, uint16_t ident, uint32_t now_
     if (loop == s->loop || !s->armed || s->phase != PHASE_LINKED)
         return;
     if (loop == LOOP_MCU) {
-        if (ident != s->ident)
+        if (!s->identified || ident != s->ident)
             return;
         s->loop = LOOP_MCU;
         s->pc_duty = s->duty;

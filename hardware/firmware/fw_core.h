@@ -46,7 +46,8 @@ typedef struct {
     uint8_t loop, phase, law_mode;
     int16_t pc_duty;             /* the PC's last duty: applied where the law is off */
     uint16_t phase_ticks, still;
-    uint16_t ident;              /* CRC-16 of the law's tables, computed at fw_init */
+    uint16_t ident;              /* CRC-16 of the law's tables (fw_law_identify) */
+    uint8_t identified;          /* until then LOOP_SELECT's MCU loop is refused */
     fw_law_config law;
     fw_law_state law_state;
     uint16_t ring_x[FW_LAW_WINDOW], ring_c[FW_LAW_WINDOW];
@@ -72,6 +73,9 @@ int16_t fw_duty(const fw_state *s);
 uint16_t fw_crc16(const uint8_t *data, uint8_t n);
 uint16_t fw_crc16_byte(uint16_t crc, uint8_t byte);   /* one byte more of a CRC-16 */
 uint16_t fw_law_ident(const fw_state *s);            /* the law's identity (LOOP_SELECT) */
+/* Compute the identity from the tables (about 1 ms on the ATmega16: call it once after fw_init
+ * with the interrupts on, before the first frame is handled). */
+void fw_law_identify(fw_state *s);
 uint8_t fw_cobs_encode(const uint8_t *in, uint8_t n, uint8_t *out);
 /* Returns the decoded length, or -1 if the input is not valid COBS. */
 int16_t fw_cobs_decode(const uint8_t *in, uint8_t n, uint8_t *out);

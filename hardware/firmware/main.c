@@ -377,9 +377,6 @@ static void setup(void)
     DDRC |= _BV(PC0) | _BV(PC1) | _BV(PC2) | _BV(PC3);   /* PC4/PC5 stay inputs, no pull-up */
     /* The encoders drive their lines push-pull (5 V TTL): no pull-ups on PD2..PD5. */
     a_last = PIND;
-    /* Before the timers start: fw_init computes the law's identity (a CRC of its tables, about
-     * 0.5 ms), which must not hold off Timer1's first periods. */
-    fw_init(&state, FW_X_LIMIT_COUNTS, FW_PWM_LEVELS, sample);
     TCCR2 = _BV(WGM20) | _BV(WGM21) | _BV(CS21);   /* fast PWM, clk/8: 7.2 kHz, OC2 off */
     OCR2 = 0;
     TCCR1A = 0;
@@ -394,6 +391,7 @@ static void setup(void)
     UBRRL = (uint8_t)UBRR_VALUE;
     UCSRB = _BV(RXEN) | _BV(TXEN) | _BV(RXCIE);
     UCSRC = _BV(URSEL) | _BV(UCSZ1) | _BV(UCSZ0);  /* 8N1 */
+    fw_init(&state, FW_X_LIMIT_COUNTS, FW_PWM_LEVELS, sample);
     drive(0);
     sei();
 }
@@ -401,6 +399,10 @@ static void setup(void)
 int main(void)
 {
     setup();
+    /* The law's identity, a CRC of its tables (about 1 ms), with the interrupts on: bytes that
+     * arrive meanwhile wait in the ring, and the safety tick runs. (Computed before the
+     * interrupts were on, it held off Timer1's first periods and lost the first bytes.) */
+    fw_law_identify(&state);
     for (;;) {
         if (rx_tail != rx_head)
             handle_byte();
