@@ -189,9 +189,7 @@ class SerialRig(Rig):
             )
         self._armed = True
         if self.loop == "mcu":
-            ack = self._transact(
-                lambda seq: P.loop_select(seq, Loop.MCU, self._ident), MsgType.ACK
-            )
+            ack = self._transact(lambda seq: P.loop_select(seq, Loop.MCU, self._ident), MsgType.ACK)
             if not ack.fields()[0] & Status.MCU_LOOP:
                 self._safe_stop()
                 raise RigFault(
