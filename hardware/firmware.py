@@ -33,7 +33,8 @@ MCU_LOOP_ON = "mcu loop: the MCU's law closes the loop"
 PC_LOOP_ON = "pc loop: the PC closes the loop"
 PC_LOST = "pc lost: the MCU holds the rod"
 RESTING = "resting: the MCU brakes the cart"
-LOOP_EVENTS = (MCU_LOOP_ON, PC_LOOP_ON, PC_LOST, RESTING)
+RESTED = "rested: the MCU disarms"
+LOOP_EVENTS = (MCU_LOOP_ON, PC_LOOP_ON, PC_LOST, RESTING, RESTED)
 
 
 def travel_limit_counts(params: Params) -> int:
@@ -179,6 +180,7 @@ class Firmware:
         self.phase_ticks += 1
         self.still = self.still + 1 if dx == 0 else 0
         if self.still >= STILL_TICKS or self.phase_ticks >= dep.rest:
+            self.on_event(now, RESTED)
             self.latch(Fault.WATCHDOG, now)
 
     def _select(self, loop: Loop, ident: int, now: float) -> None:

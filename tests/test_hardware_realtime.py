@@ -497,3 +497,58 @@ def test_the_firmware_stops_the_motor_100_ms_after_the_last_command_with_4_reque
     print(f"motor off {1e3 * wall:.1f} ms (PC clock), WATCHDOG {1e3 * mcu:.1f} ms (MCU clock)")
     assert 0.095 <= wall <= 0.115, f"motor off {1e3 * wall:.1f} ms after the command (PC clock)"
     assert 0.099 <= mcu <= 0.101 + 0.006, f"WATCHDOG {1e3 * mcu:.1f} ms after it (MCU clock)"
+
+
+def _state(line: str) -> dict[str, float]:
+    """The twin's state an emulator's loop event carries: x (m), x_dot (m/s), theta (rad)."""
+    import re
+
+    return {k: float(v) for k, v in re.findall(r"(x|x_dot|theta) ([+-][\d.]+)", line)}
+
+
+def test_sigkill_of_hardware_py_mid_balance_leaves_the_rod_to_the_mcu_under_simavr():
+    """hardware.py --loop mcu against emulate_rig.py --firmware, in real time; SIGKILL of
+    hardware.py while the MCU's law balances. The firmware, alone, reports each step in the
+    emulator's trace: the PC lost, the rod held (still up at the end of the hold, which lasted
+    mcu_hold_time: a rod that left the switch angle would have ended it at once), the cart
+    braked to rest inside the rail, the MCU disarmed. The MCU balances by itself, so nothing
+    here depends on the PC's timing after the ARM."""
+    from tests.fw_targets import BUILD, make
+
+    make(["all", "sim"])
+    with EmulatorProcess(
+        "--firmware", f"{BUILD}/rig.elf", "--init", "0,0,0.03,0", "--trace"
+    ) as emu:
+        pc = subprocess.Popen(
+            [sys.executable, "scripts/hardware.py", "--port", emu.port, "--loop", "mcu"]
+            + ["--duration", "60", "--reply-timeout", "0.02", "--no-realtime"],
+            cwd=ROOT,
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
+        try:
+            on = emu.wait_for("mcu loop: the MCU's law closes the loop", timeout=30)
+            assert on, f"the MCU's loop never started: {pc.stderr.read() if pc.poll() else ''}"
+            time.sleep(1.5)  # balancing
+            assert pc.poll() is None, pc.stderr.read()
+            pc.send_signal(signal.SIGKILL)
+            pc.wait(timeout=10)
+            rested = emu.wait_for("rested: the MCU disarms", timeout=15)
+            emu.settle()
+        finally:
+            if pc.poll() is None:
+                pc.kill()
+    assert rested, "\n".join(emu.lines[-20:])
+    (t_lost, lost), (t_rest, rest), (t_end, end) = (
+        emu.events(f"^{step}")[0] for step in ("pc lost", "resting", "rested")
+    )
+    assert t_rest - t_lost == pytest.approx(P.mcu_hold_time, abs=0.005), "the whole hold"
+    for text in (lost, rest):
+        assert abs(_state(text)["theta"]) < 0.1, f"the rod is up: {text}"
+    at_rest = _state(end)
+    assert abs(at_rest["x"]) < P.x_limit - P.brake_zone and abs(at_rest["x_dot"]) < 0.01, end
+    assert 0 < t_end - t_rest <= P.mcu_rest_time
+    faults = emu.events("^fault")
+    assert [text for _, text in faults] == ["fault WATCHDOG"] and faults[0][0] == t_end
+    assert len(emu.events("^armed")) == 1 and emu.events("^disarmed by fault")

@@ -29,7 +29,16 @@ from controller.params import Params
 from controller.rig import duty_volts
 from hardware import protocol as P
 from hardware.emulator.faults import FaultPlan
-from hardware.firmware import HOLD, LINKED, MCU_LOOP_ON, PC_LOOP_ON, PC_LOST, REST, RESTING
+from hardware.firmware import (
+    HOLD,
+    LINKED,
+    MCU_LOOP_ON,
+    PC_LOOP_ON,
+    PC_LOST,
+    REST,
+    RESTED,
+    RESTING,
+)
 from hardware.emulator.mcu import Mcu
 from hardware.protocol import Fault
 from twin.simrig import HANGING_AT_REST
@@ -321,6 +330,8 @@ class AvrMcu(Mcu):
         """Events from changes of the firmware's state, as the Python emulator reports them."""
         armed, faults = self.firmware.armed, self.firmware.faults
         was_armed, had = self._seen
+        if self._loop_seen[1] == REST and faults & Fault.WATCHDOG and not had & Fault.WATCHDOG:
+            self._event(t, RESTED)  # the rest's end: before the fault it latches
         for fault in Fault:
             if faults & fault and not had & fault:
                 self.on_event(t, f"fault {fault.name}")
