@@ -1,12 +1,17 @@
-"""Speed of the firmware in the loop: AVR seconds simulated per wall second, side by side.
+"""Speed of the firmware in the loop, and its CPU budget, side by side.
 
-    python scripts/bench_firmware.py [--seconds 10]
+    python scripts/bench_firmware.py [--seconds 10] [--budget-seconds 1]
 
 Builds hardware/firmware (make), then measures in one run
 - simavr alone running the firmware's ELF (idle: no bytes, no edges);
 - the firmware in lock-step with the twin behind a virtual serial line, the supervisor
   swinging the rod up through SerialRig (what emulate_rig.py --firmware does in real time).
 A factor of at least 1 is what the real-time emulator needs to keep up.
+
+Then the firmware's CPU budget (hardware/emulator/budget.py), from its own counters in AVR
+time: the safety tick's mean and longest time (cycles of the 9216 a 625 us tick has), and the
+main loop's idle passes relative to the idle firmware's, with the PC's loop or the MCU's law,
+the cart still or at its top speed (5.3 m/s), the PC's 50 Hz traffic or a flood.
 """
 
 from __future__ import annotations
@@ -20,7 +25,7 @@ from controller.loop import run
 from controller.pacing import RealTimePacer
 from controller.params import Params
 from controller.supervisor import Supervisor
-from hardware.emulator import avr
+from hardware.emulator import avr, budget
 from hardware.serial_rig import SerialRig
 from hardware.virtual import VirtualLink
 
@@ -55,6 +60,9 @@ def in_the_loop(seconds: float) -> float:
 def main(argv: list[str] | None = None) -> int:
     parser = parser_for(__doc__)
     parser.add_argument("--seconds", type=float, default=10.0, help="AVR seconds per case")
+    parser.add_argument(
+        "--budget-seconds", type=float, default=1.0, help="AVR seconds per budget case"
+    )
     args = parser.parse_args(argv)
     avr.build()
     rows = {
@@ -64,6 +72,14 @@ def main(argv: list[str] | None = None) -> int:
     print(f"ATmega16 at {avr.F_CPU / 1e6:g} MHz, {args.seconds:g} AVR s each")
     for name, factor in rows.items():
         print(f"  {name:40s} {factor:6.2f} AVR s / wall s")
+    print(f"CPU budget, {args.budget_seconds:g} AVR s each (a tick: 9216 cycles)")
+    print(f"  {'case':30s} {'tick mean':>10s} {'longest':>8s} {'main idle':>10s} {'replies/s':>10s}")
+    for name, b in budget.table(args.budget_seconds).items():
+        faults = "" if not b.faults else f"  faults {b.faults.name}"
+        print(
+            f"  {name:30s} {b.tick_mean:10.0f} {b.tick_longest:8d} {b.idle_share:10.0%} "
+            f"{b.replies_per_s:10.0f}{faults}"
+        )
     return 0
 
 

@@ -77,6 +77,13 @@ static int16_t applied = 0x7FFF;               /* the duty drive() last set (non
 static int32_t current_x, current_theta;       /* the sample of the frame being handled */
 static uint32_t current_t_us;
 static fw_state state;
+/* The CPU budget, read by the harness (scripts/bench_firmware.py, tests/test_mcu_budget.py):
+ * main-loop passes that found no byte to handle, and the safety tick's time from its start to
+ * its end (nested interrupts included) in Timer1 counts of 8 cycles: the longest, the sum and
+ * how many. About 20 cycles a tick. */
+volatile uint32_t fw_idle_passes;
+volatile uint32_t fw_tick_sum;
+volatile uint16_t fw_tick_longest, fw_ticks;
 /* Where a simulator finds the state's members in SRAM (hardware/emulator/avr.py reads this from
  * the ELF: the layout is this compiler's, not a copy). Kept by the linker's -u. */
 const uint8_t fw_state_layout[5] = {offsetof(fw_state, armed), offsetof(fw_state, faults),
@@ -311,6 +318,7 @@ static void safety_tick(void)
     if (busy)
         return;                      /* interrupts kept it past a whole period: never nest */
     busy = 1;
+    uint16_t began = TCNT1;
     uint16_t cx, ct;
     counts16(&cx, &ct);
     x_base = extend(x_base, x16_base, cx);
@@ -319,6 +327,12 @@ static void safety_tick(void)
     theta16_base = ct;
     fw_tick(&state, now_us(), x_base, theta_base, (PINC & DIAG_MASK) == DIAG_MASK);
     drive(state.duty);
+    uint16_t ended = TCNT1;
+    uint16_t took = ended >= began ? ended - began : (uint16_t)(ended + CLOCK_TOP + 1 - began);
+    if (took > fw_tick_longest)
+        fw_tick_longest = took;
+    fw_tick_sum += took;
+    fw_ticks++;
     ticked = 1;
     busy = 0;
 }
@@ -406,6 +420,8 @@ int main(void)
     for (;;) {
         if (rx_tail != rx_head)
             handle_byte();
+        else
+            fw_idle_passes++;
         if (ticked) {                /* the safety checks ran since the last kick */
             ticked = 0;
             wdt_reset();
