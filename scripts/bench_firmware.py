@@ -73,7 +73,8 @@ def main(argv: list[str] | None = None) -> int:
     for name, factor in rows.items():
         print(f"  {name:40s} {factor:6.2f} AVR s / wall s")
     print(f"CPU budget, {args.budget_seconds:g} AVR s each (a tick: 9216 cycles)")
-    print(f"  {'case':30s} {'tick mean':>10s} {'longest':>8s} {'main idle':>10s} {'replies/s':>10s}")
+    heads = ("tick mean", "longest", "main idle", "replies/s")
+    print(f"  {'case':30s} " + " ".join(f"{h:>10s}" for h in heads))
     for name, b in budget.table(args.budget_seconds).items():
         faults = "" if not b.faults else f"  faults {b.faults.name}"
         print(

@@ -3,6 +3,15 @@
 
 #include <string.h>
 
+#ifdef __AVR__
+#include <avr/pgmspace.h>        /* the law's flat tables stay in flash (72 bytes of SRAM) */
+#define FLASH PROGMEM
+#define copy_flash memcpy_P
+#else
+#define FLASH
+#define copy_flash memcpy
+#endif
+
 uint16_t fw_crc16_byte(uint16_t crc, uint8_t byte)
 {
     crc ^= (uint16_t)byte << 8;
@@ -23,7 +32,8 @@ uint16_t fw_crc16(const uint8_t *data, uint8_t n)
 static void leave_loop(fw_state *s);
 
 /* The law of this build, generated from controller/params.py (hardware/fw_header.py). */
-static const int32_t law_flat[] = FW_LAW_FLAT;
+static const int32_t law_flat[] FLASH = FW_LAW_FLAT;
+#define LAW_FLAT_LEN (sizeof law_flat / sizeof law_flat[0])
 static const uint8_t law_dither[FW_LAW_DITHER_LEN] = FW_LAW_DITHER;
 
 static uint16_t crc_le(uint16_t crc, uint32_t v, uint8_t bytes)
@@ -39,8 +49,10 @@ static uint16_t crc_le(uint16_t crc, uint32_t v, uint8_t bytes)
 static uint16_t compute_ident(void)
 {
     uint16_t crc = 0xFFFF;
-    for (uint8_t i = 0; i < sizeof law_flat / sizeof law_flat[0]; i++)
-        crc = crc_le(crc, (uint32_t)law_flat[i], 4);
+    int32_t flat[LAW_FLAT_LEN];
+    copy_flash(flat, law_flat, sizeof flat);
+    for (uint8_t i = 0; i < LAW_FLAT_LEN; i++)
+        crc = crc_le(crc, (uint32_t)flat[i], 4);
     for (uint8_t i = 0; i < FW_LAW_DITHER_LEN; i++)
         crc = fw_crc16_byte(crc, law_dither[i]);
     crc = crc_le(crc, FW_MCU_HOLD_TICKS, 2);
@@ -93,7 +105,9 @@ void fw_init(fw_state *s, int32_t x_limit, int16_t pwm_levels, fw_sample_fn samp
     s->x_limit = x_limit;
     s->pwm_levels = pwm_levels;
     s->sample = sample;
-    fw_law_configure(&s->law, law_flat, law_dither);
+    int32_t flat[LAW_FLAT_LEN];
+    copy_flash(flat, law_flat, sizeof flat);
+    fw_law_configure(&s->law, flat, law_dither);
     s->law_state.x = s->ring_x;
     s->law_state.c = s->ring_c;
     leave_loop(s);
