@@ -37,6 +37,11 @@ RESTED = "rested: the MCU disarms"
 LOOP_EVENTS = (MCU_LOOP_ON, PC_LOOP_ON, PC_LOST, RESTING, RESTED)
 
 
+def _int32(n: int) -> int:
+    """``n`` wrapped to a signed 32-bit integer, as the firmware's sum."""
+    return (n + (1 << 31)) % (1 << 32) - (1 << 31)
+
+
 def travel_limit_counts(params: Params) -> int:
     """|cart count| beyond which the MCU latches END_OF_TRAVEL: the end stop's count
     (controller.encoder.rail_counts) plus END_MARGIN_COUNTS. The C firmware gets it through
@@ -109,6 +114,10 @@ class Firmware:
             return P.state_reply(frame.seq, x, theta, now_us, self.status, self.faults)
         if frame.type == MsgType.VERSION_REQUEST:
             return P.version_reply(frame.seq, P.VERSION, P.MINOR, self.pwm_levels)
+        if frame.type == MsgType.LOOP_REPORT_REQUEST:
+            report = P.loop_report(frame.seq, *self._report)
+            self._report = (0, 0, 0, 0, 0)
+            return report
         if frame.type == MsgType.MOTOR_COMMAND:
             (duty,) = frame.fields()
             if abs(duty) > self.pwm_levels:
@@ -160,6 +169,24 @@ class Firmware:
             self.latch(Fault.DRIVER, now)
         if self.armed and self.loop == Loop.MCU:
             self._loop_tick(now, x_counts, theta_counts)
+        if self.armed:
+            self._record()
+
+    def _record(self) -> None:
+        """This tick in the report (LOOP_REPORT): the applied duty, and whether the MCU's own
+        law drove it."""
+        n, low, high, total, law = self._report
+        d = self.duty
+        if n == 0:
+            low = high = d
+        drove = self.loop == Loop.MCU and self.phase != REST and self.law_mode != CODE[OFF]
+        self._report = (
+            min(n + 1, 0xFFFF),
+            min(low, d),
+            max(high, d),
+            _int32(total + d),
+            min(law + drove, 0xFFFF),
+        )
 
     def _loop_tick(self, now: float, x: int, c: int) -> None:
         """One tick of the MCU's loop: its law, the PC's duty where the law is off, and after
@@ -219,6 +246,7 @@ class Firmware:
         self.faults = Fault(0)
         self.last_command_t = now
         self._leave_loop()
+        self._report = (0, 0, 0, 0, 0)  # ticks, lowest, highest and total duty, law ticks
         self._bad_times: deque[float] = deque()
         if not quiet:
             self.on_event(now, "reboot")
@@ -238,6 +266,7 @@ class Firmware:
         self.duty = 0  # nothing runs until the next MOTOR_COMMAND
         self.last_command_t = now  # the watchdog starts at ARM
         self._bad_times.clear()  # a fresh storm window
+        self._report = (0, 0, 0, 0, 0)  # and a fresh report
         self.on_event(now, f"armed (cleared {cleared.name})" if cleared else "armed")
 
     def _disarm(self, now: float, why: str) -> None:

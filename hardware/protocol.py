@@ -46,9 +46,11 @@ class MsgType(IntEnum):
     DISARM = 0x04
     VERSION_REQUEST = 0x05
     LOOP_SELECT = 0x06  # v1.2
+    LOOP_REPORT_REQUEST = 0x07  # v1.2
     STATE_REPLY = 0x81
     ACK = 0x82
     VERSION_REPLY = 0x83
+    LOOP_REPORT = 0x84  # v1.2
 
 
 class Status(IntFlag):
@@ -87,12 +89,16 @@ PAYLOAD = {
     MsgType.DISARM: struct.Struct("<"),
     MsgType.VERSION_REQUEST: struct.Struct("<"),
     MsgType.LOOP_SELECT: struct.Struct("<BH"),  # Loop, the law's identity (CRC-16)
+    MsgType.LOOP_REPORT_REQUEST: struct.Struct("<"),
     MsgType.STATE_REPLY: struct.Struct("<iiIBB"),  # x, theta, t_us, status, faults
     MsgType.ACK: struct.Struct("<BBh"),  # status, faults, applied duty
     MsgType.VERSION_REPLY: struct.Struct("<BBH"),  # major, minor, pwm_levels
+    # the MCU's ticks since the last report: how many, the applied duty's min, max and sum,
+    # and how many of them its own law drove
+    MsgType.LOOP_REPORT: struct.Struct("<HhhiH"),
 }
 #: Types only the MCU sends; an MCU that receives one ignores it (no reply).
-REPLY_TYPES = (MsgType.STATE_REPLY, MsgType.ACK, MsgType.VERSION_REPLY)
+REPLY_TYPES = (MsgType.STATE_REPLY, MsgType.ACK, MsgType.VERSION_REPLY, MsgType.LOOP_REPORT)
 
 
 @dataclass(frozen=True)
@@ -275,4 +281,20 @@ def loop_select(seq: int, loop: int, law_id: int) -> bytes:
     Loop.PC takes it back. The ACK's status says which loop runs."""
     return encode_frame(
         MsgType.LOOP_SELECT, seq, PAYLOAD[MsgType.LOOP_SELECT].pack(loop, law_id & 0xFFFF)
+    )
+
+
+def loop_report_request(seq: int) -> bytes:
+    """PC -> MCU (v1.2): what did your ticks apply since the last report?"""
+    return encode_frame(MsgType.LOOP_REPORT_REQUEST, seq)
+
+
+def loop_report(seq: int, ticks: int, low: int, high: int, total: int, law: int) -> bytes:
+    """MCU -> PC (v1.2): over the ``ticks`` safety ticks since the last report (armed), the
+    applied duty's ``low``est, ``high``est and ``total``, and the ``law`` ticks that the MCU's
+    own law drove."""
+    return encode_frame(
+        MsgType.LOOP_REPORT,
+        seq,
+        PAYLOAD[MsgType.LOOP_REPORT].pack(ticks, low, high, total, law),
     )

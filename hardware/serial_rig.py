@@ -209,13 +209,29 @@ class SerialRig(Rig):
         self._check_clock(t_us)
         period = 0.0 if self._last_read_t is None else t0 - self._last_read_t
         self._last_read_t = t0
-        return Reading(
-            x,
-            theta,
-            t_us,
-            flags=status | (faults << 8),
-            extra={"rtt_ms": rtt * 1e3, "period_ms": period * 1e3},
-        )
+        extra = {"rtt_ms": rtt * 1e3, "period_ms": period * 1e3}
+        if self.loop == "mcu":
+            extra.update(self._mcu_report())
+        return Reading(x, theta, t_us, flags=status | (faults << 8), extra=extra)
+
+    def _mcu_report(self) -> dict[str, float]:
+        """The MCU's own ticks since the last period (LOOP_REPORT, v1.2): how many, how many
+        its law drove, and the volts it applied: their mean, lowest and highest."""
+        ticks, low, high, total, law = self._transact(
+            P.loop_report_request, MsgType.LOOP_REPORT
+        ).fields()
+        p = self.params
+
+        def volts(duty: float) -> float:
+            return duty_volts(duty, p.voltage_limit, p.pwm_levels)
+
+        return {
+            "mcu_ticks": ticks,
+            "mcu_law_ticks": law,
+            "mcu_volts_mean": volts(total / ticks) if ticks else 0.0,
+            "mcu_volts_min": volts(low),
+            "mcu_volts_max": volts(high),
+        }
 
     def write(self, volts: float) -> float:
         """Send the PWM duty for ``volts``; return the volts the MCU reports it applied."""

@@ -128,6 +128,12 @@ def main(argv: list[str] | None = None) -> int:
         "cart to rest and disarms)",
     )
     parser.add_argument("--log", metavar="PATH.csv", help="write the run log as CSV")
+    parser.add_argument(
+        "--plot",
+        metavar="PATH.png",
+        help="write the run plot (x, theta, u, mode against t; with --loop mcu the MCU's own "
+        "ticks too: the range and mean of the volts it applied each period); default: none",
+    )
     parser.add_argument("--json", action="store_true", help="last line: metrics as JSON")
     parser.add_argument(
         "--drill-fault-at",
@@ -224,6 +230,7 @@ def _run(args) -> int:
             code=2,
         )
     check_writable(args.log, "--log")
+    check_writable(args.plot, "--plot")
     # the excitations span the run's duration, as on the twin (sim.py)
     controller = policy_from_args(args, params) or build_controller(
         scenario, params, seed=args.seed, duration=duration
@@ -271,6 +278,11 @@ def _run(args) -> int:
         **(shadow.metrics() if shadow else {}),
     }
     print(format_table(metrics))
+    if args.plot:
+        from twin.plots import plot_run  # matplotlib: imported only when a plot is made
+
+        title = f"{args.scenario} on {args.port}, the {args.loop.upper()} closing the loop"
+        print(f"plot: {plot_run(log.arrays(), params, args.plot, title)}")
     print(_summary(log, args))
     if args.json:
         print_json(metrics)

@@ -188,3 +188,36 @@ def test_L9_disarm_and_every_fault_end_the_mcus_loop(mcu):
     mcu.send(bad_frames(11))  # a framing storm latches
     st = status(mcu)
     assert st & Status.FAULT and not st & (Status.MCU_LOOP | Status.ARMED)
+
+
+def report(mcu, seq: int = 50) -> tuple[int, int, int, int, int]:
+    reply = mcu.request(P.loop_report_request(seq))
+    assert reply is not None and reply.type == MsgType.LOOP_REPORT and reply.seq == seq
+    return reply.fields()
+
+
+def test_L10_the_loop_report_gives_every_tick_since_the_last_one(placed):
+    """LOOP_REPORT: the armed ticks since the last report (or the ARM), the applied duty's
+    range and sum over them, and how many the MCU's law drove: its own 1600 samples a second,
+    summed for the PC's 50 Hz."""
+    mcu = placed
+    want = upright(mcu)
+    report(mcu)  # from here
+    mcu.wait(0.02)
+    ticks, low, high, total, law = report(mcu, 51)
+    # the 20 ms, and the line's time of the reply before and the request after (the ELF's)
+    assert 0.02 / TICK_S - 1 <= ticks <= (0.02 + mcu.reply_s + 0.001) / TICK_S + 1
+    assert low == high == want and total == ticks * want and law == ticks
+    mcu.request(P.disarm(9))
+    mcu.set_rod(0)
+    armed(mcu)  # the PC's loop: its duty, none of it the law's
+    mcu.request(P.motor_command(10, -77))
+    report(mcu, 52)
+    mcu.wait(0.01)
+    ticks, low, high, total, law = report(mcu, 53)
+    assert ticks >= 15 and low == high == -77 and total == -77 * ticks and law == 0
+
+
+def test_L10_a_report_while_disarmed_counts_nothing(mcu):
+    mcu.wait(0.01)
+    assert report(mcu) == (0, 0, 0, 0, 0)

@@ -59,7 +59,7 @@ def _run(target: str, init, loop: str, duration: float) -> tuple[dict, RunLog]:
 
 
 @pytest.mark.parametrize("target", ["emulator", "firmware"])
-def test_the_mcu_catches_the_pcs_swing_up_and_says_so_in_every_reply(target):
+def test_the_mcu_catches_the_pcs_swing_up_and_says_so_in_every_reply(target, tmp_path):
     """From hanging: the PC's swing-up (its commands, where the MCU's law is off), the MCU's
     catch; every reply after the ARM reports the MCU's loop."""
     m, log = _run(target, HANGING, "mcu", 12.0)
@@ -67,6 +67,23 @@ def test_the_mcu_catches_the_pcs_swing_up_and_says_so_in_every_reply(target):
     assert not m["fell"] and m["endstop_hits"] == 0 and m["theta_late_max"] < 0.05, m
     flags = np.array([int(f) for f in log.column("flags")])[1:]
     assert ((flags & Status.MCU_LOOP) != 0).all()
+    # The MCU's own samples, a period's worth in each row (LOOP_REPORT): 32 ticks of 625 us;
+    # none of them its law's as the swing-up starts (the PC's; later its braking near the rail
+    # ends is the law's), all of them once it holds the rod.
+    ticks, law = (np.array(log.column(c), dtype=float)[2:] for c in ("mcu_ticks", "mcu_law_ticks"))
+    assert np.abs(ticks - 32).max() <= 2 and ticks.sum() == pytest.approx(12.0 / 625e-6, rel=0.01)
+    t = np.array(log.column("t"), dtype=float)[2:]
+    assert (
+        law[t < 0.3].sum() == 0
+        and (law[t > m["caught_at"] + 1.0] == ticks[t > m["caught_at"] + 1.0]).all()
+    )
+    lo, mean, hi = (
+        np.array(log.column(f"mcu_volts_{k}"), dtype=float) for k in ("min", "mean", "max")
+    )
+    assert (lo <= mean + 1e-12).all() and (mean <= hi + 1e-12).all() and (hi - lo).max() > 0.5
+    from twin.plots import plot_run  # hardware.py --plot: the MCU's band on the u panel
+
+    assert plot_run(log.arrays(), PARAMS, tmp_path / "run.png", "mcu").stat().st_size > 10_000
 
 
 @pytest.mark.parametrize("target", ["emulator", "firmware"])

@@ -44,7 +44,21 @@ def plot_run(log: dict[str, np.ndarray], params: Params, path: str | Path, title
     for s in (-1, 1):
         ax_th.axhline(s * params.switch_angle, color="gray", lw=0.6, ls=":")
     ax_th.set_ylabel("θ [rad]")
-    ax_u.plot(t, log["u"], color="tab:orange", lw=1.0, drawstyle="steps-post")
+    ax_u.plot(t, log["u"], color="tab:orange", lw=1.0, drawstyle="steps-post", label="u (PC)")
+    if "mcu_volts_mean" in log:  # the MCU's own ticks since the row before (LOOP_REPORT)
+        lo, hi = log["mcu_volts_min"], log["mcu_volts_max"]
+        ax_u.fill_between(
+            t, lo, hi, step="pre", color="tab:purple", alpha=0.25, lw=0, label="MCU's ticks: range"
+        )
+        ax_u.plot(
+            t,
+            log["mcu_volts_mean"],
+            color="tab:purple",
+            lw=0.9,
+            drawstyle="steps-pre",
+            label="MCU's ticks: mean",
+        )
+        ax_u.legend(loc="upper right", fontsize=8)
     ax_u.set_ylabel("u [V]")
     modes = list(log["mode"])
     levels = [MODE_LEVELS.index(m) if m in MODE_LEVELS else -1 for m in modes]

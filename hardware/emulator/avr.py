@@ -134,6 +134,16 @@ def _symbol(elf: Path, name: str) -> int:
     raise RuntimeError(f"{elf} has no symbol {name!r}; is it the rig's firmware?")
 
 
+def _symbol_size(elf: Path, name: str) -> int:
+    """The size in bytes of a variable of the ELF (avr-nm -S)."""
+    out = subprocess.run(["avr-nm", "-S", str(elf)], capture_output=True, text=True, check=True)
+    for line in out.stdout.splitlines():
+        parts = line.split()
+        if len(parts) == 4 and parts[3] == name:
+            return int(parts[1], 16)
+    raise RuntimeError(f"{elf} has no symbol {name!r}; is it the rig's firmware?")
+
+
 def _initial_bytes(elf: Path, name: str, size: int) -> bytes:
     """The first ``size`` bytes a constant of the ELF's data holds at start-up: read from the
     file's ``.data`` section (ELF32, little-endian, as avr-gcc writes it)."""
@@ -165,7 +175,9 @@ class _FirmwareView:
 
     def __init__(self, lib, sim, address: int, layout: bytes) -> None:
         self._lib, self._sim, self._at = lib, sim, address
-        self._armed, self._faults, self._duty, self._loop, self._phase = layout
+        self._armed, self._faults, self._duty = layout[:3]
+        # A v1.1 build's layout has no loop and phase: it has only the PC's loop.
+        self._loop, self._phase = layout[3:5] if len(layout) >= 5 else (None, None)
 
     def _byte(self, offset: int) -> int:
         return self._lib.fwsim_peek(self._sim, self._at + offset)
@@ -185,12 +197,12 @@ class _FirmwareView:
 
     @property
     def loop(self) -> P.Loop:
-        return P.Loop(self._byte(self._loop))
+        return P.Loop.PC if self._loop is None else P.Loop(self._byte(self._loop))
 
     @property
     def phase(self) -> int:
         """hardware.firmware's LINKED, HOLD or REST."""
-        return self._byte(self._phase)
+        return LINKED if self._phase is None else self._byte(self._phase)
 
 
 class AvrMcu(Mcu):
@@ -242,7 +254,8 @@ class AvrMcu(Mcu):
             self.sim = self.lib.fwsim_new(str(self.elf).encode(), F_CPU, 115200)
         if not self.sim:
             raise RuntimeError(f"simavr could not load {self.elf} as an ATmega16 ELF")
-        layout = _initial_bytes(self.elf, "fw_state_layout", 5)
+        size = _symbol_size(self.elf, "fw_state_layout")
+        layout = _initial_bytes(self.elf, "fw_state_layout", size)
         return _FirmwareView(self.lib, self.sim, _symbol(self.elf, "state"), layout)
 
     def __del__(self) -> None:

@@ -230,6 +230,9 @@ static void arm(fw_state *s, uint32_t now_us)
     s->duty = 0;                 /* nothing runs until the next MOTOR_COMMAND */
     s->last_command_us = now_us;
     s->bad_count = 0;            /* a fresh storm window */
+    s->rep_ticks = s->rep_law = 0;   /* and a fresh report */
+    s->rep_low = s->rep_high = 0;
+    s->rep_sum = 0;
 }
 
 /* LOOP_SELECT: the MCU's loop is taken only armed, linked and for the law it holds; the
@@ -256,15 +259,15 @@ static void select_loop(fw_state *s, uint8_t loop, uint16_t ident, uint32_t now_
 static uint8_t handle(fw_state *s, const uint8_t *body, uint8_t n, uint32_t now_us,
                       uint8_t *out)
 {
-    static const int8_t payload_len[7] = {-1, 0, 2, 0, 0, 0, 3};
-    static const int8_t reply_len[3] = {14, 4, 4};   /* STATE_REPLY, ACK, VERSION_REPLY */
+    static const int8_t payload_len[8] = {-1, 0, 2, 0, 0, 0, 3, 0};
+    static const int8_t reply_len[4] = {14, 4, 4, 12};   /* STATE_REPLY .. LOOP_REPORT */
     uint8_t type = body[1], seq = body[2], plen = (uint8_t)(n - 3);
-    if (type >= MSG_STATE_REPLY && type <= MSG_VERSION_REPLY) {
+    if (type >= MSG_STATE_REPLY && type <= MSG_LOOP_REPORT) {
         if (reply_len[type - MSG_STATE_REPLY] != plen)
             bad_frame(s, now_us); /* F4 before M3: a reply type of the wrong length */
         return 0;                /* a valid reply type sent to the MCU: ignored (M3) */
     }
-    if (type < 1 || type > MSG_LOOP_SELECT || payload_len[type] != plen) {
+    if (type < 1 || type > MSG_LOOP_REPORT_REQUEST || payload_len[type] != plen) {
         bad_frame(s, now_us);
         return 0;
     }
@@ -305,6 +308,18 @@ static uint8_t handle(fw_state *s, const uint8_t *body, uint8_t n, uint32_t now_
         p[12] = fw_status(s);
         p[13] = s->faults;
         return frame(MSG_STATE_REPLY, seq, p, 14, out);
+    }
+    if (type == MSG_LOOP_REPORT_REQUEST) {
+        uint8_t p[12];
+        p[0] = (uint8_t)s->rep_ticks; p[1] = (uint8_t)(s->rep_ticks >> 8);
+        p[2] = (uint8_t)s->rep_low; p[3] = (uint8_t)((uint16_t)s->rep_low >> 8);
+        p[4] = (uint8_t)s->rep_high; p[5] = (uint8_t)((uint16_t)s->rep_high >> 8);
+        put_u32(p + 6, (uint32_t)s->rep_sum);
+        p[10] = (uint8_t)s->rep_law; p[11] = (uint8_t)(s->rep_law >> 8);
+        s->rep_ticks = s->rep_law = 0;
+        s->rep_low = s->rep_high = 0;
+        s->rep_sum = 0;
+        return frame(MSG_LOOP_REPORT, seq, p, 12, out);
     }
     if (type == MSG_VERSION_REQUEST) {
         uint8_t p[4] = {FW_PROTOCOL_MAJOR, FW_PROTOCOL_MINOR, (uint8_t)s->pwm_levels,
@@ -383,6 +398,24 @@ static void loop_tick(fw_state *s, int32_t x, int32_t theta)
         latch(s, F_WATCHDOG);
 }
 
+/* This tick in the report (LOOP_REPORT): the applied duty, and whether the law drove it. */
+static void record(fw_state *s)
+{
+    int16_t d = s->duty;
+    if (s->rep_ticks == 0)
+        s->rep_low = s->rep_high = d;
+    if (s->rep_ticks < 0xFFFF)
+        s->rep_ticks++;
+    if (d < s->rep_low)
+        s->rep_low = d;
+    if (d > s->rep_high)
+        s->rep_high = d;
+    s->rep_sum = (int32_t)((uint32_t)s->rep_sum + (uint32_t)(int32_t)d);
+    if (s->loop == LOOP_MCU && s->phase != PHASE_REST && s->law_mode != FW_MODE_OFF &&
+        s->rep_law < 0xFFFF)
+        s->rep_law++;
+}
+
 void fw_tick(fw_state *s, uint32_t now_us, int32_t x, int32_t theta, uint8_t driver_ok)
 {
     /* Signed: a stamp a few us after this tick's clock read (a frame ended as the tick began,
@@ -404,4 +437,6 @@ void fw_tick(fw_state *s, uint32_t now_us, int32_t x, int32_t theta, uint8_t dri
     expire_bad_frames(s, now_us);
     if (s->armed && s->loop == LOOP_MCU)
         loop_tick(s, x, theta);
+    if (s->armed)
+        record(s);
 }

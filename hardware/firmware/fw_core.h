@@ -19,8 +19,8 @@
 
 
 enum { MSG_STATE_REQUEST = 0x01, MSG_MOTOR_COMMAND = 0x02, MSG_ARM = 0x03, MSG_DISARM = 0x04,
-       MSG_VERSION_REQUEST = 0x05, MSG_LOOP_SELECT = 0x06, MSG_STATE_REPLY = 0x81, MSG_ACK = 0x82,
-       MSG_VERSION_REPLY = 0x83 };
+       MSG_VERSION_REQUEST = 0x05, MSG_LOOP_SELECT = 0x06, MSG_LOOP_REPORT_REQUEST = 0x07,
+       MSG_STATE_REPLY = 0x81, MSG_ACK = 0x82, MSG_VERSION_REPLY = 0x83, MSG_LOOP_REPORT = 0x84 };
 enum { ST_ARMED = 0x01, ST_MOTOR_ON = 0x02, ST_FAULT = 0x04, ST_BOOTED = 0x08,
        ST_MCU_LOOP = 0x10, ST_PC_LOST = 0x20, ST_RESTING = 0x40 };
 /* Who closes the loop, and the phases of the MCU's loop (hardware/firmware.py: the same). */
@@ -51,6 +51,11 @@ typedef struct {
     fw_law_config law;
     fw_law_state law_state;
     uint16_t ring_x[FW_LAW_WINDOW], ring_c[FW_LAW_WINDOW];
+    /* LOOP_REPORT: the armed ticks since the last report, the duty's range and sum, and the
+     * ticks the MCU's own law drove. */
+    uint16_t rep_ticks, rep_law;
+    int16_t rep_low, rep_high;
+    int32_t rep_sum;
 } fw_state;
 
 void fw_init(fw_state *s, int32_t x_limit, int16_t pwm_levels, fw_sample_fn sample);
