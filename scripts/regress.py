@@ -3,6 +3,7 @@
     python scripts/regress.py                              # exit 1 on any regression
     python scripts/regress.py --set cart_friction=1.248    # a rig 4 % stiffer: reports, exits 1
     python scripts/regress.py --update                     # refresh twin/baselines.json
+    python scripts/regress.py --loop mcu                   # the MCU's law (baselines_mcu.json)
 
 Every closed-loop scenario runs over 30 seeds on the batch; each metric's mean change against
 the committed baselines is printed with its paired 95 % interval and a verdict (worse, better,
@@ -39,6 +40,14 @@ def main(argv: list[str] | None = None) -> int:
     )
     parser.add_argument("--threads", type=int, default=2, help="rollout threads (default 2)")
     parser.add_argument(
+        "--loop",
+        choices=("pc", "mcu"),
+        default="pc",
+        help="who closes the loop: pc (default: the PC's 50 Hz supervisor, on the batch) or mcu "
+        "(the MCU's integer law at 1600 Hz, twin/mcu_loop.py, a run a seed; its own "
+        "baselines, twin/baselines_mcu.json)",
+    )
+    parser.add_argument(
         "--plot",
         type=Path,
         default=Path("regress.png"),
@@ -49,20 +58,25 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     params = params_from_args(args)
     seeds = range(args.seeds)
-    results = regress.evaluate(params, seeds, args.scenarios, nthread=args.threads)
+    results = regress.evaluate(params, seeds, args.scenarios, args.threads, args.loop)
+    baselines = regress.BASELINES_MCU if args.loop == "mcu" else regress.BASELINES
     if args.update:
         if args.scenarios != list(regress.CLOSED_LOOP):
             print("error: --update writes every scenario's baselines: drop --scenarios")
             return 2
-        regress.save_baselines(results, seeds)
-        print(f"baselines written to {regress.BASELINES} ({len(results)} scenarios x {args.seeds})")
+        regress.save_baselines(results, seeds, baselines)
+        print(f"baselines written to {baselines} ({len(results)} scenarios x {args.seeds})")
         return 0
     try:
-        changes, regressions = regress.compare(results, regress.load_baselines(), seeds)
+        changes, regressions = regress.compare(
+            results, regress.load_baselines(baselines), seeds, bars=args.loop == "pc"
+        )
     except ValueError as exc:
         print(f"error: {exc}")
         return 2
     print(regress.table(changes))
+    if args.loop == "mcu":
+        print("the paper's bars describe its 50 Hz loop: the MCU's is held to its baselines only")
     print(f"plot of the per-seed changes: {regress.plot(changes, args.plot)}")
     counts = {v: sum(c.verdict == v for c in changes) for v in regress.VERDICTS}
     print(

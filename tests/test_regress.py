@@ -99,3 +99,21 @@ def test_a_run_never_caught_counts_as_the_whole_run_and_baselines_of_other_seeds
     assert c.now == 30.0 and c.verdict == "worse"  # swing-up's 30 s
     with pytest.raises(ValueError, match="seeds"):
         regress.compare({"hold": {}}, {"seeds": [0, 1], "scenarios": {}}, seeds=range(3))
+
+
+def test_the_mcus_law_has_its_own_regression_runs_that_see_a_dither_change():
+    """regress.py --loop mcu: the MCU's integer law closing the loop at its tick
+    (twin/mcu_loop.py), against its own committed baselines (release: 10 s a seed): unchanged
+    code and parameters read as no change to the bit, and a dither 20 % smaller makes its
+    hunting worse (by about 3 cm, its interval clear of the threshold)."""
+    base = regress.load_baselines(regress.BASELINES_MCU)
+    same = regress.evaluate(P, scenarios=["release"], loop="mcu")
+    changes, regressions = regress.compare(same, base, bars=False)
+    assert regressions == [] and all(c.change == 0.0 for c in changes)
+    less = P.replace(dither_amplitude=P.dither_amplitude * 0.8)
+    changes, regressions = regress.compare(
+        regress.evaluate(less, scenarios=["release"], loop="mcu"), base, bars=False
+    )
+    hunting = {c.metric: c for c in changes}["hunting_amplitude"]
+    assert hunting.verdict == "worse" and 0.01 < hunting.lo < hunting.hi, hunting
+    assert any("release: hunting_amplitude worse" in line for line in regressions)

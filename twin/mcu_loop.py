@@ -17,7 +17,8 @@ import numpy as np
 
 from controller.estimator import Estimator
 from controller.mcu_law import TICK_S, McuLoop, design
-from controller.modes import CODE, OFF
+from controller.encoder import to_si
+from controller.modes import CODE, MODES, OFF
 from controller.params import Params
 from controller.rig import Reading, duty_volts, quantise_volts
 from controller.supervisor import Supervisor
@@ -79,3 +80,39 @@ def run(
         for key, value in zip(out, (xc, cc, duty, mode, k * TICK_S, x, theta)):
             out[key][k] = value
     return out
+
+
+def as_log(out: dict[str, np.ndarray], params: Params) -> dict[str, np.ndarray]:
+    """A :func:`run`'s ticks as the rows of a run log at the PC's rate (every
+    ``steps_per_period`` tick, the PC's samples): t (s), x_meas (m), theta_meas (rad, from
+    the counts), u (V applied), mode (names), and the true x, theta; what
+    controller.metrics.compute_metrics and twin.plots.plot_run read."""
+    p = tick_params(params)
+    rows = slice(0, None, p.steps_per_period)
+    x_meas, theta_meas = to_si(out["x_counts"][rows], out["theta_counts"][rows], p)
+    return {
+        "t": out["t"][rows],
+        "x_meas": np.asarray(x_meas, float),
+        "theta_meas": np.asarray(theta_meas, float),
+        "u": duty_volts(out["duty"][rows].astype(float), p.voltage_limit, p.pwm_levels),
+        "mode": np.array([MODES[code] for code in out["mode"][rows]]),
+        "x": out["x"][rows],
+        "theta": out["theta"][rows],
+    }
+
+
+def run_scenario(name: str, params: Params, seed: int = 0) -> dict:
+    """Scenario ``name`` on the twin with the MCU's law closing the loop (its start, seeded
+    perturbation, disturbance and duration, as twin.scenarios runs it with the PC's): the
+    metrics of controller.metrics.compute_metrics."""
+    from controller.metrics import compute_metrics
+    from twin.scenarios import START, get_scenario, initial_state
+
+    scenario = get_scenario(name)
+    p = scenario.base_params(params)
+    kicks = START[name].disturbances
+    if len(kicks) > 1:
+        raise ValueError(f"{name}: the MCU's loop twin applies one disturbance, not {len(kicks)}")
+    kick = (kicks[0].t, kicks[0].theta_dot) if kicks else None
+    out = run(p, initial_state(scenario, seed), scenario.duration, seed, "mcu", kick)
+    return compute_metrics(as_log(out, p), p)

@@ -31,6 +31,8 @@ from controller.scenarios import CLOSED_LOOP, get_scenario, paper_failures
 from twin.batch import Case, run_batch
 
 BASELINES = Path(__file__).resolve().parent / "baselines.json"
+#: The same with the MCU's integer law closing the loop at its 1600 Hz (twin/mcu_loop.py).
+BASELINES_MCU = Path(__file__).resolve().parent / "baselines_mcu.json"
 #: 30 seeds: a paired 95 % interval of the hunting amplitude about +/-0.6 mm wide.
 SEEDS = tuple(range(30))
 
@@ -60,11 +62,23 @@ def evaluate(
     seeds: Iterable[int] = SEEDS,
     scenarios: Iterable[str] = CLOSED_LOOP,
     nthread: int = 2,
+    loop: str = "pc",
 ) -> dict[str, dict[str, list]]:
     """Each scenario's metrics over ``seeds``: ``{scenario: {metric: [value a seed]}}`` (the
-    twin with ``params``, its friction and controller included, one batch a scenario)."""
+    twin with ``params``, its friction and controller included, one batch a scenario). With
+    ``loop = "mcu"`` the MCU's integer law closes the loop instead, a run a seed at its tick
+    (twin/mcu_loop.py; the same starts, seeds and disturbances)."""
     seeds = list(seeds)
     out = {}
+    if loop == "mcu":
+        from twin.mcu_loop import run_scenario
+
+        for name in scenarios:
+            runs = [run_scenario(name, params, seed) for seed in seeds]
+            out[name] = {metric: [_plain(m[metric]) for m in runs] for metric in THRESHOLDS}
+        return out
+    if loop != "pc":
+        raise ValueError(f"loop = {loop!r}; give 'pc' or 'mcu'")
     for name in scenarios:
         cases = [Case(name, params.cart_friction, seed) for seed in seeds]
         m = run_batch(
@@ -130,10 +144,12 @@ def paired(scenario: str, metric: str, now: list, base: list) -> Change:
 
 
 def compare(
-    results: dict, baselines: dict, seeds: Iterable[int] = SEEDS
+    results: dict, baselines: dict, seeds: Iterable[int] = SEEDS, bars: bool = True
 ) -> tuple[list[Change], list[str]]:
     """Every metric's paired change against ``baselines`` (``results`` over ``seeds``), and
-    the regressions: worse metrics, and runs that fail the paper's bars."""
+    the regressions: worse metrics, and (with ``bars``) runs that fail the paper's bars. The
+    bars describe the paper's 50 Hz loop on its rig; the MCU's loop is held to its own
+    baselines only (it hunts less than the bars' 7 cm)."""
     seeds = list(seeds)
     if baselines and baselines.get("seeds") != seeds:
         raise ValueError(
@@ -144,7 +160,7 @@ def compare(
     for scenario, metrics in results.items():
         for k, seed in enumerate(seeds):
             run = {m: metrics[m][k] for m in metrics}
-            for problem in paper_failures(scenario, run):
+            for problem in paper_failures(scenario, run) if bars else ():
                 regressions.append(f"{scenario}, seed {seed}: {problem}")
         base = baselines.get("scenarios", {}).get(scenario)
         if base is None:
