@@ -62,7 +62,9 @@ def require_optuna():
     return optuna
 
 
-def optimise(params, cases, trials: int, seed: int, amp_range, width_range, threads, bar, client):
+def optimise(
+    params, cases, trials: int, seed: int, amp_range, width_range, threads, bar, client, loop="pc"
+):
     """Optuna (TPE) over the same objective, asked in batches of 10 candidates."""
     optuna = require_optuna()
     optuna.logging.set_verbosity(optuna.logging.WARNING)
@@ -72,7 +74,7 @@ def optimise(params, cases, trials: int, seed: int, amp_range, width_range, thre
         batch = [study.ask() for _ in range(min(10, trials - start))]
         amps = [t.suggest_float("amplitude", *amp_range) for t in batch]
         widths = [t.suggest_float("width", *width_range, log=True) for t in batch]
-        s = tuning.score(params, amps, widths, cases, threads, bar.update, client=client)
+        s = tuning.score(params, amps, widths, cases, threads, bar.update, client=client, loop=loop)
         for i, trial in enumerate(batch):
             study.tell(trial, 1.0 if s.rejected[i] else float(s.worst_hunting[i]))
         found.append(s)
@@ -116,6 +118,14 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--threads", type=int, default=2, help="mujoco.rollout threads a batch")
     add_scheduler_arg(parser)
     parser.add_argument("--out", default="runs/tune", help="folder for the CSV and PNG")
+    parser.add_argument(
+        "--loop",
+        choices=("pc", "mcu"),
+        default="pc",
+        help="who closes the loop: pc (default: the PC's 50 Hz loop, on the batch) or mcu (the "
+        "MCU's integer law at 1600 Hz, twin/mcu_loop.py: a run a candidate and case, so give "
+        "a small --grid and --duration)",
+    )
     add_param_args(parser)
     args = parser.parse_args(argv)
     params = tuning.scoring_params(params_from_args(args))  # each batch adds its scenario's
@@ -158,7 +168,9 @@ def main(argv: list[str] | None = None) -> int:
             tqdm(total=total, desc="control periods (all candidates at once)") as bar,
         ):
             threads = args.threads if client is None else 1  # a worker's threads run its chunks
-            scores = tuning.score(params, amps, widths, cases, threads, bar.update, hold_s, client)
+            scores = tuning.score(
+                params, amps, widths, cases, threads, bar.update, hold_s, client, args.loop
+            )
             scores.write_csv(csv, params.compensation)  # whole or not at all; kept from here
             kept = f"the grid is scored: its scores are in {csv}"
             extra = (
@@ -172,6 +184,7 @@ def main(argv: list[str] | None = None) -> int:
                     args.threads,
                     bar,
                     client,
+                    args.loop,
                 )
                 if args.optimise
                 else []
@@ -188,6 +201,7 @@ def main(argv: list[str] | None = None) -> int:
                     bar.update,
                     hold_s,
                     client,
+                    args.loop,
                 )
             )
     except KeyboardInterrupt:  # the grid's batch, the optimiser, the cluster or bar's start

@@ -117,3 +117,18 @@ def test_the_sweep_gives_kick_its_own_fallback(tmp_path):
     assert r.returncode == 0, r.stdout + r.stderr
     paper = [line for line in r.stdout.splitlines() if line.startswith("paper eq. (13)")]
     assert paper and "falls 0" in paper[0] and "[ok]" in paper[0], r.stdout
+
+
+def test_a_sweep_scores_the_mcus_law_at_its_own_rate():
+    """tune_dither.py --loop mcu: twin.tuning.score with the MCU's integer law closing the
+    loop (twin/mcu_loop.py): each candidate's dither reaches the law's table, so the paper's
+    dither and none score differently, and each score is that candidate's own run."""
+    from twin import mcu_loop
+
+    params = tuning.scoring_params(Params())
+    case = tuning.Case("hold", params.cart_friction, 0)
+    s = tuning.score(params, [1.5, 0.0], [20.0, 20.0], [case], hold_duration=10.0, loop="mcu")
+    hunting = s.hold("hunting_amplitude")[:, 0]
+    own = mcu_loop.run_scenario("hold", params.replace(dither_amplitude=0.0), 0, 10.0)
+    assert hunting[1] == own["hunting_amplitude"]
+    assert hunting[0] != hunting[1] and not s.rejected.any()

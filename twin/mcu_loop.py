@@ -101,10 +101,10 @@ def as_log(out: dict[str, np.ndarray], params: Params) -> dict[str, np.ndarray]:
     }
 
 
-def run_scenario(name: str, params: Params, seed: int = 0) -> dict:
+def run_scenario(name: str, params: Params, seed: int = 0, duration: float | None = None) -> dict:
     """Scenario ``name`` on the twin with the MCU's law closing the loop (its start, seeded
-    perturbation, disturbance and duration, as twin.scenarios runs it with the PC's): the
-    metrics of controller.metrics.compute_metrics."""
+    perturbation, disturbance and duration unless given (s), as twin.scenarios runs it with
+    the PC's): the metrics of controller.metrics.compute_metrics."""
     from controller.metrics import compute_metrics
     from twin.scenarios import START, get_scenario, initial_state
 
@@ -114,5 +114,35 @@ def run_scenario(name: str, params: Params, seed: int = 0) -> dict:
     if len(kicks) > 1:
         raise ValueError(f"{name}: the MCU's loop twin applies one disturbance, not {len(kicks)}")
     kick = (kicks[0].t, kicks[0].theta_dot) if kicks else None
-    out = run(p, initial_state(scenario, seed), scenario.duration, seed, "mcu", kick)
+    duration = scenario.duration if duration is None else duration
+    out = run(p, initial_state(scenario, seed), duration, seed, "mcu", kick)
     return compute_metrics(as_log(out, p), p)
+
+
+def run_cases(params, amplitude, width, cases, duration=None, progress=None) -> dict:
+    """twin.batch.run_batch's study with the MCU's law closing the loop: every candidate dither
+    (``amplitude`` V, ``width`` s^2/m^2) in every case (twin.batch.Case: one scenario, its
+    friction, seed and changes), a run each at the MCU's tick. Returns each metric as an
+    array of shape (candidates, cases); ``progress`` gets the control periods as they run."""
+    names = {c.scenario for c in cases}
+    if len(names) != 1:
+        raise ValueError(f"one scenario per study, got {sorted(names)}")
+    runs = [
+        [
+            run_scenario(
+                c.scenario,
+                c.params(params).replace(dither_amplitude=float(a), dither_width=float(w)),
+                c.seed,
+                duration,
+            )
+            for c in cases
+        ]
+        for a, w in zip(amplitude, width)
+    ]
+    if progress is not None:
+        progress(round(runs[0][0]["duration"] * params.control_rate))
+    return {
+        key: np.array([[r[key] for r in row] for row in runs])
+        for key in runs[0][0]
+        if key != "lqr_gains"
+    }

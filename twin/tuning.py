@@ -183,21 +183,31 @@ def score(
     progress: Callable[[int], None] | None = None,
     hold_duration: float | None = None,
     client=None,
+    loop: str = "pc",
 ) -> Scores:
     """Run every candidate in every case and collect the scores; ``hold_duration`` (s)
     overrides the hold scenario's. Without ``client``: one batch here, ``progress`` per
     control period. With a Dask ``client`` (twin/sweep.py): in chunks of candidates on its
-    workers, ``progress`` as each chunk finishes. The scores are the same bits either way."""
+    workers, ``progress`` as each chunk finishes. The scores are the same bits either way.
+    ``loop = "mcu"``: the MCU's integer law closes the loop instead (twin/mcu_loop.py, a run
+    a candidate and case at its tick)."""
+    if loop not in ("pc", "mcu"):
+        raise ValueError(f"loop = {loop!r}; give 'pc' or 'mcu'")
     if client is not None:
         return _score_in_chunks(
-            client, params, amplitude, width, cases, nthread, progress, hold_duration
+            client, params, amplitude, width, cases, nthread, progress, hold_duration, loop
         )
+    if loop == "mcu":
+        from twin.mcu_loop import run_cases
     results, index = {}, {}
     for name in dict.fromkeys(c.scenario for c in cases):
         idx = [k for k, c in enumerate(cases) if c.scenario == name]
         duration = hold_duration if name == "hold" else None
-        results[name] = run_batch(
-            params, amplitude, width, [cases[k] for k in idx], duration, nthread, progress
+        study = [cases[k] for k in idx]
+        results[name] = (
+            run_cases(params, amplitude, width, study, duration, progress)
+            if loop == "mcu"
+            else run_batch(params, amplitude, width, study, duration, nthread, progress)
         )
         index[name] = idx
     return Scores(
@@ -205,7 +215,9 @@ def score(
     )
 
 
-def _score_in_chunks(client, params, amplitude, width, cases, nthread, progress, hold_duration):
+def _score_in_chunks(
+    client, params, amplitude, width, cases, nthread, progress, hold_duration, loop="pc"
+):
     from twin import sweep
 
     amplitude, width = np.asarray(amplitude, float), np.asarray(width, float)
@@ -216,16 +228,18 @@ def _score_in_chunks(client, params, amplitude, width, cases, nthread, progress,
         for name, d in {c.scenario: get_scenario(c.scenario).duration for c in cases}.items()
     )
     job = functools.partial(
-        _score_chunk, params, amplitude, width, list(cases), nthread, hold_duration
+        _score_chunk, params, amplitude, width, list(cases), nthread, hold_duration, loop
     )
     done = None if progress is None else (lambda k, _: progress(periods * len(pieces[k]) / n))
     parts = sweep.run_chunks(client, job, pieces, done)
     return sum(parts[1:], parts[0])
 
 
-def _score_chunk(params, amplitude, width, cases, nthread, hold_duration, which) -> Scores:
+def _score_chunk(params, amplitude, width, cases, nthread, hold_duration, loop, which) -> Scores:
     """One chunk of :func:`score` on a cluster: the candidates ``which``, on a worker."""
-    return score(params, amplitude[which], width[which], cases, nthread, None, hold_duration)
+    return score(
+        params, amplitude[which], width[which], cases, nthread, None, hold_duration, loop=loop
+    )
 
 
 def grid(
