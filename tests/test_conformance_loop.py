@@ -221,3 +221,20 @@ def test_L10_the_loop_report_gives_every_tick_since_the_last_one(placed):
 def test_L10_a_report_while_disarmed_counts_nothing(mcu):
     mcu.wait(0.01)
     assert report(mcu) == (0, 0, 0, 0, 0)
+
+
+def test_L10_in_the_pcs_loop_the_report_counts_the_firmwares_ticks_not_its_callers(mcu):
+    """0.5 s armed in the PC's loop: 800 ticks of 625 us on every target, however often the
+    caller lets time pass (the emulator counted its update calls; an outside review found it).
+    The ELF's count also holds the line's time of the reports (a few ticks)."""
+    armed(mcu)
+    mcu.request(P.motor_command(3, 40))
+    report(mcu)
+    start = mcu.now
+    for k in range(10):  # commands keep the watchdog fed
+        mcu.wait(0.05)
+        mcu.request(P.motor_command(60 + k, 40))
+    ticks, low, high, total, law = report(mcu, 51)
+    elapsed = mcu.now - start
+    assert elapsed / TICK_S - 2 <= ticks <= (elapsed + 0.002) / TICK_S + 2, (ticks, elapsed)
+    assert low == high == 40 and total == 40 * ticks and law == 0

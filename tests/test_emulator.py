@@ -168,3 +168,27 @@ def test_a_tcp_client_that_stops_reading_does_not_freeze_the_mcu():
     ((t_cmd, _),) = emu.events(r"^command seq=2 ")
     ((t_off, _),) = emu.events("fault WATCHDOG")
     assert t_off - t_cmd < 1.0, "the watchdog fired, but only after a stall"
+
+
+@pytest.mark.parametrize("loop", ["pc", "mcu"])
+def test_a_frame_that_arrives_after_the_deadline_does_not_feed_the_watchdog(loop):
+    """The server's turn: update to just before the 100 ms, then bytes whose 0x00 arrived just
+    after it (F6: a frame's time is its 0x00's). The ticks up to the arrival run first, so the
+    watchdog has spoken (PC's loop: WATCHDOG; the MCU's: PC_LOST). Found by an outside
+    review: the late frame used to feed it."""
+    from controller.mcu_law import deployment
+
+    mcu = Mcu(PARAMS)
+    mcu.update(0.0)
+    mcu.receive(P.arm(1), 0.0)
+    if loop == "mcu":
+        mcu.receive(P.loop_select(2, P.Loop.MCU, deployment(PARAMS).ident()), 0.0)
+    else:
+        mcu.receive(P.motor_command(2, 30), 0.0)
+    mcu.update(0.0995)
+    mcu.receive(P.motor_command(3, 30) if loop == "pc" else P.state_request(3), 0.1004)
+    mcu.update(0.102)
+    if loop == "pc":
+        assert mcu.firmware.faults == P.Fault.WATCHDOG and mcu.firmware.duty == 0
+    else:
+        assert mcu.firmware.status & P.Status.PC_LOST

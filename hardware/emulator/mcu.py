@@ -82,7 +82,10 @@ class Mcu:
 
     # --- what the caller drives ---------------------------------------------------------------
     def receive(self, data: bytes, now: float) -> None:
-        """Bytes that arrived at ``now``: each complete frame is handled in wire order."""
+        """Bytes that arrived at ``now``: each complete frame is handled in wire order, after
+        the firmware's ticks up to ``now`` (a frame that arrives after a deadline finds the
+        watchdog's verdict already given, F6)."""
+        self.update(now)
         data = self.faults.corrupt(data, now)
         for frame in self.decoder.events(data):
             if frame is P.BAD_FRAME:
@@ -100,18 +103,15 @@ class Mcu:
                 )
 
     def update(self, now: float) -> None:
-        """Let time run to ``now``: scheduled faults, the physics, the firmware's periodic
-        duties (watchdog, end of travel) and the motor voltage they leave. While the MCU's law
-        closes the loop, they run at each of its ticks (every TICK_S) up to ``now``, the
+        """Let time run to ``now``: scheduled faults, the physics, and at each of the
+        firmware's safety ticks (every TICK_S since 0, as the firmware's Timer1) its periodic
+        duties (watchdog, end of travel, the MCU's law) and the motor voltage they leave; the
         physics in its own steps between them."""
         self._scheduled_faults(now)
-        while self.firmware.loop == P.Loop.MCU and self._next_tick * TICK_S <= now + 1e-12:
+        while self._next_tick * TICK_S <= now + 1e-12:
             self._tick(self._next_tick * TICK_S)
             self._next_tick += 1
         self._step_to(now)
-        if self.firmware.loop == P.Loop.PC:
-            self._tick(now)
-            self._next_tick = math.floor(now / TICK_S + 1e-9) + 1
 
     def _tick(self, now: float) -> None:
         self._step_to(now)
