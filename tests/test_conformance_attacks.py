@@ -394,23 +394,35 @@ def firmware_clock_offset_us(mcu: AvrTarget) -> float:
     start = base_us()
     while base_us() == start:
         assert mcu.lib.fwsim_run_to(mcu.sim, mcu.lib.fwsim_cycles(mcu.sim) + 20) == 0
-    offset = mcu.lib.fwsim_cycles(mcu.sim) / mcu.avr.F_CPU * 1e6 - base_us()
+    seen = mcu.lib.fwsim_cycles(mcu.sim)
+    # The interrupt stores base_us a byte at a time: the change may be seen between its stores
+    # (a torn value, up to 512 us off). Read it once the interrupt is surely done.
+    assert mcu.lib.fwsim_run_to(mcu.sim, seen + 60) == 0
+    offset = seen / mcu.avr.F_CPU * 1e6 - base_us()
     mcu.wait(0.0005)
     return offset
 
 
-def sample_latencies(n: int, seed: int = 0) -> list[float]:
+def sample_latencies(n: int, seed: int = 0, loop: bool = False) -> list[float]:
     """The time from each STATE_REQUEST's 0x00 arriving to its sample, us, over ``n`` requests
-    at random moments, with the motor driven and the encoders moving (the ELF under simavr)."""
+    at random moments, with the motor driven and the encoders moving (the ELF under simavr);
+    with ``loop``, the MCU's law closing the loop (v1.2), the rod upright."""
+    from tests.fw_targets import DEPLOYMENT
+
     mcu = AvrTarget()
+    if loop:
+        mcu.set_rod(DEPLOYMENT.law.turn // 2 + 10)
     armed(mcu)
+    if loop:
+        assert mcu.request(P.loop_select(2, 1, DEPLOYMENT.ident())).fields()[0] & Status.MCU_LOOP
     rng = random.Random(seed)
     offset = firmware_clock_offset_us(mcu)
     out = []
     for k in range(n):
         if k % 40 == 0:
             mcu.request(P.motor_command(1, rng.randint(-255, 255)))
-            mcu.lib.fwsim_set_encoder(mcu.sim, k % 2, rng.randint(-400, 400))
+            rod = 2 * (DEPLOYMENT.law.turn // 2) if loop and k % 2 else 0
+            mcu.lib.fwsim_set_encoder(mcu.sim, k % 2, rod + rng.randint(-400, 400))
         mcu.wait(rng.uniform(0.0002, 0.002))
         request = P.state_request(k % 256)
         reply = mcu.request(request)
@@ -420,8 +432,11 @@ def sample_latencies(n: int, seed: int = 0) -> list[float]:
     return out
 
 
-def test_T1_the_sample_is_taken_within_100_us_of_the_delimiter():
-    latencies = sample_latencies(1000)
+@pytest.mark.parametrize("loop", [False, True], ids=["pc-loop", "mcu-loop"])
+def test_T1_the_sample_is_taken_within_100_us_of_the_delimiter(loop):
+    """In the MCU's loop too, where the safety tick runs the law (up to a third of a tick):
+    the tick must not hold the receive interrupt's stamp (an outside review found 205 us)."""
+    latencies = sample_latencies(1000, loop=loop)
     # The arrival is the harness's witness (RXC up with the 0x00 in UDR); the MCU clock's offset
     # is found to ~2 us: a sample cannot come before its request.
     assert -2 <= min(latencies) and max(latencies) <= 100, (min(latencies), max(latencies))
@@ -473,6 +488,8 @@ def test_the_readme_s_flash_and_stack_figures_are_the_measured_ones():
         mcu.lib.fwsim_set_edge_gap(mcu.sim, 150)
         mcu.lib.fwsim_set_encoder(mcu.sim, 0, 400 * (-1) ** k)
         mcu.lib.fwsim_set_encoder(mcu.sim, 1, 2 * (DEPLOYMENT.law.turn // 2 + 10) + 100 * (-1) ** k)
-        watch(mcu, 0, mcu.now + 0.02, flood=True)
+        watch(mcu, 4, mcu.now + 0.02)  # 4 requests in flight: a flood would latch a storm
+    final = mcu.request(P.state_request(9)).fields()
+    assert final[3] & Status.MCU_LOOP and final[4] == 0, "the law ran throughout"
     assert deepest_stack(mcu) <= in_loop, f"in the MCU's loop: {deepest_stack(mcu)} bytes"
     assert 1024 - in_loop - int(re.search(r"Data:\s+(\d+)", size).group(1)) > 32

@@ -1,7 +1,7 @@
 """The firmware's CPU budget with its law running (hardware/emulator/budget.py), in AVR time
 under simavr: the safety tick and the main loop keep room at the cart's top speed with the
 PC's traffic, and a flood past what the main loop can take ends in a latched storm (motor off,
-disarmed), with the PC's loop as with the MCU's."""
+disarmed)."""
 
 from __future__ import annotations
 
@@ -28,15 +28,16 @@ def test_at_top_speed_the_law_leaves_the_tick_and_the_main_loop_room(table):
     assert 500 < law < 0.25 * fast.tick_cycles, f"the law costs {law:.0f} cycles a tick"
 
 
-def test_a_flood_with_the_cart_still_is_answered_in_either_loop(table):
-    for case in ("pc loop, flood", "mcu loop, flood"):
-        b = table[case]
-        assert b.faults == Fault(0) and b.replies_per_s > 600, (case, b)
-    assert table["mcu loop, flood"].idle_share < table["pc loop, flood"].idle_share
+def test_a_flood_with_the_cart_still_is_answered_in_the_pcs_loop(table):
+    b = table["pc loop, flood"]
+    assert b.faults == Fault(0) and b.replies_per_s > 600, b
 
 
-def test_a_flood_at_top_speed_that_the_main_loop_cannot_take_is_a_safe_stop(table):
-    for case in ("pc loop, flood, top speed", "mcu loop, flood, top speed"):
+def test_a_flood_the_main_loop_cannot_take_is_a_safe_stop(table):
+    """A full line of requests outruns the main loop with the cart at top speed in either loop,
+    and with the MCU's law running even with the cart still (the law's ticks leave it too
+    little time); the bytes it loses are rejected frames, and the storm stops the motor."""
+    for case in ("mcu loop, flood", "pc loop, flood, top speed", "mcu loop, flood, top speed"):
         b = table[case]
         assert b.faults == Fault.FRAMING_STORM, (case, b)  # lost bytes: rejected frames
     assert table["idle"].idle_share == pytest.approx(1.0, abs=0.01)

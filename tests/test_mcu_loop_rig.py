@@ -62,7 +62,7 @@ def _run(target: str, init, loop: str, duration: float) -> tuple[dict, RunLog]:
 def test_the_mcu_catches_the_pcs_swing_up_and_says_so_in_every_reply(target, tmp_path):
     """From hanging: the PC's swing-up (its commands, where the MCU's law is off), the MCU's
     catch; every reply after the ARM reports the MCU's loop."""
-    m, log = _run(target, HANGING, "mcu", 12.0)
+    m, log = _run(target, HANGING, "mcu", 14.0)
     assert m["caught_at"] is not None and m["caught_at"] < 9.0, m
     assert not m["fell"] and m["endstop_hits"] == 0 and m["theta_late_max"] < 0.05, m
     flags = np.array([int(f) for f in log.column("flags")])[1:]
@@ -71,7 +71,7 @@ def test_the_mcu_catches_the_pcs_swing_up_and_says_so_in_every_reply(target, tmp
     # none of them its law's as the swing-up starts (the PC's; later its braking near the rail
     # ends is the law's), all of them once it holds the rod.
     ticks, law = (np.array(log.column(c), dtype=float)[2:] for c in ("mcu_ticks", "mcu_law_ticks"))
-    assert np.abs(ticks - 32).max() <= 2 and ticks.sum() == pytest.approx(12.0 / 625e-6, rel=0.01)
+    assert np.abs(ticks - 32).max() <= 2 and ticks.sum() == pytest.approx(14.0 / 625e-6, rel=0.01)
     t = np.array(log.column("t"), dtype=float)[2:]
     assert (
         law[t < 0.3].sum() == 0

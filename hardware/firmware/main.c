@@ -71,6 +71,7 @@ static volatile uint8_t tx_head, tx_tail;
 static volatile uint8_t ticked;
 static volatile uint8_t frame_busy;            /* the main loop handles a frame's 0x00 */
 static volatile uint8_t tick_due;              /* a tick came while it did: run it after */
+volatile uint8_t rx_active;                    /* the receive interrupt runs (its stamp) */
 static volatile uint8_t skip_overflow;         /* a reversal's brake began after this one */
 static volatile int8_t dir_now, dir_pending;
 static int16_t applied = 0x7FFF;               /* the duty drive() last set (none yet) */
@@ -178,6 +179,7 @@ __attribute__((used, noinline)) static void rx_interrupt(void)
         rx_lost = 0;
         rx_in_frame = byte != 0;
     }
+    rx_active = 0;
 }
 
 /* The receive vector keeps interrupts off for 8 cycles: it masks its own interrupt (RXC stays
@@ -191,6 +193,8 @@ ISR(USART_RXC_vect, ISR_NAKED)
         "in r24, __SREG__\n\t"
         "push r24\n\t"
         "cbi %[ucsrb], %[rxcie]\n\t"
+        "ldi r24, 1\n\t"
+        "sts rx_active, r24\n\t"    /* a tick that comes now waits for the stamp (T1) */
         "sei\n\t"
         "push r0\n\t" "push r1\n\t" "clr r1\n\t"
         "push r18\n\t" "push r19\n\t" "push r20\n\t" "push r21\n\t" "push r22\n\t"
@@ -311,8 +315,11 @@ ISR(TIMER2_OVF_vect, ISR_NOBLOCK)
 static void safety_tick(void)
 {
     static uint8_t busy;
-    if (frame_busy) {
-        tick_due = 1;                /* handle_byte runs it the moment it is done */
+    if (frame_busy || rx_active) {
+        /* handle_byte runs it the moment the frame is done; the main loop, the moment the
+         * receive interrupt has taken its stamp: the law (up to a third of a tick) must not
+         * hold a request's sample (T1: 324 us late, before) */
+        tick_due = 1;
         return;
     }
     if (busy)
@@ -422,6 +429,16 @@ int main(void)
             handle_byte();
         else
             fw_idle_passes++;
+        if (tick_due) {              /* a tick that came during a receive interrupt */
+            uint8_t due;
+            ATOMIC_BLOCK(ATOMIC_RESTORESTATE) {
+                due = !frame_busy;
+                if (due)
+                    tick_due = 0;
+            }
+            if (due)
+                safety_tick();
+        }
         if (ticked) {                /* the safety checks ran since the last kick */
             ticked = 0;
             wdt_reset();
