@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import ctypes
 import fcntl
+import math
 import os
 import shutil
 import subprocess
@@ -79,6 +80,8 @@ class Target:
         """Let ``dt`` s pass in steps of TICK_S, calling ``tick()`` at each of the firmware's
         ticks (every FW_TICK_S from 0) on the way, with ``self.now`` at the tick."""
         end = self.now + dt
+        # A test that moves the clock itself (71.6 min ahead, for the wrap) skips those ticks.
+        self._next_tick = max(self._next_tick, math.ceil(self.now / FW_TICK_S - 1e-9))
         while self.now < end - 1e-12:
             step_end = min(end, self.now + TICK_S)
             while self._next_tick * FW_TICK_S <= step_end + 1e-12:
