@@ -244,6 +244,7 @@ def core_library() -> ctypes.CDLL:
     lib.fw_tick.argtypes = [
         ctypes.c_void_p,
         ctypes.c_uint32,
+        ctypes.c_uint32,
         ctypes.c_int32,
         ctypes.c_int32,
         ctypes.c_uint8,
@@ -303,7 +304,10 @@ class CoreTarget(Target):
 
     def wait(self, dt: float) -> None:
         self._run(
-            dt, lambda: self.lib.fw_tick(self.state, self._us(), *self.counts, self.driver_ok)
+            dt,
+            lambda: self.lib.fw_tick(
+                self.state, self._us(), self._us(), *self.counts, self.driver_ok
+            ),
         )
 
     def set_cart(self, counts: int) -> None:

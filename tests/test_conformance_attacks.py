@@ -435,11 +435,13 @@ def sample_latencies(n: int, seed: int = 0, loop: bool = False) -> list[float]:
 @pytest.mark.parametrize("loop", [False, True], ids=["pc-loop", "mcu-loop"])
 def test_T1_the_sample_is_taken_within_100_us_of_the_delimiter(loop):
     """In the MCU's loop too, where the safety tick runs the law (up to a third of a tick):
-    the tick must not hold the receive interrupt's stamp (an outside review found 205 us)."""
+    the tick must not hold the receive interrupt's stamp (an outside review found 205 us), nor
+    hold its next byte off (a tick between the handler's end and its re-enable: 78 us)."""
     latencies = sample_latencies(1000, loop=loop)
     # The arrival is the harness's witness (RXC up with the 0x00 in UDR); the MCU clock's offset
     # is found to ~2 us: a sample cannot come before its request.
     assert -2 <= min(latencies) and max(latencies) <= 100, (min(latencies), max(latencies))
+    assert max(latencies) < 40, "measured 29 us (the PC's loop) and 25 us (the MCU's)"
 
 
 def deepest_stack(mcu: AvrTarget) -> int:
@@ -493,3 +495,49 @@ def test_the_readme_s_flash_and_stack_figures_are_the_measured_ones():
     assert final[3] & Status.MCU_LOOP and final[4] == 0, "the law ran throughout"
     assert deepest_stack(mcu) <= in_loop, f"in the MCU's loop: {deepest_stack(mcu)} bytes"
     assert 1024 - in_loop - int(re.search(r"Data:\s+(\d+)", size).group(1)) > 32
+
+
+@pytest.mark.parametrize("loop", [False, True], ids=["pc-loop", "mcu-loop"])
+def test_D4_L5_a_frame_in_just_before_the_deadline_feeds_the_watchdog_at_every_phase(loop):
+    """The ELF: a command (the MCU's loop: a request) whose 0x00 arrives 20 us before the 100 ms
+    deadline, by the firmware's own stamps, at phases swept over a tick period. A tick that
+    falls between that 0x00 and its handling must wait for it (F6): no WATCHDOG, no PC_LOST.
+    An outside review found a trip at about 6 % of the phases."""
+    from hardware.emulator import avr
+    from tests.fw_targets import DEPLOYMENT
+
+    mcu = AvrTarget()
+    lib, sim, f = mcu.lib, mcu.sim, avr.F_CPU
+    at = avr._symbol(avr.DEFAULT_ELF, "state")
+    _, faults_at, duty_at, _, phase_at = avr._initial_bytes(avr.DEFAULT_ELF, "fw_state_layout", 5)
+
+    def last_command_us() -> int:
+        return sum(lib.fwsim_peek(sim, at + duty_at + 2 + i) << (8 * i) for i in range(4))
+
+    def run(cycles: int) -> None:
+        assert lib.fwsim_run_to(sim, cycles) == 0
+        lib.fwsim_uart_read(sim, mcu._buf, mcu._cycles, 4096)
+
+    def send(data: bytes) -> None:
+        lib.fwsim_uart_write_line(sim, data, len(data), 0)
+
+    feed = P.state_request if loop else (lambda seq: P.motor_command(seq, 20))
+    trips, tried = [], 0
+    for k in range(0, 9216, 97):  # 95 phases of the tick
+        start = lib.fwsim_cycles(sim) + f // 1000
+        run(start)
+        select = P.loop_select(3, 1, DEPLOYMENT.ident()) if loop else b""
+        send(P.disarm(1) + P.arm(2) + select)
+        run(start + f // 200 + k)
+        send(feed(4))
+        run(lib.fwsim_cycles(sim) + f // 500)
+        first = last_command_us()
+        run(start + f // 200 + k + round((0.1 - 20e-6) * f))
+        send(feed(5))
+        run(lib.fwsim_cycles(sim) + f // 500)
+        if last_command_us() - first >= 100_000:
+            continue  # the line put it past the deadline: not this case
+        tried += 1
+        if lib.fwsim_peek(sim, at + faults_at) or lib.fwsim_peek(sim, at + phase_at):
+            trips.append(k)
+    assert tried > 80 and not trips, f"{len(trips)} of {tried} phases tripped: {trips[:8]}"

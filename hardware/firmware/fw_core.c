@@ -416,12 +416,10 @@ static void record(fw_state *s)
         s->rep_law++;
 }
 
-void fw_tick(fw_state *s, uint32_t now_us, int32_t x, int32_t theta, uint8_t driver_ok)
+void fw_watch(fw_state *s, uint32_t heard_us)
 {
-    /* Signed: a stamp a few us after this tick's clock read (a frame ended as the tick began,
-     * or under simavr a read at Timer1's wrap before its compare flag) is not a silence of
-     * 2^32 us. Under simavr that latched WATCHDOG 1 ms after a command, at one phase of 12. */
-    int32_t since = (int32_t)(now_us - s->last_command_us);
+    /* Signed: a stamp a few us after the clock read is not a silence of 2^32 us. */
+    int32_t since = (int32_t)(heard_us - s->last_command_us);
     uint8_t silent = s->armed && since >= (int32_t)FW_WATCHDOG_US;
     if (silent && s->loop == LOOP_PC) {
         latch(s, F_WATCHDOG);
@@ -430,6 +428,12 @@ void fw_tick(fw_state *s, uint32_t now_us, int32_t x, int32_t theta, uint8_t dri
         s->phase_ticks = 0;
         s->pc_duty = 0;
     }
+}
+
+void fw_tick(fw_state *s, uint32_t now_us, uint32_t heard_us, int32_t x, int32_t theta,
+             uint8_t driver_ok)
+{
+    fw_watch(s, heard_us);
     if (x > s->x_limit || x < -s->x_limit)
         latch(s, F_END_OF_TRAVEL);
     if (!driver_ok)

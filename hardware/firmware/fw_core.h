@@ -68,8 +68,15 @@ void fw_rx_line_error(fw_state *s);
 /* Periodic duties, every safety tick (625 us, from a timer interrupt on the MCU): the watchdog,
  * the end-of-travel check, the driver's fault lines (driver_ok 0: DIAGA/ENA or DIAGB/ENB low),
  * the expiry of the storm window's old entries, and in the MCU's loop its law on the counts
- * (cart x, rod theta: 0 hanging) with the hold, rest and disarm after the PC is lost. */
-void fw_tick(fw_state *s, uint32_t now_us, int32_t x, int32_t theta, uint8_t driver_ok);
+ * (cart x, rod theta: 0 hanging) with the hold, rest and disarm after the PC is lost. The
+ * watchdog judges the silence up to heard_us (fw_watch). */
+void fw_tick(fw_state *s, uint32_t now_us, uint32_t heard_us, int32_t x, int32_t theta,
+             uint8_t driver_ok);
+/* The watchdog (D4, L5-L6) on the frames heard up to heard_us: the arrival of the oldest frame
+ * the platform has received but not yet handled, or now_us if there is none (F6: a frame's
+ * time is its 0x00's, so one that arrived before the deadline may still feed it). fw_tick
+ * calls it; a platform calls it again once it has handled such a frame. */
+void fw_watch(fw_state *s, uint32_t heard_us);
 uint8_t fw_status(const fw_state *s);
 /* For callers that cannot see the struct (the host tests over ctypes). */
 uint16_t fw_state_size(void);

@@ -72,6 +72,7 @@ static volatile uint8_t ticked;
 static volatile uint8_t frame_busy;            /* the main loop handles a frame's 0x00 */
 static volatile uint8_t tick_due;              /* a tick came while it did: run it after */
 volatile uint8_t rx_active;                    /* the receive interrupt runs (its stamp) */
+static uint8_t watch_due;                      /* the watchdog waits for a received frame */
 static volatile uint8_t skip_overflow;         /* a reversal's brake began after this one */
 static volatile int8_t dir_now, dir_pending;
 static int16_t applied = 0x7FFF;               /* the duty drive() last set (none yet) */
@@ -179,7 +180,6 @@ __attribute__((used, noinline)) static void rx_interrupt(void)
         rx_lost = 0;
         rx_in_frame = byte != 0;
     }
-    rx_active = 0;
 }
 
 /* The receive vector keeps interrupts off for 8 cycles: it masks its own interrupt (RXC stays
@@ -202,6 +202,7 @@ ISR(USART_RXC_vect, ISR_NAKED)
         "push r31\n\t"
         "call rx_interrupt\n\t"
         "sbi %[ucsrb], %[rxcie]\n\t"
+        "sts rx_active, r1\n\t"     /* only now: a tick between would hold RXCIE off */
         "pop r31\n\t" "pop r30\n\t" "pop r27\n\t" "pop r26\n\t" "pop r25\n\t"
         "pop r23\n\t" "pop r22\n\t" "pop r21\n\t" "pop r20\n\t" "pop r19\n\t"
         "pop r18\n\t" "pop r1\n\t" "pop r0\n\t"
@@ -310,6 +311,20 @@ ISR(TIMER2_OVF_vect, ISR_NOBLOCK)
     dir_pending = 0;
 }
 
+/* The watchdog's time (fw_watch): the arrival of the oldest frame received but not yet
+ * handled, which may be a command that came before the deadline, or now. Then the verdict is
+ * given again as soon as that frame is handled (handle_byte). Without it a tick that fell
+ * between a command's 0x00 and its handling latched WATCHDOG on a command 30 us early. */
+static uint32_t heard_us(void)
+{
+    if (stamp_tail != stamp_head) {
+        watch_due = 1;
+        return stamps[stamp_tail].t_us;
+    }
+    watch_due = 0;
+    return now_us();
+}
+
 /* The safety tick's work, every 625 us whatever the traffic: from its interrupt, or from
  * handle_byte when it came while a frame was handled. */
 static void safety_tick(void)
@@ -332,7 +347,7 @@ static void safety_tick(void)
     theta_base = extend(theta_base, theta16_base, ct);
     x16_base = cx;
     theta16_base = ct;
-    fw_tick(&state, now_us(), x_base, theta_base, (PINC & DIAG_MASK) == DIAG_MASK);
+    fw_tick(&state, now_us(), heard_us(), x_base, theta_base, (PINC & DIAG_MASK) == DIAG_MASK);
     drive(state.duty);
     uint16_t ended = TCNT1;
     uint16_t took = ended >= began ? ended - began : (uint16_t)(ended + CLOCK_TOP + 1 - began);
@@ -371,6 +386,8 @@ static void handle_byte(void)
         current_t_us = now_us();     /* an empty frame, or one rejected for want of a stamp */
     }
     uint8_t n = fw_rx_byte(&state, 0, current_t_us, reply);
+    if (watch_due)
+        fw_watch(&state, heard_us());   /* the verdict a tick left to this frame */
     drive(state.duty);
     uint8_t due;
     ATOMIC_BLOCK(ATOMIC_RESTORESTATE) {
