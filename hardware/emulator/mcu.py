@@ -101,6 +101,7 @@ class Mcu:
                     f"command seq={frame.seq} duty={frame.fields()[0]} "
                     f"applied={self.firmware.duty}",
                 )
+        self.rig.set_volts(self.volts())  # as the firmware drives the bridge after a frame
 
     def update(self, now: float) -> None:
         """Let time run to ``now``: scheduled faults, the physics, and at each of the
