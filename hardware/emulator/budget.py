@@ -127,7 +127,6 @@ def measure(case: str, seconds: float = 1.0, params: Params = Params(), idle=Non
                 raise RuntimeError("the firmware refused its loop: rebuild it (make)")
         mcu.lib.fwsim_set_edge_gap(mcu.sim, TOP_SPEED_GAP)
     passes0, sum0, ticks0 = mcu.counters()
-    longest0 = mcu.counter("fw_tick_longest", 2)
     start, replies, target, seq = mcu.now(), 0, SWING, 3
     if fast:
         mcu.lib.fwsim_set_encoder(mcu.sim, 0, target)
@@ -148,14 +147,15 @@ def measure(case: str, seconds: float = 1.0, params: Params = Params(), idle=Non
         replies += len(mcu.frames)
     elapsed = mcu.now() - start
     passes, total, ticks = (b - a for a, b in zip((passes0, sum0, ticks0), mcu.counters()))
+    ticks %= 1 << 16  # a 16-bit counter
     longest = mcu.counter("fw_tick_longest", 2)
     mcu.frames.clear()
     mcu.run(0.03)  # the replies still in flight, then one more
     state = mcu.request(P.state_request(0))
     per_s = passes / elapsed
     return Budget(
-        tick_mean=8 * total / max(ticks % 65536, 1) if ticks else 0.0,
-        tick_longest=8 * max(longest, longest0),
+        tick_mean=8 * total / ticks if ticks else 0.0,
+        tick_longest=8 * longest,  # the firmware's running maximum since boot
         idle_share=per_s / (idle if idle else per_s),
         replies_per_s=replies / elapsed,
         faults=P.Fault(state.fields()[4]),
