@@ -28,9 +28,9 @@ def steps_per_second(env, actions: np.ndarray) -> float:
 
 def main(argv: list[str] | None = None) -> int:
     parser = parser_for(__doc__)
-    parser.add_argument("--envs", type=int, default=64)
+    parser.add_argument("--envs", type=int, default=64, help="environments in the vector")
     parser.add_argument("--steps", type=int, default=200, help="periods a round")
-    parser.add_argument("--rounds", type=int, default=3)
+    parser.add_argument("--rounds", type=int, default=3, help="rounds timed; the median is shown")
     args = parser.parse_args(argv)
     import gymnasium
 

@@ -46,7 +46,7 @@ def measure(params, seconds: float, observers=()) -> dict:
 
 def main(argv: list[str] | None = None) -> int:
     parser = parser_for(__doc__)
-    parser.add_argument("--seconds", type=float, default=20.0)
+    parser.add_argument("--seconds", type=float, default=20.0, help="run length a case, s")
     parser.add_argument(
         "--viewer",
         action="store_true",

@@ -28,9 +28,9 @@ def _noop(k: int) -> int:
 
 def main(argv: list[str] | None = None) -> int:
     parser = parser_for(__doc__)
-    parser.add_argument("--grid", default="10x10")
+    parser.add_argument("--grid", default="10x10", help="dither grid, AMPLITUDESxWIDTHS")
     parser.add_argument("--duration", type=float, help="hold length, s (default 60)")
-    parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument("--workers", type=int, default=2, help="worker processes")
     args = parser.parse_args(argv)
     from controller.params import Params
     from twin import sweep, tuning

@@ -37,9 +37,15 @@ def _job(args):
 def main(argv: list[str] | None = None) -> int:
     parser = parser_for(__doc__)
     parser.add_argument(
-        "--frictions", type=float, nargs="+", default=[1.1, 1.15, 1.2, 1.22, 1.25, 1.3, 1.4]
+        "--frictions",
+        type=float,
+        nargs="+",
+        default=[1.1, 1.15, 1.2, 1.22, 1.25, 1.3, 1.4],
+        help="cart friction F_c values to try, N",
     )
-    parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2, 3, 4])
+    parser.add_argument(
+        "--seeds", type=int, nargs="+", default=[0, 1, 2, 3, 4], help="noise seeds a value"
+    )
     add_scheduler_arg(parser)
     add_param_args(parser)
     args = parser.parse_args(argv)

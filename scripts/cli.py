@@ -43,22 +43,33 @@ class HelpFormatter(argparse.RawDescriptionHelpFormatter):
         return f"{text} (default: %(default)s)"
 
 
+#: The program's name in usage lines: the console command's where one runs the script
+#: (scripts/commands.py), else argparse's own (the script's file name).
+PROG: str | None = None
+
+
 def parser_for(doc: str | None) -> argparse.ArgumentParser:
     """The ``argparse`` parser every script starts from: its description (the docstring's first
     paragraph) and help that states each option's default."""
-    return argparse.ArgumentParser(description=description(doc), formatter_class=HelpFormatter)
+    return argparse.ArgumentParser(
+        prog=PROG, description=description(doc), formatter_class=HelpFormatter
+    )
 
 
 def add_param_args(parser: argparse.ArgumentParser) -> None:
     """Add ``--params FILE`` and repeatable ``--set key=value``."""
-    parser.add_argument("--params", metavar="FILE", help="TOML file of parameter overrides")
+    parser.add_argument(
+        "--params",
+        metavar="FILE",
+        help="TOML file of parameter overrides (default: controller/params.py's values)",
+    )
     parser.add_argument(
         "--set",
         metavar="KEY=VALUE",
         action="append",
         default=[],
         help="override one parameter (repeatable), e.g. --set "
-        "cart_friction=0.4; --list-params shows them all",
+        "cart_friction=0.4; --list-params shows them all (default: none)",
     )
     parser.add_argument(
         "--list-params",
@@ -77,7 +88,10 @@ def add_viewer_args(
         default=default,
         help=f"meshcat: watch {what} in a browser",
     )
-    parser.add_argument("--zmq-url", help="connect to a running meshcat server instead")
+    parser.add_argument(
+        "--zmq-url",
+        help="connect to a running meshcat server instead (default: start one on 127.0.0.1)",
+    )
 
 
 def add_scheduler_arg(parser: argparse.ArgumentParser) -> None:
@@ -108,7 +122,8 @@ def add_policy_arg(parser: argparse.ArgumentParser) -> None:
         metavar="MODULE:CALLABLE",
         help="run this policy (obs [x, x_dot, theta, theta_dot] -> V) in place of the "
         "scenario's laws, inside the voltage cap and the rail braking; e.g. "
-        "mypkg.policies:balance or runs/learnt_policy.py:policy (controller/policy.py)",
+        "mypkg.policies:balance or runs/learnt_policy.py:policy (controller/policy.py) "
+        "(default: the scenario's laws)",
     )
 
 

@@ -37,9 +37,11 @@ def main(argv: list[str] | None = None) -> int:
     parser = parser_for(__doc__)
     parser.add_argument("--port", help="serial device or pyserial URL (default: search)")
     parser.add_argument("--name", required=True, help="the rig's name: rigs/NAME.toml")
-    parser.add_argument("--baud", type=int, default=115200)
+    parser.add_argument("--baud", type=int, default=115200, help="serial line rate, bit/s")
     parser.add_argument("--chirps", type=int, default=3, help="excitation runs (>= 2)")
-    parser.add_argument("--chirp-seconds", type=float, default=10.0)
+    parser.add_argument(
+        "--chirp-seconds", type=float, default=10.0, help="length of each excitation run, s"
+    )
     parser.add_argument("--wait", type=float, default=15.0, help="s to wait for each hand step")
     parser.add_argument("--rigs", default="rigs", help="folder for the logs and the TOML")
     parser.add_argument(
@@ -47,7 +49,7 @@ def main(argv: list[str] | None = None) -> int:
         nargs="+",
         metavar="LOG.csv",
         help="only step 7: fit these logs of an earlier commissioning (rigs/NAME-chirpK.csv) "
-        "and write rigs/NAME.toml; no port is opened",
+        "and write rigs/NAME.toml; no port is opened (default: the whole procedure)",
     )
     parser.add_argument(
         "--structures",

@@ -44,12 +44,12 @@ def main(argv: list[str] | None = None) -> int:
         "--tcp",
         type=int,
         metavar="PORT",
-        help="serve on socket://127.0.0.1:PORT instead of a pty (0: any)",
+        help="serve on socket://127.0.0.1:PORT instead of a pty (0: any) (default: a pty)",
     )
     parser.add_argument(
         "--init", help="initial true state X,XDOT,THETA,THETADOT (default: hanging at rest)"
     )
-    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--seed", type=int, default=0, help="seed of the sensor noise")
     parser.add_argument(
         "--faults",
         help="faults to inject, comma-separated: drop=RATE, flip=RATE, delay=S, dup, mute=T, "
@@ -57,7 +57,9 @@ def main(argv: list[str] | None = None) -> int:
         "ARM; push and tilt: s after the PC's first frame); e.g. drop=0.01,flip=0.01 (default: "
         "none)",
     )
-    parser.add_argument("--duration", type=float, help="stop after this many seconds")
+    parser.add_argument(
+        "--duration", type=float, help="stop after this many seconds (default: run until stopped)"
+    )
     parser.add_argument(
         "--trace", action="store_true", help="print an EVENT line for every motor command"
     )
@@ -65,7 +67,7 @@ def main(argv: list[str] | None = None) -> int:
         "--firmware",
         metavar="PATH.elf",
         help="run this build of the rig's firmware under simavr instead of "
-        "the Python model (make -C hardware/firmware all sim)",
+        "the Python model (make -C hardware/firmware all sim) (default: the Python model)",
     )
     parser.add_argument(
         "--no-realtime", action="store_true", help="do not ask for real-time scheduling"

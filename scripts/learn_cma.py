@@ -51,7 +51,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--generations", type=int, default=60, help="budget")
     parser.add_argument("--target", type=float, default=0.95, help="of the most an episode earns")
     parser.add_argument("--sigma", type=float, default=20.0, help="CMA-ES's first step, V/unit")
-    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--seed", type=int, default=0, help="seed of CMA-ES and the episodes")
     args = parser.parse_args(argv)
     check_writable(args.out, "--out")
     try:

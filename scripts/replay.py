@@ -31,7 +31,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("log", help="a CSV run log")
     add_viewer_args(parser, default="meshcat", what="the replay")
     parser.add_argument("--speed", type=float, default=1.0, help="F times real time")
-    parser.add_argument("--record", metavar="PATH.html", help="write an HTML animation")
+    parser.add_argument(
+        "--record", metavar="PATH.html", help="write an HTML animation (default: none)"
+    )
     parser.add_argument(
         "--drop-truncated",
         action="store_true",

@@ -88,7 +88,7 @@ def main(argv: list[str] | None = None) -> int:
         required=True,
         help="serial device or pyserial URL, e.g. /dev/ttyUSB0, socket://127.0.0.1:5555",
     )
-    parser.add_argument("--baud", type=int, default=115200)
+    parser.add_argument("--baud", type=int, default=115200, help="serial line rate, bit/s")
     parser.add_argument(
         "--reply-timeout",
         type=float,
@@ -127,7 +127,9 @@ def main(argv: list[str] | None = None) -> int:
         "parameters; if the PC falls silent the MCU holds the rod mcu_hold_time s, brings the "
         "cart to rest and disarms)",
     )
-    parser.add_argument("--log", metavar="PATH.csv", help="write the run log as CSV")
+    parser.add_argument(
+        "--log", metavar="PATH.csv", help="write the run log as CSV (default: no log)"
+    )
     parser.add_argument(
         "--plot",
         metavar="PATH.png",
@@ -139,14 +141,15 @@ def main(argv: list[str] | None = None) -> int:
         "--drill-fault-at",
         type=float,
         metavar="S",
-        help="raise an error in the controller at S s (safety drill)",
+        help="raise an error in the controller at S s (safety drill) (default: never)",
     )
     parser.add_argument(
         "--drill-stall-at",
         type=float,
         metavar="S",
         help="block the control loop for 150 ms at S s, once (watchdog drill: the MCU stops "
-        "the motor 100 ms after the last command, and the run ends with WATCHDOG)",
+        "the motor 100 ms after the last command, and the run ends with WATCHDOG) (default: "
+        "never)",
     )
     parser.add_argument(
         "--no-realtime",

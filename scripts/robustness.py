@@ -37,7 +37,12 @@ DEFAULT_RANGES = {"cart_friction": 0.3, "motor_gain": 0.1, "motor_damping": 0.1}
 
 def main(argv: list[str] | None = None) -> int:
     parser = parser_for(__doc__)
-    parser.add_argument("--scenario", default="swingup", choices=["swingup", "hold", "kick"])
+    parser.add_argument(
+        "--scenario",
+        default="swingup",
+        choices=["swingup", "hold", "kick"],
+        help="the closed-loop experiment each drawn rig runs",
+    )
     parser.add_argument("--draws", type=int, default=100, help="rigs per setting")
     parser.add_argument(
         "--setting",
@@ -45,9 +50,15 @@ def main(argv: list[str] | None = None) -> int:
         metavar="KEY=VALUE,...",
         help="a controller setting to compare (repeat; '' = the defaults)",
     )
-    parser.add_argument("--ranges", metavar="FILE.toml", help="the parameter uncertainty")
+    parser.add_argument(
+        "--ranges",
+        metavar="FILE.toml",
+        help="the parameter uncertainty (default: "
+        + ", ".join(f"{n} +/- {f * 100:g} %%" for n, f in sorted(DEFAULT_RANGES.items()))
+        + ")",
+    )
     parser.add_argument("--duration", type=float, help="s (the scenario's by default)")
-    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--seed", type=int, default=0, help="seed of the draws")
     parser.add_argument("--chunk", type=int, default=25, help="draws a task (a batch)")
     parser.add_argument("--out", default="runs/robustness", help="folder of the results")
     add_scheduler_arg(parser)

@@ -61,7 +61,9 @@ def main(argv: list[str] | None = None) -> int:
         help="initial true state X,XDOT,THETA,THETADOT (SI) (default: the scenario's start)",
     )
     parser.add_argument("--seed", type=int, default=0, help="seed of noise and perturbation")
-    parser.add_argument("--log", metavar="PATH.csv", help="write the run log as CSV")
+    parser.add_argument(
+        "--log", metavar="PATH.csv", help="write the run log as CSV (default: no log)"
+    )
     parser.add_argument(
         "--plot", metavar="PATH.png", help="plot x, theta, u, mode vs t (default runs/SCENARIO.png)"
     )
@@ -75,7 +77,9 @@ def main(argv: list[str] | None = None) -> int:
         help="with a viewer: F times faster (or slower) than real time",
     )
     parser.add_argument(
-        "--record", metavar="PATH.html", help="write a self-contained HTML animation of the run"
+        "--record",
+        metavar="PATH.html",
+        help="write a self-contained HTML animation of the run (default: none)",
     )
     add_policy_arg(parser)
     add_param_args(parser)

@@ -5,6 +5,8 @@ seeded domain randomisation, and the shield over an agent's volts."""
 from __future__ import annotations
 
 import math
+import subprocess
+import sys
 import unittest
 
 import gymnasium
@@ -18,6 +20,8 @@ from controller.randomise import Randomisation, fit_intervals, load_randomisatio
 from twin.env import TASKS, environment
 from twin.gym_env import IDS, RigEnv
 from twin.vector_env import RigVectorEnv
+
+from tests.common import ROOT
 
 P = Params()
 
@@ -186,3 +190,31 @@ def test_a_bad_randomisation_file_is_a_clear_error(tmp_path, text, words):
     (tmp_path / "dr.toml").write_text(text)
     with pytest.raises(ParamError, match=words):
         load_randomisation(tmp_path / "dr.toml")
+
+
+def test_the_ids_work_without_the_module_prefix_and_the_spec_ends_where_the_episode_does():
+    """In a fresh process, after ``gymnasium.register_envs(twin.gym_env)`` (Gymnasium's way
+    for environment packages), the bare id makes the env; its spec's max_episode_steps is the
+    episode's own limit: swing-up (no fall ends it) truncates at exactly that step, 30 s at
+    50 Hz, once, as the dm_control time limit says."""
+    code = """
+import gymnasium
+import twin.gym_env
+gymnasium.register_envs(twin.gym_env)
+env = gymnasium.make("CartPoleRig-Swingup-v0")
+env.reset(seed=0)
+steps = 0
+while True:
+    steps += 1
+    _, _, terminated, truncated, _ = env.step([0.0])
+    if terminated or truncated:
+        break
+print(env.spec.max_episode_steps, steps, terminated, truncated)
+"""
+    r = subprocess.run(
+        [sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=300
+    )
+    assert r.returncode == 0, r.stderr
+    limit, steps, terminated, truncated = r.stdout.split()
+    assert int(limit) == int(steps) == 1500  # 30 s at 50 Hz
+    assert (terminated, truncated) == ("False", "True")

@@ -223,3 +223,87 @@ def test_help_states_the_default_of_every_option_that_has_one(script):
         "(default: hold)" in text or "(default: swingup)" in text or script.endswith("regress.py")
     )
     assert "seed" not in text or re.search(r"--seed SEED [^-]*default", text)
+
+
+def _runnable_scripts() -> list[Path]:
+    """Every script a user runs (a ``__main__`` and a parser), as ``python scripts/X.py``;
+    scripts/rig_main.py is hardware.py's body."""
+    return [
+        p
+        for p in sorted((ROOT / "scripts").glob("*.py"))
+        if "__main__" in p.read_text() and p.name not in ("rig_main.py", "commands.py")
+    ]
+
+
+def test_every_option_of_every_script_has_help_that_states_its_default():
+    """Read from each script's own parser (tests/parsers.py stops it where it parses): every
+    option has help, and every option that takes a value and is not required says its default
+    (cli.HelpFormatter adds it where a default exists; a default of None is said in words)."""
+    scripts = [str(p.relative_to(ROOT)) for p in _runnable_scripts()]
+    r = subprocess.run(
+        [sys.executable, "-m", "tests.parsers", *scripts, "scripts/rig_main.py"],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert r.returncode == 0, r.stderr
+    found = json.loads(r.stdout)
+    assert set(found) == {*scripts, "scripts/rig_main.py"}
+    missing = [
+        (script, o["options"][0], o["help"])
+        for script, opts in found.items()
+        for o in opts
+        if not o["help"].strip()
+        or (o["takes_value"] and not o["required"] and "default" not in o["help"].lower())
+    ]
+    assert missing == []
+    assert sum(len(opts) for opts in found.values()) > 150  # the parsers were read, not empty
+    # emulate_rig.py --faults names every fault the emulator knows
+    from dataclasses import fields
+
+    from hardware.emulator.faults import FaultPlan
+
+    (faults,) = [o for o in found["scripts/emulate_rig.py"] if o["options"] == ["--faults"]]
+    assert [f.name for f in fields(FaultPlan) if f.name not in faults["help"]] == []
+
+
+def test_the_installed_commands_run_every_script_from_any_folder(tmp_path):
+    """pip install -e . installs a console command for every script ([project.scripts]); each
+    runs from a folder that is not the checkout, and its usage line names the command."""
+    import sysconfig
+    import tomllib
+
+    sys.path.insert(0, str(ROOT / "scripts"))
+    try:
+        from commands import COMMANDS
+    finally:
+        sys.path.remove(str(ROOT / "scripts"))
+    assert sorted(COMMANDS.values()) == sorted(p.name for p in _runnable_scripts())
+    declared = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]["scripts"]
+    assert declared == {
+        name: f"cartpole_scripts.commands:{script[:-3]}" for name, script in COMMANDS.items()
+    }
+    bin_dir = Path(sysconfig.get_path("scripts"))
+    absent = [name for name in COMMANDS if not (bin_dir / name).is_file()]
+    assert absent == [], f"not installed in {bin_dir}: run pip install -e . (README)"
+    procs = {
+        name: subprocess.Popen(
+            [str(bin_dir / name), "--help"], cwd=tmp_path, stdout=subprocess.PIPE, text=True
+        )
+        for name in COMMANDS
+    }
+    for name, proc in procs.items():
+        out, _ = proc.communicate(timeout=300)
+        assert proc.returncode == 0, name
+        assert out.startswith(f"usage: {name} "), (name, out[:80])
+    r = subprocess.run(
+        [str(bin_dir / "cartpole-sim"), "--scenario", "hold", "--duration", "1", "--json"],
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert r.returncode == 0, r.stderr
+    assert json.loads(r.stdout.strip().splitlines()[-1])["duration"] == pytest.approx(1.0)
+    assert (tmp_path / "runs" / "hold.png").is_file()  # under the folder it ran from

@@ -1,7 +1,8 @@
 """The twin as Gymnasium environments, over the dm_control environment of twin/env.py.
 
     import gymnasium
-    env = gymnasium.make("twin.gym_env:CartPoleRig-Balance-v0")   # imports this module
+    import twin.gym_env  # registers CartPoleRig-Balance-v0, -Swingup-, -Release-, -Kick-
+    env = gymnasium.make("CartPoleRig-Balance-v0")
     obs, info = env.reset(seed=0)      # obs: [x m, x_dot m/s, theta rad, theta_dot rad/s]
     obs, reward, terminated, truncated, info = env.step([2.0])    # volts
 
@@ -23,6 +24,7 @@ from controller.params import Params
 from controller.policy import OBSERVATION
 from controller.randomise import Randomisation
 from twin.env import TASKS, environment
+from twin.scenarios import get_scenario
 
 #: Gymnasium id of each task (twin/env.py TASKS).
 IDS = {task: f"CartPoleRig-{task.capitalize()}-v0" for task in TASKS}
@@ -81,6 +83,27 @@ class RigEnv(gymnasium.Env):
         self.dm.close()
 
 
-for _task, _id in IDS.items():
-    if _id not in gymnasium.registry:
-        gymnasium.register(_id, entry_point=RigEnv, kwargs={"task": _task})
+def max_episode_steps(task: str, params: Params | None = None) -> int:
+    """The control periods of ``task``'s episode at its default time limit (the scenario's
+    duration) and ``params``' control rate: the spec's ``max_episode_steps``, which RL libraries
+    read. (A longer ``time_limit`` needs ``gymnasium.make(..., max_episode_steps=N)`` too.)"""
+    params = params if params is not None else Params()
+    return round(get_scenario(TASKS[task][0]).duration * params.control_rate)
+
+
+def register() -> None:
+    """Register the ids of :data:`IDS` (an id already registered is left alone). Importing this
+    module does it, so after ``import twin.gym_env`` (or ``gymnasium.register_envs(twin.gym_env)``,
+    as Gymnasium asks of environment packages) ``gymnasium.make("CartPoleRig-Balance-v0")``
+    works, and ``gymnasium.make("twin.gym_env:CartPoleRig-Balance-v0")`` does in any process."""
+    for task, env_id in IDS.items():
+        if env_id not in gymnasium.registry:
+            gymnasium.register(
+                env_id,
+                entry_point="twin.gym_env:RigEnv",
+                kwargs={"task": task},
+                max_episode_steps=max_episode_steps(task),
+            )
+
+
+register()
