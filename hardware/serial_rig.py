@@ -176,6 +176,20 @@ class SerialRig(Rig):
                 f"pwm_levels={levels} or flash matching firmware"
             )
         self.version = (major, minor)
+        self._levels = levels
+
+    def context(self) -> dict:
+        """What a log's context holds of this rig, once connected: the port, the line rate,
+        the firmware's protocol version ("1.2") and PWM range, and who closes the loop
+        (controller.runlog.run_context)."""
+        version = f"{self.version[0]}.{self.version[1]}" if self.version else None
+        return {
+            "port": self.port_name,
+            "baud": getattr(self.ser, "baudrate", None),
+            "firmware_version": version,
+            "pwm_levels": getattr(self, "_levels", None),
+            "loop": self.loop,
+        }
 
     def _arm(self) -> None:
         self._may_arm = False  # one ARM a session, whatever its outcome

@@ -27,7 +27,7 @@ import one_blas_thread  # noqa: F401  (before numpy: see its docstring)
 from cli import add_param_args, check_writable, parser_for, fail, params_from_args, run_main
 
 from controller.loop import RunAborted
-from controller.runlog import RunLog, read_log
+from controller.runlog import RunLog, read_log, run_context
 from hardware import commissioning as steps
 from hardware.serial_rig import RigFault, SerialRig
 from twin.identify import DEFAULT_STRUCTURES, STRUCTURES
@@ -121,7 +121,7 @@ def _excite(port: str, params, args, k: int, folder: Path) -> Path:
             f"by itself for {args.chirp_seconds:g} s (at most {params.excitation_voltage:g} V)"
         )
         path = folder / f"{args.name}-chirp{k}.csv"
-        log = RunLog(path)
+        log = RunLog(path, context=run_context(params, "chirp", k, **rig.context()))
         try:
             steps.excite(rig, params, args.chirp_seconds, k, log)
         except (RigFault, RunAborted):

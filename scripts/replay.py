@@ -2,6 +2,11 @@
 
 python scripts/replay.py runs/hold.csv --viewer meshcat [--speed 2]
 python scripts/replay.py runs/rig.csv --record runs/rig.html
+python scripts/replay.py runs/rig.mcap --viewer none        # the log's metrics
+
+A log is CSV or MCAP (controller/runlog.py). The parameters are the ones the log's context
+names (the run's own), then --params and --set; a log without a context starts from the
+defaults.
 """
 
 from __future__ import annotations
@@ -21,14 +26,16 @@ from cli import (
     check_writable,
     exit_cleanly_on_sigterm,
     fail,
+    format_table,
     params_from_args,
+    print_json,
 )
-from controller.runlog import read_log
+from controller.runlog import context_params, read_log
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = parser_for(__doc__)
-    parser.add_argument("log", help="a CSV run log")
+    parser.add_argument("log", help="a run log, CSV or MCAP")
     add_viewer_args(parser, default="meshcat", what="the replay")
     parser.add_argument("--speed", type=float, default=1.0, help="F times real time")
     parser.add_argument(
@@ -39,17 +46,19 @@ def main(argv: list[str] | None = None) -> int:
         action="store_true",
         help="replay a log whose last row was cut short, without that row",
     )
+    parser.add_argument("--json", action="store_true", help="last line: the metrics as JSON")
     add_param_args(parser)
     args = parser.parse_args(argv)
     exit_cleanly_on_sigterm()
     normal_interrupts()
-    params = params_from_args(args)
     if not args.speed > 0:
         fail(f"--speed {args.speed} must be positive", code=2)
     try:
         log = read_log(args.log, drop_truncated=args.drop_truncated)
+        base = context_params(log.context)
     except (OSError, ValueError) as exc:
         fail(f"cannot replay {args.log!r}: {exc}", code=2)
+    params = params_from_args(args, base=base)
     if getattr(log, "dropped_line", None):
         print(
             f"warning: {args.log}: the last row (line {log.dropped_line}) was cut short and "
@@ -63,7 +72,24 @@ def main(argv: list[str] | None = None) -> int:
         print(f"recording: {export_html(log, params, args.record)}")
         return 0
     if args.viewer == "none":
+        from controller.metrics import compute_metrics
+
         print(f"{len(log['t'])} rows of {args.log} read; nothing shown (--viewer none)")
+        context = log.context
+        if context:
+            print(
+                f"run: {context.get('scenario')}, seed {context.get('seed')}, commit "
+                f"{context.get('commit')}"
+                + (
+                    f", firmware v{context['firmware_version']}"
+                    if context.get("firmware_version")
+                    else ""
+                )
+            )
+        metrics = compute_metrics(log, params)
+        print(format_table(metrics))
+        if args.json:
+            print_json(metrics)
         return 0
     try:
         vis = open_visualizer(args.zmq_url)

@@ -42,7 +42,7 @@ from cli import (
 from controller.loop import RunAborted, run
 from controller.metrics import compute_metrics
 from controller.pacing import RealTimePacer, enter_realtime, is_realtime, timing_stats
-from controller.runlog import RunLog
+from controller.runlog import RunLog, run_context
 from controller.scenarios import RIG_SCENARIOS, build_controller, get_scenario
 from hardware.serial_rig import REPLY_TIMEOUT, RigFault, SerialRig
 
@@ -246,7 +246,10 @@ def _run(args) -> int:
     rig = SerialRig(
         args.port, params, baud=args.baud, reply_timeout=args.reply_timeout, loop=args.loop
     )
-    log = RunLog(args.log)
+    log = RunLog(
+        args.log,
+        context=run_context(params, args.scenario, args.seed, port=args.port, loop=args.loop),
+    )
     shadow = start_shadow(params) if args.shadow else None
     observers = [shadow] if shadow else []
     if args.viewer == "meshcat":
@@ -256,6 +259,7 @@ def _run(args) -> int:
             print(f"warning: {text}", file=sys.stderr, flush=True)
     try:
         with rig:
+            log.context.update(rig.context())  # the firmware's version, known once connected
             if args.scenario in EXCITATIONS:
                 _start_from_rest(rig, args.still_timeout)
             run(rig, controller, duration, params, log, pacer=pacer, observers=observers)

@@ -32,7 +32,7 @@ from cli import (
 )
 from controller.loop import RunAborted
 from controller.pacing import RealTimePacer
-from controller.runlog import RunLog
+from controller.runlog import RunLog, run_context
 from controller.scenarios import DEFAULT_SCENARIO, SCENARIOS, get_scenario
 
 
@@ -107,7 +107,7 @@ def _main(args) -> int:
         check_writable(args.plot or f"runs/{scenario.name}.png", "--plot")
     check_writable(args.record, "--record")
     controller = policy_from_args(args, params)
-    log = RunLog(args.log)
+    log = RunLog(args.log, context=run_context(params, scenario.name, args.seed, loop="twin"))
     viewer = start_viewer(args, params) if args.viewer == "meshcat" else None
     pacer = RealTimePacer(params.control_period, args.speed) if viewer else None
     try:

@@ -8,6 +8,7 @@ from __future__ import annotations
 import csv
 import fcntl
 import itertools
+import json
 import math
 import signal
 import subprocess
@@ -276,6 +277,16 @@ def test_the_excitations_run_on_the_rig_with_the_twins_columns(tmp_path):
     head = rows[1:20]  # the cart is mid-rack: no braking
     assert all(float(row["u_cmd"]) == pytest.approx(chirp(3, row), abs=1e-9) for row in head)
     assert max(abs(float(row["u_cmd"]) - chirp(0, row)) for row in head) > 0.5
+    # the log's context, beside the CSV and inside the MCAP: the rig's firmware and PWM range
+    from hardware.protocol import MINOR, VERSION
+    from controller.runlog import read_log
+
+    context = read_log(tmp_path / "rig.mcap").context
+    assert context == json.loads((tmp_path / "rig.context.json").read_text())
+    assert context["firmware_version"] == f"{VERSION}.{MINOR}" and context["port"] == emu.port
+    assert context["pwm_levels"] == Params().pwm_levels and context["loop"] == "pc"
+    assert context["scenario"] == "chirp" and context["seed"] == 3
+    assert len(read_log(tmp_path / "rig.mcap")["t"]) == 150
 
 
 def test_an_excitation_waits_for_the_rod_to_hang_still_or_says_it_did_not(tmp_path):
