@@ -307,3 +307,17 @@ def test_the_installed_commands_run_every_script_from_any_folder(tmp_path):
     assert r.returncode == 0, r.stderr
     assert json.loads(r.stdout.strip().splitlines()[-1])["duration"] == pytest.approx(1.0)
     assert (tmp_path / "runs" / "hold.png").is_file()  # under the folder it ran from
+
+
+def test_emulate_rig_refuses_a_firmware_that_is_not_an_avr_elf_in_one_line(tmp_path):
+    """--firmware README.md gave avr-nm's CalledProcessError traceback; a host ELF (not the
+    AVR's) is refused too, before simavr is asked to load it."""
+    import shutil
+
+    host_elf = tmp_path / "host.elf"
+    shutil.copy(shutil.which("true") or "/bin/true", host_elf)
+    for firmware in ("README.md", str(host_elf)):
+        r = run_script("scripts/emulate_rig.py", "--firmware", firmware, timeout=60)
+        assert r.returncode == 2, r.stderr
+        assert "Traceback" not in r.stderr and len(r.stderr.strip().splitlines()) == 1
+        assert "is not an AVR firmware ELF" in r.stderr and "make -C hardware/firmware" in r.stderr

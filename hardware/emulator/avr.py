@@ -124,10 +124,23 @@ def _quiet_stdout():
         os.close(devnull)
 
 
+def _nm(elf: Path, *flags: str) -> list[str]:
+    """avr-nm's lines for ``elf``; a RuntimeError that says what to give where it fails."""
+    try:
+        out = subprocess.run(["avr-nm", *flags, str(elf)], capture_output=True, text=True)
+    except FileNotFoundError:
+        raise RuntimeError("avr-nm is not installed: apt-get install gcc-avr (README)") from None
+    if out.returncode != 0:
+        raise RuntimeError(
+            f"avr-nm cannot read {elf} ({out.stderr.strip()}); give the rig's firmware build "
+            "(make -C hardware/firmware all sim)"
+        )
+    return out.stdout.splitlines()
+
+
 def _symbol(elf: Path, name: str) -> int:
     """The data-space address of a variable of the ELF (avr-nm)."""
-    out = subprocess.run(["avr-nm", str(elf)], capture_output=True, text=True, check=True)
-    for line in out.stdout.splitlines():
+    for line in _nm(elf):
         parts = line.split()
         if len(parts) == 3 and parts[2] == name:
             return int(parts[0], 16) & 0xFFFF  # 0x800000 marks the data space
@@ -136,8 +149,7 @@ def _symbol(elf: Path, name: str) -> int:
 
 def _symbol_size(elf: Path, name: str) -> int:
     """The size in bytes of a variable of the ELF (avr-nm -S)."""
-    out = subprocess.run(["avr-nm", "-S", str(elf)], capture_output=True, text=True, check=True)
-    for line in out.stdout.splitlines():
+    for line in _nm(elf, "-S"):
         parts = line.split()
         if len(parts) == 4 and parts[3] == name:
             return int(parts[1], 16)
@@ -234,6 +246,13 @@ class AvrMcu(Mcu):
         if not self.elf.exists():
             raise FileNotFoundError(
                 f"firmware {self.elf} does not exist; build it with make -C hardware/firmware"
+            )
+        with self.elf.open("rb") as fh:
+            magic = fh.read(20)
+        if magic[:4] != b"\x7fELF" or magic[18:20] != b"\x53\x00":  # e_machine 83: AVR
+            raise RuntimeError(
+                f"{self.elf} is not an AVR firmware ELF; give the rig's build, "
+                f"{DEFAULT_ELF} (make -C hardware/firmware all sim)"
             )
         if not SIM_LIBRARY.exists():
             build(["sim"])
