@@ -207,25 +207,32 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:  # the grid's batch, the optimiser, the cluster or bar's start
         fail(f"interrupted by Ctrl-C; {kept or 'nothing was written'}", 130)
     wall = time.perf_counter() - t0
+    every = sum(extra, scores)
+    paper = paper_scores.summary(len(paper_scores.amplitude) - 1)
+    try:
+        best = every.summary(every.best())
+    except ValueError:
+        best = None
+    marks = {"paper eq. (13)": (paper["amplitude"], paper["width"])}
+    if best is not None:
+        marks["chosen best"] = (best["amplitude"], best["width"])
     png = tuning.heatmap(
         scores,
         n_amp,
         n_width,
         out / f"{params.compensation}_heatmap.png",
-        f"{params.compensation}: worst-case hold hunting over {hold_cases} cases",
+        f"{params.compensation}: worst-case hunting over the {hold_cases} hold cases "
+        f"({len(cases)} cases in all; × = fell or hit a stop in any of them)",
+        marks,
     )
-    every = sum(extra, scores)
     sim_s = len(every.amplitude) * sum(seconds[c.scenario] for c in cases)
     print(
         f"scored {len(every.amplitude)} candidates in {wall:.1f} s wall "
         f"({sim_s / wall:.0f} simulated s per wall s); CSV {out}/{params.compensation}.csv; "
         f"heatmap {png}"
     )
-    paper = paper_scores.summary(len(paper_scores.amplitude) - 1)
     _print_summary("paper eq. (13)", paper)
-    try:
-        best = every.summary(every.best())
-    except ValueError:
+    if best is None:
         print("no candidate survived every case (all fell or hit a stop)")
         return 1
     _print_summary("best", best)

@@ -9,6 +9,7 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from tests.common import ROOT, run_script
@@ -321,3 +322,58 @@ def test_emulate_rig_refuses_a_firmware_that_is_not_an_avr_elf_in_one_line(tmp_p
         assert r.returncode == 2, r.stderr
         assert "Traceback" not in r.stderr and len(r.stderr.strip().splitlines()) == 1
         assert "is not an AVR firmware ELF" in r.stderr and "make -C hardware/firmware" in r.stderr
+
+
+def test_the_run_plot_draws_balancing_at_0_before_and_after_a_full_turn():
+    """twin.plots.display_angle: a rod balanced, knocked over a whole turn and caught again
+    (paper Fig. 9's kick) reads about 0 both times, with one break where it is caught in the
+    next turn (it was drawn at 2 pi for the first 5 s); a rod swinging about hanging reads as a
+    swing about pi, unbroken (not a square wave between -pi and pi)."""
+    from twin.plots import display_angle
+
+    t = np.linspace(0.0, 10.0, 501)
+    turn = np.clip((t - 4.0) / 2.0, 0.0, 1.0) * -2.0 * np.pi  # a whole turn toward -X, 4-6 s
+    theta = turn + 0.02 * np.sin(3 * t)
+    balanced = (t < 4.0) | (t > 6.0)
+    shown = display_angle(theta, balanced)
+    assert np.isnan(shown).sum() == 1
+    drawn = shown[~np.isnan(shown)]
+    before, after = drawn[t < 4.0], drawn[len(drawn) - int((t > 6.0).sum()) :]
+    assert np.abs(before).max() < 0.03 and np.abs(after).max() < 0.03
+    hanging = np.pi + 2.5 * np.sin(2 * t)  # swings to 0.64 rad short of upright, both ways
+    swing = display_angle(hanging, np.zeros(len(t), bool))
+    assert not np.isnan(swing).any() and np.abs(np.diff(swing)).max() < 0.2
+    assert swing.min() > 0.5 and swing.max() < 2 * np.pi - 0.5
+
+
+def test_the_run_plot_marks_the_catch_and_names_its_lines(tmp_path, monkeypatch):
+    """The switch angle, the rail ends and the brake zone are in legends; caught_at and the
+    settle time are marked (as controller/metrics.py computes them); once settled, a panel of
+    its own shows the balance in mrad."""
+    import matplotlib.pyplot as plt
+
+    from controller.params import Params
+    from twin import plots
+    from twin.scenarios import run_scenario
+
+    metrics, log = run_scenario("swingup", Params(), 0)
+    seen = {}
+    monkeypatch.setattr(plots, "_save", lambda fig, axes, path: seen.setdefault("fig", fig))
+    plots.plot_run(log.arrays(), Params(), tmp_path / "s.png", "swingup")
+    fig = seen["fig"]
+    labels = {
+        text.get_text() for ax in fig.axes if ax.get_legend() for text in ax.get_legend().texts
+    }
+    assert {"rail ends", "brake zone", "switch angle ±0.4 rad"} <= labels
+    assert f"caught at {metrics['caught_at']:.2f} s" in labels
+    assert any(
+        label.startswith("settled") and f"{metrics['settle_time']:.2f} s" in label
+        for label in labels
+    )
+    (balance,) = [ax for ax in fig.axes if ax.get_ylabel() == "balance\nθ [mrad]"]
+    (line,) = [
+        ln for ln in balance.lines if len(ln.get_xdata()) > 2
+    ]  # from the settle time on, in mrad: the hunting, not squashed
+    assert line.get_xdata()[0] == pytest.approx(metrics["settle_time"])
+    assert 10 < np.ptp(line.get_ydata()) < 200
+    plt.close(fig)

@@ -132,3 +132,35 @@ def test_a_sweep_scores_the_mcus_law_at_its_own_rate():
     own = mcu_loop.run_scenario("hold", params.replace(dither_amplitude=0.0), 0, 10.0)
     assert hunting[1] == own["hunting_amplitude"]
     assert hunting[0] != hunting[1] and not s.rejected.any()
+
+
+def test_the_heatmap_marks_the_papers_point_and_the_best_where_their_values_lie(
+    tmp_path, monkeypatch
+):
+    """Amplitudes linear and widths logarithmic (tuning.grid): the paper's (1.5 V, 20) sits
+    0.9 of a cell up from 0 V on a 0..5 V grid of 4, and log(20)/log(300) x 3 cells across a
+    1..300 grid of 4; the title names the hold cases and all cases."""
+    import matplotlib.figure
+    import pytest
+    import numpy as np
+
+    from twin.tuning import Scores, grid, heatmap
+
+    amps, widths = grid((0.0, 5.0), (1.0, 300.0), 4, 4)
+    n = len(amps)
+    hunting = np.linspace(0.05, 0.2, n)[:, None]  # one hold case
+    hold = {
+        "hunting_amplitude": hunting,
+        "fell": np.zeros((n, 1)),
+        "endstop_hits": np.zeros((n, 1)),
+    }
+    scores = Scores(amps, widths, [], {"hold": hold}, {})
+    kept = []
+    monkeypatch.setattr(matplotlib.figure.Figure, "savefig", lambda fig, *a, **k: kept.append(fig))
+    title = "dither: worst-case hunting over the 12 hold cases (16 cases in all)"
+    heatmap(scores, 4, 4, tmp_path / "h.png", title, {"paper": (1.5, 20.0), "best": (5.0, 1.0)})
+    (ax, _colorbar) = kept[0].axes
+    points = {line.get_label(): (line.get_xdata()[0], line.get_ydata()[0]) for line in ax.lines}
+    assert points["paper"] == pytest.approx((3 * np.log(20) / np.log(300), 0.9))
+    assert points["best"] == pytest.approx((0.0, 3.0))
+    assert ax.get_title().replace("\n", " ") == title

@@ -13,7 +13,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from controller.estimator import wrap_angles  # noqa: E402
-from controller.metrics import continuous_angle  # noqa: E402
+from controller.metrics import SETTLE_BAND, caught_at, holding, settle_time  # noqa: E402
 from controller.modes import BRAKE, CHIRP, LQR, OFF, POLICY, PULSES, RAMP, SWINGUP  # noqa: E402
 from controller.params import Params  # noqa: E402
 
@@ -21,29 +21,98 @@ from controller.params import Params  # noqa: E402
 MODE_LEVELS = (OFF, CHIRP, RAMP, PULSES, POLICY, SWINGUP, BRAKE, LQR)
 
 
+def display_angle(theta: np.ndarray, balanced: np.ndarray | None = None) -> np.ndarray:
+    """theta (rad, any turn) as the run plot draws it: wrapped into (-pi, pi] wherever the rod
+    is ``balanced`` (a mask, e.g. controller.metrics.holding), so that balancing reads about 0
+    before and after a full turn; elsewhere it goes on continuously from the last balanced
+    sample (from the first sample, wrapped, before any), so a rod that swings about hanging
+    reads as a swing about pi, not as a square wave between -pi and pi. Where the rod is
+    caught in another turn the line is broken (NaN), not joined across 2 pi."""
+    wrapped = wrap_angles(np.asarray(theta, float))
+    smooth = np.unwrap(wrapped)
+    turns = np.round((smooth - wrapped) / (2.0 * np.pi))
+    balanced = np.zeros(len(smooth), bool) if balanced is None else np.asarray(balanced, bool)
+    out = np.empty(len(smooth))
+    k = turns[0] if len(turns) else 0.0
+    for i, (value, turn, held) in enumerate(zip(smooth, turns, balanced)):
+        if held:
+            k = turn
+        out[i] = value - 2.0 * np.pi * k
+    jumps = np.flatnonzero(np.abs(np.diff(out)) > np.pi)
+    return np.insert(out, jumps + 1, np.nan) if len(jumps) else out
+
+
+def _broken(t: np.ndarray, theta: np.ndarray, balanced) -> tuple[np.ndarray, np.ndarray]:
+    """(t, display_angle(theta, balanced)) with a t for every NaN break the angle has."""
+    shown = display_angle(theta, balanced)
+    if len(shown) == len(t):
+        return t, shown
+    times = list(t)
+    for i in np.flatnonzero(np.isnan(shown)):
+        times.insert(int(i), times[int(i)])  # the break's t is the next sample's
+    return np.asarray(times), shown
+
+
 def plot_run(log: dict[str, np.ndarray], params: Params, path: str | Path, title: str) -> Path:
     """Write a PNG of the run (x m, theta rad, u V, mode) against t (s); return its path.
 
     The measured state is drawn, as every rig logs it; a twin's log also has the true state,
-    drawn under it (a real rig's log has NaN there, which draws nothing)."""
+    drawn under it (a real rig's log has NaN there, which draws nothing). The rail's ends,
+    the brake zone and the switch angle are in the legends; ``caught_at`` and the settle time
+    (controller/metrics.py) are marked; once settled, a panel of its own shows the balance
+    (theta in mrad), which the full turn's axis squashes."""
     t = log["t"]
     theta = wrap_angles(log["theta_meas"])
     fig, axes = plt.subplots(
-        4, 1, figsize=(9, 8.5), sharex=True, gridspec_kw={"height_ratios": [3, 3, 3, 1.3]}
+        5, 1, figsize=(9, 10.5), sharex=True, gridspec_kw={"height_ratios": [3, 3, 2, 3, 1.3]}
     )
-    ax_x, ax_th, ax_u, ax_m = axes
+    ax_x, ax_th, ax_b, ax_u, ax_m = axes
     ax_x.plot(t, log["x_meas"], color="tab:blue", lw=1.2, label="x (measured)")
     ax_x.plot(t, log["x"], color="tab:cyan", lw=0.8, ls="--", label="x (true, twin only)")
     for s in (-1, 1):
-        ax_x.axhline(s * params.x_limit, color="tab:red", lw=1.0)
-        ax_x.axhline(s * (params.x_limit - params.brake_zone), color="tab:red", lw=0.6, ls=":")
+        ax_x.axhline(
+            s * params.x_limit, color="tab:red", lw=1.0, label="rail ends" if s > 0 else None
+        )
+        ax_x.axhline(
+            s * (params.x_limit - params.brake_zone),
+            color="tab:red",
+            lw=0.6,
+            ls=":",
+            label="brake zone" if s > 0 else None,
+        )
     ax_x.set_ylabel("x [m]")
     ax_x.set_ylim(-1.1 * params.x_limit, 1.1 * params.x_limit)
-    ax_x.legend(loc="upper right", fontsize=8)
-    ax_th.plot(t, continuous_angle(theta), color="tab:green", lw=1.2)
+    ax_x.legend(loc="upper right", fontsize=7, ncol=2)
+    held = holding(np.asarray(log["mode"]), theta, params)
+    ax_th.plot(*_broken(t, theta, held), color="tab:green", lw=1.2, label="θ (measured)")
     for s in (-1, 1):
-        ax_th.axhline(s * params.switch_angle, color="gray", lw=0.6, ls=":")
-    ax_th.set_ylabel("θ [rad]")
+        ax_th.axhline(
+            s * params.switch_angle,
+            color="gray",
+            lw=0.6,
+            ls=":",
+            label=f"switch angle ±{params.switch_angle:g} rad" if s > 0 else None,
+        )
+    ax_th.set_ylabel("θ [rad] (0 upright)")
+    caught = caught_at(t, held, params)
+    settled = settle_time(t, theta)
+    caught = None if caught is None or caught.ndim or caught.item() is None else caught.item()
+    settled = None if settled is None or settled.ndim or settled.item() is None else settled.item()
+    marks = []
+    if caught is not None:
+        marks.append((caught, "tab:purple", f"caught at {caught:.2f} s"))
+    if settled is not None and settled > t[0]:
+        marks.append((settled, "tab:brown", f"settled (|θ| < {SETTLE_BAND:g} rad) {settled:.2f} s"))
+    for at, color, label in marks:
+        for ax in axes:
+            ax.axvline(at, color=color, lw=0.8, ls="--", label=label if ax is ax_th else None)
+    ax_th.legend(loc="lower left", bbox_to_anchor=(0.0, 1.0), ncol=4, fontsize=7, frameon=False)
+    after = held & (t >= max(caught if caught is not None else np.inf, settled or 0.0))
+    if after.sum() > 1:  # the balance once settled: the hunting, in mrad
+        ax_b.plot(t[after], theta[after] * 1e3, color="tab:green", lw=0.8)
+    else:
+        ax_b.text(0.5, 0.5, "never settled", transform=ax_b.transAxes, ha="center", va="center")
+    ax_b.set_ylabel("balance\nθ [mrad]")
     ax_u.plot(t, log["u"], color="tab:orange", lw=1.0, drawstyle="steps-post", label="u (PC)")
     if "mcu_volts_mean" in log:  # the MCU's own ticks since the row before (LOOP_REPORT)
         lo, hi = log["mcu_volts_min"], log["mcu_volts_max"]

@@ -8,6 +8,8 @@ over the hold cases (lower is better), ties broken by the mean.
 
 from __future__ import annotations
 
+import textwrap
+
 import csv
 import functools
 from collections.abc import Callable, Sequence
@@ -252,8 +254,18 @@ def grid(
     return a.ravel(), w.ravel()
 
 
-def heatmap(scores: Scores, n_amp: int, n_width: int, path: Path, title: str) -> Path:
-    """PNG of worst-case hunting over amplitude x width; rejected candidates hatched."""
+def heatmap(
+    scores: Scores,
+    n_amp: int,
+    n_width: int,
+    path: Path,
+    title: str,
+    marks: dict[str, tuple[float, float]] | None = None,
+) -> Path:
+    """PNG of worst-case hunting (cm) over amplitude (V) x width (s^2/m^2); rejected
+    candidates crossed. ``marks``: named (amplitude, width) points drawn on the grid (the
+    paper's eq. (13), the chosen best), placed between the grid's cells by their values
+    (amplitudes linear, widths logarithmic, as :func:`grid`), at its edge if outside."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -285,11 +297,19 @@ def heatmap(scores: Scores, n_amp: int, n_width: int, path: Path, title: str) ->
                     fontsize=7,
                     color="white" if worst[i, j] > np.nanmedian(worst) else "black",
                 )
+    styles = {0: ("*", "red"), 1: ("o", "magenta"), 2: ("s", "cyan")}
+    for k, (label, (amp, width)) in enumerate((marks or {}).items()):
+        i = np.interp(amp, amps, np.arange(n_amp))
+        j = np.interp(np.log(width), np.log(widths), np.arange(n_width))
+        marker, color = styles[k % 3]
+        ax.plot(j, i, marker, ms=14, mfc="none", mec=color, mew=2, label=label)
+    if marks:
+        ax.legend(loc="upper left", bbox_to_anchor=(0.0, -0.18), ncol=3, fontsize=8)
     ax.set_xticks(range(n_width), [f"{w:.3g}" for w in widths], rotation=45)
     ax.set_yticks(range(n_amp), [f"{a:.2f}" for a in amps])
     ax.set_xlabel("width [s²/m²]")
     ax.set_ylabel("amplitude [V]")
-    ax.set_title(title, fontsize=10)
+    ax.set_title("\n".join(textwrap.wrap(title, 80)), fontsize=10)  # a long title whole
     fig.colorbar(im, label="worst-case hunting amplitude [cm] (× = fell or hit a stop)")
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
