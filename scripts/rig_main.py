@@ -134,7 +134,8 @@ def main(argv: list[str] | None = None) -> int:
         "--plot",
         metavar="PATH.png",
         help="write the run plot (x, theta, u, mode against t; with --loop mcu the MCU's own "
-        "ticks too: the range and mean of the volts it applied each period); default: none",
+        "ticks too: the range and mean of the volts it applied each period), and beside it "
+        "PATH-timing.png, the histograms of the period error and the round trip; default: none",
     )
     parser.add_argument("--json", action="store_true", help="last line: metrics as JSON")
     parser.add_argument(
@@ -286,10 +287,14 @@ def _run(args) -> int:
     }
     print(format_table(metrics))
     if args.plot:
-        from twin.plots import plot_run  # matplotlib: imported only when a plot is made
+        from twin.plots import plot_run, plot_timing, timing_path  # matplotlib: only here
 
         title = f"{args.scenario} on {args.port}, the {args.loop.upper()} closing the loop"
         print(f"plot: {plot_run(log.arrays(), params, args.plot, title)}")
+        timing = plot_timing(
+            log.arrays(), params, timing_path(args.plot), title, args.reply_timeout
+        )
+        print(f"timing plot: {timing}")
     print(_summary(log, args))
     if args.json:
         print_json(metrics)

@@ -258,7 +258,8 @@ def test_the_excitations_run_on_the_rig_with_the_twins_columns(tmp_path):
     log = tmp_path / "rig.csv"
     with EmulatorProcess() as emu:  # the rod hangs at rest
         r = hardware(
-            emu.port, "--scenario", "chirp", "--seed", "3", "--duration", "3", "--log", str(log)
+            *(emu.port, "--scenario", "chirp", "--seed", "3", "--duration", "3"),
+            *("--log", str(log), "--plot", str(tmp_path / "rig.png")),
         )
         emu.settle()
     if r.returncode != 0:
@@ -287,6 +288,9 @@ def test_the_excitations_run_on_the_rig_with_the_twins_columns(tmp_path):
     assert context["pwm_levels"] == Params().pwm_levels and context["loop"] == "pc"
     assert context["scenario"] == "chirp" and context["seed"] == 3
     assert len(read_log(tmp_path / "rig.mcap")["t"]) == 150
+    # the run plot, and beside it the timing histograms
+    for png in ("rig.png", "rig-timing.png"):
+        assert (tmp_path / png).read_bytes()[:4] == b"\x89PNG" and f"{tmp_path / png}" in r.stdout
 
 
 def test_an_excitation_waits_for_the_rod_to_hang_still_or_says_it_did_not(tmp_path):

@@ -111,7 +111,8 @@ def plot_run(log: dict[str, np.ndarray], params: Params, path: str | Path, title
     if after.sum() > 1:  # the balance once settled: the hunting, in mrad
         ax_b.plot(t[after], theta[after] * 1e3, color="tab:green", lw=0.8)
     else:
-        ax_b.text(0.5, 0.5, "never settled", transform=ax_b.transAxes, ha="center", va="center")
+        note = "the rod was not balanced" if caught is None else "caught, never settled"
+        ax_b.text(0.5, 0.5, note, transform=ax_b.transAxes, ha="center", va="center")
     ax_b.set_ylabel("balance\nθ [mrad]")
     ax_u.plot(t, log["u"], color="tab:orange", lw=1.0, drawstyle="steps-post", label="u (PC)")
     if "mcu_volts_mean" in log:  # the MCU's own ticks since the row before (LOOP_REPORT)
@@ -198,4 +199,45 @@ def plot_fit(
     for ax in (ax_x, ax_th, ax_r):
         ax.set_xlim(t[0], t[-1])
     fig.suptitle(f"{title}\n{name}", fontsize=10)
+    return _save(fig, axes, path)
+
+
+def timing_path(path: str | Path) -> Path:
+    """Where the timing histograms of the run plot ``path`` go: ``run.png`` ->
+    ``run-timing.png``."""
+    path = Path(path)
+    return path.with_name(f"{path.stem}-timing{path.suffix or '.png'}")
+
+
+def plot_timing(
+    log: dict[str, np.ndarray], params: Params, path: str | Path, title: str, timeout_s=None
+) -> Path:
+    """Write a PNG of a rig run's timing (the serial rig's ``period_ms`` and ``rtt_ms``
+    columns): the histogram of each period's error from the control period (ms; the first
+    period, which has no period before it, left out) and of the round-trip times (ms), each
+    with its median, 99th percentile and largest, and the reply timeout ``timeout_s`` (s)
+    where given; return its path."""
+    period = np.asarray(log["period_ms"], float)[1:]
+    error = period - params.control_period * 1e3
+    rtt = np.asarray(log["rtt_ms"], float)
+    error, rtt = error[np.isfinite(error)], rtt[np.isfinite(rtt)]
+    fig, axes = plt.subplots(1, 2, figsize=(10, 4))
+    for ax, values, what, color in (
+        (axes[0], error, "period error [ms] (period − 1/control_rate)", "tab:blue"),
+        (axes[1], rtt, "round trip [ms] (request to reply)", "tab:orange"),
+    ):
+        if len(values):
+            ax.hist(values, bins=60, color=color, alpha=0.8, log=True)
+            q50, q99, top = np.percentile(values, 50), np.percentile(values, 99), values.max()
+            ax.axvline(q50, color="black", lw=0.8, label=f"median {q50:.3f}")
+            ax.axvline(q99, color="gray", lw=0.8, ls="--", label=f"99 % {q99:.3f}")
+            ax.axvline(top, color="tab:red", lw=0.8, ls=":", label=f"largest {top:.3f}")
+        if timeout_s is not None and ax is axes[1]:
+            ax.axvline(
+                timeout_s * 1e3, color="tab:red", lw=1.2, label=f"reply timeout {timeout_s * 1e3:g}"
+            )
+        ax.set_xlabel(what)
+        ax.set_ylabel("periods")
+        ax.legend(fontsize=8)
+    fig.suptitle("\n".join(textwrap.wrap(f"{title}: {len(rtt)} periods", 90)), fontsize=10)
     return _save(fig, axes, path)
