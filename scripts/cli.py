@@ -48,12 +48,89 @@ class HelpFormatter(argparse.RawDescriptionHelpFormatter):
 PROG: str | None = None
 
 
+class Parser(argparse.ArgumentParser):
+    """A script's parser, with ``--config FILE.toml``: a profile of the run's settings (any of
+    the command's options: scenario, port, durations, outputs, ``set = ["k=v", ...]``), keyed
+    by the long option without its dashes (``reply-timeout`` or ``reply_timeout``). Each value
+    is checked as the command line's would be (its type, its choices); an unknown key is an
+    error that names the close ones. The command line overrides the profile. Relative paths in
+    it are taken from the folder the command runs in, as on the command line."""
+
+    def __init__(self, **kwargs) -> None:
+        super().__init__(**kwargs)
+        self.add_argument(
+            "--config",
+            metavar="FILE.toml",
+            help='a TOML profile of this command\'s options (e.g. scenario = "hold", '
+            'duration = 20, log = "runs/hold.csv"); the command line overrides it '
+            "(default: none)",
+        )
+
+    def parse_known_args(self, args=None, namespace=None):
+        argv = sys.argv[1:] if args is None else list(args)
+        path = None
+        for k, word in enumerate(argv):
+            if word == "--config" and k + 1 < len(argv):
+                path = argv[k + 1]
+            elif word.startswith("--config="):
+                path = word.partition("=")[2]
+        if path is not None and not any(w in ("-h", "--help") for w in argv):
+            self._apply_profile(path)
+        return super().parse_known_args(argv, namespace)
+
+    def _apply_profile(self, path: str) -> None:
+        import difflib
+        import tomllib
+
+        try:
+            profile = tomllib.loads(Path(path).read_text())
+        except OSError as exc:
+            self.error(f"--config {path}: cannot read it ({exc.strerror or exc})")
+        except tomllib.TOMLDecodeError as exc:
+            self.error(f"--config {path}: not TOML ({exc})")
+        actions = {a.dest: a for a in self._actions if a.option_strings and a.dest != "help"}
+        defaults = {}
+        for key, value in profile.items():
+            dest = key.replace("-", "_")
+            action = actions.get(dest)
+            if action is None or dest == "config":
+                names = [d.replace("_", "-") for d in actions if d != "config"]
+                close = difflib.get_close_matches(key.replace("_", "-"), names, n=3)
+                hint = f" (did you mean {', '.join(close)}?)" if close else ""
+                self.error(f"--config {path}: {self.prog} has no option --{key}{hint}")
+            defaults[dest] = self._profile_value(path, key, action, value)
+            action.required = False  # given by the profile; the command line may override
+        self.set_defaults(**defaults)
+
+    def _profile_value(self, path: str, key: str, action: argparse.Action, value):
+        where = f"--config {path}: {key} = {value!r}"
+        if action.nargs == 0:  # a flag
+            if not isinstance(value, bool):
+                self.error(f"{where} must be true or false")
+            return value
+        many = action.nargs in ("+", "*") or isinstance(action, argparse._AppendAction)
+        if many != isinstance(value, list):
+            self.error(f"{where} must be {'a list' if many else 'a single value'}")
+        items = value if many else [value]
+        out = []
+        for item in items:
+            if isinstance(item, (dict, list)):
+                self.error(f"{where}: a {type(item).__name__} is not an option's value")
+            try:
+                item = action.type(str(item)) if action.type is not None else str(item)
+            except (TypeError, ValueError, argparse.ArgumentTypeError) as exc:
+                self.error(f"{where} is not a valid value ({exc})")
+            if action.choices is not None and item not in action.choices:
+                choices = ", ".join(map(str, action.choices))
+                self.error(f"{where} is not one of {choices}")
+            out.append(item)
+        return out if many else out[0]
+
+
 def parser_for(doc: str | None) -> argparse.ArgumentParser:
     """The ``argparse`` parser every script starts from: its description (the docstring's first
-    paragraph) and help that states each option's default."""
-    return argparse.ArgumentParser(
-        prog=PROG, description=description(doc), formatter_class=HelpFormatter
-    )
+    paragraph), help that states each option's default, and ``--config`` (:class:`Parser`)."""
+    return Parser(prog=PROG, description=description(doc), formatter_class=HelpFormatter)
 
 
 def add_param_args(parser: argparse.ArgumentParser) -> None:

@@ -377,3 +377,40 @@ def test_the_run_plot_marks_the_catch_and_names_its_lines(tmp_path, monkeypatch)
     assert line.get_xdata()[0] == pytest.approx(metrics["settle_time"])
     assert 10 < np.ptp(line.get_ydata()) < 200
     plt.close(fig)
+
+
+def test_a_toml_profile_gives_a_runs_settings_and_the_command_line_overrides_it(tmp_path):
+    """--config FILE.toml (cli.Parser): the run's settings as the command line would give
+    them; an option on the command line wins; a wrong key or value is one clear error."""
+    profile = tmp_path / "hold.toml"
+    profile.write_text(
+        f'scenario = "hold"\nduration = 2\nseed = 3\nlog = "{tmp_path / "p.csv"}"\n'
+        'no-plot = true\njson = true\nset = ["cart_friction=0.9"]\n'
+    )
+    by_hand = run_script(
+        "scripts/sim.py",
+        *("--scenario", "hold", "--duration", "2", "--seed", "3", "--no-plot", "--json"),
+        *("--set", "cart_friction=0.9", "--log", str(tmp_path / "h.csv")),
+    )
+    by_profile = run_script("scripts/sim.py", "--config", str(profile))
+    assert by_hand.returncode == by_profile.returncode == 0, by_profile.stderr
+    last = [json.loads(r.stdout.strip().splitlines()[-1]) for r in (by_hand, by_profile)]
+    assert last[0] == last[1] and last[1]["duration"] == pytest.approx(2.0)
+    assert (tmp_path / "p.csv").read_text() == (tmp_path / "h.csv").read_text()
+    over = run_script("scripts/sim.py", "--config", str(profile), "--duration", "1")
+    assert json.loads(over.stdout.strip().splitlines()[-1])["duration"] == pytest.approx(1.0)
+    for text, says in (
+        ('scenaro = "hold"', "has no option --scenaro (did you mean scenario?)"),
+        ('duration = "abc"', "duration = 'abc' is not a valid value"),
+        ('scenario = "fly"', "scenario = 'fly' is not one of"),
+        ("no-plot = 1", "no-plot = 1 must be true or false"),
+        ("set = 'cart_friction=1'", "must be a list"),
+        ("duration = [", "not TOML"),
+    ):
+        profile.write_text(text + "\n")
+        r = run_script("scripts/sim.py", "--config", str(profile))
+        assert r.returncode == 2 and says in r.stderr, (text, r.stderr)
+    # a required option (hardware.py --port) may come from the profile
+    profile.write_text('port = "/dev/no-such-port"\n')
+    r = run_script("scripts/hardware.py", "--config", str(profile))
+    assert r.returncode != 0 and "cannot open serial port '/dev/no-such-port'" in r.stderr
