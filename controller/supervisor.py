@@ -43,8 +43,9 @@ class Supervisor:
         params: the run's parameters (gains, limits, rod constants).
         K: LQR gains; designed from ``params`` by default.
         linearisation: (A, B) of the MuJoCo model, for ``lqr_design = mujoco``.
-        amplitude, width: the compensation's amplitude (V) and width (s^2/m^2), floats or one
-            per element of a batch; ``params.dither_amplitude`` and ``dither_width`` by default.
+        amplitude: the compensation's amplitude (V), a float or one per element of a batch;
+            ``params.dither_amplitude`` by default.
+        width: its width (s^2/m^2), likewise; ``params.dither_width`` by default.
     """
 
     def __init__(

@@ -11,6 +11,7 @@ import os
 import re
 import warnings
 from pathlib import Path
+from typing import Any
 
 import serial
 
@@ -82,7 +83,7 @@ class SerialRig(Rig):
 
     def __init__(
         self,
-        port,
+        port: str | Any,
         params: Params,
         baud: int = 115200,
         reply_timeout: float = REPLY_TIMEOUT,

@@ -75,7 +75,8 @@ def run_batch(
     Args:
         params: shared parameters (noise, latency, the controller's other settings); the
             scenario's own settings (its fallback) are applied on top.
-        amplitude, width: the candidates' compensation amplitude (V) and width (s^2/m^2).
+        amplitude: the candidates' compensation amplitude (V).
+        width: the candidates' compensation width (s^2/m^2).
         cases: the conditions; all must be of one scenario.
         duration: s (the scenario's default if None).
         nthread: threads for mujoco.rollout.

@@ -15,6 +15,8 @@ import sys
 import time
 import tty
 from collections.abc import Sequence
+from pathlib import Path
+from typing import TextIO
 
 from controller.params import Params
 from hardware.emulator.faults import HANG_S, FaultPlan
@@ -35,7 +37,11 @@ class Emulator:
     """An :class:`Mcu` served in real time behind a serial port.
 
     Args:
-        params, init, seed, faults, trace: as for :class:`Mcu`.
+        params: as for :class:`Mcu`.
+        init: as for :class:`Mcu`.
+        seed: as for :class:`Mcu`.
+        faults: as for :class:`Mcu`.
+        trace: as for :class:`Mcu`.
         tcp_port: serve a TCP socket on 127.0.0.1 instead of a pty (0 picks a free port).
         out: where the EVENT lines go.
         firmware: an ELF of the rig's firmware to run under simavr (hardware.emulator.avr)
@@ -49,9 +55,9 @@ class Emulator:
         seed: int = 0,
         faults: FaultPlan = FaultPlan(),
         tcp_port: int | None = None,
-        out=sys.stdout,
+        out: TextIO = sys.stdout,
         trace: bool = False,
-        firmware=None,
+        firmware: str | Path | None = None,
     ) -> None:
         self.out = out
         if firmware is None:
