@@ -1,6 +1,6 @@
 """Timing of the 50 Hz hardware loop against the emulator over a pty.
 
-    python scripts/bench_loop.py [--seconds 20]
+    python scripts/bench_loop.py [--seconds 20] [--viewer] [--scope]
 
 Starts scripts/emulate_rig.py (rod near upright), runs the supervisor through SerialRig on
 absolute deadlines, and prints the loop period p50 and its error p50/p99/max, the round-trip
@@ -9,6 +9,7 @@ p50/p99 of a state request, and the overruns.
 
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -57,6 +58,12 @@ def main(argv: list[str] | None = None) -> int:
         action="store_true",
         help="measure the loop at normal priority (as hardware.py --no-realtime)",
     )
+    parser.add_argument(
+        "--scope",
+        action="store_true",
+        help="also measure with the live scope attached and its page open in headless "
+        "Chromium (the page's own load on the machine included)",
+    )
     add_param_args(parser)
     args = parser.parse_args(argv)
     params = params_from_args(args)
@@ -67,6 +74,8 @@ def main(argv: list[str] | None = None) -> int:
     runs = {"no viewer": measure(params, args.seconds)}
     if args.viewer:
         runs["meshcat viewer + shadow"] = measure(params, args.seconds, viewer_observers(params))
+    if args.scope:
+        runs["scope + its page"] = measure_with_scope(params, args.seconds)
     print(
         f"emulator over a pty, {args.seconds:g} s of {params.control_period * 1e3:.0f} ms "
         "periods (ms unless stated):"
@@ -76,6 +85,48 @@ def main(argv: list[str] | None = None) -> int:
     for key in runs[names[0]]:
         print(f"  {key:18s} " + " ".join(f"{runs[n][key]:24.4g}" for n in names))
     return 0
+
+
+#: A headless Chromium that opens the page at argv[1] and keeps it open argv[2] s.
+PAGE = """
+import sys, time, shutil
+from playwright.sync_api import sync_playwright
+with sync_playwright() as p:
+    chromium = shutil.which("chromium") or shutil.which("chromium-browser")
+    b = p.chromium.launch(executable_path=chromium, args=["--headless", "--no-sandbox",
+                                                          "--disable-gpu"])
+    page = b.new_page()
+    page.goto(sys.argv[1])
+    print("open", flush=True)
+    time.sleep(float(sys.argv[2]))
+    b.close()
+"""
+
+
+def _normal_priority() -> None:
+    os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+
+
+def measure_with_scope(params, seconds: float) -> dict:
+    """The loop with the scope's observer, its server and a browser page on it (the browser
+    at normal priority, as a user's would be)."""
+    from twin.scope import start_scope
+
+    scope = start_scope(params)
+    page = subprocess.Popen(
+        [sys.executable, "-c", PAGE, scope.url, str(seconds + 30)],
+        stdout=subprocess.PIPE,
+        text=True,
+        preexec_fn=_normal_priority,
+    )
+    try:
+        if page.stdout.readline().strip() != "open":
+            raise RuntimeError("the scope's page did not open in headless Chromium")
+        return measure(params, seconds, [scope])
+    finally:
+        page.terminate()
+        page.wait(timeout=10)
+        scope.stop()
 
 
 def viewer_observers(params) -> list:

@@ -171,6 +171,29 @@ def add_viewer_args(
     )
 
 
+def add_scope_arg(parser: argparse.ArgumentParser) -> None:
+    """Add ``--scope``: the live scope in the browser (twin/scope.py)."""
+    parser.add_argument(
+        "--scope",
+        action="store_true",
+        help="plot x, theta, u and the mode live in the browser (a Bokeh server on "
+        "127.0.0.1; beside the 3D view with --viewer meshcat; the run is paced to real time)",
+    )
+
+
+def start_scope(params: Params, shadow=None, viewer=None):
+    """The live scope's loop observer (its server runs in its own process, off the loop's
+    path); prints its URL. ``viewer``: the 3D viewer's observer, shown beside it."""
+    from twin.scope import start_scope as start
+
+    try:
+        scope = start(params, shadow_rig=shadow, viewer_url=getattr(viewer, "url", None))
+    except RuntimeError as exc:
+        fail(f"{exc}; run without --scope")
+    print(f"scope: {scope.url}", flush=True)
+    return scope
+
+
 def add_scheduler_arg(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--scheduler",

@@ -30,6 +30,7 @@ from cli import (
     parser_for,
     add_param_args,
     add_policy_arg,
+    add_scope_arg,
     add_viewer_args,
     check_writable,
     fail,
@@ -38,6 +39,7 @@ from cli import (
     policy_from_args,
     print_json,
     run_main,
+    start_scope,
 )
 from controller.loop import RunAborted, run
 from controller.metrics import compute_metrics
@@ -167,6 +169,7 @@ def main(argv: list[str] | None = None) -> int:
         "was still",
     )
     add_viewer_args(parser, what="the measured state live")
+    add_scope_arg(parser)
     parser.add_argument(
         "--shadow",
         action="store_true",
@@ -253,8 +256,11 @@ def _run(args) -> int:
     )
     shadow = start_shadow(params) if args.shadow else None
     observers = [shadow] if shadow else []
-    if args.viewer == "meshcat":
-        observers.append(start_viewer(args, params, shadow))
+    viewer = start_viewer(args, params, shadow) if args.viewer == "meshcat" else None
+    if viewer:
+        observers.append(viewer)
+    if args.scope:  # its server runs in its own process, at normal priority
+        observers.append(start_scope(params, shadow, viewer))
     if not args.no_realtime:  # after the viewer: its processes stay at normal priority
         for text in enter_realtime():
             print(f"warning: {text}", file=sys.stderr, flush=True)

@@ -20,6 +20,7 @@ from cli import (
     parser_for,
     add_param_args,
     add_policy_arg,
+    add_scope_arg,
     add_viewer_args,
     check_writable,
     fail,
@@ -28,6 +29,7 @@ from cli import (
     parse_state,
     policy_from_args,
     print_json,
+    start_scope,
     run_main,
 )
 from controller.loop import RunAborted
@@ -70,6 +72,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--no-plot", action="store_true", help="do not write a plot")
     parser.add_argument("--json", action="store_true", help="last line: metrics as JSON")
     add_viewer_args(parser, what="the run, paced to real time")
+    add_scope_arg(parser)
     parser.add_argument(
         "--speed",
         type=float,
@@ -109,7 +112,9 @@ def _main(args) -> int:
     controller = policy_from_args(args, params)
     log = RunLog(args.log, context=run_context(params, scenario.name, args.seed, loop="twin"))
     viewer = start_viewer(args, params) if args.viewer == "meshcat" else None
-    pacer = RealTimePacer(params.control_period, args.speed) if viewer else None
+    scope = start_scope(params, viewer=viewer) if args.scope else None
+    observers = [o for o in (viewer, scope) if o is not None]
+    pacer = RealTimePacer(params.control_period, args.speed) if observers else None
     try:
         metrics, _ = run_scenario(
             scenario.name,
@@ -118,7 +123,7 @@ def _main(args) -> int:
             duration,
             init,
             log,
-            observers=[viewer] if viewer else [],
+            observers=observers,
             pacer=pacer,
             controller=controller,
         )
@@ -147,8 +152,10 @@ def _main(args) -> int:
         print(f"recording: {path}")
     if args.json:
         print_json(metrics)
-    if viewer and sys.stdin.isatty():
-        input("run finished; press Enter to close the viewer ")
+    if (viewer or scope) and sys.stdin.isatty():
+        input("run finished; press Enter to close the viewer and the scope ")
+    if scope:
+        scope.stop()
     return 0
 
 

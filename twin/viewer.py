@@ -321,4 +321,6 @@ def start_viewer(
     Returns the browser URL and the observer to give the control loop."""
     vis = open_visualizer(zmq_url)
     RigScene(vis, params, shadow=shadow_rig is not None)
-    return vis.url(), ViewerProcess(params, vis.window.zmq_url, shadow_rig=shadow_rig).start()
+    viewer = ViewerProcess(params, vis.window.zmq_url, shadow_rig=shadow_rig).start()
+    viewer.url = vis.url()
+    return viewer.url, viewer
