@@ -10,9 +10,21 @@ recommends the level in the middle of the band that meets both bars: 0.07 <= hun
 
 from __future__ import annotations
 
+from cli import quiet_startup_interrupts
+
+quiet_startup_interrupts("nothing was run")
+
 from tqdm import tqdm
 
-from cli import add_param_args, add_scheduler_arg, parser_for, open_cluster, params_from_args
+from cli import (
+    add_param_args,
+    add_scheduler_arg,
+    fail,
+    normal_interrupts,
+    open_cluster,
+    params_from_args,
+    parser_for,
+)
 from controller.scenarios import HUNTING_BAND as HUNT_BAND
 from controller.scenarios import RELEASE_SETTLED as RELEASE_BAR
 from controller.scenarios import get_scenario
@@ -49,18 +61,46 @@ def main(argv: list[str] | None = None) -> int:
     add_scheduler_arg(parser)
     add_param_args(parser)
     args = parser.parse_args(argv)
+    normal_interrupts()
     params = params_from_args(args)
     jobs = [(params, f, s) for f in args.frictions for s in args.seeds]
     from twin import sweep
 
-    with open_cluster(args.scheduler) as client, tqdm(total=len(jobs), desc="hold+release") as bar:
-        results = sweep.map_jobs(client, _job, jobs, bar.update)
+    finished: dict = {}
+    try:
+        with (
+            open_cluster(args.scheduler) as client,
+            tqdm(total=len(jobs), desc="hold+release") as bar,
+        ):
+            results = sweep.map_jobs(client, _job, jobs, bar.update, finished=finished)
+    except KeyboardInterrupt:
+        done = [finished[k] for k in sorted(finished)]
+        levels = [f for f in args.frictions if sum(r[0] == f for r in done) == len(args.seeds)]
+        if levels:
+            _table(levels, done)
+        kept = f"the table above has the levels whose every seed finished ({len(levels)})"
+        fail(
+            f"interrupted by Ctrl-C after {len(done)} of {len(jobs)} runs; "
+            + (kept if levels else "no friction level had finished"),
+            130,
+        )
+    feasible = _table(args.frictions, results)
+    if not feasible:
+        print("no friction level meets both bars; widen --frictions")
+        return 1
+    best = feasible[len(feasible) // 2]
+    print(f"recommended: --set cart_friction={best:g}  (feasible: {feasible})")
+    return 0
+
+
+def _table(frictions, results) -> list[float]:
+    """Print a row a friction level; return the levels that meet both bars."""
     print(
         f"{'friction N':>10s} {'hunt min':>9s} {'hunt max':>9s} {'hold th':>8s} "
         f"{'release th':>10s}  ok"
     )
     feasible = []
-    for f in args.frictions:
+    for f in frictions:
         rows = [r for r in results if r[0] == f]
         hunt = [r[2] for r in rows]
         hold_th = max(r[3] for r in rows)
@@ -77,12 +117,7 @@ def main(argv: list[str] | None = None) -> int:
             f"{f:10.3f} {min(hunt):9.4f} {max(hunt):9.4f} {hold_th:8.4f} {rel_th:10.4f}  "
             f"{'yes' if ok else 'no'}"
         )
-    if not feasible:
-        print("no friction level meets both bars; widen --frictions")
-        return 1
-    best = feasible[len(feasible) // 2]
-    print(f"recommended: --set cart_friction={best:g}  (feasible: {feasible})")
-    return 0
+    return feasible
 
 
 if __name__ == "__main__":

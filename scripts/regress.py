@@ -13,9 +13,14 @@ the per-seed changes is written too. The paper's bars are checked on every run.
 
 from __future__ import annotations
 
+import sys
 from pathlib import Path
 
-from cli import add_param_args, parser_for, params_from_args
+from cli import quiet_startup_interrupts
+
+quiet_startup_interrupts("nothing was run or written")
+
+from cli import add_param_args, fail, normal_interrupts, parser_for, params_from_args
 from twin import regress
 
 
@@ -56,10 +61,31 @@ def main(argv: list[str] | None = None) -> int:
     )
     add_param_args(parser)
     args = parser.parse_args(argv)
+    normal_interrupts()
     params = params_from_args(args)
     seeds = range(args.seeds)
-    results = regress.evaluate(params, seeds, args.scenarios, args.threads, args.loop)
     baselines = regress.BASELINES_MCU if args.loop == "mcu" else regress.BASELINES
+
+    def said(name: str, seconds: float) -> None:
+        print(f"{name}: {args.seeds} seeds run in {seconds:.1f} s", file=sys.stderr, flush=True)
+
+    results: dict = {}
+    try:
+        regress.evaluate(params, seeds, args.scenarios, args.threads, args.loop, results, said)
+    except KeyboardInterrupt:
+        if results and not args.update:
+            changes, _ = regress.compare(
+                results, regress.load_baselines(baselines), seeds, bars=args.loop == "pc"
+            )
+            print(regress.table(changes))
+        kept = (
+            f"the table above has the scenarios that finished ({', '.join(results)})"
+            if results and not args.update
+            else "no baseline was written"
+            if args.update
+            else "no scenario had finished"
+        )
+        fail(f"interrupted by Ctrl-C; {kept}", 130)
     if args.update:
         if args.scenarios != list(regress.CLOSED_LOOP):
             print("error: --update writes every scenario's baselines: drop --scenarios")

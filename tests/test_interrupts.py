@@ -1,4 +1,5 @@
-"""Ctrl-C in the long scripts (identify.py, tune_dither.py, robustness.py): one line, exit
+"""Ctrl-C in the long scripts (identify.py, tune_dither.py, robustness.py, regress.py,
+calibrate_friction.py): one line, exit
 130, no traceback, and what had finished is kept. Each is interrupted at a moment it reports
 (a line on its output, a file it wrote), not after a guessed delay."""
 
@@ -17,9 +18,12 @@ from tests.common import ROOT
 from twin.scenarios import run_scenario
 
 
-def _interrupt_when(args, ready, folder: Path, timeout: float = 240.0) -> tuple[int, str, str]:
+def _interrupt_when(
+    args, ready, folder: Path, timeout: float = 240.0, watch: str = "stdout"
+) -> tuple[int, str, str]:
     """Start ``python ARGS`` (its output into files in ``folder``); send SIGINT once
-    ``ready(stdout so far)`` is true; return its exit code, stdout and stderr."""
+    ``ready(its stdout so far)`` (or its stderr, ``watch="stderr"``) is true; return its exit
+    code, stdout and stderr."""
     out_path, err_path = folder / "stdout.txt", folder / "stderr.txt"
     with open(out_path, "w") as out, open(err_path, "w") as err:
         proc = subprocess.Popen(
@@ -31,7 +35,8 @@ def _interrupt_when(args, ready, folder: Path, timeout: float = 240.0) -> tuple[
         )
     deadline = time.monotonic() + timeout
     try:
-        while not ready(out_path.read_text()):
+        watched = out_path if watch == "stdout" else err_path
+        while not ready(watched.read_text()):
             assert proc.poll() is None, (out_path.read_text(), err_path.read_text())
             assert time.monotonic() < deadline, out_path.read_text()
             time.sleep(0.05)
@@ -105,3 +110,36 @@ def test_ctrl_c_in_tune_dither_while_scoring_says_nothing_was_written(tmp_path):
     assert "nothing was written" in _one_line(code, err)
     assert "motor" not in err  # a study has no motor to stop
     assert not out.exists() or not list(out.iterdir())
+
+
+def test_ctrl_c_in_regress_prints_the_scenarios_that_finished(tmp_path):
+    code, out, err = _interrupt_when(
+        ["scripts/regress.py", "--scenarios", "hold", "kick", "--plot", str(tmp_path / "r.png")],
+        lambda seen: "hold: 30 seeds run in" in seen,  # its progress line, a scenario each
+        tmp_path,
+        watch="stderr",
+    )
+    assert "the table above has the scenarios that finished (hold)" in _one_line(code, err)
+    rows = [line.split() for line in out.splitlines()]
+    assert any(r[:2] == ["hold", "hunting_amplitude"] for r in rows)
+    assert not any(r[:1] == ["kick"] for r in rows)
+
+
+def test_ctrl_c_in_calibrate_friction_prints_the_levels_that_finished(tmp_path):
+    import re
+
+    levels = ["1.2", "1.3", "1.4", "1.5"]
+    code, out, err = _interrupt_when(
+        ["scripts/calibrate_friction.py", "--frictions", *levels, "--seeds", "0", "1"],
+        lambda seen: re.search(r" [2-5]/8 ", seen) is not None,  # tqdm: the first level done
+        tmp_path,
+        watch="stderr",
+    )
+    line = _one_line(code, err)
+    assert "Traceback" not in err  # nor one from a worker of the pool
+    runs, kept = re.search(
+        r"after (\d+) of 8 runs; .* every seed finished \((\d+)\)", line
+    ).groups()
+    assert int(runs) < 8 and 1 <= int(kept) == int(runs) // 2  # what finished, no more
+    rows = [row.split()[0] for row in out.splitlines()[1:]]
+    assert rows == [f"{float(f):.3f}" for f in levels[: int(kept)]]

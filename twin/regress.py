@@ -17,6 +17,8 @@ The paper's bars (controller.scenarios.paper_failures) stay absolute checks of e
 
 from __future__ import annotations
 
+import time
+
 import json
 import math
 from collections.abc import Iterable
@@ -63,28 +65,34 @@ def evaluate(
     scenarios: Iterable[str] = CLOSED_LOOP,
     nthread: int = 2,
     loop: str = "pc",
+    out: dict | None = None,
+    progress=None,
 ) -> dict[str, dict[str, list]]:
     """Each scenario's metrics over ``seeds``: ``{scenario: {metric: [value a seed]}}`` (the
     twin with ``params``, its friction and controller included, one batch a scenario). With
     ``loop = "mcu"`` the MCU's integer law closes the loop instead, a run a seed at its tick
-    (twin/mcu_loop.py; the same starts, seeds and disturbances)."""
+    (twin/mcu_loop.py; the same starts, seeds and disturbances). Each scenario's results go
+    into ``out`` as it finishes (a caller interrupted by Ctrl-C keeps them), and
+    ``progress(scenario, seconds)`` is called then."""
     seeds = list(seeds)
-    out = {}
-    if loop == "mcu":
-        from twin.mcu_loop import run_scenario
-
-        for name in scenarios:
-            runs = [run_scenario(name, params, seed) for seed in seeds]
-            out[name] = {metric: [_plain(m[metric]) for m in runs] for metric in THRESHOLDS}
-        return out
-    if loop != "pc":
+    out = {} if out is None else out
+    if loop not in ("pc", "mcu"):
         raise ValueError(f"loop = {loop!r}; give 'pc' or 'mcu'")
     for name in scenarios:
-        cases = [Case(name, params.cart_friction, seed) for seed in seeds]
-        m = run_batch(
-            params, [params.dither_amplitude], [params.dither_width], cases, None, nthread
-        )
-        out[name] = {metric: [_plain(v) for v in m[metric][0]] for metric in THRESHOLDS}
+        t0 = time.perf_counter()
+        if loop == "mcu":
+            from twin.mcu_loop import run_scenario
+
+            runs = [run_scenario(name, params, seed) for seed in seeds]
+            out[name] = {metric: [_plain(m[metric]) for m in runs] for metric in THRESHOLDS}
+        else:
+            cases = [Case(name, params.cart_friction, seed) for seed in seeds]
+            m = run_batch(
+                params, [params.dither_amplitude], [params.dither_width], cases, None, nthread
+            )
+            out[name] = {metric: [_plain(v) for v in m[metric][0]] for metric in THRESHOLDS}
+        if progress is not None:
+            progress(name, time.perf_counter() - t0)
     return out
 
 

@@ -128,24 +128,43 @@ def run_chunks(
     return client.gather(futures)
 
 
+def _ignore_interrupts() -> None:
+    """A local pool's worker leaves Ctrl-C to its parent (no traceback a worker)."""
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
 def map_jobs(
     client,
     fn: Callable[[Any], Any],
     jobs: Sequence[Any],
     progress: Callable[[int], None] | None = None,
     processes: int = 2,
+    finished: dict | None = None,
 ) -> list:
     """``fn(job)`` for every job, in job order: one task each on the cluster, or on a pool of
-    ``processes`` local processes without a client (for sweeps of whole single runs)."""
+    ``processes`` local processes without a client (for sweeps of whole single runs).
+    ``finished`` (a dict) receives each job's index and result as it finishes, so that a
+    caller interrupted by Ctrl-C (KeyboardInterrupt, raised here in the caller's process
+    only) still has them."""
+    finished = {} if finished is None else finished
     if client is None:
         from concurrent.futures import ProcessPoolExecutor
 
-        with ProcessPoolExecutor(processes) as pool:
-            out = []
-            for result in pool.map(fn, jobs):
-                out.append(result)
+        pool = ProcessPoolExecutor(processes, initializer=_ignore_interrupts)
+        try:
+            for k, result in enumerate(pool.map(fn, jobs)):
+                finished[k] = result
                 if progress is not None:
                     progress(1)
-            return out
-    done = None if progress is None else (lambda k, _: progress(1))
+        finally:
+            pool.shutdown(wait=True, cancel_futures=True)
+        return [finished[k] for k in range(len(jobs))]
+
+    def done(k, result):
+        finished[k] = result
+        if progress is not None:
+            progress(1)
+
     return run_chunks(client, fn, jobs, done)
