@@ -217,7 +217,8 @@ def _styled(vis: meshcat.Visualizer) -> meshcat.Visualizer:
     vis["/Background"].set_property("bottom_color", [0.80, 0.84, 0.90])
     vis["/Axes"].set_property("visible", False)
     vis["/Cameras/default"].set_transform(tf.translation_matrix([0, 0, 0.35]))
-    vis["/Cameras/default/rotated/<object>"].set_property("position", [0.0, 0.25, 1.35])
+    # the 0.97 m rail fills about three quarters of the frame (at 1.35 m it was half)
+    vis["/Cameras/default/rotated/<object>"].set_property("position", [0.0, 0.2, 1.05])
     return vis
 
 
