@@ -37,7 +37,9 @@ def main(argv: list[str] | None = None) -> int:
     from twin.gym_env import RigEnv
     from twin.vector_env import RigVectorEnv
 
-    limit = args.steps * 0.02 + 1.0  # no episode ends inside a round
+    from controller.params import Params
+
+    limit = args.steps * Params().control_period + 1.0  # no episode ends inside a round
     vector = RigVectorEnv(args.envs, "swingup", time_limit=limit)
     sync = gymnasium.vector.SyncVectorEnv(
         [lambda: RigEnv("swingup", time_limit=limit) for _ in range(args.envs)]

@@ -21,6 +21,8 @@ from cli import add_param_args, check_writable, parser_for, fail, params_from_ar
 from controller.runlog import read_log
 from twin.compare import (
     HORIZONS,
+    THETA_GATE,
+    X_GATE,
     compare,
     excitation_warning,
     gate_failures,
@@ -38,16 +40,16 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--gate-x",
         type=float,
-        default=0.004,
+        default=X_GATE,
         metavar="M",
-        help="largest RMS error of x predicted 0.5 s ahead (default 0.004 m)",
+        help="largest RMS error of x predicted 0.5 s ahead, m",
     )
     parser.add_argument(
         "--gate-theta",
         type=float,
-        default=0.02,
+        default=THETA_GATE,
         metavar="RAD",
-        help="largest RMS error of theta predicted 0.1 s ahead (default 0.02)",
+        help="largest RMS error of theta predicted 0.1 s ahead, rad",
     )
     add_param_args(parser)
     args = parser.parse_args(argv)

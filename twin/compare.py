@@ -33,6 +33,10 @@ OPEN_LOOP_MODES = frozenset({CHIRP, PULSES, RAMP, BRAKE, OFF})
 
 #: The horizons (s) of the k-step prediction errors.
 HORIZONS = (0.1, 0.5, 1.0)
+#: The drift gate's defaults: the largest RMS error of x predicted 0.5 s ahead (m), and of
+#: theta 0.1 s ahead (rad). compare.py gates a log with them, and the shadow twin warns past
+#: the first (twin/shadow.py).
+X_GATE, THETA_GATE = 0.004, 0.02
 
 
 @dataclass(frozen=True)

@@ -18,6 +18,7 @@ import numpy as np
 
 from controller.params import Params
 from controller.runlog import Row, RunLog
+from twin.compare import X_GATE
 from twin.simrig import SimRig
 
 
@@ -36,7 +37,7 @@ class ShadowTwin:
         self,
         params: Params,
         horizon: float = 0.5,
-        x_gate: float = 0.004,
+        x_gate: float = X_GATE,
         window: int = 10,
         warn: Callable[[str], None] = _warn,
     ) -> None:
