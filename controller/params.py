@@ -293,6 +293,24 @@ class Params:
         "voltage_limit",
         lo_open=True,
     )
+    pulse_low: float = _p(
+        1.5,
+        "V",
+        "assumption: the `pulses` excitation's weakest pulse (each is drawn between "
+        "pulse_low and pulse_high, capped at excitation_voltage); about where the cart starts "
+        "to move",
+        0.0,
+        "voltage_limit",
+        lo_open=True,
+    )
+    pulse_high: float = _p(
+        4.0,
+        "V",
+        "assumption: the `pulses` excitation's strongest pulse (capped at excitation_voltage)",
+        0.0,
+        "voltage_limit",
+        lo_open=True,
+    )
     fallback: str = _p(
         "swingup",
         "-",
@@ -372,6 +390,11 @@ class Params:
             raise ParamError(
                 f"cart_length = {self.cart_length:g} m must be shorter than "
                 f"rail_length = {self.rail_length:g} m"
+            )
+        if self.pulse_low > self.pulse_high:
+            raise ParamError(
+                f"pulse_low = {self.pulse_low:g} V is above pulse_high = {self.pulse_high:g} V; "
+                "the pulses are drawn between them"
             )
         if 2 * self.brake_zone >= self.travel:
             raise ParamError(

@@ -141,8 +141,8 @@ def build_controller(
             peak=min(params.ramp_peak, params.excitation_voltage), duration=duration
         ),
         "pulses": lambda: Pulses(
-            lo=min(1.5, params.excitation_voltage),
-            hi=min(4.0, params.excitation_voltage),
+            lo=min(params.pulse_low, params.excitation_voltage),
+            hi=min(params.pulse_high, params.excitation_voltage),
             duration=duration,
             seed=seed,
         ),

@@ -90,3 +90,24 @@ def test_the_ramp_breaks_the_cart_away_at_the_static_friction(peak, breaks):
     if breaks:
         static = (p.cart_friction + p.stribeck_friction) / p.motor_gain
         assert a["u"][moved[0]] == pytest.approx(static, abs=0.15)
+
+
+def test_the_pulses_scenario_draws_its_pulses_between_pulse_low_and_pulse_high():
+    """controller/params.py's pulse_low and pulse_high (they were literals in
+    controller/scenarios.py), capped at excitation_voltage; a low above the high is refused."""
+    from controller.params import ParamError
+    from controller.scenarios import build_controller, get_scenario
+
+    def programme(params, seed=0):  # the Pulses inside the shield and the wait for rest
+        law = build_controller(get_scenario("pulses"), params, seed=seed)
+        while not hasattr(law, "edges"):
+            law = law.inner
+        return law
+
+    p = Params().replace(pulse_low=0.5, pulse_high=1.0)
+    pulses = programme(p, seed=3).edges[0::2]
+    assert pulses and all(0.5 <= abs(v) <= 1.0 for _, v in pulses)
+    capped = Params().replace(pulse_high=10.0, excitation_voltage=3.0)
+    assert max(abs(v) for _, v in programme(capped).edges) <= 3.0
+    with pytest.raises(ParamError, match="pulse_low = 2 V is above pulse_high = 1 V"):
+        Params(pulse_low=2.0, pulse_high=1.0)

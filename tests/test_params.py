@@ -76,7 +76,13 @@ def test_a_bound_that_names_a_parameter_follows_it():
         ParamError, match=r"excitation_voltage = 30.0 V is out of range.*voltage_limit = 24"
     ):
         Params(excitation_voltage=30.0)
-    for name in ("drive_deadband", "dither_amplitude", "centred_friction_ff", "ramp_peak"):
+    for name in (
+        "drive_deadband",
+        "dither_amplitude",
+        "centred_friction_ff",
+        "ramp_peak",
+        "pulse_high",
+    ):
         with pytest.raises(ParamError, match=name):
             Params(voltage_limit=12.0, **{name: 13.0})
         assert getattr(Params(voltage_limit=36.0, **{name: 13.0}), name) == 13.0
