@@ -146,23 +146,26 @@ def act(
     try:
         u = rig.write(u_cmd)
     finally:
-        truth = reading.truth or NO_TRUTH
+        x, x_dot, theta, theta_dot = reading.truth or NO_TRUTH
         row = Row(
-            obs.t,
-            *truth,
-            obs.x,
-            obs.theta,
-            obs.x_dot,
-            obs.theta_dot,
-            u_cmd,
-            u,
-            mode,
-            reading.x_counts,
-            reading.theta_counts,
-            reading.t_us,
-            reading.flags,
-            k,
-            tuple(reading.extra.values()),
+            t=obs.t,
+            x=x,
+            x_dot=x_dot,
+            theta=theta,
+            theta_dot=theta_dot,
+            x_meas=obs.x,
+            theta_meas=obs.theta,
+            x_dot_est=obs.x_dot,
+            theta_dot_est=obs.theta_dot,
+            u_cmd=u_cmd,
+            u=u,
+            mode=mode,
+            x_counts=reading.x_counts,
+            theta_counts=reading.theta_counts,
+            mcu_time_us=reading.t_us,
+            flags=reading.flags,
+            period=k,
+            extra=tuple(reading.extra.values()),
         )
         if log is not None:
             log.append(row, tuple(reading.extra))
