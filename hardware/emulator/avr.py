@@ -230,12 +230,13 @@ class AvrMcu(Mcu):
     def __init__(
         self,
         params: Params,
-        elf: str | Path = DEFAULT_ELF,
         init: Sequence[float] = HANGING_AT_REST,
         seed: int = 0,
         faults: FaultPlan = FaultPlan(),
         trace: bool = False,
         on_event: Callable[[float, str], None] = lambda t, text: None,
+        *,
+        elf: str | Path = DEFAULT_ELF,
     ) -> None:
         if faults.latch is not None:
             raise ValueError(

@@ -65,7 +65,7 @@ class Emulator:
         else:
             from hardware.emulator.avr import AvrMcu
 
-            self.mcu = AvrMcu(params, firmware, init, seed, faults, trace, self._event)
+            self.mcu = AvrMcu(params, init, seed, faults, trace, self._event, elf=firmware)
         self._tcp_port = tcp_port
         self._t0 = 0.0
         self._fd: int | None = None
