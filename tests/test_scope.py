@@ -93,7 +93,9 @@ def _check_against_the_log(readings, log_path, params: Params) -> list[float]:
             assert got["period"][j] == log["period"][k]
         if got["period"][-1] < log["period"][-1]:  # the run still going: its lag
             lags.append(got["now"] - got["wall"][-1])
-        assert f"t = {t[-1]:.2f} s" in got["readout"]
+        # the readout names one of the last rows (it and the rows reach the page apart)
+        shown = float(got["readout"].split("t = ")[1].split(" s")[0])
+        assert any(abs(shown - tk) < 0.006 for tk in t[-10:]), (shown, t[-3:])
     return lags
 
 

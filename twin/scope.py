@@ -25,12 +25,16 @@ import math
 import multiprocessing
 import socket
 import time
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from controller.modes import MODES, OFF
 from controller.params import Params
 from controller.runlog import Row
+
+if TYPE_CHECKING:
+    from twin.shadow import ShadowTwin
 
 #: The columns of a scope row, in the ring's order.
 COLUMNS = ("t", "x", "theta", "u", "mode", "shadow_x", "shadow_theta", "wall", "period")
@@ -66,7 +70,7 @@ class ScopeProcess:
         params: Params,
         history: float = 5.0,
         refresh: float = 0.1,
-        shadow_rig=None,
+        shadow_rig: ShadowTwin | None = None,
         viewer_url: str | None = None,
         port: int | None = None,
     ) -> None:
@@ -236,7 +240,9 @@ def _serve(params, port, rows, refresh, shadow, viewer_url, ring, count, ready, 
     server.io_loop.start()
 
 
-def start_scope(params: Params, shadow_rig=None, viewer_url: str | None = None) -> ScopeProcess:
+def start_scope(
+    params: Params, shadow_rig: ShadowTwin | None = None, viewer_url: str | None = None
+) -> ScopeProcess:
     """Start the scope's server on 127.0.0.1 (a free port); the observer to give the control
     loop, whose ``url`` to open."""
     return ScopeProcess(params, shadow_rig=shadow_rig, viewer_url=viewer_url).start()
