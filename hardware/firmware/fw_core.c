@@ -256,81 +256,120 @@ static void select_loop(fw_state *s, uint8_t loop, uint16_t ident, uint32_t now_
     s->last_command_us = now_us;
 }
 
+/* The payload length (bytes) of each message type, as PROTOCOL.md gives it; -1 for a byte
+   that names no message. */
+static int8_t payload_length(uint8_t type)
+{
+    switch (type) {
+    case MSG_STATE_REQUEST:
+    case MSG_ARM:
+    case MSG_DISARM:
+    case MSG_VERSION_REQUEST:
+    case MSG_LOOP_REPORT_REQUEST:
+        return 0;
+    case MSG_MOTOR_COMMAND:
+        return 2;                 /* int16 duty */
+    case MSG_LOOP_SELECT:
+        return 3;                 /* uint8 loop, uint16 law identity */
+    case MSG_STATE_REPLY:
+        return 14;
+    case MSG_ACK:
+    case MSG_VERSION_REPLY:
+        return 4;
+    case MSG_LOOP_REPORT:
+        return 12;
+    default:
+        return -1;
+    }
+}
+
+static uint8_t state_reply(fw_state *s, uint8_t seq, uint8_t *out)
+{
+    int32_t x, theta;
+    uint32_t t;
+    uint8_t p[14];
+    s->sample(&x, &theta, &t);
+    put_u32(p, (uint32_t)x);
+    put_u32(p + 4, (uint32_t)theta);
+    put_u32(p + 8, t);
+    p[12] = fw_status(s);
+    p[13] = s->faults;
+    return frame(MSG_STATE_REPLY, seq, p, 14, out);
+}
+
+static uint8_t loop_report(fw_state *s, uint8_t seq, uint8_t *out)
+{
+    uint8_t p[12];
+    p[0] = (uint8_t)s->rep_ticks; p[1] = (uint8_t)(s->rep_ticks >> 8);
+    p[2] = (uint8_t)s->rep_low; p[3] = (uint8_t)((uint16_t)s->rep_low >> 8);
+    p[4] = (uint8_t)s->rep_high; p[5] = (uint8_t)((uint16_t)s->rep_high >> 8);
+    put_u32(p + 6, (uint32_t)s->rep_sum);
+    p[10] = (uint8_t)s->rep_law; p[11] = (uint8_t)(s->rep_law >> 8);
+    s->rep_ticks = s->rep_law = 0;
+    s->rep_low = s->rep_high = 0;
+    s->rep_sum = 0;
+    return frame(MSG_LOOP_REPORT, seq, p, 12, out);
+}
+
+static uint8_t motor_command(fw_state *s, const uint8_t *body, uint8_t seq, uint32_t now_us,
+                             uint8_t *out)
+{
+    int16_t duty = (int16_t)(body[3] | (body[4] << 8));
+    if (duty > s->pwm_levels || duty < -s->pwm_levels) {
+        bad_frame(s, now_us);         /* out of range: rejected, not clipped */
+        return 0;
+    }
+    if (s->armed && s->loop == LOOP_PC) {
+        s->duty = duty;
+        s->last_command_us = now_us;
+    } else if (s->armed && s->phase == PHASE_LINKED) {
+        s->pc_duty = duty;           /* the MCU applies it where its law is off */
+        if (s->law_mode == FW_MODE_OFF)
+            s->duty = duty;
+    }
+    return ack(s, seq, out);
+}
+
 static uint8_t handle(fw_state *s, const uint8_t *body, uint8_t n, uint32_t now_us,
                       uint8_t *out)
 {
-    static const int8_t payload_len[8] = {-1, 0, 2, 0, 0, 0, 3, 0};
-    static const int8_t reply_len[4] = {14, 4, 4, 12};   /* STATE_REPLY .. LOOP_REPORT */
     uint8_t type = body[1], seq = body[2], plen = (uint8_t)(n - 3);
-    if (type >= MSG_STATE_REPLY && type <= MSG_LOOP_REPORT) {
-        if (reply_len[type - MSG_STATE_REPLY] != plen)
-            bad_frame(s, now_us); /* F4 before M3: a reply type of the wrong length */
-        return 0;                /* a valid reply type sent to the MCU: ignored (M3) */
-    }
-    if (type < 1 || type > MSG_LOOP_REPORT_REQUEST || payload_len[type] != plen) {
-        bad_frame(s, now_us);
+    int8_t want = payload_length(type);
+    if (want < 0 || want != plen) {
+        bad_frame(s, now_us);    /* F4: an unknown type, or a known one of the wrong length */
         return 0;
     }
-    if (type == MSG_MOTOR_COMMAND) {
-        int16_t duty = (int16_t)(body[3] | (body[4] << 8));
-        if (duty > s->pwm_levels || duty < -s->pwm_levels) {
-            bad_frame(s, now_us);         /* out of range: rejected, not clipped */
-            return 0;
-        }
-        if (s->armed && s->loop == LOOP_PC) {
-            s->duty = duty;
-            s->last_command_us = now_us;
-        } else if (s->armed && s->phase == PHASE_LINKED) {
-            s->pc_duty = duty;           /* the MCU applies it where its law is off */
-            if (s->law_mode == FW_MODE_OFF)
-                s->duty = duty;
-        }
-        return ack(s, seq, out);
-    }
-    if (type == MSG_LOOP_SELECT) {
-        uint8_t loop = body[3];
-        uint16_t ident = (uint16_t)(body[4] | (body[5] << 8));
-        if (loop > LOOP_MCU) {
+    switch (type) {
+    case MSG_STATE_REPLY:
+    case MSG_ACK:
+    case MSG_VERSION_REPLY:
+    case MSG_LOOP_REPORT:
+        return 0;                /* a valid reply type sent to the MCU: ignored (M3) */
+    case MSG_MOTOR_COMMAND:
+        return motor_command(s, body, seq, now_us, out);
+    case MSG_LOOP_SELECT:
+        if (body[3] > LOOP_MCU) {
             bad_frame(s, now_us);         /* rejected, as a duty out of range */
             return 0;
         }
-        select_loop(s, loop, ident, now_us);
+        select_loop(s, body[3], (uint16_t)(body[4] | (body[5] << 8)), now_us);
         return ack(s, seq, out);
-    }
-    if (type == MSG_STATE_REQUEST) {
-        int32_t x, theta;
-        uint32_t t;
-        uint8_t p[14];
-        s->sample(&x, &theta, &t);
-        put_u32(p, (uint32_t)x);
-        put_u32(p + 4, (uint32_t)theta);
-        put_u32(p + 8, t);
-        p[12] = fw_status(s);
-        p[13] = s->faults;
-        return frame(MSG_STATE_REPLY, seq, p, 14, out);
-    }
-    if (type == MSG_LOOP_REPORT_REQUEST) {
-        uint8_t p[12];
-        p[0] = (uint8_t)s->rep_ticks; p[1] = (uint8_t)(s->rep_ticks >> 8);
-        p[2] = (uint8_t)s->rep_low; p[3] = (uint8_t)((uint16_t)s->rep_low >> 8);
-        p[4] = (uint8_t)s->rep_high; p[5] = (uint8_t)((uint16_t)s->rep_high >> 8);
-        put_u32(p + 6, (uint32_t)s->rep_sum);
-        p[10] = (uint8_t)s->rep_law; p[11] = (uint8_t)(s->rep_law >> 8);
-        s->rep_ticks = s->rep_law = 0;
-        s->rep_low = s->rep_high = 0;
-        s->rep_sum = 0;
-        return frame(MSG_LOOP_REPORT, seq, p, 12, out);
-    }
-    if (type == MSG_VERSION_REQUEST) {
+    case MSG_STATE_REQUEST:
+        return state_reply(s, seq, out);
+    case MSG_LOOP_REPORT_REQUEST:
+        return loop_report(s, seq, out);
+    case MSG_VERSION_REQUEST: {
         uint8_t p[4] = {FW_PROTOCOL_MAJOR, FW_PROTOCOL_MINOR, (uint8_t)s->pwm_levels,
                         (uint8_t)(s->pwm_levels >> 8)};
         return frame(MSG_VERSION_REPLY, seq, p, 4, out);
     }
-    if (type == MSG_ARM)
+    case MSG_ARM:
         arm(s, now_us);
-    else
-        disarm(s);               /* DISARM: faults stay latched */
-    return ack(s, seq, out);
+        return ack(s, seq, out);
+    default:                     /* MSG_DISARM: faults stay latched */
+        disarm(s);
+        return ack(s, seq, out);
+    }
 }
 
 static uint8_t end_of_frame(fw_state *s, uint32_t now_us, uint8_t *out)
