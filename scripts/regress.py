@@ -73,19 +73,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         regress.evaluate(params, seeds, args.scenarios, args.threads, args.loop, results, said)
     except KeyboardInterrupt:
-        if results and not args.update:
-            changes, _ = regress.compare(
-                results, regress.load_baselines(baselines), seeds, bars=args.loop == "pc"
-            )
-            print(regress.table(changes))
-        kept = (
-            f"the table above has the scenarios that finished ({', '.join(results)})"
-            if results and not args.update
-            else "no baseline was written"
-            if args.update
-            else "no scenario had finished"
-        )
-        fail(f"interrupted by Ctrl-C; {kept}", 130)
+        _interrupted(results, args, baselines, seeds)
     if args.update:
         if args.scenarios != list(regress.CLOSED_LOOP):
             print("error: --update writes every scenario's baselines: drop --scenarios")
@@ -116,6 +104,23 @@ def main(argv: list[str] | None = None) -> int:
         return 1
     print("no regressions")
     return 0
+
+
+def _interrupted(results: dict, args, baselines: Path, seeds) -> None:
+    """Ctrl-C: the table of the scenarios that finished (none is written as a baseline), then
+    one line, exit 130."""
+    if args.update:
+        fail("interrupted by Ctrl-C; no baseline was written", 130)
+    if not results:
+        fail("interrupted by Ctrl-C; no scenario had finished", 130)
+    base = regress.load_baselines(baselines)
+    changes, _ = regress.compare(results, base, seeds, bars=args.loop == "pc")
+    print(regress.table(changes))
+    fail(
+        f"interrupted by Ctrl-C; the table above has the scenarios that finished "
+        f"({', '.join(results)})",
+        130,
+    )
 
 
 if __name__ == "__main__":

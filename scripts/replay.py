@@ -72,24 +72,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"recording: {export_html(log, params, args.record)}")
         return 0
     if args.viewer == "none":
-        from controller.metrics import compute_metrics
-
         print(f"{len(log['t'])} rows of {args.log} read; nothing shown (--viewer none)")
-        context = log.context
-        if context:
-            print(
-                f"run: {context.get('scenario')}, seed {context.get('seed')}, commit "
-                f"{context.get('commit')}"
-                + (
-                    f", firmware v{context['firmware_version']}"
-                    if context.get("firmware_version")
-                    else ""
-                )
-            )
-        metrics = compute_metrics(log, params)
-        print(format_table(metrics))
-        if args.json:
-            print_json(metrics)
+        _print_metrics(log, params, args.json)
         return 0
     try:
         vis = open_visualizer(args.zmq_url)
@@ -109,6 +93,23 @@ def main(argv: list[str] | None = None) -> int:
         return 130
     print(f"replayed {len(log['t'])} rows of {args.log}")
     return 0
+
+
+def _print_metrics(log, params, as_json: bool) -> None:
+    """The run the log's context names, and the log's metrics (controller/metrics.py)."""
+    from controller.metrics import compute_metrics
+
+    context = log.context
+    if context:
+        firmware = context.get("firmware_version")
+        print(
+            f"run: {context.get('scenario')}, seed {context.get('seed')}, commit "
+            f"{context.get('commit')}" + (f", firmware v{firmware}" if firmware else "")
+        )
+    metrics = compute_metrics(log, params)
+    print(format_table(metrics))
+    if as_json:
+        print_json(metrics)
 
 
 if __name__ == "__main__":

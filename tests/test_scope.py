@@ -35,29 +35,35 @@ READ = """() => {
 def _watch(cmd: list[str], seconds: float) -> tuple[subprocess.CompletedProcess, list, list]:
     """Run ``cmd`` (a script that prints ``scope: URL``); read the page every 0.3 s while the
     run goes on. Returns the finished process, the page's readings and its listening
-    addresses."""
+    addresses. The browser starts first, so that a slow start on a busy machine does not
+    eat the run."""
     from playwright.sync_api import sync_playwright
 
-    proc = subprocess.Popen(
-        cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
-    )
-    url, seen = None, []
-    deadline = time.monotonic() + 120
-    while url is None and time.monotonic() < deadline:
-        line = proc.stdout.readline()
-        if not line:
-            break
-        seen.append(line)
-        if line.startswith("scope: "):
-            url = line.split()[1]
-    assert url is not None, "".join(seen) + proc.stderr.read()
-    addresses = listening(proc.pid)
-    readings = []
+    readings, seen = [], []
     with sync_playwright() as p:
         browser = p.chromium.launch(executable_path=CHROMIUM, args=FLAGS)
         try:
             page = browser.new_page(viewport={"width": 1400, "height": 900})
+            proc = subprocess.Popen(
+                cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+            )
+            url = None
+            while url is None:
+                line = proc.stdout.readline()
+                if not line:
+                    break
+                seen.append(line)
+                if line.startswith("scope: "):
+                    url = line.split()[1]
+            assert url is not None, "".join(seen) + proc.stderr.read()
+            addresses = listening(proc.pid)
             page.goto(url)
+            # Bokeh builds the page's document once its script has run: wait for it
+            page.wait_for_function(
+                "() => window.Bokeh && Bokeh.documents.length > 0 && "
+                "Bokeh.documents[0].get_model_by_name('scope') !== null",
+                timeout=60_000,
+            )
             end = time.monotonic() + seconds
             while time.monotonic() < end and proc.poll() is None:
                 time.sleep(0.3)

@@ -144,6 +144,86 @@ def _rows_since(ring, count, seen: int) -> tuple[dict[str, list], int]:
     return {c: picked[:, i].tolist() for i, c in enumerate(COLUMNS)}, now
 
 
+#: The scope's panels: (name, title, its lines as (column, colour, legend)).
+PANELS = (
+    ("x", "x [m]", (("x", "royalblue", "measured"), ("shadow_x", "crimson", "shadow"))),
+    (
+        "theta",
+        "θ [rad] (0 upright)",
+        (("theta", "green", "measured"), ("shadow_theta", "crimson", "shadow")),
+    ),
+    ("u", "u [V]", (("u", "darkorange", "applied"),)),
+    ("mode", "mode", (("mode", "black", "mode"),)),
+)
+
+
+def _figures(source, params: Params, shadow: bool) -> list:
+    """The four panels of :data:`PANELS` on one time axis, with the rail, the switch angle,
+    the voltage limit and the modes as their ranges and marks."""
+    from bokeh.models import Range1d, Span
+    from bokeh.plotting import figure
+
+    figs = []
+    for name, title, lines in PANELS:
+        kwargs = {"x_range": figs[0].x_range} if figs else {}
+        fig = figure(height=160, width=720, title=title, name=f"scope_{name}", **kwargs)
+        for col, colour, legend in lines:
+            if shadow or not col.startswith("shadow"):
+                fig.line("t", col, source=source, color=colour, legend_label=legend)
+        fig.legend.location = "top_left"
+        fig.legend.label_text_font_size = "8pt"
+        figs.append(fig)
+    figs[0].y_range = Range1d(-params.x_limit * 1.05, params.x_limit * 1.05)
+    for s in (-1, 1):
+        figs[1].add_layout(
+            Span(location=s * params.switch_angle, dimension="width", line_dash="dotted")
+        )
+    figs[2].y_range = Range1d(-params.voltage_limit * 1.05, params.voltage_limit * 1.05)
+    figs[3].y_range = Range1d(-0.5, len(MODES) - 0.5)
+    figs[3].yaxis.ticker = list(range(len(MODES)))
+    figs[3].yaxis.major_label_overrides = {i: m for i, m in enumerate(MODES)}
+    figs[-1].xaxis.axis_label = "t [s]"
+    return figs
+
+
+def _readout(new: dict[str, list]) -> str:
+    """The readout's text for the newest of ``new``'s rows."""
+    mode = MODES[int(new["mode"][-1])]
+    return (
+        f"t = {new['t'][-1]:.2f} s &nbsp; mode {mode} &nbsp; u = {new['u'][-1]:+.2f} V "
+        f"&nbsp; x = {new['x'][-1]:+.3f} m &nbsp; θ = {new['theta'][-1]:+.3f} rad"
+    )
+
+
+def _page(params, rows, refresh, shadow, viewer_url, ring, count):
+    """The Bokeh document handler of one page: the readout, the panels, the 3D view beside
+    them where one runs, and the periodic update that streams the ring's new rows."""
+    from bokeh.layouts import column, row
+    from bokeh.models import ColumnDataSource, Div
+
+    def document(doc) -> None:
+        source = ColumnDataSource({c: [] for c in COLUMNS}, name="scope")
+        readout = Div(text="waiting for the run", name="readout", width=600)
+        scope = column(readout, *_figures(source, params, shadow))
+        if viewer_url:
+            frame = f'<iframe src="{viewer_url}" width="640" height="720" style="border:0">'
+            doc.add_root(row(scope, Div(text=frame + "</iframe>", name="viewer")))
+        else:
+            doc.add_root(scope)
+        doc.title = "cartpole-twin scope"
+        state = {"seen": max(0, count.value - rows)}
+
+        def update() -> None:
+            new, state["seen"] = _rows_since(ring, count, state["seen"])
+            if new["t"]:
+                source.stream(new, rollover=rows)
+                readout.text = _readout(new)
+
+        doc.add_periodic_callback(update, max(1, round(refresh * 1000)))
+
+    return document
+
+
 def _serve(params, port, rows, refresh, shadow, viewer_url, ring, count, ready, stop) -> None:
     """The child process: the Bokeh server on 127.0.0.1:``port`` until told to stop, at
     normal priority whatever its parent's (a real-time loop's child inherits SCHED_FIFO)."""
@@ -155,87 +235,19 @@ def _serve(params, port, rows, refresh, shadow, viewer_url, ring, count, ready, 
         pass
     from bokeh.application import Application
     from bokeh.application.handlers.function import FunctionHandler
-    from bokeh.layouts import column, row
-    from bokeh.models import ColumnDataSource, Div, Range1d, Span
-    from bokeh.plotting import figure
     from bokeh.server.server import Server
+    from tornado.ioloop import PeriodicCallback
 
-    def document(doc) -> None:
-        source = ColumnDataSource({c: [] for c in COLUMNS}, name="scope")
-        readout = Div(text="waiting for the run", name="readout", width=600)
-        figs = []
-        for name, label, lines in (
-            ("x", "x [m]", (("x", "royalblue", "measured"), ("shadow_x", "crimson", "shadow"))),
-            (
-                "theta",
-                "θ [rad] (0 upright)",
-                (("theta", "green", "measured"), ("shadow_theta", "crimson", "shadow")),
-            ),
-            ("u", "u [V]", (("u", "darkorange", "applied"),)),
-            ("mode", "mode", (("mode", "black", "mode"),)),
-        ):
-            kwargs = {"x_range": figs[0].x_range} if figs else {}
-            fig = figure(height=160, width=720, title=label, name=f"scope_{name}", **kwargs)
-            for col, colour, legend in lines:
-                if col.startswith("shadow") and not shadow:
-                    continue
-                fig.line("t", col, source=source, color=colour, legend_label=legend)
-            fig.legend.location = "top_left"
-            fig.legend.label_text_font_size = "8pt"
-            figs.append(fig)
-        figs[0].y_range = Range1d(-params.x_limit * 1.05, params.x_limit * 1.05)
-        for s in (-1, 1):
-            figs[1].add_layout(
-                Span(location=s * params.switch_angle, dimension="width", line_dash="dotted")
-            )
-        figs[2].y_range = Range1d(-params.voltage_limit * 1.05, params.voltage_limit * 1.05)
-        figs[3].y_range = Range1d(-0.5, len(MODES) - 0.5)
-        figs[3].yaxis.ticker = list(range(len(MODES)))
-        figs[3].yaxis.major_label_overrides = {i: m for i, m in enumerate(MODES)}
-        figs[-1].xaxis.axis_label = "t [s]"
-        scope = column(readout, *figs)
-        if viewer_url:
-            frame = Div(
-                text=f'<iframe src="{viewer_url}" width="640" height="720" '
-                'style="border:0"></iframe>',
-                name="viewer",
-            )
-            doc.add_root(row(scope, frame))
-        else:
-            doc.add_root(scope)
-        doc.title = "cartpole-twin scope"
-        state = {"seen": max(0, count.value - rows)}
-
-        def update() -> None:
-            new, state["seen"] = _rows_since(ring, count, state["seen"])
-            if not new["t"]:
-                return
-            source.stream(new, rollover=rows)
-            mode = MODES[int(new["mode"][-1])]
-            readout.text = (
-                f"t = {new['t'][-1]:.2f} s &nbsp; mode {mode} &nbsp; u = {new['u'][-1]:+.2f} V "
-                f"&nbsp; x = {new['x'][-1]:+.3f} m &nbsp; θ = {new['theta'][-1]:+.3f} rad"
-            )
-
-        doc.add_periodic_callback(update, max(1, round(refresh * 1000)))
-
-    origins = [f"127.0.0.1:{port}", f"localhost:{port}"]
+    handler = FunctionHandler(_page(params, rows, refresh, shadow, viewer_url, ring, count))
     server = Server(
-        {"/scope": Application(FunctionHandler(document))},
+        {"/scope": Application(handler)},
         address="127.0.0.1",
         port=port,
-        allow_websocket_origin=origins,
+        allow_websocket_origin=[f"127.0.0.1:{port}", f"localhost:{port}"],
         num_procs=1,
     )
     server.start()
-
-    def watch() -> None:
-        if stop.is_set():
-            server.io_loop.stop()
-
-    from tornado.ioloop import PeriodicCallback
-
-    PeriodicCallback(watch, 100).start()
+    PeriodicCallback(lambda: stop.is_set() and server.io_loop.stop(), 100).start()
     ready.set()
     server.io_loop.start()
 
