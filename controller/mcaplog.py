@@ -1,11 +1,12 @@
 """A run log as MCAP (https://mcap.dev), the container Foxglove and PlotJuggler open as it is.
 
-One channel, ``/rig``: a JSON message a control period, whose fields are the log's columns
-(controller/runlog.py; SI units; NaN as null), described by a JSON Schema (``jsonschema``
-encoding) named ``cartpole_twin.LogRow``; the column order is in the channel's metadata
-``columns``. A message's log time is the wall time the log started plus its ``t``, in ns.
-The run's context (controller.runlog.run_context) is the metadata record ``context``: each of
-its keys, its value as JSON text.
+Written when the run's log is closed, from its rows in memory (the CSV beside it is written
+as the run goes). One channel, ``/rig``: a JSON message a control period, whose fields are
+the log's columns (controller/runlog.py; SI units; NaN as null), described by a JSON
+Schema (``jsonschema`` encoding) named ``cartpole_twin.LogRow``; the column order is in the
+channel's metadata ``columns``. A message's log time is the wall time the run started plus
+its ``t``, in ns. The run's context (controller.runlog.run_context) is the metadata record
+``context``: each of its keys, its value as JSON text.
 
 Written with the ``mcap`` library (Foxglove's own), read back with it by :func:`read_mcap`.
 """
@@ -46,61 +47,44 @@ def _value(v):
 
 
 class McapLog:
-    """Rows written to ``path`` as MCAP as they come (a chunk at a time, compressed);
-    :meth:`close` writes the summary. A run killed before that leaves the file without its
-    last chunk and summary: :func:`read_mcap` reads the rows before (the CSV beside it holds
-    every row)."""
+    """The MCAP file of a run log at ``path``: :meth:`write` writes it whole, once the run
+    is over (controller.runlog.RunLog.close), a chunk at a time, compressed, with its summary.
+    A file cut short (a disk that filled) is read up to the cut by :func:`read_mcap`."""
 
-    def __init__(self, path: str | Path, chunk_size: int = 64 * 1024) -> None:
+    def __init__(self, path: str | Path, chunk_size: int = 256 * 1024) -> None:
+        self.path = Path(path)
+        self.chunk_size = chunk_size
+
+    def write(self, columns: Sequence[str], rows: Sequence[Sequence], context: dict) -> Path:
+        """Write the rows (the values of ``columns``, in their order) and the context; a
+        message's log time is the wall time now minus the run's length plus its ``t``."""
         from mcap.writer import Writer
 
-        self.path = Path(path)
-        self._fh = self.path.open("wb")
-        self._writer = Writer(self._fh, chunk_size=chunk_size)
-        self._writer.start(profile="", library="cartpole-twin")
-        self._columns: tuple[str, ...] | None = None
-        self._channel = 0
-        self._t0 = time.time_ns()
-        self._seq = 0
-        self._closed = False
-
-    def start(self, columns: Sequence[str], context: dict) -> None:
-        """The columns (their order) and the run's context, before the first row."""
-        self._columns = tuple(columns)
-        schema = self._writer.register_schema(SCHEMA, "jsonschema", _schema(self._columns))
-        self._channel = self._writer.register_channel(
-            TOPIC, "json", schema, metadata={"columns": json.dumps(list(self._columns))}
-        )
-        self._writer.add_metadata(CONTEXT, {k: json.dumps(v) for k, v in context.items()})
-
-    def append(self, flat: Sequence) -> None:
-        """One row: the values of the columns given to :meth:`start`, in their order."""
-        message = {c: _value(v) for c, v in zip(self._columns, flat)}
-        t = message["t"] if message.get("t") is not None else 0.0
-        stamp = self._t0 + round(t * 1e9)
-        self._writer.add_message(
-            self._channel, stamp, json.dumps(message).encode(), stamp, sequence=self._seq
-        )
-        self._seq += 1
-
-    def flush(self) -> None:
-        """Write the chunk in progress to disk."""
-        if not self._closed:
-            self._writer.flush()
-
-    def close(self) -> None:
-        """Write the summary and close the file."""
-        if self._closed:
-            return
-        self._closed = True
-        self._writer.finish()
-        self._fh.close()
+        columns = tuple(columns)
+        t_index = columns.index("t") if "t" in columns else None
+        last = rows[-1][t_index] if rows and t_index is not None else 0.0
+        t0 = time.time_ns() - round(float(last) * 1e9) if math.isfinite(float(last)) else 0
+        with self.path.open("wb") as fh:
+            writer = Writer(fh, chunk_size=self.chunk_size)
+            writer.start(profile="", library="cartpole-twin")
+            schema = writer.register_schema(SCHEMA, "jsonschema", _schema(columns))
+            channel = writer.register_channel(
+                TOPIC, "json", schema, metadata={"columns": json.dumps(list(columns))}
+            )
+            writer.add_metadata(CONTEXT, {k: json.dumps(v) for k, v in context.items()})
+            for seq, flat in enumerate(rows):
+                message = {c: _value(v) for c, v in zip(columns, flat)}
+                t = message["t"] if message.get("t") is not None else 0.0
+                stamp = t0 + round(t * 1e9)
+                writer.add_message(channel, stamp, json.dumps(message).encode(), stamp, seq)
+            writer.finish()
+        return self.path
 
 
 def read_mcap(path: str | Path, drop_truncated: bool = False):
     """The arrays of an MCAP log keyed by column name, with its context
     (controller.runlog.LogArrays), read by the ``mcap`` library record by record. A file that
-    ends early (the run was killed) raises ValueError, or with ``drop_truncated`` gives the
+    ends early (cut while it was written) raises ValueError, or with ``drop_truncated`` gives the
     rows before the damage as a TruncatedLog."""
     from mcap.exceptions import McapError
     from mcap.records import Channel, Message, Metadata
@@ -132,8 +116,8 @@ def read_mcap(path: str | Path, drop_truncated: bool = False):
         raise ValueError(f"log {name!r} has no {TOPIC} channel; is it a run log?")
     if cut and not drop_truncated:
         raise ValueError(
-            f"log {name!r} ends early after {len(rows)} rows (the run was stopped while "
-            "writing it); add --drop-truncated to use the rows before, or read the CSV beside it"
+            f"log {name!r} ends early after {len(rows)} rows (cut while it was written); "
+            "add --drop-truncated to use the rows before, or read the CSV beside it"
         )
     if not rows:
         raise ValueError(f"log {name!r} has no row; the run logged nothing to replay")

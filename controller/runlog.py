@@ -22,7 +22,9 @@ above the header would break every CSV reader that takes line 1 as the header (c
 pandas, spreadsheets). Beside ``run.csv`` a log also writes ``run.mcap``
 (:class:`controller.mcaplog.McapLog`): the same rows as JSON messages on the topic ``/rig``,
 and the context as the MCAP metadata record ``context``, so that Foxglove and PlotJuggler open
-a run as it is. :func:`read_log` reads either.
+a run as it is. The CSV is written row by row as the run goes (a run killed keeps every row
+there); the MCAP is written when the log is closed, from the rows in memory, so the control
+loop pays nothing for it. :func:`read_log` reads either.
 """
 
 from __future__ import annotations
@@ -167,11 +169,6 @@ class RunLog:
 
                 self._mcap = McapLog(self.path.with_suffix(".mcap"))
 
-    @property
-    def mcap_path(self) -> Path | None:
-        """The MCAP file written beside the CSV, if any."""
-        return self._mcap.path if self._mcap is not None else None
-
     def append(self, row: Row, extra_columns: Sequence[str] = ()) -> None:
         """Add one row; ``extra_columns`` names the values of ``row.extra``."""
         if not self.rows:
@@ -180,8 +177,6 @@ class RunLog:
         self.rows.append(flat if self._index is None else tuple(flat[i] for i in self._index))
         if self._writer is not None:
             self._writer.writerow(flat)
-        if self._mcap is not None:
-            self._mcap.append(flat)
 
     def _start(self, extra_columns: tuple[str, ...]) -> None:
         all_columns = BASE_COLUMNS + extra_columns
@@ -200,25 +195,23 @@ class RunLog:
                 text = json.dumps(_plain(self.context), indent=1)
                 context_path(self.path).write_text(text + "\n")
             self._writer.writerow(columns)
-        if self._mcap is not None:
-            self._mcap.start(columns, _plain(self.context))
 
     def flush(self) -> None:
-        """Push everything written so far to disk."""
+        """Push everything written so far to disk (the CSV; the MCAP is written at close)."""
         if self._fh is not None and not self._fh.closed:
             self._fh.flush()
-        if self._mcap is not None:
-            self._mcap.flush()
 
     def close(self) -> None:
-        """Flush and close the CSV and MCAP files (the rows stay in memory)."""
+        """Flush and close the CSV file, then write the MCAP beside it from the rows in
+        memory, off the control loop's path (the rows stay in memory)."""
         if not self._started and self._fh is not None and not self._fh.closed:
             self._write_head(self.columns)  # an empty run still has a header
         if self._fh is not None and not self._fh.closed:
             self._fh.flush()
             self._fh.close()
         if self._mcap is not None:
-            self._mcap.close()
+            mcap, self._mcap = self._mcap, None  # once, whatever close is called again
+            mcap.write(self.columns, self.rows, _plain(self.context))
 
     def __len__(self) -> int:
         return len(self.rows)
