@@ -43,6 +43,15 @@ RING = 1024
 CODE = {mode: float(i) for i, mode in enumerate(MODES)}
 
 
+def stop_process(proc, stop) -> None:
+    """Ask a drawing or serving child process to end (its ``stop`` Event), give it 5 s, then
+    terminate it: the 3D viewer's (twin/viewer.py) and the scope's."""
+    stop.set()
+    proc.join(timeout=5)
+    if proc.is_alive():
+        proc.terminate()
+
+
 def _free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
@@ -110,10 +119,7 @@ class ScopeProcess:
 
     def stop(self) -> None:
         """Stop the server (an open page keeps what it shows)."""
-        self._stop.set()
-        self._proc.join(timeout=5)
-        if self._proc.is_alive():
-            self._proc.terminate()
+        stop_process(self._proc, self._stop)
 
     def __call__(self, row: Row, log) -> None:
         """The loop's observer: the row's measured state into the ring (a few stores)."""

@@ -23,6 +23,7 @@ import numpy as np
 from controller.modes import BRAKE, CHIRP, CODE, LQR, MODES, OFF, POLICY, PULSES, RAMP, SWINGUP
 from controller.params import Params
 from controller.runlog import Row
+from twin.scope import stop_process
 from twin.meshcat_server import RecordingWindow, start_server
 from twin.model import build_model
 
@@ -280,10 +281,7 @@ class ViewerProcess:
 
     def stop(self) -> None:
         """Stop drawing (the server and the browser page stay as they are)."""
-        self._stop.set()
-        self._proc.join(timeout=5)
-        if self._proc.is_alive():
-            self._proc.terminate()
+        stop_process(self._proc, self._stop)
 
     def __call__(self, row: Row, log) -> None:
         """The loop's observer: store the row's measured state (what every rig has)."""
