@@ -4,8 +4,10 @@ Per control period: read the rig, estimate the state, ask the controller for vol
 log a row, tell the observers, then let the period pass (the twin steps its physics; a pacer, if
 given, waits for the wall-clock deadline). The loop does not know whether the rig is simulated.
 
-On any exception or KeyboardInterrupt the loop commands 0 V, flushes the log to disk, and raises
-:class:`RunAborted`, whose message says when and why the run stopped and where the log is.
+When the last period is done the loop stops the rig (``Rig.stop``: 0 V, and a real rig
+disarms) before it returns. On any exception or KeyboardInterrupt it stops the rig as well
+(best effort), flushes the log to disk, and raises :class:`RunAborted`, whose message says when
+and why the run stopped and where the log is.
 """
 
 from __future__ import annotations
@@ -106,8 +108,9 @@ def run(
             rig.advance()
             if pacer is not None:
                 pacer.wait()
+        rig.stop()  # at once: a real rig must not wait armed while the caller writes logs
     except BaseException as exc:  # noqa: BLE001 - every exit path must stop the motor
-        _safe_zero(rig)
+        _safe_stop(rig)
         log.flush()
         raise RunAborted(_abort_message(exc, k, params, log), log, exc) from exc
     finally:
@@ -172,9 +175,9 @@ def act(
     return row
 
 
-def _safe_zero(rig: Rig) -> None:
+def _safe_stop(rig: Rig) -> None:
     try:
-        rig.write(0.0)
+        rig.stop()
     except Exception:  # noqa: BLE001 - the port may be gone; close() tries again
         pass
 

@@ -104,6 +104,13 @@ class Rig(abc.ABC):
     def close(self) -> None:
         """Command 0 V and release the rig. Safe to call more than once."""
 
+    def stop(self) -> None:
+        """End a run: command 0 V. The loop calls it as soon as a run ends, on every path,
+        before the log is written out. A real rig also disarms here, so that the work after
+        a run (writing logs, plots) never leaves it armed and silent (its watchdog would trip
+        and latch a fault). Safe to call more than once."""
+        self.write(0.0)
+
     def advance(self) -> None:
         """Let one control period pass. The twin steps its physics here; a real rig does
         nothing because the wall clock (the loop's pacer) moves time forward."""

@@ -36,6 +36,11 @@ class LatencyTimerWarning(UserWarning):
     """A USB-serial adapter buffers replies for more than 1 ms."""
 
 
+class FaultBeforeRunWarning(UserWarning):
+    """The MCU had a fault latched before this run armed it (an earlier run's stop): the motor
+    is off, and this run's ARM clears it (PROTOCOL.md D3) or is refused."""
+
+
 def usb_latency_timer(port: str, sysfs: Path = Path("/sys/bus/usb-serial/devices")) -> int | None:
     """The latency_timer (ms) of a USB-serial adapter behind ``port``, or None if not one."""
     name = os.path.basename(os.path.realpath(port)) if port.startswith("/") else port
@@ -76,9 +81,11 @@ class SerialRig(Rig):
             design; the MCU refuses another).
 
     Arming: the first write() of a session arms the MCU, so its 100 ms watchdog starts with
-    the first command. Nothing else ever arms: after a fault, a safe stop or a disarm, writes
-    of 0 V are no-ops and any other write raises :class:`RigFault`. A new session (connect)
-    is needed to drive the motor again.
+    the first command; :meth:`stop` (the loop's end of a run) disarms it at once. Nothing
+    else ever arms: after a fault, a safe stop or a disarm, writes of 0 V are no-ops and any
+    other write raises :class:`RigFault`. A new session (connect) is needed to drive the
+    motor again. A fault latched before the session's ARM (by an earlier run) is a
+    :class:`FaultBeforeRunWarning`, not an error: that ARM clears it.
     """
 
     def __init__(
@@ -109,6 +116,8 @@ class SerialRig(Rig):
         self._seq = 0
         self.misses = 0
         self.last_faults = Fault(0)
+        #: The faults the MCU had latched from an earlier run, seen before this run's ARM.
+        self.faults_before_run = Fault(0)
         self._last_read_t: float | None = None
         self._armed = False
         self._may_arm = False
@@ -273,6 +282,21 @@ class SerialRig(Rig):
         self._check_faults(status, faults)
         return duty_volts(applied, p.voltage_limit, p.pwm_levels)
 
+    def stop(self) -> None:
+        """The end of a run (the loop calls it after the last period): MOTOR_COMMAND 0, then
+        DISARM, each with its ACK, at once. Whatever the PC does next (writing the log, the
+        plots) the MCU is disarmed, so its watchdog does not trip on the silence after the
+        run and leave a fault latched for the next one. A fault the last ACK reports is
+        raised as in a period (RigFault, after the safe stop). Nothing re-arms afterwards
+        (P2). Does nothing when not armed."""
+        if not self._armed:
+            return
+        ack = self._transact(lambda seq: P.motor_command(seq, 0), MsgType.ACK)
+        self._check_faults(*ack.fields()[:2])
+        self._armed = False
+        self._may_arm = False
+        self._transact(P.disarm, MsgType.ACK)
+
     def close(self) -> None:
         """Motor to 0 V and disarm (best effort: the port may be gone), then close the port."""
         if self.ser is None:
@@ -362,6 +386,19 @@ class SerialRig(Rig):
                 "(0 V, disarmed). Check the PC's load, the cable and the USB adapter's "
                 "latency, then re-run"
             )
+        if faults and not self._armed and self._may_arm:
+            # Latched before this run's ARM, by an earlier run's stop: the MCU is disarmed and
+            # the motor off. The user starting a new run is what clears it (P2): the ARM does.
+            fault = Fault(faults)
+            if fault != self.faults_before_run:
+                self.faults_before_run = fault
+                warnings.warn(
+                    f"the MCU has {fault.name} latched from before this run (motor off): "
+                    f"{_hint(fault)}. This run's ARM clears it",
+                    FaultBeforeRunWarning,
+                    stacklevel=2,
+                )
+            return
         if faults:
             self._safe_stop()
             fault = Fault(faults)

@@ -111,6 +111,7 @@ def test_a_pc_that_falls_silent_leaves_the_rod_up_for_the_hold_then_the_cart_res
     link = VirtualLink(mcu)
     rig = SerialRig(link, PARAMS, clock=link, loop="mcu")
     rig.connect()
+    rig.stop = lambda: None  # killed after its last period: not even the run's end disarms
     run(
         rig,
         Supervisor(PARAMS),

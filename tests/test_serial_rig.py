@@ -108,10 +108,64 @@ def test_a_run_reads_writes_and_ends_disarmed():
     assert exc is None
     assert len(log) == 100
     assert bench.times("^armed$") and len(bench.times("^armed")) == 1
-    assert bench.events[-1][1] == "disarmed"
+    arming = [text for _, text in bench.events if text in ("armed", "disarmed")]
+    assert arming == ["armed", "disarmed"], arming
     asked = {quantise_volts(u, P.voltage_limit, P.pwm_levels)[1] for u in log.column("u_cmd")}
     assert {a for a, _ in bench.applied()} <= asked | {0}
     assert all(a == b for a, b in bench.applied()), "armed: every duty applied as asked"
+
+
+@pytest.mark.parametrize("target", ["emulator", "firmware"])
+def test_a_run_disarms_as_it_ends_so_the_work_after_it_latches_nothing(target):
+    """The loop stops the rig when its last period is done: 0 V, then DISARM, at once. The PC
+    then takes its time before it closes the port (0.5 s here: writing a log, a plot), and
+    the MCU's watchdog, which trips 100 ms after the last command of an armed MCU, latches
+    nothing. Before, the MCU sat armed until the port closed: commissioning's next chirp met a
+    latched WATCHDOG."""
+    bench = Bench(target=target)
+    rig, link = bench.rig, bench.link
+    rig.connect()
+    log = run(rig, Supervisor(P), 1.0, P, RunLog(), pacer=RealTimePacer(PERIOD, clock=link))
+    ended = link.now()
+    link.sleep_until(ended + 0.5)
+    state = rig.read()  # the MCU's own word, before the close sends anything
+    rig.close()
+    assert len(log) == 50
+    assert not bench.times("^fault"), bench.events
+    assert state.flags == 0, f"status and faults {state.flags:#06x}: disarmed, nothing latched"
+    (t_disarm,) = bench.times("^disarmed$")
+    last_sample = log.column("mcu_time_us")[-1] * 1e-6
+    assert t_disarm - last_sample <= PERIOD + 0.005  # within the last period
+    assert [d for _, d in bench.applied()][-1] == 0
+
+
+def test_a_fault_latched_by_an_earlier_run_is_named_and_the_next_run_clears_it():
+    """A session that left the MCU with a latched WATCHDOG (armed, then silent: a PC that
+    froze). The next session reads the fault before its ARM: it warns with the fault's name
+    and runs; its ARM clears the fault (PROTOCOL.md D3), and the run holds the rod."""
+    from hardware.serial_rig import FaultBeforeRunWarning
+
+    bench = Bench()
+    rig, link = bench.rig, bench.link
+    rig.connect()
+    rig.write(1.0)
+    link.sleep_until(link.now() + 0.3)  # the PC freezes armed: the watchdog trips
+    rig.close()
+    assert bench.times("^fault WATCHDOG")
+    assert bench.mcu.firmware.faults == Fault.WATCHDOG
+    link.open()  # the next session
+    with pytest.warns(FaultBeforeRunWarning, match="WATCHDOG latched from before this run"):
+        log, exc = bench.run(2.0)
+    assert exc is None, exc
+    assert len(log) == 100 and bench.mcu.firmware.faults == Fault(0)
+    assert [text for _, text in bench.events if text.startswith("armed")] == [
+        "armed",
+        "armed (cleared WATCHDOG)",
+    ]
+    theta = log.column("theta_meas")  # the first session's push leaned it: it is caught
+    assert max(abs(th) for th in theta) < 0.2 and abs(theta[-1]) < 0.02
+    # a fault of this run still stops it: the warning is only for what came before
+    assert bench.rig.faults_before_run == Fault.WATCHDOG
 
 
 def test_first_read_before_arming_is_the_state_at_rest():

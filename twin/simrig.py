@@ -281,6 +281,10 @@ class SimBatch(Rig):
         )
         return self._pending
 
+    def stop(self) -> None:
+        """The end of a run: 0 V on every rig (from the next advance)."""
+        self.write(np.zeros(self.size))
+
     def advance(self) -> None:
         """Step every rig one control period on the rollout threads (one rollout call)."""
         start = 0
