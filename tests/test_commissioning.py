@@ -214,8 +214,9 @@ def test_a_slow_mcus_logs_fit_within_3_percent_for_the_first_command_is_0_volts(
     sample, but the first one, which goes out with the ARM before the delay begins, acted after
     4.3 ms. The excitations command 0 V in that first period (controller.openloop.FromRest), so
     nothing moves early, and the chirp logs (6 s, noise-free counts) fit within 3 % with the
-    latency at 10 ms. (With the first period at the chirp's 3 V, Stribeck fits of such logs
-    were 14-87 % off.)"""
+    latency on a grid point next to the 10.3 ms (10 or 11 ms: which one depends on how each
+    chirp's rod came to rest). (With the first period at the chirp's 3 V, Stribeck fits of
+    such logs were 14-87 % off.)"""
     from controller.runlog import RunLog
     from twin.identify import RigLog, fit, split
 
@@ -234,4 +235,4 @@ def test_a_slow_mcus_logs_fit_within_3_percent_for_the_first_command_is_0_volts(
     result = fit(*split(logs), pc, "coulomb")
     for name in ("motor_gain", "motor_damping", "cart_friction"):
         assert result.values[name] == pytest.approx(getattr(truth, name), rel=0.03), name
-    assert result.values["latency"] == pytest.approx(0.010)
+    assert result.values["latency"] in (pytest.approx(0.010), pytest.approx(0.011))
