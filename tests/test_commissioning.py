@@ -215,8 +215,8 @@ def test_a_slow_mcus_logs_fit_within_3_percent_for_the_first_command_is_0_volts(
     4.3 ms. The excitations command 0 V in that first period (controller.openloop.FromRest), so
     nothing moves early, and the chirp logs (6 s, noise-free counts) fit within 3 % with the
     latency on a grid point next to the 10.3 ms (10 or 11 ms: which one depends on how each
-    chirp's rod came to rest). (With the first period at the chirp's 3 V, Stribeck fits of
-    such logs were 14-87 % off.)"""
+    chirp's rod came to rest), and the latency's interval holds it. (With the first period at
+    the chirp's 3 V, Stribeck fits of such logs were 14-87 % off.)"""
     from controller.runlog import RunLog
     from twin.identify import RigLog, fit, split
 
@@ -236,3 +236,5 @@ def test_a_slow_mcus_logs_fit_within_3_percent_for_the_first_command_is_0_volts(
     for name in ("motor_gain", "motor_damping", "cart_friction"):
         assert result.values[name] == pytest.approx(getattr(truth, name), rel=0.03), name
     assert result.values["latency"] in (pytest.approx(0.010), pytest.approx(0.011))
+    # and its interval holds the truth: a step each side of the profile's, here 11 +/- 1 ms
+    assert abs(result.values["latency"] - 0.0103) <= result.intervals["latency"]

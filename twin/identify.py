@@ -33,8 +33,9 @@ Model structures (STRUCTURES): ``coulomb`` (C1, C2, F_c), ``deadband`` (+ drive_
 ``direction`` (+ reverse_gain_ratio) and ``rack`` (C1, C2 and the rack's friction as a map along
 the rail, rack_friction_map, in place of one level; fitted only when named); ``rod`` adds
 rod_mass and rod_length to any. The latency's interval is the profile of the cost over the
-physics-step grid. Each is fitted on the training logs and scored on the
-validation logs, whose starts are fitted with the parameters held. The result is a
+physics-step grid, and a step more each side (the rig's delay lies between steps). Each is
+fitted on the training logs and scored on the validation logs, whose starts are fitted with the
+parameters held. The result is a
 twin.fit_report.Fit; twin.fit_report chooses between structures (the simpler of two that score
 within 2 %) and writes the TOML."""
 
@@ -660,8 +661,12 @@ def fit(
                 if not inside(j):
                     break
             j += direction
+    # The rig's delay lies between grid steps (and varies by a tick from command to command),
+    # and such a delay may fit best at either neighbouring step: the interval reaches a whole
+    # step past the last latency inside. (Half a step left out a slow MCU's 10.3 ms when its
+    # logs fit best at 11 ms: tests/test_commissioning.py.)
     steps_in = [j for j in tried if inside(j)]
-    latency_half = (max(best - min(steps_in), max(steps_in) - best) + 0.5) * step
+    latency_half = (max(best - min(steps_in), max(steps_in) - best) + 1) * step
     if misfitting:  # the whole grid
         latency_half = (max(best, grid - best) + 0.5) * step
     values = dict(zip(names, problem.values(result.x).tolist()))
