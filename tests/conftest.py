@@ -68,22 +68,51 @@ def runs_alone(request: pytest.FixtureRequest, tmp_path_factory):
     temporary directory: every test holds ``work`` shared, a real-time test holds it alone.
     A real-time test first takes ``gate`` and keeps it while it waits and runs, so that the
     other worker, which passes through ``gate`` before each test, cannot keep it waiting. Only
-    one test of the group runs at a time anyway (``--dist loadgroup``). Yields the path of
-    ``work``."""
+    one test of the group runs at a time anyway (``--dist loadgroup``). A real-time test
+    whose next test is a real-time one of its module hands both locks on to it (``_KEPT``).
+    Yields the path of ``work``."""
     shared = Path(tmp_path_factory.getbasetemp())
     if hasattr(request.config, "workerinput"):  # each worker's is a folder of the session's
         shared = shared.parent
     fifo = _needs_quiet(request.node) and _as_realtime_client()
     alone = _is_realtime(request.node)
-    with open(shared / "realtime.gate", "a") as gate, open(shared / "realtime.work", "a") as work:
+    if alone and _KEPT.get("locks"):  # the real-time test before this one kept the machine
+        gate, work = _KEPT.pop("locks")
+    else:
+        gate, work = open(shared / "realtime.gate", "a"), open(shared / "realtime.work", "a")
         fcntl.flock(gate, fcntl.LOCK_EX)
         fcntl.flock(work, fcntl.LOCK_EX if alone else fcntl.LOCK_SH)
         if not alone:
             fcntl.flock(gate, fcntl.LOCK_UN)
-        try:
-            yield shared / "realtime.work"
-        finally:
-            if fifo:
-                os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
-            fcntl.flock(work, fcntl.LOCK_UN)
-            fcntl.flock(gate, fcntl.LOCK_UN)
+    try:
+        yield shared / "realtime.work"
+    finally:
+        if fifo:
+            os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+        if alone and _KEPT.pop("next_is_realtime", False):
+            _KEPT["locks"] = (gate, work)
+        else:
+            for lock in (work, gate):
+                fcntl.flock(lock, fcntl.LOCK_UN)
+                lock.close()
+
+
+#: The locks of a real-time test whose next test on this worker is a real-time test of the
+#: same module: it keeps them, so the module's run back to back. Released between them, the
+#: other worker would start a test in the gap (a fit can take a minute), and the next
+#: real-time test would wait for it with one core idle. (Not across modules: a module's or a
+#: session's fixture set up for the next test would then run with the machine held.)
+_KEPT: dict = {}
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_teardown(item: pytest.Item, nextitem: pytest.Item | None):
+    """Before ``item``'s fixtures are torn down: is the next test a real-time one of its
+    module?"""
+    _KEPT["next_is_realtime"] = (
+        _is_realtime(item)
+        and nextitem is not None
+        and _is_realtime(nextitem)
+        and nextitem.module is item.module
+    )
+    yield
