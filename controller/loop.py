@@ -176,9 +176,18 @@ def act(
 
 
 def _safe_stop(rig: Rig) -> None:
+    """``rig.stop()``, best effort; when that fails or is cut short (the port is gone, a
+    second Ctrl-C, a SIGTERM's SystemExit), ``rig.close()``, which does not wait for the
+    rig's replies (a real rig's: 0 V and DISARM sent blind). The run's own error is the one
+    raised."""
     try:
         rig.stop()
-    except Exception:  # noqa: BLE001 - the port may be gone; close() tries again
+        return
+    except BaseException:  # noqa: BLE001 - every exit path must stop the motor
+        pass
+    try:
+        rig.close()
+    except BaseException:  # noqa: BLE001 - nothing more can be sent
         pass
 
 

@@ -112,7 +112,7 @@ def motor_sign(
     seconds: float = 0.3,
 ) -> Step:
     """A small pulse of +``volts`` (capped, inside the rail) for ``seconds``: the cart must move
-    toward +X. Arms the MCU; the rig is disarmed when the session closes."""
+    toward +X. Arms the MCU, and stops it (0 V, DISARM) when the pulse is done."""
     volts = min(volts, params.excitation_voltage)
     start = rig.read().x_counts
     t_end = clock.now() + seconds
@@ -122,7 +122,7 @@ def motor_sign(
         reading = rig.read()
         if abs(reading.x_counts * params.x_resolution) > params.x_limit - params.brake_zone:
             break
-    rig.write(0.0)
+    rig.stop()  # not armed and silent while the caller goes on: its watchdog would trip
     moved = rig.read().x_counts - start
     if abs(moved) < 5:
         return Step(

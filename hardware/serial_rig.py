@@ -287,15 +287,17 @@ class SerialRig(Rig):
         DISARM, each with its ACK, at once. Whatever the PC does next (writing the log, the
         plots) the MCU is disarmed, so its watchdog does not trip on the silence after the
         run and leave a fault latched for the next one. A fault the last ACK reports is
-        raised as in a period (RigFault, after the safe stop). Nothing re-arms afterwards
-        (P2). Does nothing when not armed."""
+        raised as in a period (RigFault, after the safe stop), the DISARM's too. Nothing
+        re-arms afterwards (P2). Does nothing when not armed: the rig counts as armed until
+        the DISARM's ACK is in, so a stop cut short (a Ctrl-C) is sent again."""
         if not self._armed:
             return
         ack = self._transact(lambda seq: P.motor_command(seq, 0), MsgType.ACK)
         self._check_faults(*ack.fields()[:2])
+        ack = self._transact(P.disarm, MsgType.ACK)
         self._armed = False
         self._may_arm = False
-        self._transact(P.disarm, MsgType.ACK)
+        self._check_faults(*ack.fields()[:2])  # disarmed now: any fault is raised
 
     def close(self) -> None:
         """Motor to 0 V and disarm (best effort: the port may be gone), then close the port."""
@@ -447,12 +449,17 @@ class SerialRig(Rig):
         """0 V and DISARM without waiting for replies (they may never come)."""
         self._armed = False
         self._may_arm = False
+        cut = None
         for frame in (P.motor_command(self._next_seq(), 0), P.disarm(self._next_seq())):
             try:
                 self.ser.write(frame)
                 self.ser.flush()
             except (serial.SerialException, OSError, AttributeError):
-                return
+                return  # the port is gone: nothing more can be sent
+            except BaseException as exc:  # a Ctrl-C mid-stop: the DISARM is sent all the same
+                cut = cut or exc
+        if cut is not None:
+            raise cut
 
 
 def _hint(fault: Fault) -> str:

@@ -18,7 +18,8 @@ from controller.runlog import RunLog
 from controller.supervisor import Supervisor
 from hardware.emulator import HANDLING_S, Mcu, avr, parse_faults
 from hardware.firmware import WATCHDOG_S
-from hardware.protocol import Fault
+from hardware import protocol as P_
+from hardware.protocol import Fault, MsgType
 from hardware.serial_rig import REPLY_TIMEOUT, RigFault, SerialRig
 from hardware.virtual import TICK_S, VirtualLink
 from tests.fw_targets import make
@@ -137,6 +138,112 @@ def test_a_run_disarms_as_it_ends_so_the_work_after_it_latches_nothing(target):
     last_sample = log.column("mcu_time_us")[-1] * 1e-6
     assert t_disarm - last_sample <= PERIOD + 0.005  # within the last period
     assert [d for _, d in bench.applied()][-1] == 0
+
+
+class _Watched(VirtualLink):
+    """The virtual line, calling ``on_frame(frame)`` as each of the PC's frames is written:
+    a signal (a Ctrl-C) or a fault can then land at a chosen frame."""
+
+    on_frame = staticmethod(lambda frame: None)
+
+    def write(self, data: bytes) -> int:
+        for frame in P_.StreamDecoder().feed(bytes(data)):
+            self.on_frame(frame)
+        return super().write(data)
+
+
+def _watched_bench() -> tuple[Bench, _Watched]:
+    bench = Bench()
+    link = _Watched(bench.mcu)
+    bench.link, bench.rig = link, SerialRig(link, P, clock=link)
+    return bench, link
+
+
+def _stopped(bench: Bench) -> bool:
+    """150 ms after the run: the MCU disarmed at 0 V, with no fault latched since."""
+    bench.link.sleep_until(bench.link.now() + 0.15)
+    fw = bench.mcu.firmware
+    return not fw.armed and fw.duty == 0 and not bench.times("^fault WATCHDOG")
+
+
+def test_a_ctrl_c_as_the_run_sends_its_closing_disarm_still_disarms_the_mcu():
+    """Ctrl-C lands as the run's closing DISARM is written: the stop is sent again (the rig
+    counts as armed until the DISARM's ACK), and the MCU is disarmed, not armed and silent."""
+    bench, link = _watched_bench()
+    armed = []
+
+    def on_frame(frame):
+        armed.append(frame.type == MsgType.ARM or bool(armed and armed[-1]))
+        if frame.type == MsgType.DISARM and armed[-1] and not hasattr(link, "hit"):
+            link.hit = True
+            raise KeyboardInterrupt
+
+    link.on_frame = on_frame
+    bench.rig.connect()
+    with pytest.raises(RunAborted) as info:
+        run(bench.rig, Supervisor(P), 0.3, P, RunLog(), pacer=RealTimePacer(PERIOD, clock=link))
+    assert info.value.interrupted and getattr(link, "hit", False)
+    assert _stopped(bench), bench.events[-5:]
+
+
+def test_a_second_ctrl_c_while_the_run_stops_still_stops_the_motor():
+    """A Ctrl-C mid-run at 5 V, then another at every motor command the stop sends: the run
+    still ends in RunAborted with its log, the DISARM still reaches the MCU, and the motor
+    is off at once, not after the watchdog's 100 ms."""
+    bench, link = _watched_bench()
+    periods = []
+
+    def controller_obs(obs):
+        periods.append(obs)
+        if len(periods) == 10:
+            raise KeyboardInterrupt
+        return 5.0, "push"
+
+    stopping = []
+
+    def on_frame(frame):
+        if len(periods) >= 10 and frame.type == MsgType.MOTOR_COMMAND:
+            stopping.append(frame)
+            raise KeyboardInterrupt
+
+    link.on_frame = on_frame
+    bench.rig.connect()
+    log = RunLog()
+
+    class Pushing:  # 5 V until the Ctrl-C at period 10
+        def reset(self):
+            pass
+
+        __call__ = staticmethod(controller_obs)
+
+    with pytest.raises(RunAborted) as info:
+        run(bench.rig, Pushing(), 1.0, P, log, pacer=RealTimePacer(PERIOD, clock=link))
+    assert info.value.interrupted and stopping
+    assert len(log) == 9
+    t_stop = link.now()
+    assert _stopped(bench), bench.events[-5:]
+    (t_disarm,) = bench.times("^disarmed")
+    assert t_disarm - t_stop <= 0.005, "the DISARM went at once"
+
+
+def test_a_fault_in_the_ack_of_the_runs_closing_disarm_is_raised():
+    """The driver's fault line drops between the closing 0 V and the DISARM: the DISARM's ACK
+    reports DRIVER, and the run says so (RunAborted from a RigFault naming it), rather than
+    end as if clean and leave the next run to call it an earlier run's."""
+    bench, link = _watched_bench()
+    armed = []
+
+    def on_frame(frame):
+        armed.append(frame.type == MsgType.ARM or bool(armed and armed[-1]))
+        if frame.type == MsgType.DISARM and armed[-1]:
+            bench.mcu.driver_ok = False
+            link.sleep_until(link.now() + 0.001)
+
+    link.on_frame = on_frame
+    bench.rig.connect()
+    with pytest.raises(RunAborted, match="DRIVER") as info:
+        run(bench.rig, Supervisor(P), 0.3, P, RunLog(), pacer=RealTimePacer(PERIOD, clock=link))
+    assert isinstance(info.value.cause, RigFault)
 
 
 def test_a_fault_latched_by_an_earlier_run_is_named_and_the_next_run_clears_it():
