@@ -145,9 +145,11 @@ class _Watched(VirtualLink):
     a signal (a Ctrl-C) or a fault can then land at a chosen frame."""
 
     on_frame = staticmethod(lambda frame: None)
+    armed = False  # the PC has sent its ARM
 
     def write(self, data: bytes) -> int:
         for frame in P_.StreamDecoder().feed(bytes(data)):
+            self.armed = self.armed or frame.type == MsgType.ARM
             self.on_frame(frame)
         return super().write(data)
 
@@ -170,11 +172,9 @@ def test_a_ctrl_c_as_the_run_sends_its_closing_disarm_still_disarms_the_mcu():
     """Ctrl-C lands as the run's closing DISARM is written: the stop is sent again (the rig
     counts as armed until the DISARM's ACK), and the MCU is disarmed, not armed and silent."""
     bench, link = _watched_bench()
-    armed = []
 
     def on_frame(frame):
-        armed.append(frame.type == MsgType.ARM or bool(armed and armed[-1]))
-        if frame.type == MsgType.DISARM and armed[-1] and not hasattr(link, "hit"):
+        if frame.type == MsgType.DISARM and link.armed and not hasattr(link, "hit"):
             link.hit = True
             raise KeyboardInterrupt
 
@@ -231,11 +231,9 @@ def test_a_fault_in_the_ack_of_the_runs_closing_disarm_is_raised():
     reports DRIVER, and the run says so (RunAborted from a RigFault naming it), rather than
     end as if clean and leave the next run to call it an earlier run's."""
     bench, link = _watched_bench()
-    armed = []
 
     def on_frame(frame):
-        armed.append(frame.type == MsgType.ARM or bool(armed and armed[-1]))
-        if frame.type == MsgType.DISARM and armed[-1]:
+        if frame.type == MsgType.DISARM and link.armed:
             bench.mcu.driver_ok = False
             link.sleep_until(link.now() + 0.001)
 
