@@ -414,6 +414,12 @@ class Params:
         return self.travel / 2.0
 
     @property
+    def hanging_period(self) -> float:
+        """Period of the rod's small swing about hanging, the cart held still, s: a uniform
+        rod on its end, 2 pi sqrt(2 L / (3 g)) (1.27 s for the paper's 0.6 m rod)."""
+        return 2.0 * math.pi * math.sqrt(2.0 * self.rod_length / (3.0 * self.gravity))
+
+    @property
     def control_period(self) -> float:
         """Control period, s."""
         return 1.0 / self.control_rate

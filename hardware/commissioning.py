@@ -203,6 +203,19 @@ def wait_still(
             calm_since, last = clock.now(), now
 
 
+def rod_swing(rig: SerialRig, seconds: float, clock: Clock = SYSTEM_CLOCK) -> int:
+    """The rod's swing over ``seconds`` s (its count's largest minus its smallest, counts),
+    read every STILL_POLL_S. Watch for at least one period of the swing
+    (``Params.hanging_period``): two reads a fraction of a period apart can straddle a turning
+    point and read a swinging rod as still."""
+    end = clock.now() + seconds
+    seen = [rig.read().theta_counts]
+    while clock.now() < end:
+        clock.sleep_until(min(end, clock.now() + STILL_POLL_S))
+        seen.append(rig.read().theta_counts)
+    return max(seen) - min(seen)
+
+
 def excite(
     rig: SerialRig,
     params: Params,

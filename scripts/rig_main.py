@@ -165,8 +165,8 @@ def main(argv: list[str] | None = None) -> int:
         default=60.0,
         metavar="S",
         help="an excitation (chirp, pulses, ramp) starts once the rod has hung still for 1 s, "
-        "waiting up to S s (default 60); 0 starts at once, and the run says whether the rod "
-        "was still",
+        "waiting up to S s (default 60); 0 starts after one period of the rod's swing "
+        "(1.3 s), and the run says whether the rod was still",
     )
     add_viewer_args(parser, what="the measured state live")
     add_scope_arg(parser)
@@ -190,17 +190,19 @@ EXCITATIONS = ("chirp", "pulses", "ramp")
 
 def _start_from_rest(rig: SerialRig, timeout: float) -> None:
     """Wait (disarmed, motor off) until the rod has hung still for 1 s, up to ``timeout`` s;
-    with 0, check once and say whether it was still. Exits 1 if it does not come to rest."""
-    from hardware.commissioning import wait_still
+    with 0, watch it for one period of its swing and say whether it was still. Exits 1 if it
+    does not come to rest."""
+    from hardware.commissioning import STILL_POLL_S, rod_swing, wait_still
 
     if timeout <= 0:
-        first = rig.read().theta_counts
-        time.sleep(0.2)
-        moved = abs(rig.read().theta_counts - first)
-        if moved > 1:
+        window = rig.params.hanging_period + STILL_POLL_S  # one whole swing, then a read
+        swing = rod_swing(rig, window)
+        if swing > 1:
+            degrees = math.degrees(swing * rig.params.theta_resolution)
             print(
-                f"warning: the rod moved {moved} counts in 0.2 s: this log starts with it "
-                "swinging, which biases a fit of it (leave out --still-timeout 0 to wait)",
+                f"warning: the rod swung by {swing} counts ({degrees:.2g} deg) in "
+                f"{window:.2g} s: this log starts with it swinging, which biases a fit of it "
+                "(leave out --still-timeout 0 to wait)",
                 file=sys.stderr,
                 flush=True,
             )

@@ -238,3 +238,31 @@ def test_a_slow_mcus_logs_fit_within_3_percent_for_the_first_command_is_0_volts(
     assert result.values["latency"] in (pytest.approx(0.010), pytest.approx(0.011))
     # and its interval holds the truth: a step each side of the profile's, here 11 +/- 1 ms
     assert abs(result.values["latency"] - 0.0103) <= result.intervals["latency"]
+
+
+def test_a_swinging_rod_is_seen_at_every_phase_of_its_swing():
+    """--still-timeout 0 records at once and must say whether the rod still swings. Two reads
+    0.2 s apart straddle a turning point at some phase of the swing and read a swinging rod as
+    still (a CI run recorded a swinging rod without the warning); watched for one whole period
+    of the swing, the rod's swing is seen whatever the phase at which the watch begins."""
+    from controller.runlog import RunLog
+
+    params = P.replace(rod_damping=0.0)  # a frictionless hinge: the chirp's swing never ends
+    link = VirtualLink(Mcu(params, (0.0, 0.0, math.pi, 0.0), 0, parse_faults("")))
+    rig = SerialRig(link, params, clock=link)
+    rig.connect()
+    steps.excite(rig, params, 2.0, 0, RunLog(None), clock=link)  # the README's 2 s chirp
+    window = params.hanging_period + steps.STILL_POLL_S
+    two_reads, watched = [], []
+    # 26 starts, each a period and about 0.3 s after the last: their phases walk through the
+    # swing (the two reads found 0 counts at one of them)
+    for _ in range(26):
+        link.sleep_until(link.now() + steps.STILL_POLL_S)
+        first = rig.read().theta_counts
+        link.sleep_until(link.now() + 0.2)
+        two_reads.append(abs(rig.read().theta_counts - first))
+        watched.append(steps.rod_swing(rig, window, clock=link))
+    rig.close()
+    assert min(two_reads) <= 1, two_reads  # the blind phase that the two reads had
+    assert min(watched) > 1, watched  # every watch sees the swing
+    assert max(watched) - min(watched) <= 2, watched  # one period: the whole swing each time
