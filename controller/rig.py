@@ -111,6 +111,11 @@ class Rig(abc.ABC):
         and latch a fault). Safe to call more than once."""
         self.write(0.0)
 
+    def begin_run(self) -> None:
+        """Start a new run on this connection, after the last one's :meth:`stop` (the
+        real-time environment's next episode). A real rig arms again at the run's first
+        command; the twin has nothing to do."""
+
     def advance(self) -> None:
         """Let one control period pass. The twin steps its physics here; a real rig does
         nothing because the wall clock (the loop's pacer) moves time forward."""

@@ -11,7 +11,12 @@ The observation, the action (V), the reward (controller.agent.reward) and the pe
 twin's (twin/gym_env.py, task ``swingup``): a policy trained on the twin runs here unchanged.
 Every command, the agent's and the reset's, goes through the supervisor's shield (the voltage
 cap, the rail braking), and the MCU's watchdog stops the motor if ``step`` is not called within
-its timeout. Each ``step`` waits for the period's wall-clock deadline. The episode starts with
+its timeout. Each ``step`` waits for the period's wall-clock deadline. An episode is a run of
+the rig's: at its time limit the last ``step`` commands 0 V and disarms (``Rig.stop``), so a
+learner may take as long as it likes between episodes, and ``reset`` starts the next run
+(``Rig.begin_run``), whose first command arms again. An agent that pauses inside an episode
+has the motor stopped by the watchdog; the next ``reset`` warns with the fault, and its ARM
+clears it. The episode starts with
 the rod hanging, as a real rig's does, so its task is the swing-up; it is truncated at
 ``time_limit``.
 
@@ -24,6 +29,8 @@ motor is at 0 V until the rod's count has not moved for ``still_seconds``. Eithe
 
 from __future__ import annotations
 
+import warnings
+
 import gymnasium
 import numpy as np
 from gymnasium import spaces
@@ -34,6 +41,7 @@ from controller.params import Params
 from controller.policy import OBSERVATION, observation_vector
 from controller.rig import Rig
 from controller.runlog import RunLog
+from hardware.serial_rig import FaultBeforeRunWarning, RigFault
 
 
 class RealTimeRigEnv(gymnasium.Env):
@@ -68,6 +76,8 @@ class RealTimeRigEnv(gymnasium.Env):
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
         try:
+            self._end_episode()
+            self.rig.begin_run()
             if not self._started:
                 self.pacer.start()
                 self._started = True
@@ -86,6 +96,8 @@ class RealTimeRigEnv(gymnasium.Env):
             raise RuntimeError("the episode has ended (truncated): call reset()")
         try:
             row = self._period(float(np.asarray(action, float).reshape(-1)[0]))
+            if self._steps + 1 >= self.limit:
+                self.rig.stop()  # the run ends: 0 V and disarmed until the next reset
         except BaseException:
             self._zero()
             raise
@@ -100,10 +112,28 @@ class RealTimeRigEnv(gymnasium.Env):
         )
 
     def close(self) -> None:
-        """Command 0 V (the rig stays connected; its owner closes it)."""
-        self._zero()
+        """End the episode: 0 V and disarmed (the rig stays connected; its owner closes it)."""
+        try:
+            self.rig.stop()
+        finally:
+            self._zero()
 
     # --- the period and the reset ----------------------------------------------------------
+    def _end_episode(self) -> None:
+        """Stop an episode left before its limit (nothing if it ended there). A fault that
+        ended it (the watchdog's, after a pause) was a safe stop already, and the reset is
+        the new run that P2 waits for: it is a FaultBeforeRunWarning with the rig's message,
+        not an error, and the next ARM clears a latched fault (D3). A line that is gone
+        fails the reset's first period instead."""
+        try:
+            self.rig.stop()
+        except RigFault as exc:
+            warnings.warn(
+                f"the episode before this reset ended in a fault: {exc}",
+                FaultBeforeRunWarning,
+                stacklevel=3,
+            )
+
     def _period(self, volts: float):
         """One control period: the volts through the shield, then the wall-clock deadline."""
         row = self.agent.act(volts)

@@ -299,6 +299,22 @@ class SerialRig(Rig):
         self._may_arm = False
         self._check_faults(*ack.fields()[:2])  # disarmed now: any fault is raised
 
+    def begin_run(self) -> None:
+        """A new run on this connection, after :meth:`stop`: its first motor command sends
+        ARM again (P2: one ARM a run). A fault the last run latched is then seen before the
+        ARM (:class:`FaultBeforeRunWarning`), and the ARM clears it (D3) or is refused.
+
+        Raises:
+            RuntimeError: a run is still armed; stop() it first.
+        """
+        if self._armed:
+            raise RuntimeError("a run is still armed: call stop() before begin_run()")
+        self._may_arm = True
+        self.faults_before_run = Fault(0)
+        self._last_read_t = None
+        self._last_command_sent = None
+        self._largest_command_gap = 0.0
+
     def close(self) -> None:
         """Motor to 0 V and disarm (best effort: the port may be gone), then close the port."""
         if self.ser is None:

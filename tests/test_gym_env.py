@@ -16,8 +16,14 @@ from hardware.serial_rig import SerialRig
 from hardware.virtual import VirtualLink
 
 
-def _env(params: Params, init, **kwargs) -> tuple[RealTimeRigEnv, VirtualLink, SerialRig]:
-    link = VirtualLink(Mcu(params, init, 0, parse_faults("")))
+def _env(
+    params: Params, init, events: list | None = None, **kwargs
+) -> tuple[RealTimeRigEnv, VirtualLink, SerialRig]:
+    """The environment over a SerialRig to the emulated MCU; its events into ``events``."""
+    seen = events if events is not None else []
+    link = VirtualLink(
+        Mcu(params, init, 0, parse_faults(""), on_event=lambda t, e: seen.append((t, e)))
+    )
     rig = SerialRig(link, params, clock=link)
     rig.connect()
     pacer = RealTimePacer(params.control_period, clock=link)
@@ -55,4 +61,67 @@ def test_a_cart_that_cannot_reach_the_middle_is_a_clear_error_at_0_V():
     with pytest.raises(RuntimeError, match="did not settle within 10 mm of the middle"):
         env.reset()
     assert link.mcu.volts() == 0.0
+    rig.close()
+
+
+def test_an_agent_may_think_between_episodes_for_as_long_as_it_likes():
+    """Between episodes a learner updates its policy, for seconds. An episode is a run: it
+    ends at its time limit at 0 V and disarmed (P2a), so the MCU's 100 ms watchdog does not
+    trip in the pause, and the next reset arms again (P2). Before this, the pause latched
+    WATCHDOG and the next reset stopped with a RigFault."""
+    params, events = Params().replace(rod_damping=0.01), []
+    env, link, rig = _env(params, (0.05, 0.0, math.pi, 0.0), events, time_limit=0.4)
+    fw = link.mcu.firmware
+    for episode in range(3):
+        env.reset()
+        for _ in range(20):
+            *_, truncated, _ = env.step([2.0])
+        assert truncated
+        assert not fw.armed and fw.duty == 0  # disarmed at 0 V at the limit
+        link.sleep_until(link.now() + 2.0)  # the learner's update: 2 s of silence
+        assert not fw.faults, (episode, fw.faults)
+    arming = [text for _, text in events if text.startswith(("armed", "disarmed"))]
+    assert arming == ["armed", "disarmed"] * 3, arming
+    env.close()
+    rig.close()
+
+
+def test_a_pause_inside_an_episode_is_stopped_by_the_watchdog_and_the_reset_says_so():
+    """The watchdog is the rig's own safety: an agent that stops calling step mid-episode
+    has the motor stopped 100 ms after its last command; the next reset warns with the
+    fault, its ARM clears it (D3), and the new episode runs."""
+    from hardware.serial_rig import FaultBeforeRunWarning
+
+    params = Params().replace(rod_damping=0.01)
+    env, link, rig = _env(params, (0.05, 0.0, math.pi, 0.0), time_limit=0.4)
+    fw = link.mcu.firmware
+    env.reset()
+    env.step([2.0])
+    link.sleep_until(link.now() + 0.5)  # the agent stalls mid-episode
+    assert fw.duty == 0 and fw.faults  # the watchdog stopped the motor
+    with pytest.warns(FaultBeforeRunWarning) as said:
+        env.reset()
+    texts = [str(w.message) for w in said]
+    assert any("ended in a fault" in t and "WATCHDOG" in t for t in texts), texts
+    assert fw.armed and not fw.faults
+    for _ in range(20):
+        *_, truncated, _ = env.step([2.0])
+    assert truncated and not fw.armed
+    env.close()
+    rig.close()
+
+
+def test_a_new_run_cannot_begin_while_one_is_armed():
+    """begin_run re-opens the ARM only after stop(): an armed run is never armed twice."""
+    params = Params().replace(rod_damping=0.01)
+    _, link, rig = _env(params, (0.0, 0.0, math.pi, 0.0))
+    rig.read()
+    rig.write(0.0)  # the run's ARM
+    assert link.mcu.firmware.armed
+    with pytest.raises(RuntimeError, match="call stop"):
+        rig.begin_run()
+    rig.stop()
+    rig.begin_run()
+    rig.write(0.0)
+    assert link.mcu.firmware.armed  # armed again, by the new run's first command
     rig.close()
