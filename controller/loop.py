@@ -108,11 +108,12 @@ def run(
             rig.advance()
             if pacer is not None:
                 pacer.wait()
+        k = n_periods  # every period is done: what fails now is the closing stop
         rig.stop()  # at once: a real rig must not wait armed while the caller writes logs
     except BaseException as exc:  # noqa: BLE001 - every exit path must stop the motor
         _safe_stop(rig)
         log.flush()
-        raise RunAborted(_abort_message(exc, k, params, log), log, exc) from exc
+        raise RunAborted(_abort_message(exc, k, n_periods, params, log), log, exc) from exc
     finally:
         if paused_gc:
             gc.enable()
@@ -191,14 +192,16 @@ def _safe_stop(rig: Rig) -> None:
         pass
 
 
-def _abort_message(exc: BaseException, k: int, params: Params, log: RunLog) -> str:
+def _abort_message(exc: BaseException, k: int, n_periods: int, params: Params, log: RunLog) -> str:
     why = (
         "interrupted by Ctrl-C"
         if isinstance(exc, KeyboardInterrupt)
         else f"{type(exc).__name__}: {exc}"
     )
     where = f"; log flushed to {log.path}" if log.path else ""
-    return (
-        f"run stopped at t = {k * params.control_period:.2f} s (period {k}) - {why}. "
-        f"The motor was commanded to 0 V{where}."
+    when = (
+        f"as it ended, after its {n_periods} periods (its log is whole)"
+        if k >= n_periods
+        else f"at t = {k * params.control_period:.2f} s (period {k})"
     )
+    return f"run stopped {when} - {why}. The motor was commanded to 0 V{where}."

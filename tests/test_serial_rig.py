@@ -244,6 +244,94 @@ def test_a_fault_in_the_ack_of_the_runs_closing_disarm_is_raised():
     assert isinstance(info.value.cause, RigFault)
 
 
+class _Garbled(_Watched):
+    """The watched line, with one bit flipped in the MCU's reply to each of the PC's frames
+    that ``spoil(frame)`` picks (a line error on the way back)."""
+
+    spoil = staticmethod(lambda frame: False)
+    pending = 0
+    flipped = 0
+
+    def write(self, data: bytes) -> int:
+        for frame in P_.StreamDecoder().feed(bytes(data)):
+            self.pending += bool(self.spoil(frame))
+        return super().write(data)
+
+    def read(self, size: int = 1) -> bytes:
+        out = bytearray(super().read(size))
+        if self.pending and len(out) > 2:
+            out[len(out) // 2] ^= 0x10
+            self.pending -= 1
+            self.flipped += 1
+        return bytes(out)
+
+
+def _closing_frames(link: _Garbled, periods: int):
+    """``spoil`` for the run's closing frames: the MOTOR_COMMAND after its ``periods``, and
+    every DISARM once armed."""
+    commands = []
+
+    def spoil(frame) -> bool:
+        if frame.type == MsgType.MOTOR_COMMAND and link.armed:
+            commands.append(frame)
+            return len(commands) > periods
+        return frame.type == MsgType.DISARM and link.armed
+
+    return spoil
+
+
+def test_line_errors_on_the_closing_acks_are_misses_and_the_run_still_ends_disarmed():
+    """A bit flipped in the reply to the run's closing 0 V and in the reply to its DISARM:
+    each is a miss (P4), sent again with a new seq, and the run ends as a clean one ends:
+    its log whole, the MCU disarmed at 0 V, nothing latched."""
+    bench = Bench()
+    link = _Garbled(bench.mcu)
+    bench.link, bench.rig = link, SerialRig(link, P, clock=link)
+    sent = []
+    spoil = _closing_frames(link, 15)
+
+    def spoil_once(frame) -> bool:
+        if frame.type in (MsgType.MOTOR_COMMAND, MsgType.DISARM) and link.armed:
+            sent.append(frame.type)
+        hit = spoil(frame)
+        return hit and sent.count(frame.type) <= (16 if frame.type == MsgType.MOTOR_COMMAND else 1)
+
+    link.spoil = spoil_once
+    bench.rig.connect()
+    log = run(bench.rig, Supervisor(P), 0.3, P, RunLog(), pacer=RealTimePacer(PERIOD, clock=link))
+    assert len(log) == 15 and link.flipped == 2
+    assert sent.count(MsgType.MOTOR_COMMAND) == 17 and sent.count(MsgType.DISARM) == 2, sent
+    assert _stopped(bench), bench.events[-5:]
+    bench.rig.close()
+
+
+def test_a_reply_line_that_dies_as_the_run_ends_still_leaves_the_mcu_disarmed():
+    """Every reply lost from the run's closing 0 V on (the MCU's TX line dead): the stop
+    misses 3 times, the safe stop sends 0 V and DISARM blind, and the run says what failed
+    (RunAborted from a RigFault); the MCU, which still hears the PC, is disarmed at 0 V
+    with no WATCHDOG latched."""
+    bench = Bench()
+    link = _Garbled(bench.mcu)
+    bench.link, bench.rig = link, SerialRig(link, P, clock=link)
+    spoil = _closing_frames(link, 15)
+    dead = [False]
+
+    def spoil_from_then(frame) -> bool:
+        dead[0] = dead[0] or spoil(frame)
+        return dead[0]
+
+    link.spoil = spoil_from_then
+    bench.rig.connect()
+    log = RunLog()
+    with pytest.raises(RunAborted) as info:
+        run(bench.rig, Supervisor(P), 0.3, P, log, pacer=RealTimePacer(PERIOD, clock=link))
+    assert isinstance(info.value.cause, RigFault), info.value
+    said = str(info.value)
+    assert "no valid reply" in said and "as it ended, after its 15 periods" in said, said
+    assert len(log) == 15
+    assert _stopped(bench), bench.events[-5:]
+
+
 def test_a_fault_latched_by_an_earlier_run_is_named_and_the_next_run_clears_it():
     """A session that left the MCU with a latched WATCHDOG (armed, then silent: a PC that
     froze). The next session reads the fault before its ARM: it warns with the fault's name
