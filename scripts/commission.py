@@ -153,7 +153,14 @@ def _fit(paths: list[Path], params, out: Path, structures) -> None:
     """Step 7 (twin.identify.fit_menu): Coulomb, and the whole menu when it misses. The fit is
     written either way; past FAIL_FLOORS it is a FAIL (exit 1) with what to try, past the
     misfit gate a PASS with the warning."""
-    from twin.fit_report import FAIL_FLOORS, QUANTISATION_FLOOR, choose, misfit, to_toml
+    from twin.fit_report import (
+        FAIL_FLOORS,
+        QUANTISATION_FLOOR,
+        choose,
+        misfit,
+        to_toml,
+        travel_warnings,
+    )
     from twin.identify import RigLog, fit_menu, split
 
     def escalate(coulomb) -> None:
@@ -189,6 +196,8 @@ def _fit(paths: list[Path], params, out: Path, structures) -> None:
             "jitter alone leaves up to ~30x); check the fit on a held-out log with "
             "scripts/compare.py"
         )
+    for said in travel_warnings(logs, params):  # the fit rests on the other chirps
+        _say(f"WARNING: {said}")
     _say(f"wrote {out}: use it with --params {out}")
 
 

@@ -36,7 +36,7 @@ from cli import (
 quiet_startup_interrupts("nothing was fitted or written")
 
 from controller.runlog import read_log
-from twin.fit_report import PARSIMONY, QUANTISATION_FLOOR, choose, misfit, to_toml
+from twin.fit_report import PARSIMONY, QUANTISATION_FLOOR, choose, misfit, to_toml, travel_warnings
 from twin.identify import DEFAULT_STRUCTURES, STRUCTURES, RigLog, fit, split
 
 
@@ -93,6 +93,8 @@ def main(argv: list[str] | None = None) -> int:
     if best.unidentified:
         print(f"not identified by these logs: {'; '.join(best.unidentified)}")
     if warning := misfit(best):
+        print(f"WARNING: {warning}")
+    for warning in travel_warnings(logs, params):  # the fit rests on the other logs
         print(f"WARNING: {warning}")
     Path(args.out).write_text(to_toml(fits, best))
     if not args.no_plots:

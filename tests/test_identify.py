@@ -304,3 +304,24 @@ def test_a_first_reading_that_noise_moved_by_two_counts_does_not_bias_the_fit():
     assert result.values["latency"] == HIDDEN["latency"]
     for name in ("motor_gain", "motor_damping", "cart_friction"):
         assert result.values[name] == pytest.approx(HIDDEN[name], rel=0.01), name
+
+
+def test_identify_warns_of_a_log_that_hardly_moved_the_cart(tmp_path):
+    """One of three chirps was recorded at 0.8 V, which never breaks the rack's friction (the
+    cart moves no count): the fit rests on the other two, and identify.py says which log told
+    it nothing and how to record one that does; the two moving logs are not named."""
+    paths = []
+    for seed, volts in ((0, 3.0), (1, 0.8), (2, 3.0)):
+        path = tmp_path / f"chirp{seed}.csv"
+        log = RunLog(path)
+        run_scenario("chirp", Params().replace(excitation_voltage=volts), seed, 3.0, log=log)
+        log.close()
+        paths.append(str(path))
+    out = tmp_path / "fit.toml"
+    args = ("--structures", "coulomb", "--no-plots", "--out", str(out))
+    r = run_script("scripts/identify.py", *paths, *args, timeout=300)
+    assert r.returncode == 0, r.stdout + r.stderr
+    warned = [line for line in r.stdout.splitlines() if "hardly excites" in line]
+    assert len(warned) == 1 and "in chirp1.csv" in warned[0], r.stdout
+    assert warned[0].startswith("WARNING: the cart moved only 0.0 mm")
+    assert "excitation_voltage" in warned[0]

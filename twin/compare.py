@@ -23,7 +23,7 @@ import numpy as np
 from controller.estimator import wrap_angles
 from controller.modes import BRAKE, CHIRP, OFF, PULSES, RAMP
 from controller.params import Params
-from twin.fit_report import FAIL_FLOORS, QUANTISATION_FLOOR
+from twin.fit_report import FAIL_FLOORS, QUANTISATION_FLOOR, travel_warning
 from twin.simrig import SimRig
 
 #: The modes of an open-loop log (an excitation on the hanging rod, with the shield's braking):
@@ -172,22 +172,11 @@ def plot(c: Comparison, path: Path, title: str) -> Path:
     return path
 
 
-#: A log whose cart moved less than this (m, end to end) hardly excites the rig: the twin's
-#: prediction of it says little about the drive and the friction (a pass is trivial).
-LEAST_TRAVEL = 0.005
-
-
 def excitation_warning(c: Comparison) -> str | None:
-    """What to say of a log that hardly moved the cart, else None."""
-    travel = float(np.nanmax(c.measured["x"]) - np.nanmin(c.measured["x"]))
-    if travel >= LEAST_TRAVEL:
-        return None
-    return (
-        f"the cart moved only {travel * 1e3:.1f} mm in this log (less than "
-        f"{LEAST_TRAVEL * 1e3:g} mm): it hardly excites the rig, so passing the gates says "
-        "little; record a chirp or pulses that move the cart (scripts/hardware.py --scenario "
-        "chirp)"
-    )
+    """What to say of a log that hardly moved the cart (twin.fit_report.travel_warning), else
+    None: passing the gates on it says little."""
+    warning = travel_warning("this log", c.measured["x"])
+    return None if warning is None else f"{warning}; passing the gates on it says little"
 
 
 #: How the replay's RMSE of each state is shown: (unit, factor from SI).

@@ -18,6 +18,34 @@ from controller.params import Params
 QUANTISATION_FLOOR = 1.0 / math.sqrt(12.0)
 
 
+#: A log whose cart moved less than this (m, end to end) hardly excites the rig: the twin's
+#: replay of it says little about the drive and the friction (a fit rests on the other logs, a
+#: comparison's pass is trivial).
+LEAST_TRAVEL = 0.005
+
+
+def travel_warning(what: str, x: np.ndarray) -> str | None:
+    """What to say of ``what`` (a log) when its cart's positions ``x`` (m) span less than
+    LEAST_TRAVEL, else None."""
+    travel = float(np.nanmax(x) - np.nanmin(x))
+    if travel >= LEAST_TRAVEL:
+        return None
+    return (
+        f"the cart moved only {travel * 1e3:.1f} mm in {what} (less than "
+        f"{LEAST_TRAVEL * 1e3:g} mm): it hardly excites the rig; record one that moves the "
+        "cart (a chirp of more volts, --set excitation_voltage=4, or --scenario pulses)"
+    )
+
+
+def travel_warnings(logs: Sequence, params: Params) -> list[str]:
+    """:func:`travel_warning` of each log (twin.identify.RigLog: its name and cart counts)
+    that hardly moved the cart."""
+    said = (
+        travel_warning(log.name, np.asarray(log.x_counts) * params.x_resolution) for log in logs
+    )
+    return [w for w in said if w is not None]
+
+
 @dataclass
 class Fit:
     """A fitted structure: its values, 95 % intervals, correlations and residuals."""
