@@ -284,6 +284,15 @@ class Params:
         "voltage_limit",
         lo_open=True,
     )
+    chirp_amplitude: float = _p(
+        3.0,
+        "V",
+        "assumption: the `chirp` excitation's amplitude (each seed scales it by 0.8-1.2; capped "
+        "at excitation_voltage); raise it for a rig whose chirp hardly moves the cart",
+        0.0,
+        "voltage_limit",
+        lo_open=True,
+    )
     ramp_peak: float = _p(
         3.0,
         "V",

@@ -136,7 +136,11 @@ def build_controller(
     duration = duration or scenario.duration
     programmes = {
         "zero": ZeroVolts,
-        "chirp": lambda: Chirp(duration=duration, seed=seed),
+        "chirp": lambda: Chirp(
+            amplitude=min(params.chirp_amplitude, params.excitation_voltage),
+            duration=duration,
+            seed=seed,
+        ),
         "ramp": lambda: Ramp(
             peak=min(params.ramp_peak, params.excitation_voltage), duration=duration
         ),

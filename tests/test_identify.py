@@ -324,4 +324,4 @@ def test_identify_warns_of_a_log_that_hardly_moved_the_cart(tmp_path):
     warned = [line for line in r.stdout.splitlines() if "hardly excites" in line]
     assert len(warned) == 1 and "in chirp1.csv" in warned[0], r.stdout
     assert warned[0].startswith("WARNING: the cart moved only 0.0 mm")
-    assert "excitation_voltage" in warned[0]
+    assert "--set chirp_amplitude=" in warned[0]

@@ -33,7 +33,7 @@ def travel_warning(what: str, x: np.ndarray) -> str | None:
     return (
         f"the cart moved only {travel * 1e3:.1f} mm in {what} (less than "
         f"{LEAST_TRAVEL * 1e3:g} mm): it hardly excites the rig; record one that moves the "
-        "cart (a chirp of more volts, --set excitation_voltage=4, or --scenario pulses)"
+        "cart (a chirp of more volts, --set chirp_amplitude=4.5, or --scenario pulses)"
     )
 
 
