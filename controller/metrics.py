@@ -20,6 +20,25 @@ from controller.estimator import wrap_angles
 from controller.modes import LQR, POLICY
 from controller.params import Params
 
+#: A log whose cart moved less than this (m, end to end) hardly excites the rig: the twin's
+#: replay of it says little about the drive and the friction (a fit rests on the other logs, a
+#: comparison's pass is trivial).
+LEAST_TRAVEL = 0.005
+
+
+def travel_warning(what: str, x: np.ndarray) -> str | None:
+    """What to say of ``what`` (a log) when its cart's positions ``x`` (m) span less than
+    LEAST_TRAVEL, else None."""
+    travel = float(np.nanmax(x) - np.nanmin(x))
+    if travel >= LEAST_TRAVEL:
+        return None
+    return (
+        f"the cart moved only {travel * 1e3:.1f} mm in {what} (less than "
+        f"{LEAST_TRAVEL * 1e3:g} mm): it hardly excites the rig; record one that moves the "
+        "cart (a chirp of more volts, --set chirp_amplitude=4.5, or --scenario pulses)"
+    )
+
+
 #: A sample within this distance (m) of an end stop counts as touching it.
 ENDSTOP_MARGIN = 0.5e-3
 #: The windows (s) at the end of a run: `fell` looks at the last 2 s, `theta_late_max` at 5 s.

@@ -15,6 +15,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 from controller.loop import run
+from controller.metrics import travel_warning
 from controller.pacing import SYSTEM_CLOCK, Clock, RealTimePacer
 from controller.params import Params
 from controller.runlog import RunLog
@@ -214,6 +215,34 @@ def rod_swing(rig: SerialRig, seconds: float, clock: Clock = SYSTEM_CLOCK) -> in
         clock.sleep_until(min(end, clock.now() + STILL_POLL_S))
         seen.append(rig.read().theta_counts)
     return max(seen) - min(seen)
+
+
+#: How much louder a chirp that hardly moved the cart runs again.
+LOUDER = 1.5
+
+
+def louder_chirp(log: RunLog, params: Params) -> Params | None:
+    """After a chirp (``log``) run with ``params``: None when it moved the cart (at least
+    controller.metrics.LEAST_TRAVEL end to end); else ``params`` with a chirp_amplitude
+    LOUDER times higher, at most excitation_voltage, to run it again: a chirp that leaves the
+    cart stuck in the rack's friction tells the fit nothing.
+
+    Raises:
+        RuntimeError: the chirp was already at excitation_voltage (the message says what to
+            check).
+    """
+    said = travel_warning("the chirp", log.column("x_meas"))
+    if said is None:
+        return None
+    played = min(params.chirp_amplitude, params.excitation_voltage)
+    louder = min(LOUDER * played, params.excitation_voltage)
+    if louder <= played:
+        raise RuntimeError(
+            f"{said.split(': it hardly')[0]}, at the excitation cap of {played:g} V: check that "
+            "the motor drives the cart (the driver's supply, the pinion on the rack), or raise "
+            "excitation_voltage for a rig with that much friction"
+        )
+    return params.replace(chirp_amplitude=louder)
 
 
 def excite(

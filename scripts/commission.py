@@ -98,9 +98,7 @@ def _run(args) -> int:
             _check(steps.round_trip(rig))
         with SerialRig(port, params, baud=args.baud) as rig:
             _check(steps.motor_sign(rig, params))
-        logs = [
-            _excite_once_more_if_lost(port, params, args, k, folder) for k in range(args.chirps)
-        ]
+        logs = _record_chirps(port, params, args, folder)
     except (RigFault, RunAborted, OSError) as exc:
         fail(f"commissioning stopped: {exc}")
     _fit(logs, params, out, args.structures)
@@ -113,8 +111,34 @@ def _serial_ports() -> list[str]:
     return [p.device for p in list_ports.comports()]
 
 
-def _excite(port: str, params, args, k: int, folder: Path) -> Path:
-    """One chirp run with the rod hanging still first; its log's path."""
+def _record_chirps(port: str, params, args, folder: Path) -> list[Path]:
+    """The excitation runs. A chirp that hardly moved the cart (commissioning.louder_chirp)
+    runs again, louder, and so do the ones after it; one that cannot move it at the cap is a
+    FAIL."""
+    paths: list[Path] = []
+    while len(paths) < args.chirps:
+        k = len(paths)
+        path, log = _excite_once_more_if_lost(port, params, args, k, folder)
+        try:
+            louder = steps.louder_chirp(log, params)
+        except RuntimeError as exc:
+            _say(f"[FAIL] chirp {k + 1}: {exc}")
+            fail(f"commissioning stopped: {exc}")
+        if louder is None:
+            _say(f"[PASS] chirp {k + 1}: {len(log)} periods logged to {path}")
+            paths.append(path)
+            continue
+        _say(
+            f"[RETRY] chirp {k + 1}: the cart hardly moved at {params.chirp_amplitude:g} V; "
+            f"running it again at {louder.chirp_amplitude:.3g} V (chirp_amplitude), as the "
+            "chirps after it"
+        )
+        params = louder
+    return paths
+
+
+def _excite(port: str, params, args, k: int, folder: Path):
+    """One chirp run with the rod hanging still first; its log's path and its log."""
     with SerialRig(port, params, baud=args.baud) as rig:
         _say(
             f"-> chirp {k + 1}/{args.chirps}: let the rod hang still; the cart will move "
@@ -130,11 +154,10 @@ def _excite(port: str, params, args, k: int, folder: Path) -> Path:
             fail(str(exc))
         finally:
             log.close()
-    _say(f"[PASS] chirp {k + 1}: {len(log)} periods logged to {path}")
-    return path
+    return path, log
 
 
-def _excite_once_more_if_lost(port: str, params, args, k: int, folder: Path) -> Path:
+def _excite_once_more_if_lost(port: str, params, args, k: int, folder: Path):
     """A chirp run; if the line was lost or the PC was late (a busy PC, a loose cable), the
     motor was safe-stopped: say so and run it once more."""
     try:

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
+
 import pytest
 
 from controller.params import Params
@@ -266,3 +268,32 @@ def test_a_swinging_rod_is_seen_at_every_phase_of_its_swing():
     assert min(two_reads) <= 1, two_reads  # the blind phase that the two reads had
     assert min(watched) > 1, watched  # every watch sees the swing
     assert max(watched) - min(watched) <= 2, watched  # one period: the whole swing each time
+
+
+def test_a_chirp_that_cannot_break_the_cart_away_runs_again_louder_and_moves_it():
+    """An emulated rack whose breakaway is 2.2 N (F_c 1.9 N + F_s 0.3 N) against a drive of
+    0.61 N/V: the default chirp (3 V, 0.8-1.2x by seed) leaves the cart stuck, a log that tells
+    a fit nothing. commission.py runs such a chirp again 1.5x louder, until it moves the cart;
+    at the excitation cap it stops with what to check."""
+    from controller.runlog import RunLog
+    from hardware.emulator.mcu import emulated_params
+
+    truth = emulated_params().replace(motor_gain=0.61, cart_friction=1.9, stribeck_friction=0.3)
+    link = VirtualLink(Mcu(truth, (0.0, 0.0, math.pi, 0.0), 0, parse_faults("")))
+    params, played, logs = P.replace(rod_damping=truth.rod_damping), [], []
+    for _ in range(4):
+        link.open()
+        rig = SerialRig(link, params, clock=link)
+        rig.connect()
+        logs.append(steps.excite(rig, params, 6.0, 0, RunLog(None), clock=link))
+        rig.close()
+        played.append(params.chirp_amplitude)
+        louder = steps.louder_chirp(logs[-1], params)
+        if louder is None:
+            break
+        params = louder
+    travel = [float(np.ptp(log.column("x_meas"))) for log in logs]
+    assert played == [3.0, 4.5], (played, travel)
+    assert travel[0] < 0.005 <= travel[1], travel  # stuck at 3 V; it slides at 4.5 V
+    with pytest.raises(RuntimeError, match="at the excitation cap of 6 V: check that the motor"):
+        steps.louder_chirp(logs[0], params.replace(chirp_amplitude=6.0))

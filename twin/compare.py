@@ -23,7 +23,8 @@ import numpy as np
 from controller.estimator import wrap_angles
 from controller.modes import BRAKE, CHIRP, OFF, PULSES, RAMP
 from controller.params import Params
-from twin.fit_report import FAIL_FLOORS, QUANTISATION_FLOOR, travel_warning
+from controller.metrics import travel_warning
+from twin.fit_report import FAIL_FLOORS, QUANTISATION_FLOOR
 from twin.simrig import SimRig
 
 #: The modes of an open-loop log (an excitation on the hanging rod, with the shield's braking):

@@ -12,29 +12,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from controller.metrics import travel_warning
 from controller.params import Params
 
 #: The RMS residual (counts) of perfect quantisation of a continuous signal.
 QUANTISATION_FLOOR = 1.0 / math.sqrt(12.0)
-
-
-#: A log whose cart moved less than this (m, end to end) hardly excites the rig: the twin's
-#: replay of it says little about the drive and the friction (a fit rests on the other logs, a
-#: comparison's pass is trivial).
-LEAST_TRAVEL = 0.005
-
-
-def travel_warning(what: str, x: np.ndarray) -> str | None:
-    """What to say of ``what`` (a log) when its cart's positions ``x`` (m) span less than
-    LEAST_TRAVEL, else None."""
-    travel = float(np.nanmax(x) - np.nanmin(x))
-    if travel >= LEAST_TRAVEL:
-        return None
-    return (
-        f"the cart moved only {travel * 1e3:.1f} mm in {what} (less than "
-        f"{LEAST_TRAVEL * 1e3:g} mm): it hardly excites the rig; record one that moves the "
-        "cart (a chirp of more volts, --set chirp_amplitude=4.5, or --scenario pulses)"
-    )
 
 
 def travel_warnings(logs: Sequence, params: Params) -> list[str]:
