@@ -80,3 +80,13 @@ def swingup(
 def brake(x_dot: Any, gain: float) -> Any:
     """Rail-end braking: u = -gain x_dot (V), ``gain`` in V s/m."""
     return -gain * x_dot
+
+
+def centring(x: Any, x_dot: Any, tolerance: float, push: float, gain: float, damping: float) -> Any:
+    """The cart back to the middle of the rack (V), as the real-time environment's reset
+    drives it: 0 inside ``tolerance`` (m; the rack's friction holds the cart there); outside,
+    toward x = 0 with ``push`` (V, what overcomes the friction) plus ``gain`` (V/m) for each
+    metre beyond the tolerance, damped by ``damping`` (V s/m)."""
+    outside = abs(x) >= tolerance
+    toward = -sign(x) * (push + gain * (abs(x) - tolerance)) - damping * x_dot
+    return where(outside, toward, 0.0)

@@ -111,7 +111,7 @@ def run(
         k = n_periods  # every period is done: what fails now is the closing stop
         rig.stop()  # at once: a real rig must not wait armed while the caller writes logs
     except BaseException as exc:  # noqa: BLE001 - every exit path must stop the motor
-        _safe_stop(rig)
+        safe_stop(rig)
         log.flush()
         raise RunAborted(_abort_message(exc, k, n_periods, params, log), log, exc) from exc
     finally:
@@ -176,7 +176,7 @@ def act(
     return row
 
 
-def _safe_stop(rig: Rig) -> None:
+def safe_stop(rig: Rig) -> None:
     """``rig.stop()``, best effort; when that fails or is cut short (the port is gone, a
     second Ctrl-C, a SIGTERM's SystemExit), ``rig.close()``, which does not wait for the
     rig's replies (a real rig's: 0 V and DISARM sent blind). The run's own error is the one

@@ -284,6 +284,19 @@ class Params:
         "voltage_limit",
         lo_open=True,
     )
+    centring_gain: float = _p(
+        20.0,
+        "V/m",
+        "assumption: the real-time environment's reset drives the cart to the middle with the "
+        "push that overcomes the rack's friction plus this many V a metre beyond its tolerance",
+        0.0,
+    )
+    centring_damping: float = _p(
+        5.0,
+        "V s/m",
+        "assumption: the damping of that reset's centring (V per m/s of the cart's speed)",
+        0.0,
+    )
     chirp_amplitude: float = _p(
         3.0,
         "V",

@@ -18,6 +18,16 @@ from controller.arrays import all_finite, clip, rint
 from controller.params import Params
 
 
+class RigFault(RuntimeError):
+    """The rig is unreachable, unanswering or faulted; the motor was commanded to 0 V."""
+
+
+class FaultBeforeRunWarning(UserWarning):
+    """The rig had a fault latched before this run began (an earlier run's stop): the motor
+    is off, and this run's start clears it or is refused (a real rig's ARM: PROTOCOL.md
+    D3)."""
+
+
 #: The empty ``extra`` of a reading that has no rig-specific values.
 NO_EXTRA: Mapping[str, float] = MappingProxyType({})
 

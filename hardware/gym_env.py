@@ -20,11 +20,12 @@ clears it. The episode starts with
 the rod hanging, as a real rig's does, so its task is the swing-up; it is truncated at
 ``time_limit``.
 
-The reset, at the control rate: the cart is driven to the middle of the rack (the push that
-overcomes the rack's friction, plus a proportional and a damping term, at most
-``centring_voltage``) until it is within ``centre_tolerance`` and at rest; then the
-motor is at 0 V until the rod's count has not moved for ``still_seconds``. Either failing within
-``settle_timeout`` is a RuntimeError that says what to do; any error commands 0 V.
+The reset, at the control rate: the cart is driven to the middle of the rack
+(controller.laws.centring: the push that overcomes the rack's friction, plus the parameters'
+centring_gain beyond the tolerance and centring_damping, at most ``centring_voltage``) until it
+is within ``centre_tolerance`` and at rest; then the motor is at 0 V until the rod's count has
+not moved for ``still_seconds``. Either failing within ``settle_timeout`` is a RuntimeError
+that says what to do; any error stops the rig (controller.loop.safe_stop).
 """
 
 from __future__ import annotations
@@ -35,13 +36,14 @@ import gymnasium
 import numpy as np
 from gymnasium import spaces
 
+from controller import laws
 from controller.agent import AgentLoop, reward
+from controller.loop import safe_stop
 from controller.pacing import RealTimePacer
 from controller.params import Params
 from controller.policy import OBSERVATION, observation_vector
-from controller.rig import Rig
+from controller.rig import FaultBeforeRunWarning, Rig, RigFault
 from controller.runlog import RunLog
-from hardware.serial_rig import FaultBeforeRunWarning, RigFault
 
 
 class RealTimeRigEnv(gymnasium.Env):
@@ -86,7 +88,7 @@ class RealTimeRigEnv(gymnasium.Env):
             self._wait_still()
             obs = self.agent.reset()  # the episode's period 0
         except BaseException:
-            self._zero()
+            safe_stop(self.rig)
             raise
         self._steps = 0
         return observation_vector(obs), {}
@@ -99,7 +101,7 @@ class RealTimeRigEnv(gymnasium.Env):
             if self._steps + 1 >= self.limit:
                 self.rig.stop()  # the run ends: 0 V and disarmed until the next reset
         except BaseException:
-            self._zero()
+            safe_stop(self.rig)
             raise
         self._steps += 1
         obs = self.agent.obs
@@ -112,11 +114,9 @@ class RealTimeRigEnv(gymnasium.Env):
         )
 
     def close(self) -> None:
-        """End the episode: 0 V and disarmed (the rig stays connected; its owner closes it)."""
-        try:
-            self.rig.stop()
-        finally:
-            self._zero()
+        """End the episode: 0 V and disarmed (the rig stays connected, unless stopping it
+        failed; its owner closes it)."""
+        safe_stop(self.rig)
 
     # --- the period and the reset ----------------------------------------------------------
     def _end_episode(self) -> None:
@@ -154,22 +154,12 @@ class RealTimeRigEnv(gymnasium.Env):
                     return
             else:
                 calm = 0
-            self._period(float(np.clip(self._centring(obs.x, obs.x_dot), -cap, cap)))
+            self._period(float(np.clip(self._centring(obs), -cap, cap)))
         raise RuntimeError(
             f"the cart did not settle within {self.tolerance * 1000:g} mm of the middle in "
             f"{self.timeout:g} s (now at {self.agent.obs.x * 1000:.0f} mm); check that the cart "
             "runs freely and the motor's sign (scripts/commission.py)"
         )
-
-    def _centring(self, x: float, x_dot: float) -> float:
-        """The reset's centring law, V: 0 inside the tolerance (friction holds the cart);
-        outside, toward the middle with the volts that overcome the rack's friction
-        (cart_friction / motor_gain) plus 20 V/m beyond the tolerance, damped by 5 V s/m."""
-        p = self.params
-        if abs(x) < self.tolerance:
-            return 0.0
-        push = p.cart_friction / p.motor_gain + 20.0 * (abs(x) - self.tolerance)
-        return -float(np.sign(x)) * push - 5.0 * x_dot
 
     def _wait_still(self) -> None:
         """0 V until the rod's count has not moved for ``still_seconds``."""
@@ -187,8 +177,13 @@ class RealTimeRigEnv(gymnasium.Env):
             "give settle_timeout more time"
         )
 
-    def _zero(self) -> None:
-        try:
-            self.rig.write(0.0)
-        except Exception:  # noqa: BLE001 - the port may be gone; the rig's close tries again
-            pass
+    def _centring(self, obs) -> float:
+        """The reset's volts (controller.laws.centring): the push that overcomes the rack's
+        friction (cart_friction / motor_gain) and the centring gains of the parameters."""
+        p = self.params
+        push = p.cart_friction / p.motor_gain
+        return float(
+            laws.centring(
+                obs.x, obs.x_dot, self.tolerance, push, p.centring_gain, p.centring_damping
+            )
+        )

@@ -18,7 +18,14 @@ import serial
 from controller.mcu_law import deployment
 from controller.pacing import SYSTEM_CLOCK, Clock
 from controller.params import Params
-from controller.rig import Reading, Rig, duty_volts, quantise_volts
+from controller.rig import (  # the two exceptions are the Rig interface's, raised here
+    FaultBeforeRunWarning,
+    Reading,
+    Rig,
+    RigFault,
+    duty_volts,
+    quantise_volts,
+)
 from hardware import protocol as P
 from hardware.protocol import Fault, Loop, MsgType, Status
 
@@ -28,17 +35,8 @@ REPLY_TIMEOUT = 0.010
 LIST_PORTS_HINT = "list the ports with: python -m serial.tools.list_ports"
 
 
-class RigFault(RuntimeError):
-    """The rig is unreachable, unanswering or faulted; the motor was commanded to 0 V."""
-
-
 class LatencyTimerWarning(UserWarning):
     """A USB-serial adapter buffers replies for more than 1 ms."""
-
-
-class FaultBeforeRunWarning(UserWarning):
-    """The MCU had a fault latched before this run armed it (an earlier run's stop): the motor
-    is off, and this run's ARM clears it (PROTOCOL.md D3) or is refused."""
 
 
 def usb_latency_timer(port: str, sysfs: Path = Path("/sys/bus/usb-serial/devices")) -> int | None:

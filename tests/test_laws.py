@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
+
 import pytest
 
 from controller import laws
@@ -145,3 +147,20 @@ def test_the_shield_stops_a_full_voltage_command_before_the_stop():
     x = log.column("x")
     assert abs(x).max() < p.x_limit - 0.005, abs(x).max()
     assert "brake" in set(log.column("mode")) and log.column("u").max() == 24.0
+
+
+def test_the_centring_law_is_its_closed_form():
+    """The real-time environment's reset law: 0 inside the tolerance; outside, toward the
+    middle with the push plus the gain beyond the tolerance, damped."""
+    from controller.laws import centring
+
+    assert centring(0.009, 0.3, 0.01, 1.5, 20.0, 5.0) == 0.0
+    assert centring(0.11, 0.0, 0.01, 1.5, 20.0, 5.0) == pytest.approx(-(1.5 + 20.0 * 0.1))
+    assert centring(-0.06, 0.2, 0.01, 1.5, 20.0, 5.0) == pytest.approx(1.5 + 1.0 - 1.0)
+    xs = np.array([0.009, 0.11, -0.06])
+    batch = centring(xs, np.array([0.3, 0.0, 0.2]), 0.01, 1.5, 20.0, 5.0)
+    assert batch.tolist() == [
+        centring(0.009, 0.3, 0.01, 1.5, 20.0, 5.0),
+        centring(0.11, 0.0, 0.01, 1.5, 20.0, 5.0),
+        centring(-0.06, 0.2, 0.01, 1.5, 20.0, 5.0),
+    ]
