@@ -105,6 +105,10 @@ def encoder_sign(
     )
 
 
+#: How much louder a motor pulse or a chirp that the rack's friction held is given again.
+LOUDER = 1.5
+
+
 def motor_sign(
     rig: SerialRig,
     params: Params,
@@ -113,8 +117,45 @@ def motor_sign(
     seconds: float = 0.3,
 ) -> Step:
     """A small pulse of +``volts`` (capped, inside the rail) for ``seconds``: the cart must move
-    toward +X. Arms the MCU, and stops it (0 V, DISARM) when the pulse is done."""
+    toward +X. A pulse that the rack's friction holds is given again LOUDER times higher, up to
+    excitation_voltage; only one that does not move the cart there fails. Arms the MCU for each
+    pulse, and stops it (0 V, DISARM) when the pulse is done. The step's ``value`` is the
+    volts that moved the cart (commission.py starts its chirps there)."""
     volts = min(volts, params.excitation_voltage)
+    held = []  # the pulses the friction held
+    while True:
+        moved = _pulse(rig, params, clock, volts, seconds)
+        if abs(moved) >= 5 or volts >= params.excitation_voltage:
+            break
+        held.append(volts)
+        volts = min(LOUDER * volts, params.excitation_voltage)
+        rig.begin_run()  # the next pulse is a run of its own (PROTOCOL.md P2)
+    before = f" ({', '.join(f'{v:.3g}' for v in held)} V did not move it)" if held else ""
+    if abs(moved) < 5:
+        return Step(
+            "motor",
+            False,
+            f"+{volts:g} V for {seconds:g} s moved the cart {moved} counts{before}",
+            "check the motor's supply and wiring; then the friction (raise excitation_voltage "
+            "for a rack that holds the cart at that)",
+        )
+    if moved > 0:
+        return Step(
+            "motor",
+            True,
+            f"+{volts:.3g} V moved the cart {moved:+d} counts toward +X{before}",
+            value=f"{volts:.6g}",
+        )
+    return Step(
+        "motor",
+        False,
+        f"+{volts:.3g} V moved the cart {moved:+d} counts (toward -X)",
+        "swap the motor's two wires (or INA/INB in the firmware)",
+    )
+
+
+def _pulse(rig: SerialRig, params: Params, clock: Clock, volts: float, seconds: float) -> int:
+    """+``volts`` for ``seconds`` (inside the rail), then the rig stopped; the counts moved."""
     start = rig.read().x_counts
     t_end = clock.now() + seconds
     while clock.now() < t_end:
@@ -124,22 +165,7 @@ def motor_sign(
         if abs(reading.x_counts * params.x_resolution) > params.x_limit - params.brake_zone:
             break
     rig.stop()  # not armed and silent while the caller goes on: its watchdog would trip
-    moved = rig.read().x_counts - start
-    if abs(moved) < 5:
-        return Step(
-            "motor",
-            False,
-            f"+{volts:g} V for {seconds:g} s moved the cart {moved} counts",
-            "check the motor's supply and wiring; then the friction (a larger pulse)",
-        )
-    if moved > 0:
-        return Step("motor", True, f"+{volts:g} V moved the cart {moved:+d} counts toward +X")
-    return Step(
-        "motor",
-        False,
-        f"+{volts:g} V moved the cart {moved:+d} counts (toward -X)",
-        "swap the motor's two wires (or INA/INB in the firmware)",
-    )
+    return rig.read().x_counts - start
 
 
 def round_trip(
@@ -215,10 +241,6 @@ def rod_swing(rig: SerialRig, seconds: float, clock: Clock = SYSTEM_CLOCK) -> in
         clock.sleep_until(min(end, clock.now() + STILL_POLL_S))
         seen.append(rig.read().theta_counts)
     return max(seen) - min(seen)
-
-
-#: How much louder a chirp that hardly moved the cart runs again.
-LOUDER = 1.5
 
 
 def louder_chirp(log: RunLog, params: Params) -> Params | None:

@@ -97,8 +97,12 @@ def _run(args) -> int:
             _check(steps.encoder_sign(rig, "theta", lambda t: _say(f"-> {t}"), wait=args.wait))
             _check(steps.round_trip(rig))
         with SerialRig(port, params, baud=args.baud) as rig:
-            _check(steps.motor_sign(rig, params))
-        logs = _record_chirps(port, params, args, folder)
+            motor = steps.motor_sign(rig, params)
+            _check(motor)
+        # the chirps start where the pulse moved the cart: a rack that held 3 V holds them too
+        moving = float(motor.value)
+        chirps = params.replace(chirp_amplitude=max(params.chirp_amplitude, moving))
+        logs = _record_chirps(port, chirps, args, folder)
     except (RigFault, RunAborted, OSError) as exc:
         fail(f"commissioning stopped: {exc}")
     _fit(logs, params, out, args.structures)

@@ -59,7 +59,8 @@ def test_a_hand_step_without_motion_fails_with_what_to_do():
 def test_the_motor_pulse_moves_the_cart_toward_plus_x_and_the_round_trip_is_measured():
     rig, link = _rig()
     motor = steps.motor_sign(rig, P, clock=link)
-    assert motor.ok, motor.line()
+    assert motor.ok and motor.value == "3", motor.line()  # the first pulse moved it
+    assert "did not move" not in motor.seen
     rig.close()
     rig, link = _rig()
     trip = steps.round_trip(rig, clock=link, n=20)
@@ -297,3 +298,35 @@ def test_a_chirp_that_cannot_break_the_cart_away_runs_again_louder_and_moves_it(
     assert travel[0] < 0.005 <= travel[1], travel  # stuck at 3 V; it slides at 4.5 V
     with pytest.raises(RuntimeError, match="at the excitation cap of 6 V: check that the motor"):
         steps.louder_chirp(logs[0], params.replace(chirp_amplitude=6.0))
+
+
+def test_a_motor_pulse_the_rack_holds_is_given_again_louder_and_a_dead_motor_fails_at_the_cap():
+    """The rack of 2.2 N breakaway holds the +3 V pulse (1.8 N of drive): the step gives it
+    again at 4.5 V, which moves the cart toward +X, and says so; its value, 4.5 V, is where
+    commission.py starts the chirps. Each pulse is a run of its own: armed, then disarmed. A
+    rig whose cart nothing moves fails only at the excitation cap (6 V), naming the pulses."""
+    from hardware.emulator.mcu import emulated_params
+
+    events = []
+    truth = emulated_params().replace(motor_gain=0.61, cart_friction=1.9, stribeck_friction=0.3)
+    mcu = Mcu(
+        truth, (0.0, 0.0, math.pi, 0.0), 0, parse_faults(""), on_event=lambda t, e: events.append(e)
+    )
+    link = VirtualLink(mcu)
+    rig = SerialRig(link, P, clock=link)
+    rig.connect()
+    motor = steps.motor_sign(rig, P, clock=link)
+    rig.close()
+    assert motor.ok and motor.value == "4.5", motor.line()
+    assert "(3 V did not move it)" in motor.seen, motor.seen
+    arming = [e for e in events if e.startswith(("armed", "disarmed"))]
+    assert arming == ["armed", "disarmed"] * 2, arming
+    assert not mcu.firmware.armed and not mcu.firmware.faults
+    stuck = emulated_params().replace(cart_friction=20.0)
+    link = VirtualLink(Mcu(stuck, (0.0, 0.0, math.pi, 0.0), 0, parse_faults("")))
+    rig = SerialRig(link, P, clock=link)
+    rig.connect()
+    dead = steps.motor_sign(rig, P, clock=link)
+    rig.close()
+    assert not dead.ok and "+6 V for 0.3 s moved the cart 0 counts" in dead.seen, dead.line()
+    assert "(3, 4.5 V did not move it)" in dead.seen and "supply and wiring" in dead.fix
