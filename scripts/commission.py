@@ -10,8 +10,10 @@ Steps, each PASS or FAIL with what to do; the first FAIL stops the run (motor at
 3. the rod encoder: you tilt the rod's tip toward +X, and it must count down (from hanging);
 4. the round trip of a request and its reply;
 5. the motor: a +3 V pulse of 0.3 s (inside the rail braking) must move the cart toward +X;
+   one the rack's friction holds is given again 1.5x louder, up to excitation_voltage;
 6. the excitation: --chirps chirp runs with the rod hanging still (the run waits for it),
-   logged under rigs/NAME-chirpK.csv;
+   logged under rigs/NAME-chirpK.csv, at least at the volts that moved the cart; a chirp
+   that moves the cart less than 5 mm runs again 1.5x louder;
 7. the fit: scripts/identify.py's fit of those logs (the Coulomb structure, and the whole
    menu when it misses), written to rigs/NAME.toml, which --params rigs/NAME.toml then gives
    every script. A best fit past 50 quantisation floors is a FAIL (the twin would not be this
