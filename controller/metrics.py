@@ -29,7 +29,8 @@ LEAST_TRAVEL = 0.005
 def travel_warning(what: str, x: np.ndarray) -> str | None:
     """What to say of ``what`` (a log) when its cart's positions ``x`` (m) span less than
     LEAST_TRAVEL, else None."""
-    travel = float(np.nanmax(x) - np.nanmin(x))
+    x = np.asarray(x, float)
+    travel = float(np.nanmax(x) - np.nanmin(x)) if np.any(np.isfinite(x)) else 0.0
     if travel >= LEAST_TRAVEL:
         return None
     return (

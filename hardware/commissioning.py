@@ -260,7 +260,8 @@ def louder_chirp(log: RunLog, params: Params) -> Params | None:
     louder = min(LOUDER * played, params.excitation_voltage)
     if louder <= played:
         raise RuntimeError(
-            f"{said.split(': it hardly')[0]}, at the excitation cap of {played:g} V: check that "
+            f"{said.split(': it hardly')[0]}, with chirp_amplitude at the excitation cap of "
+            f"{played:g} V (each seed plays 0.8-1.2x of it, capped there): check that "
             "the motor drives the cart (the driver's supply, the pinion on the rack), or raise "
             "excitation_voltage for a rig with that much friction"
         )

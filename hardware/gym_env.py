@@ -67,6 +67,11 @@ class RealTimeRigEnv(gymnasium.Env):
         self.agent = AgentLoop(rig, params, log=log)
         self.pacer = pacer if pacer is not None else RealTimePacer(params.control_period)
         self.limit = round(time_limit * params.control_rate)
+        if self.limit < 1:
+            raise ValueError(
+                f"time_limit = {time_limit!r} s is shorter than one control period "
+                f"({params.control_period:g} s); give an episode at least one period"
+            )
         self.tolerance, self.centring_voltage = centre_tolerance, centring_voltage
         self.still, self.timeout = still_seconds, settle_timeout
         v = params.voltage_limit
@@ -114,9 +119,13 @@ class RealTimeRigEnv(gymnasium.Env):
         )
 
     def close(self) -> None:
-        """End the episode: 0 V and disarmed (the rig stays connected, unless stopping it
-        failed; its owner closes it)."""
-        safe_stop(self.rig)
+        """End the episode: 0 V and disarmed (the rig stays connected; its owner closes it).
+        A fault that had stopped it already (the watchdog's) is a warning, as in reset."""
+        try:
+            self._end_episode()
+        except BaseException:
+            safe_stop(self.rig)
+            raise
 
     # --- the period and the reset ----------------------------------------------------------
     def _end_episode(self) -> None:

@@ -200,16 +200,26 @@ class SerialRig(Rig):
         }
 
     def _arm(self) -> None:
-        self._may_arm = False  # one ARM a session, whatever its outcome
-        ack = self._transact(P.arm, MsgType.ACK)
-        status, faults, _ = ack.fields()
+        self._may_arm = False  # one ARM a run, whatever its outcome
+        # Armed from the moment the ARM may be on the wire: a stop cut short (a Ctrl-C while
+        # the ACK is awaited) then sends 0 V and DISARM, not nothing (the MCU was left armed).
+        self._armed = True
+        for _ in range(self.max_misses):
+            ack = self._transact(P.arm, MsgType.ACK, once=True)
+            if ack is not None:
+                status, faults, _ = ack.fields()
+                break
+            # The ARM's reply was lost. Ask what the MCU did rather than ARM again: a second
+            # ARM would clear a fault latched since the first (D3) without a word (P2).
+            *_, status, faults = self._transact(P.state_request, MsgType.STATE_REPLY).fields()
+            if status & Status.ARMED or faults:
+                break  # it took the ARM, or has a fault to report: never ARM again
         if not status & Status.ARMED:
             self._safe_stop()
             raise RigFault(
                 f"the rig refused to arm (faults: {Fault(faults)!r}); "
                 "check the cart is within the rail and try again"
             )
-        self._armed = True
         if self.loop == "mcu":
             ack = self._transact(lambda seq: P.loop_select(seq, Loop.MCU, self._ident), MsgType.ACK)
             if not ack.fields()[0] & Status.MCU_LOOP:
@@ -291,6 +301,7 @@ class SerialRig(Rig):
         if not self._armed:
             return
         ack = self._transact(lambda seq: P.motor_command(seq, 0), MsgType.ACK)
+        self._last_command_sent = self.clock.now()  # the errors' timing counts this one too
         self._check_faults(*ack.fields()[:2])
         ack = self._transact(P.disarm, MsgType.ACK)
         self._armed = False
@@ -329,9 +340,10 @@ class SerialRig(Rig):
         self._seq = (self._seq + 1) & 0xFF
         return self._seq
 
-    def _transact(self, build, expected: MsgType) -> P.Frame:
+    def _transact(self, build, expected: MsgType, once: bool = False) -> P.Frame | None:
         """Send a request; return the reply with its sequence number, retrying up to
-        ``max_misses`` consecutive misses, then safe-stop and raise RigFault."""
+        ``max_misses`` consecutive misses, then safe-stop and raise RigFault. With ``once``, a
+        miss returns None instead of sending the request again (an ARM: P2)."""
         while True:
             seq = self._next_seq()
             self._send(build(seq))
@@ -341,6 +353,8 @@ class SerialRig(Rig):
                 self._last_reply_seen = self.clock.now()
                 return reply
             self.misses += 1
+            if once and self.misses < self.max_misses:
+                return None
             if self.misses >= self.max_misses:
                 self._safe_stop()
                 raise RigFault(
@@ -352,6 +366,11 @@ class SerialRig(Rig):
                 )
 
     def _send(self, data: bytes) -> None:
+        if self.ser is None:
+            raise RigFault(
+                f"serial port {self.port_name!r} is closed (the rig was closed, or a safe stop "
+                "closed it); connect() it again, or open a new SerialRig"
+            )
         started = self.clock.now()
         try:
             self.ser.write(data)

@@ -296,7 +296,7 @@ def test_a_chirp_that_cannot_break_the_cart_away_runs_again_louder_and_moves_it(
     travel = [float(np.ptp(log.column("x_meas"))) for log in logs]
     assert played == [3.0, 4.5], (played, travel)
     assert travel[0] < 0.005 <= travel[1], travel  # stuck at 3 V; it slides at 4.5 V
-    with pytest.raises(RuntimeError, match="at the excitation cap of 6 V: check that the motor"):
+    with pytest.raises(RuntimeError, match="excitation cap of 6 V .*check that the motor"):
         steps.louder_chirp(logs[0], params.replace(chirp_amplitude=6.0))
 
 

@@ -125,3 +125,27 @@ def test_a_new_run_cannot_begin_while_one_is_armed():
     rig.write(0.0)
     assert link.mcu.firmware.armed  # armed again, by the new run's first command
     rig.close()
+
+
+def test_an_episode_shorter_than_a_period_is_refused_and_close_after_a_pause_keeps_the_rig():
+    """A time limit under one period would arm the MCU at reset and never reach the limit's
+    stop: it is refused up front. close() after a pause that the watchdog stopped warns, keeps
+    the port open, and the next reset runs an episode."""
+    from controller.rig import FaultBeforeRunWarning
+
+    params = Params().replace(rod_damping=0.01)
+    with pytest.raises(ValueError, match="shorter than one control period"):
+        _env(params, (0.0, 0.0, math.pi, 0.0), time_limit=0.01)
+    env, link, rig = _env(params, (0.05, 0.0, math.pi, 0.0), time_limit=0.4)
+    env.reset()
+    env.step([2.0])
+    link.sleep_until(link.now() + 0.5)  # the watchdog stops the motor
+    with pytest.warns(FaultBeforeRunWarning, match="WATCHDOG"):
+        env.close()
+    assert rig.ser is not None and not link.mcu.firmware.armed
+    with pytest.warns(FaultBeforeRunWarning):
+        env.reset()
+    for _ in range(20):
+        *_, truncated, _ = env.step([2.0])
+    assert truncated and not link.mcu.firmware.armed
+    rig.close()

@@ -607,3 +607,60 @@ def test_a_line_that_does_not_take_the_bytes_is_named_so_not_a_vanished_port():
     finally:
         os.close(master)
         os.close(slave)
+
+
+@pytest.mark.parametrize("latch", [False, True], ids=["nothing-latched", "a-fault-latched"])
+def test_a_lost_arm_ack_is_asked_about_never_answered_with_a_second_arm(latch):
+    """The reply to the run's ARM is corrupted on the way back. Sending the ARM again would be
+    a second ARM in one run, and it would clear (D3), unreported, a fault the MCU latched
+    since the first: END_OF_TRAVEL 2 ms after it, here. The PC asks for the state instead:
+    armed, the run goes on; with the fault, it stops and names it."""
+    bench = Bench(faults="latch=0.002" if latch else "")
+    link = _Garbled(bench.mcu)
+    bench.link, bench.rig = link, SerialRig(link, P, clock=link)
+    arms = []
+
+    def spoil(frame) -> bool:
+        if frame.type == MsgType.ARM:
+            arms.append(frame)
+            return len(arms) == 1
+        return False
+
+    link.spoil = spoil
+    bench.rig.connect()
+    log = RunLog()
+    pacer = RealTimePacer(PERIOD, clock=link)
+    if latch:
+        with pytest.raises(RunAborted, match="END_OF_TRAVEL"):
+            run(bench.rig, Supervisor(P), 0.3, P, log, pacer=pacer)
+    else:
+        run(bench.rig, Supervisor(P), 0.3, P, log, pacer=pacer)
+        assert len(log) == 15
+    assert len(arms) == 1 and link.flipped == 1, arms
+    assert not any("cleared" in text for _, text in bench.events), bench.events
+    assert _stopped(bench) or latch, bench.events[-5:]
+    assert not bench.mcu.firmware.armed
+
+
+def test_a_ctrl_c_while_the_arm_is_awaited_still_disarms_the_mcu():
+    """Ctrl-C lands after the ARM has gone out and before its ACK is read: the rig counts as
+    armed from the ARM's sending, so the run's stop sends 0 V and DISARM (it sent nothing,
+    and the MCU stayed armed and silent until its watchdog tripped)."""
+
+    class Interrupting(_Watched):
+        def read(self, size: int = 1) -> bytes:
+            if self.armed and not getattr(self, "hit", False):
+                self.hit = True
+                self.sleep_until(self.now() + 0.001)  # the ARM reaches the MCU
+                raise KeyboardInterrupt
+            return super().read(size)
+
+    bench = Bench()
+    link = Interrupting(bench.mcu)
+    bench.link, bench.rig = link, SerialRig(link, P, clock=link)
+    bench.rig.connect()
+    with pytest.raises(RunAborted) as info:
+        run(bench.rig, Supervisor(P), 0.3, P, RunLog(), pacer=RealTimePacer(PERIOD, clock=link))
+    assert info.value.interrupted and link.hit
+    assert bench.times("^armed"), bench.events
+    assert _stopped(bench), bench.events[-5:]
