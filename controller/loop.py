@@ -17,6 +17,7 @@ import math
 from collections.abc import Callable, Sequence
 from typing import Protocol
 
+from controller import interrupts
 from controller.arrays import all_finite
 from controller.estimator import Estimator, Observation
 from controller.params import Params
@@ -102,6 +103,7 @@ def run(
         if pacer is not None:
             pacer.start()
         for k in range(n_periods):
+            interrupts.check()  # a Ctrl-C that a native call swallowed (controller.interrupts)
             row = _one_period(rig, estimator, controller, log, k)
             for observer in observers:
                 observer(row, log)
@@ -111,6 +113,8 @@ def run(
         k = n_periods  # every period is done: what fails now is the closing stop
         rig.stop()  # at once: a real rig must not wait armed while the caller writes logs
     except BaseException as exc:  # noqa: BLE001 - every exit path must stop the motor
+        if isinstance(exc, KeyboardInterrupt):
+            interrupts.clear()  # raised through: this abort handles it
         safe_stop(rig)
         log.flush()
         raise RunAborted(_abort_message(exc, k, n_periods, params, log), log, exc) from exc

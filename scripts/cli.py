@@ -351,8 +351,12 @@ def quiet_startup_interrupts(what: str) -> None:
 
 
 def normal_interrupts() -> None:
-    """From here on Ctrl-C raises KeyboardInterrupt, which the run's safe stop handles."""
-    signal.signal(signal.SIGINT, signal.default_int_handler)
+    """From here on Ctrl-C raises KeyboardInterrupt, which the run's safe stop handles; it is
+    also recorded, so the loop stops one period later if a native call swallowed it
+    (controller.interrupts)."""
+    from controller import interrupts
+
+    interrupts.install()
 
 
 def run_main(body, args: argparse.Namespace, interrupted: str) -> int:

@@ -136,3 +136,47 @@ def test_the_loop_does_not_know_what_rig_it_drives():
     assert math.isnan(data["x"][0])  # no truth on this rig
     assert data["x_counts"][-1] == 45  # 5 V -> 5 counts a period, 9 periods
     assert data["x_dot_est"][-1] == pytest.approx(5 * p.x_resolution / 0.02)
+
+
+def test_a_ctrl_c_that_a_native_call_swallows_still_stops_the_run_a_period_later():
+    """A library that checks for signals and clears the error loses the KeyboardInterrupt (a
+    study interrupted so ran on for minutes). The scripts' SIGINT handler also records the
+    Ctrl-C, and the loop raises it at the next period: RunAborted, interrupted, at period 6."""
+    import os
+    import signal
+
+    from controller import interrupts
+    from controller.loop import RunAborted
+    from controller.supervisor import Supervisor
+    from twin.simrig import SimRig
+
+    params = Params()
+    supervisor = Supervisor(params)
+    periods = []
+
+    def swallowing(obs):
+        periods.append(obs.t)
+        if len(periods) == 6:
+            try:  # as a native call that checks for signals and clears the error
+                os.kill(os.getpid(), signal.SIGINT)
+                signal.pthread_sigmask(signal.SIG_BLOCK, [])  # a C call: the handler runs
+            except KeyboardInterrupt:
+                pass
+        return supervisor(obs)
+
+    class Swallowing:
+        def reset(self):
+            supervisor.reset()
+
+        __call__ = staticmethod(swallowing)
+
+    before = signal.getsignal(signal.SIGINT)
+    interrupts.install()
+    try:
+        with SimRig(params, init=(0.0, 0.0, 0.02, 0.0)) as rig:
+            with pytest.raises(RunAborted) as info:
+                run(rig, Swallowing(), 1.0, params)
+    finally:
+        signal.signal(signal.SIGINT, before)
+    assert info.value.interrupted and len(periods) == 6, periods
+    interrupts.check()  # handled: nothing is left to raise
