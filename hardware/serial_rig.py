@@ -301,8 +301,9 @@ class SerialRig(Rig):
         if not self._armed:
             return
         ack = self._transact(lambda seq: P.motor_command(seq, 0), MsgType.ACK)
-        self._last_command_sent = self.clock.now()  # the errors' timing counts this one too
-        self._check_faults(*ack.fields()[:2])
+        sent = self.clock.now()
+        self._check_faults(*ack.fields()[:2])  # a fault's timing: the commands before this
+        self._last_command_sent = sent  # the DISARM's errors count this one too
         ack = self._transact(P.disarm, MsgType.ACK)
         self._armed = False
         self._may_arm = False
