@@ -109,6 +109,12 @@ def encoder_sign(
 LOUDER = 1.5
 
 
+def louder(volts: float, params: Params) -> float:
+    """The volts (V) of the next try after ``volts`` that the rack's friction held: LOUDER
+    times more, at most excitation_voltage."""
+    return min(LOUDER * volts, params.excitation_voltage)
+
+
 def motor_sign(
     rig: SerialRig,
     params: Params,
@@ -128,7 +134,7 @@ def motor_sign(
         if abs(moved) >= 5 or volts >= params.excitation_voltage:
             break
         held.append(volts)
-        volts = min(LOUDER * volts, params.excitation_voltage)
+        volts = louder(volts, params)
         rig.begin_run()  # the next pulse is a run of its own (PROTOCOL.md P2)
     before = f" ({', '.join(f'{v:.3g}' for v in held)} V did not move it)" if held else ""
     if abs(moved) < 5:
@@ -257,15 +263,15 @@ def louder_chirp(log: RunLog, params: Params) -> Params | None:
     if said is None:
         return None
     played = min(params.chirp_amplitude, params.excitation_voltage)
-    louder = min(LOUDER * played, params.excitation_voltage)
-    if louder <= played:
+    next_volts = louder(played, params)
+    if next_volts <= played:
         raise RuntimeError(
             f"{said.split(': it hardly')[0]}, with chirp_amplitude at the excitation cap of "
             f"{played:g} V (each seed plays 0.8-1.2x of it, capped there): check that "
             "the motor drives the cart (the driver's supply, the pinion on the rack), or raise "
             "excitation_voltage for a rig with that much friction"
         )
-    return params.replace(chirp_amplitude=louder)
+    return params.replace(chirp_amplitude=next_volts)
 
 
 def excite(
