@@ -32,6 +32,12 @@ from hardware.protocol import Fault, Loop, MsgType, Status
 #: How long (s) the PC waits for each reply: wire time ~2 ms at 115200, plus margin for the
 #: MCU and a USB adapter's 1 ms latency timer.
 REPLY_TIMEOUT = 0.010
+#: How long (s) connect() asks a silent MCU before it gives up: opening the port resets many
+#: boards (an Arduino's DTR line), whose bootloader keeps the firmware from answering for
+#: 0.5-2 s, and an emulator process that is still starting answers late too.
+CONNECT_TIMEOUT = 3.0
+#: How long (s) connect() waits for each answer to its first DISARM.
+FIRST_REPLY_WAIT = 0.1
 LIST_PORTS_HINT = "list the ports with: python -m serial.tools.list_ports"
 
 
@@ -72,6 +78,9 @@ class SerialRig(Rig):
         baud: the line rate (protocol default 115200 8N1).
         reply_timeout: how long (s) to wait for each reply.
         max_misses: consecutive missed or corrupt replies that trigger the safe stop.
+        connect_timeout: how long (s) :meth:`connect` keeps asking an MCU that has not yet
+            answered (one booting after the port's opening reset it), each ask waiting up to
+            0.1 s, before it says the port is silent.
         clock: where time is read (s) for deadlines and timing; the wall clock by default, a
             virtual one with an in-process port.
         loop: ``pc`` (the PC closes the loop, protocol v1.1 and on) or ``mcu`` (the MCU's law
@@ -93,6 +102,7 @@ class SerialRig(Rig):
         baud: int = 115200,
         reply_timeout: float = REPLY_TIMEOUT,
         max_misses: int = 3,
+        connect_timeout: float = CONNECT_TIMEOUT,
         clock: Clock = SYSTEM_CLOCK,
         loop: str = "pc",
     ) -> None:
@@ -108,6 +118,7 @@ class SerialRig(Rig):
         self.baud = baud
         self.reply_timeout = reply_timeout
         self.max_misses = max_misses
+        self.connect_timeout = connect_timeout
         self.clock = clock
         self.ser = None
         self.decoder = P.StreamDecoder()
@@ -147,10 +158,33 @@ class SerialRig(Rig):
             if text:
                 warnings.warn(text, LatencyTimerWarning, stacklevel=2)
         self.ser.reset_input_buffer()
-        self._transact(P.disarm, MsgType.ACK)
+        self._first_contact()
         self._check_version()
         self._armed = False
         self._may_arm = True
+
+    def _first_contact(self) -> None:
+        """DISARM until the MCU first answers, for up to ``connect_timeout`` (P1). Until it
+        has answered once, silence is not a miss: a board that the port's opening reset is
+        still in its bootloader, an emulator still loading its model."""
+        start = self.clock.now()
+        asks = 0
+        while True:
+            seq = self._next_seq()
+            self._send(P.disarm(seq))
+            asks += 1
+            if self._await(seq, MsgType.ACK, FIRST_REPLY_WAIT) is not None:
+                self.misses = 0
+                self._last_reply_seen = self.clock.now()
+                return
+            waited = self.clock.now() - start
+            if waited >= self.connect_timeout:
+                raise RigFault(
+                    f"nothing on {self.port_name!r} answered this PC: {asks} DISARMs in "
+                    f"{waited:.1f} s had no valid reply (at {self.baud} baud). Check that this "
+                    f"is the rig's port ({LIST_PORTS_HINT}), that the MCU is powered and its firmware flashed (README, 'Flashing the firmware'), and "
+                    "that the baud rate is the firmware's (hardware/PROTOCOL.md)"
+                )
 
     def _check_version(self) -> None:
         """The MCU must speak protocol v1.1 and agree on the PWM range."""
@@ -393,10 +427,13 @@ class SerialRig(Rig):
                 "check the USB cable and the rig's power"
             ) from None
 
-    def _await(self, seq: int, expected: MsgType) -> P.Frame | None:
-        """The reply to ``seq``, or None after ``reply_timeout``. The buffer is read once more
-        after the deadline, so a pause of this process (not of the rig) is not a miss."""
-        deadline = self.clock.now() + self.reply_timeout
+    def _await(
+        self, seq: int, expected: MsgType, timeout: float | None = None
+    ) -> P.Frame | None:
+        """The reply to ``seq``, or None after ``timeout`` s (``reply_timeout`` by default).
+        The buffer is read once more after the deadline, so a pause of this process (not of
+        the rig) is not a miss."""
+        deadline = self.clock.now() + (self.reply_timeout if timeout is None else timeout)
         while True:
             try:
                 data = self.ser.read(max(1, self.ser.in_waiting))

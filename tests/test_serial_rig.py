@@ -482,6 +482,40 @@ def test_the_watchdog_of_the_firmware_under_simavr():
     assert not bench.after_first_stop("^armed")
 
 
+@pytest.mark.parametrize("boots_at", [0.05, 0.35, 2.5])
+def test_connect_waits_for_an_mcu_that_the_port_opening_reset(boots_at):
+    """Opening the port resets many boards (an Arduino's DTR line): the firmware answers only
+    after its bootloader, 0.5-2 s later; an emulator process still starting answers late too.
+    Three DISARMs 10 ms apart called such a port silent (a CI run failed so)."""
+    bench = Bench()
+    handle = bench.mcu.firmware.handle
+    heard = []
+    bench.mcu.firmware.handle = lambda frame, now, us: (
+        heard.append(now) if now < boots_at else handle(frame, now, us)
+    )
+    bench.rig.connect()
+    assert bench.rig.version is not None
+    assert boots_at <= bench.link.now() <= boots_at + 0.11, bench.link.now()
+    # It asks no faster than every 0.1 s meanwhile (a bootloader is not flooded).
+    assert len(heard) <= boots_at / 0.1 + 1, heard
+    log, exc = bench.run(0.5)
+    assert exc is None, exc
+    assert len(log.arrays()["t"]) == 25
+
+
+def test_a_port_where_nothing_answers_says_so_after_the_connect_timeout():
+    bench = Bench()
+    bench.mcu.firmware.handle = lambda frame, now, us: None
+    rig = SerialRig(bench.link, P, clock=bench.link, connect_timeout=1.0)
+    with pytest.raises(RigFault) as err:
+        rig.connect()
+    said = str(err.value)
+    assert "nothing on 'virtual://mcu' answered" in said and "list_ports" in said, said
+    assert "baud" in said and "firmware" in said, said
+    assert 1.0 <= bench.link.now() <= 1.11, bench.link.now()
+    assert not [t for t, e in bench.events if "armed" in e and "disarmed" not in e]
+
+
 def test_a_pre_v1_1_mcu_is_named_at_connect():
     bench = Bench()
     handle = bench.mcu.firmware.handle
