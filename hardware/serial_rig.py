@@ -182,8 +182,9 @@ class SerialRig(Rig):
                 raise RigFault(
                     f"nothing on {self.port_name!r} answered this PC: {asks} DISARMs in "
                     f"{waited:.1f} s had no valid reply (at {self.baud} baud). Check that this "
-                    f"is the rig's port ({LIST_PORTS_HINT}), that the MCU is powered and its firmware flashed (README, 'Flashing the firmware'), and "
-                    "that the baud rate is the firmware's (hardware/PROTOCOL.md)"
+                    f"is the rig's port ({LIST_PORTS_HINT}), that the MCU is powered and its "
+                    "firmware flashed (README, 'Flashing the firmware'), and that the baud "
+                    "rate is the firmware's (hardware/PROTOCOL.md)"
                 )
 
     def _check_version(self) -> None:
@@ -427,9 +428,7 @@ class SerialRig(Rig):
                 "check the USB cable and the rig's power"
             ) from None
 
-    def _await(
-        self, seq: int, expected: MsgType, timeout: float | None = None
-    ) -> P.Frame | None:
+    def _await(self, seq: int, expected: MsgType, timeout: float | None = None) -> P.Frame | None:
         """The reply to ``seq``, or None after ``timeout`` s (``reply_timeout`` by default).
         The buffer is read once more after the deadline, so a pause of this process (not of
         the rig) is not a miss."""
