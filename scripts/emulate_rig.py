@@ -25,7 +25,7 @@ quiet_startup_interrupts("the emulator had not opened its port")
 from cli import add_param_args, fail, params_from_args, parse_state
 from controller.pacing import LOOP_PRIORITY, enter_realtime
 from controller.overrides import parse_set_args, read_params_file
-from hardware.emulator import Emulator, parse_faults
+from hardware.emulator import Emulator, EmulatorSetup, parse_faults
 from hardware.emulator.mcu import emulated_params
 from twin.simrig import HANGING_AT_REST
 
@@ -94,9 +94,8 @@ def main(argv: list[str] | None = None) -> int:
         )
     init = parse_state(args.init, params) if args.init else HANGING_AT_REST
     try:
-        emulator = Emulator(
-            params, init, args.seed, faults, args.tcp, trace=args.trace, firmware=args.firmware
-        )
+        setup = EmulatorSetup(init, args.seed, faults, args.trace)
+        emulator = Emulator(params, setup, tcp_port=args.tcp, firmware=args.firmware)
     except (OSError, RuntimeError, ValueError) as exc:
         fail(f"cannot start the emulator: {exc}", code=2)
     signal.signal(signal.SIGTERM, lambda *_: sys.exit(0))

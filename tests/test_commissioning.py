@@ -10,7 +10,7 @@ import pytest
 
 from controller.params import Params
 from hardware import commissioning as steps
-from hardware.emulator import Mcu, parse_faults
+from hardware.emulator import EmulatorSetup, Mcu, parse_faults
 from hardware.serial_rig import SerialRig
 from hardware.virtual import VirtualLink
 
@@ -18,7 +18,7 @@ P = Params()
 
 
 def _rig(faults: str = "", init=(0.0, 0.0, math.pi, 0.0)) -> tuple[SerialRig, VirtualLink]:
-    link = VirtualLink(Mcu(P, init, 0, parse_faults(faults)))
+    link = VirtualLink(Mcu(P, EmulatorSetup(init, faults=parse_faults(faults))))
     rig = SerialRig(link, P, clock=link)
     rig.connect()
     return rig, link
@@ -37,7 +37,9 @@ def test_the_hand_steps_pass_when_the_encoders_count_the_right_way():
 def test_the_hand_counts_from_the_pcs_first_frame_so_a_late_pc_still_sees_it():
     """The emulator ran 20 s before the PC opened the port (a user who started it first):
     the push at 0.5 s and the tilt at 2 s still come while the hand steps listen."""
-    link = VirtualLink(Mcu(P, (0.0, 0.0, math.pi, 0.0), 0, parse_faults("push=0.5,tilt=2.0")))
+    link = VirtualLink(
+        Mcu(P, EmulatorSetup((0.0, 0.0, math.pi, 0.0), faults=parse_faults("push=0.5,tilt=2.0")))
+    )
     link.sleep_until(20.0)  # nothing heard yet: the twin hangs untouched
     assert link.mcu.rig.state()[0] == 0.0
     rig = SerialRig(link, P, clock=link)
@@ -88,7 +90,9 @@ def test_the_whole_procedure_in_virtual_time_fits_the_emulators_defaults_within_
     from twin.identify import RigLog, fit_menu, split
 
     params, truth = P, emulated_params()
-    mcu = Mcu(truth, (0.0, 0.0, math.pi, 0.0), 0, parse_faults("push=0.5,tilt=2.0"))
+    mcu = Mcu(
+        truth, EmulatorSetup((0.0, 0.0, math.pi, 0.0), faults=parse_faults("push=0.5,tilt=2.0"))
+    )
     link = VirtualLink(mcu)
 
     def session() -> SerialRig:  # the script opens the port anew for each phase
@@ -192,7 +196,7 @@ def test_a_rod_that_never_settles_is_a_fail_that_says_how_far_it_swings_and_what
     from controller.runlog import RunLog
 
     def two_chirps(params) -> str:
-        link = VirtualLink(Mcu(params, (0.0, 0.0, math.pi, 0.0), 0, parse_faults("")))
+        link = VirtualLink(Mcu(params, EmulatorSetup((0.0, 0.0, math.pi, 0.0))))
         for k in range(2):
             link.open()
             rig = SerialRig(link, params, clock=link)
@@ -224,7 +228,9 @@ def test_a_slow_mcus_logs_fit_within_3_percent_for_the_first_command_is_0_volts(
     from twin.identify import RigLog, fit, split
 
     truth = P.replace(motor_gain=0.61, motor_damping=2.7, cart_friction=1.1, rod_damping=0.002)
-    link = VirtualLink(Mcu(truth, (0.0, 0.0, math.pi, 0.0), 0, parse_faults("delay=0.0076")))
+    link = VirtualLink(
+        Mcu(truth, EmulatorSetup((0.0, 0.0, math.pi, 0.0), faults=parse_faults("delay=0.0076")))
+    )
     pc = P.replace(rod_damping=0.002)
     logs = []
     for k in range(3):
@@ -251,7 +257,7 @@ def test_a_swinging_rod_is_seen_at_every_phase_of_its_swing():
     from controller.runlog import RunLog
 
     params = P.replace(rod_damping=0.0)  # a frictionless hinge: the chirp's swing never ends
-    link = VirtualLink(Mcu(params, (0.0, 0.0, math.pi, 0.0), 0, parse_faults("")))
+    link = VirtualLink(Mcu(params, EmulatorSetup((0.0, 0.0, math.pi, 0.0))))
     rig = SerialRig(link, params, clock=link)
     rig.connect()
     steps.excite(rig, params, 2.0, 0, RunLog(None), clock=link)  # the README's 2 s chirp
@@ -280,7 +286,7 @@ def test_a_chirp_that_cannot_break_the_cart_away_runs_again_louder_and_moves_it(
     from hardware.emulator.mcu import emulated_params
 
     truth = emulated_params().replace(motor_gain=0.61, cart_friction=1.9, stribeck_friction=0.3)
-    link = VirtualLink(Mcu(truth, (0.0, 0.0, math.pi, 0.0), 0, parse_faults("")))
+    link = VirtualLink(Mcu(truth, EmulatorSetup((0.0, 0.0, math.pi, 0.0))))
     params, played, logs = P.replace(rod_damping=truth.rod_damping), [], []
     for _ in range(4):
         link.open()
@@ -310,7 +316,7 @@ def test_a_motor_pulse_the_rack_holds_is_given_again_louder_and_a_dead_motor_fai
     events = []
     truth = emulated_params().replace(motor_gain=0.61, cart_friction=1.9, stribeck_friction=0.3)
     mcu = Mcu(
-        truth, (0.0, 0.0, math.pi, 0.0), 0, parse_faults(""), on_event=lambda t, e: events.append(e)
+        truth, EmulatorSetup((0.0, 0.0, math.pi, 0.0)), on_event=lambda t, e: events.append(e)
     )
     link = VirtualLink(mcu)
     rig = SerialRig(link, P, clock=link)
@@ -323,7 +329,7 @@ def test_a_motor_pulse_the_rack_holds_is_given_again_louder_and_a_dead_motor_fai
     assert arming == ["armed", "disarmed"] * 2, arming
     assert not mcu.firmware.armed and not mcu.firmware.faults
     stuck = emulated_params().replace(cart_friction=20.0)
-    link = VirtualLink(Mcu(stuck, (0.0, 0.0, math.pi, 0.0), 0, parse_faults("")))
+    link = VirtualLink(Mcu(stuck, EmulatorSetup((0.0, 0.0, math.pi, 0.0))))
     rig = SerialRig(link, P, clock=link)
     rig.connect()
     dead = steps.motor_sign(rig, P, clock=link)

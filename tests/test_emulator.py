@@ -13,7 +13,7 @@ from hypothesis import strategies as st
 
 from controller.params import Params
 from hardware import protocol as P
-from hardware.emulator import Mcu, parse_faults
+from hardware.emulator import EmulatorSetup, Mcu, parse_faults
 from hardware.firmware import Firmware
 from tests.emulator_process import EmulatorProcess
 
@@ -52,7 +52,7 @@ def _x_limit() -> int:
 
 def emulator_replies(stream: bytes) -> tuple[bytes, Mcu]:
     """The same bytes given to the emulator's MCU in one read."""
-    mcu = Mcu(PARAMS, INIT, faults=parse_faults(""))
+    mcu = Mcu(PARAMS, EmulatorSetup(INIT, faults=parse_faults("")))
     mcu.update(NOW)
     mcu.receive(stream, NOW)
     return mcu.transmit(NOW + 1.0), mcu
@@ -135,7 +135,7 @@ def test_random_bytes_in_one_write_agree_with_frame_by_frame(stream):
 
 def test_a_storm_is_reported_once_however_long_it_lasts():
     events = []
-    mcu = Mcu(PARAMS, INIT, on_event=lambda t, text: events.append(text))
+    mcu = Mcu(PARAMS, EmulatorSetup(INIT), on_event=lambda t, text: events.append(text))
     mcu.update(0.0)
     mcu.receive(P.arm(1), 0.0)
     mcu.receive(b"\x05\x05\x05\x00" * 500, 0.1)
@@ -192,3 +192,37 @@ def test_a_frame_that_arrives_after_the_deadline_does_not_feed_the_watchdog(loop
         assert mcu.firmware.faults == P.Fault.WATCHDOG and mcu.firmware.duty == 0
     else:
         assert mcu.firmware.status & P.Status.PC_LOST
+
+
+def test_the_setup_defaults_to_a_quiet_rig_hanging_at_rest_and_refuses_a_bad_one():
+    """EmulatorSetup(): hanging at rest, seed 0, no faults, no trace; its init is 4 floats, and
+    a state that is not 4 finite numbers, or faults that are not a FaultPlan, are refused."""
+    import math
+
+    import numpy as np
+
+    from hardware.emulator import FaultPlan
+    from twin.simrig import HANGING_AT_REST
+
+    assert EmulatorSetup() == EmulatorSetup(HANGING_AT_REST, 0, FaultPlan(), False)
+    init = EmulatorSetup(np.array([0, 0, 1, 0])).init
+    assert init == (0.0, 0.0, 1.0, 0.0) and all(type(v) is float for v in init)
+    for bad in [(0.0, 0.0, 1.0), (0.0, 0.0, math.nan, 0.0), ("x", 0, 0, 0), None]:
+        with pytest.raises(ValueError, match="must be 4 finite numbers: x, x_dot, theta"):
+            EmulatorSetup(bad)
+    with pytest.raises(TypeError, match="faults must be a FaultPlan"):
+        EmulatorSetup(faults="drop=0.1")
+
+
+def test_the_emulator_gives_its_setup_to_its_mcu_and_prints_the_trace():
+    import io
+
+    from hardware.emulator import Emulator
+
+    out = io.StringIO()
+    setup = EmulatorSetup(INIT, seed=3, faults=parse_faults("hang=0.5"), trace=True)
+    emulator = Emulator(PARAMS, setup, out=out)
+    assert emulator.mcu.setup is setup and emulator.hang_at == 0.5
+    assert emulator.mcu.rig.state() == INIT
+    emulator.mcu.receive(P.arm(1) + P.motor_command(2, 40), 0.0)
+    assert "command seq=2 duty=40 applied=40" in out.getvalue()

@@ -9,8 +9,7 @@ import pytest
 
 from controller.pacing import RealTimePacer
 from controller.params import Params
-from hardware.emulator import Mcu
-from hardware.emulator.faults import parse_faults
+from hardware.emulator import EmulatorSetup, Mcu
 from hardware.gym_env import RealTimeRigEnv
 from hardware.serial_rig import SerialRig
 from hardware.virtual import VirtualLink
@@ -21,9 +20,7 @@ def _env(
 ) -> tuple[RealTimeRigEnv, VirtualLink, SerialRig]:
     """The environment over a SerialRig to the emulated MCU; its events into ``events``."""
     seen = events if events is not None else []
-    link = VirtualLink(
-        Mcu(params, init, 0, parse_faults(""), on_event=lambda t, e: seen.append((t, e)))
-    )
+    link = VirtualLink(Mcu(params, EmulatorSetup(init), on_event=lambda t, e: seen.append((t, e))))
     rig = SerialRig(link, params, clock=link)
     rig.connect()
     pacer = RealTimePacer(params.control_period, clock=link)
@@ -52,7 +49,7 @@ def test_reset_centres_the_cart_and_waits_for_the_rod_to_hang_still(x0):
 def test_a_cart_that_cannot_reach_the_middle_is_a_clear_error_at_0_V():
     params = Params().replace(rod_damping=0.01)
     stuck = params.replace(cart_friction=20.0)  # the emulated rack holds the cart
-    link = VirtualLink(Mcu(stuck, (0.2, 0.0, math.pi, 0.0), 0, parse_faults("")))
+    link = VirtualLink(Mcu(stuck, EmulatorSetup((0.2, 0.0, math.pi, 0.0))))
     rig = SerialRig(link, params, clock=link)
     rig.connect()
     env = RealTimeRigEnv(

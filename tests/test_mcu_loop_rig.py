@@ -18,7 +18,7 @@ from controller.params import Params
 from controller.runlog import RunLog
 from controller.supervisor import Supervisor
 from hardware import protocol as P
-from hardware.emulator import Mcu
+from hardware.emulator import EmulatorSetup, Mcu
 from hardware.protocol import Status
 from hardware.serial_rig import RigFault, SerialRig
 from hardware.virtual import VirtualLink
@@ -37,8 +37,8 @@ def _mcu(target: str, init, events: list):
         make(["all", "sim"])
         from hardware.emulator.avr import AvrMcu
 
-        return AvrMcu(PARAMS, init=init, on_event=on_event)
-    return Mcu(PARAMS, init, on_event=on_event)
+        return AvrMcu(PARAMS, EmulatorSetup(init), on_event=on_event)
+    return Mcu(PARAMS, EmulatorSetup(init), on_event=on_event)
 
 
 def _lean(theta: float) -> float:
@@ -147,7 +147,7 @@ def test_a_pc_that_falls_silent_leaves_the_rod_up_for_the_hold_then_the_cart_res
 def test_the_pc_stops_its_run_when_the_mcu_says_it_lost_it():
     """A PC that paused past 100 ms (its process stopped) finds the MCU holding the rod alone:
     it stops with a message that says so, rather than steering a rod it no longer owns."""
-    mcu = Mcu(PARAMS, NEAR_UPRIGHT)
+    mcu = Mcu(PARAMS, EmulatorSetup(NEAR_UPRIGHT))
     link = VirtualLink(mcu)
     rig = SerialRig(link, PARAMS, clock=link, loop="mcu")
     rig.connect()
@@ -160,7 +160,7 @@ def test_the_pc_stops_its_run_when_the_mcu_says_it_lost_it():
 
 
 def test_a_law_the_firmware_does_not_hold_is_refused_with_what_to_do():
-    mcu = Mcu(PARAMS, NEAR_UPRIGHT)
+    mcu = Mcu(PARAMS, EmulatorSetup(NEAR_UPRIGHT))
     link = VirtualLink(mcu)
     other = PARAMS.replace(dither_amplitude=PARAMS.dither_amplitude * 0.8)
     rig = SerialRig(link, other, clock=link, loop="mcu")
@@ -174,7 +174,7 @@ def test_v1_1_firmware_runs_the_pcs_loop_and_refuses_the_mcus_by_name():
     """Old firmware (VERSION_REPLY minor 1, no LOOP_SELECT): the PC's loop runs as before; the
     MCU's loop is refused at connect, before anything is armed."""
     for loop, works in (("pc", True), ("mcu", False)):
-        mcu = Mcu(PARAMS, NEAR_UPRIGHT)
+        mcu = Mcu(PARAMS, EmulatorSetup(NEAR_UPRIGHT))
         handle = mcu.firmware.handle
 
         def v1_1(frame, now, us, handle=handle):

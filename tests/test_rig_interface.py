@@ -14,7 +14,7 @@ from controller.pacing import RealTimePacer
 from controller.params import Params
 from controller.rig import Rig
 from controller.supervisor import Supervisor
-from hardware.emulator import Mcu
+from hardware.emulator import EmulatorSetup, Mcu
 from hardware.serial_rig import SerialRig
 from hardware.virtual import VirtualLink
 from twin.simrig import HANGING_AT_REST, SimRig
@@ -29,7 +29,7 @@ def sim_rig():
 
 @contextlib.contextmanager
 def serial_rig():
-    link = VirtualLink(Mcu(P, init=HANGING_AT_REST))
+    link = VirtualLink(Mcu(P, EmulatorSetup(init=HANGING_AT_REST)))
     yield SerialRig(link, P, clock=link), RealTimePacer(P.control_period, clock=link)
 
 

@@ -16,7 +16,7 @@ from controller.params import Params
 from controller.rig import quantise_volts
 from controller.runlog import RunLog
 from controller.supervisor import Supervisor
-from hardware.emulator import HANDLING_S, Mcu, avr, parse_faults
+from hardware.emulator import HANDLING_S, EmulatorSetup, Mcu, avr, parse_faults
 from hardware.firmware import WATCHDOG_S
 from hardware import protocol as P_
 from hardware.protocol import Fault, MsgType
@@ -42,27 +42,14 @@ class Bench:
     ) -> None:
         self.events: list[tuple[float, str]] = []
         self.firmware = target == "firmware"
+        setup = EmulatorSetup(init=init, seed=seed, faults=parse_faults(faults), trace=True)
         if self.firmware:  # the C firmware's ELF under simavr
             make(["all", "sim"])
             from hardware.emulator.avr import AvrMcu
 
-            self.mcu = AvrMcu(
-                params,
-                init=init,
-                seed=seed,
-                faults=parse_faults(faults),
-                trace=True,
-                on_event=lambda t, text: self.events.append((t, text)),
-            )
+            self.mcu = AvrMcu(params, setup, on_event=lambda t, text: self.events.append((t, text)))
         else:
-            self.mcu = Mcu(
-                params,
-                init,
-                seed,
-                parse_faults(faults),
-                trace=True,
-                on_event=lambda t, text: self.events.append((t, text)),
-            )
+            self.mcu = Mcu(params, setup, on_event=lambda t, text: self.events.append((t, text)))
         self.link = VirtualLink(self.mcu)
         self.rig = SerialRig(self.link, params, clock=self.link)
         self.params = params

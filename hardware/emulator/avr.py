@@ -28,7 +28,6 @@ from controller import encoder
 from controller.params import Params
 from controller.rig import duty_volts
 from hardware import protocol as P
-from hardware.emulator.faults import FaultPlan
 from hardware.firmware import (
     HOLD,
     LINKED,
@@ -39,9 +38,8 @@ from hardware.firmware import (
     RESTED,
     RESTING,
 )
-from hardware.emulator.mcu import Mcu
+from hardware.emulator.mcu import EmulatorSetup, Mcu
 from hardware.protocol import Fault
-from twin.simrig import HANGING_AT_REST
 
 FIRMWARE_DIR = Path(__file__).resolve().parent.parent / "firmware"
 DEFAULT_ELF = FIRMWARE_DIR / "build" / "rig.elf"
@@ -220,8 +218,9 @@ class _FirmwareView:
 class AvrMcu(Mcu):
     """The firmware ELF on simavr in front of the twin; see the module's docstring.
 
-    Args: as for :class:`hardware.emulator.Mcu`, plus ``elf`` (the firmware). Of the faults,
-    ``latch`` cannot be injected into real firmware (drive the cart past the rail instead).
+    Args: as for :class:`hardware.emulator.Mcu`, plus ``elf`` (the firmware). Of the setup's
+    faults, ``latch`` cannot be injected into real firmware (drive the cart past the rail
+    instead).
     """
 
     #: This MCU's UART runs at the line rate itself: a virtual line adds no wire time.
@@ -230,15 +229,12 @@ class AvrMcu(Mcu):
     def __init__(
         self,
         params: Params,
-        init: Sequence[float] = HANGING_AT_REST,
-        seed: int = 0,
-        faults: FaultPlan = FaultPlan(),
-        trace: bool = False,
-        on_event: Callable[[float, str], None] = lambda t, text: None,
+        setup: EmulatorSetup = EmulatorSetup(),
         *,
+        on_event: Callable[[float, str], None] = lambda t, text: None,
         elf: str | Path = DEFAULT_ELF,
     ) -> None:
-        if faults.latch is not None:
+        if setup.faults.latch is not None:
             raise ValueError(
                 "--faults latch= needs the Python emulator: real firmware latches "
                 "END_OF_TRAVEL only when the cart passes the rail"
@@ -258,7 +254,7 @@ class AvrMcu(Mcu):
         if not SIM_LIBRARY.exists():
             build(["sim"])
         self.lib = _library()
-        super().__init__(params, init, seed, faults, trace, on_event)  # _make_firmware()
+        super().__init__(params, setup, on_event=on_event)  # _make_firmware()
         self._seen = (False, Fault(0))
         self._loop_seen = (P.Loop.PC, LINKED)
         self._pc_frames = P.StreamDecoder()
@@ -291,7 +287,7 @@ class AvrMcu(Mcu):
         data = self.faults.corrupt(data, now)
         if data:
             self.faults.heard(now)  # the hand's clock (push, tilt) starts at the PC's first bytes
-        if self.trace:
+        if self.setup.trace:
             for frame in self._pc_frames.feed(data):
                 if frame.type == P.MsgType.MOTOR_COMMAND:
                     self._asked[frame.seq] = frame.fields()[0]
@@ -351,7 +347,7 @@ class AvrMcu(Mcu):
                 sent = self._cycles[i] / F_CPU
                 self._outbox.append((sent + self.faults.delay(sent), bytes(self._tx)))
                 self._tx.clear()
-        if self.trace:
+        if self.setup.trace:
             for frame in self._mcu_frames.feed(data):
                 if frame.type == P.MsgType.ACK and frame.seq in self._asked:
                     asked = self._asked.pop(frame.seq)

@@ -11,7 +11,8 @@ twin only through SimRig's own methods (hold_still, step_to, set_volts, read, st
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Callable
+from dataclasses import dataclass
 
 from controller.mcu_law import TICK_S, deployment
 from controller.params import Params
@@ -20,9 +21,9 @@ from hardware import protocol as P
 from hardware.firmware import LOOP_EVENTS, Firmware, travel_limit_counts
 from hardware.emulator.faults import FaultInjector, FaultPlan, parse_faults
 from hardware.protocol import Fault
-
-__all__ = ["HANDLING_S", "Mcu", "FaultPlan", "parse_faults"]
 from twin.simrig import HANGING_AT_REST, SimRig
+
+__all__ = ["HANDLING_S", "EmulatorSetup", "Mcu", "FaultPlan", "parse_faults"]
 
 #: The emulated rod's hinge has a real bearing's damping (N m s/rad) unless the user says
 #: otherwise: the twin's, the paper's model, has none, and an undamped rod never comes to rest
@@ -39,6 +40,46 @@ def emulated_params() -> Params:
 HANDLING_S = 50e-6
 
 
+@dataclass(frozen=True)
+class EmulatorSetup:
+    """How an emulated rig starts and what it injects and reports: what :class:`Mcu`,
+    :class:`~hardware.emulator.avr.AvrMcu` and :class:`~hardware.emulator.server.Emulator`
+    take besides the twin's parameters. The defaults are a quiet rig hanging at rest.
+
+    Attributes:
+        init: the twin's true initial state (x m, x_dot m/s, theta rad, theta_dot rad/s),
+            held still until the first ARM; hanging at rest by default (theta = pi). Stored as
+            4 floats; whether x is within the end stops is checked against the parameters
+            when the twin is built.
+        seed: seeds the sensor noise and the fault injection.
+        faults: what to inject (:class:`~hardware.emulator.faults.FaultPlan`, as
+            :func:`~hardware.emulator.faults.parse_faults` reads it from ``--faults``); none
+            by default.
+        trace: report an event for every motor command (what was asked, what was applied).
+    """
+
+    init: tuple[float, float, float, float] = HANGING_AT_REST
+    seed: int = 0
+    faults: FaultPlan = FaultPlan()
+    trace: bool = False
+
+    def __post_init__(self) -> None:
+        try:
+            init = tuple(float(v) for v in self.init)
+        except (TypeError, ValueError):
+            init = ()
+        if len(init) != 4 or not all(math.isfinite(v) for v in init):
+            raise ValueError(
+                f"init {self.init!r} must be 4 finite numbers: x, x_dot, theta, theta_dot "
+                "(m, m/s, rad, rad/s)"
+            )
+        object.__setattr__(self, "init", init)
+        if not isinstance(self.faults, FaultPlan):
+            raise TypeError(
+                f"faults must be a FaultPlan (parse_faults gives one), not {self.faults!r}"
+            )
+
+
 class Mcu:
     """The MCU and the rig behind the serial line, driven by a caller's clock.
 
@@ -48,27 +89,23 @@ class Mcu:
 
     Args:
         params: the twin's parameters (the same --set/--params as sim.py).
-        init: the initial true state (x, x_dot, theta, theta_dot); hanging at rest by default.
-        seed: seeds the sensor noise and the fault injection.
-        faults: what to inject.
-        trace: report an event for every motor command (what was asked, what was applied).
+        setup: where the twin starts, the seed, the faults to inject and whether to trace
+            (:class:`EmulatorSetup`; by default hanging at rest, seed 0, no faults, no trace).
         on_event: called with (time s, text) for every event.
     """
 
     def __init__(
         self,
         params: Params,
-        init: Sequence[float] = HANGING_AT_REST,
-        seed: int = 0,
-        faults: FaultPlan = FaultPlan(),
-        trace: bool = False,
+        setup: EmulatorSetup = EmulatorSetup(),
+        *,
         on_event: Callable[[float, str], None] = lambda t, text: None,
     ) -> None:
         self.params = params
-        self.rig = SimRig(params, init=init, seed=seed)
+        self.setup = setup
+        self.rig = SimRig(params, init=setup.init, seed=setup.seed)
         self.rig.connect()
-        self.faults = FaultInjector(faults, seed)
-        self.trace = trace
+        self.faults = FaultInjector(setup.faults, setup.seed)
         self.on_event = on_event
         self.firmware = self._make_firmware()
         self.decoder = P.StreamDecoder()
@@ -95,7 +132,7 @@ class Mcu:
             reply = self.firmware.handle(frame, now, self.t_us(now))
             if reply is not None:
                 self._outbox.append((now + HANDLING_S + self.faults.delay(now), reply))
-            if self.trace and frame.type == P.MsgType.MOTOR_COMMAND:
+            if self.setup.trace and frame.type == P.MsgType.MOTOR_COMMAND:
                 self.on_event(
                     now,
                     f"command seq={frame.seq} duty={frame.fields()[0]} "

@@ -14,14 +14,12 @@ import socket
 import sys
 import time
 import tty
-from collections.abc import Sequence
 from pathlib import Path
 from typing import TextIO
 
 from controller.params import Params
-from hardware.emulator.faults import HANG_S, FaultPlan
-from hardware.emulator.mcu import Mcu
-from twin.simrig import HANGING_AT_REST
+from hardware.emulator.faults import HANG_S
+from hardware.emulator.mcu import EmulatorSetup, Mcu
 
 #: How often (s) the real-time emulator wakes up when nothing arrives: the MCU's tick.
 POLL_S = 0.0005
@@ -38,10 +36,8 @@ class Emulator:
 
     Args:
         params: as for :class:`Mcu`.
-        init: as for :class:`Mcu`.
-        seed: as for :class:`Mcu`.
-        faults: as for :class:`Mcu`.
-        trace: as for :class:`Mcu`.
+        setup: as for :class:`Mcu` (:class:`EmulatorSetup`); its faults' ``hang`` is this
+            loop's own.
         tcp_port: serve a TCP socket on 127.0.0.1 instead of a pty (0 picks a free port).
         out: where the EVENT lines go.
         firmware: an ELF of the rig's firmware to run under simavr (hardware.emulator.avr)
@@ -51,21 +47,19 @@ class Emulator:
     def __init__(
         self,
         params: Params,
-        init: Sequence[float] = HANGING_AT_REST,
-        seed: int = 0,
-        faults: FaultPlan = FaultPlan(),
+        setup: EmulatorSetup = EmulatorSetup(),
+        *,
         tcp_port: int | None = None,
         out: TextIO = sys.stdout,
-        trace: bool = False,
         firmware: str | Path | None = None,
     ) -> None:
         self.out = out
         if firmware is None:
-            self.mcu = Mcu(params, init, seed, faults, trace, self._event)
+            self.mcu = Mcu(params, setup, on_event=self._event)
         else:
             from hardware.emulator.avr import AvrMcu
 
-            self.mcu = AvrMcu(params, init, seed, faults, trace, self._event, elf=firmware)
+            self.mcu = AvrMcu(params, setup, on_event=self._event, elf=firmware)
         self._tcp_port = tcp_port
         self._t0 = 0.0
         self._fd: int | None = None
@@ -73,7 +67,7 @@ class Emulator:
         self._server: socket.socket | None = None
         self._client: socket.socket | None = None
         self._tx_lost = 0
-        self.hang_at = faults.hang
+        self.hang_at = setup.faults.hang
 
     # --- ports ---------------------------------------------------------------------------
     def open(self) -> str:
