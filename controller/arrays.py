@@ -4,8 +4,8 @@ metrics are written once over these, so the run of one rig (floats, fast in plai
 the batched run of many (arrays) are the same code: tests/test_batch.py asserts their outputs
 are equal with ``==``.
 
-numpy's ``exp`` and ``cos`` are used for both (``math.exp`` differs from ``np.exp`` in the last
-bit for about 5 % of arguments), returned as a float for a scalar so that the rest of a
+numpy's ``exp``, ``cos`` and ``sin`` are used for both (``math.exp`` differs from ``np.exp``
+in the last bit for about 5 % of arguments), returned as a float for a scalar so that the rest of a
 scalar run stays in fast Python floats; ``where``, ``clip``, ``maximum``, ``sign`` and ``rint``
 pick plain Python for a scalar, which is exact, and numpy for an array.
 """
@@ -26,6 +26,11 @@ def exp(v: Any) -> Any:
 def cos(v: Any) -> Any:
     """cos v with numpy's cos; a float for a scalar (the same bits as an array's element)."""
     return np.cos(v) if isinstance(v, np.ndarray) else float(np.cos(v))
+
+
+def sin(v: Any) -> Any:
+    """sin v with numpy's sin; a float for a scalar (the same bits as an array's element)."""
+    return np.sin(v) if isinstance(v, np.ndarray) else float(np.sin(v))
 
 
 def where(cond: Any, a: Any, b: Any) -> Any:

@@ -32,7 +32,14 @@ def wrap_angle(theta: Any) -> Any:
 
 def to_counts(x: Any, theta: Any, params: Params) -> tuple[Any, Any]:
     """The counts the encoders read at cart position ``x`` (m) and rod angle ``theta`` (rad)."""
-    return (rint(x / params.x_resolution), rint((theta - HANGING) / params.theta_resolution))
+    x_counts, theta_counts = exact_counts(x, theta, params)
+    return rint(x_counts), rint(theta_counts)
+
+
+def exact_counts(x: Any, theta: Any, params: Params) -> tuple[Any, Any]:
+    """Cart position ``x`` (m) and rod angle ``theta`` (rad, unwrapped) in counts, before the
+    encoders' quantisation (continuous: a replay's, to compare with logged counts)."""
+    return x / params.x_resolution, (theta - HANGING) / params.theta_resolution
 
 
 def to_si(x_counts: Any, theta_counts: Any, params: Params) -> tuple[Any, Any]:

@@ -8,7 +8,7 @@ import math
 
 import numpy as np
 
-from controller.arrays import where
+from controller.arrays import sin, where
 from controller.estimator import Observation
 from controller.modes import CHIRP, OFF, PULSES, RAMP
 
@@ -48,11 +48,11 @@ class Chirp:
         """Nothing to forget."""
 
     def __call__(self, obs: Observation) -> tuple[float, str]:
-        """The chirp's voltage at ``obs.t``."""
+        """The chirp's voltage at ``obs.t`` (s; an array of times for a batch)."""
         t = obs.t
         rate = (self.f1 - self.f0) / self.duration
         phase = 2.0 * math.pi * (self.f0 * t + 0.5 * rate * t * t) + self.phase
-        return self.amplitude * math.sin(phase), CHIRP
+        return self.amplitude * sin(phase), CHIRP
 
 
 class Ramp:

@@ -25,7 +25,7 @@ from controller.modes import BRAKE, CHIRP, OFF, PULSES, RAMP
 from controller.params import Params
 from controller.metrics import travel_warning
 from twin.fit_report import FAIL_FLOORS, QUANTISATION_FLOOR
-from twin.simrig import SimRig
+from twin.replay import Replay, replay_many, sample_times
 
 #: The modes of an open-loop log (an excitation on the hanging rod, with the shield's braking):
 #: its free replay, fed the logged volts, stays near the rig's with a right twin, so it is
@@ -67,24 +67,25 @@ def measured_state(log: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
     }
 
 
-def _rig(params: Params, state) -> SimRig:
-    rig = SimRig(params.replace(x_noise=0.0, theta_noise=0.0))
-    rig.connect()
-    rig.reanchor(state, 0.0)
-    return rig
+STATE = ("x", "x_dot", "theta", "theta_dot")
+
+
+def _on_rail(state, params: Params) -> tuple[float, ...]:
+    """A measured state as a start of the twin: an x a count beyond the end stop is placed
+    on it."""
+    x, x_dot, theta, theta_dot = (float(v) for v in state)
+    return (max(-params.x_limit, min(params.x_limit, x)), x_dot, theta, theta_dot)
 
 
 def replay(log: dict[str, np.ndarray], params: Params) -> dict[str, np.ndarray]:
-    """The twin from the log's first measured state, fed every logged volt."""
+    """The twin from the log's first measured state, fed every logged volt on the log's time
+    base (twin.replay): its state (m, m/s, rad, rad/s) at each sample."""
     m = measured_state(log)
-    u = np.nan_to_num(log["u"]).tolist()
-    rig = _rig(params, [m[k][0] for k in ("x", "x_dot", "theta", "theta_dot")])
-    out = np.empty((len(u), 4))
-    for k, volts in enumerate(u):
-        out[k] = rig.state()
-        rig.write(volts)
-        rig.advance()
-    return dict(zip(("x", "x_dot", "theta", "theta_dot"), out.T))
+    start = _on_rail([m[c][0] for c in STATE], params)
+    (states,) = replay_many(
+        [Replay(params, sample_times(log), np.nan_to_num(log["u"]), start)], nthread=1
+    )
+    return dict(zip(STATE, states.T))
 
 
 def kstep_errors(
@@ -94,24 +95,30 @@ def kstep_errors(
     from a start every ``stride`` s (default: the horizon, so windows that do not overlap).
     With one stride for every horizon, the starts are the same, and a longer horizon's error
     carries on each shorter one's; with each its own, the 1 s error was once under the 0.5 s
-    one, from other starts."""
+    one, from other starts. Each window is a replay (twin.replay) from the measured state
+    with the command then in force; all of them are stepped at once."""
     k = max(1, round(horizon * params.control_rate))
     every = k if stride is None else max(1, round(stride * params.control_rate))
     m = measured_state(log)
     u = np.nan_to_num(log["u"])
-    rig = _rig(params, [m[c][0] for c in ("x", "x_dot", "theta", "theta_dot")])
-    ex, eth = [], []
-    for start in range(1, len(u) - k, every):
-        state = [m[c][start] for c in ("x", "x_dot", "theta", "theta_dot")]
-        rig.reanchor(state, float(u[start - 1]))
-        for j in range(start, start + k):
-            rig.write(float(u[j]))
-            rig.advance()
-        x, _, theta, _ = rig.state()
-        ex.append(x - m["x"][start + k])
-        eth.append(theta - m["theta"][start + k])
-    if not ex:
+    times = sample_times(log)
+    starts = range(1, len(u) - k, every)
+    if not starts:
         raise ValueError(f"the log ({len(u)} periods) is shorter than the {horizon} s horizon")
+    windows = [
+        Replay(
+            params,
+            times[start : start + k + 1],
+            u[start : start + k + 1],
+            _on_rail([m[c][start] for c in STATE], params),
+            acting=float(u[start - 1]),
+        )
+        for start in starts
+    ]
+    ends = np.array([states[-1] for states in replay_many(windows)])
+    ends_at = np.array(starts) + k
+    ex = ends[:, 0] - m["x"][ends_at]
+    eth = ends[:, 2] - m["theta"][ends_at]
     return {
         "x": float(np.sqrt(np.mean(np.square(ex)))),
         "theta": float(np.sqrt(np.mean(np.square(eth)))),

@@ -49,15 +49,10 @@ import numpy as np
 from scipy.optimize import least_squares
 
 from controller import encoder
-from controller.estimator import CLOCK_WRAP_US
 from controller.params import Params, param_fields, upper_bound
 from twin.fit_report import MISFIT_FLOORS, QUANTISATION_FLOOR, Fit, assign, misfit
 from twin.intervals import sandwich_covariance
-import mujoco
-from mujoco import rollout
-
-from twin.model import build_model
-from twin.simrig import S_TH, S_X, _full_state, motor_volts, rollout_models
+from twin.replay import Replay, replay_many, sample_times
 
 #: The parameters each model structure fits.
 STRUCTURES: dict[str, tuple[str, ...]] = {
@@ -120,9 +115,8 @@ class RigLog:
         for column in ("x_counts", "theta_counts", "mcu_time_us", "u"):
             if column not in log:
                 raise ValueError(f"log {name!r} has no column {column!r}; is it a run log?")
-        t_us = log["mcu_time_us"].astype(np.int64)
-        steps = np.diff(t_us) % CLOCK_WRAP_US
-        t = np.concatenate([[0.0], np.cumsum(steps) * 1e-6])
+        t = sample_times(log)
+        steps = np.diff(t)
         u = np.nan_to_num(log["u"])
         # A rig's first period is irregular (the first command arms the MCU): start at the
         # first sample from which the periods are regular.
@@ -241,81 +235,21 @@ def map_start(logs: Sequence[RigLog], params: Params, latency: float, knots: int
     return out
 
 
-def _schedule(log: RigLog, params: Params, dt: float) -> tuple[np.ndarray, np.ndarray, list[int]]:
-    """How :func:`simulate_many` replays ``log``: the segments in order (their volts, and their
-    physics steps), and the number of steps done at each logged sample. On the log's own time
-    base: a rig's periods are not all 20 ms, and a command acts from its sample's time plus the
-    latency until the next command does. The steps to a time are counted on MuJoCo's own clock
-    (its time advances by ``dt`` a step, rounding included, as SimRig.step_to counts them):
-    ``clocks[n]`` is that clock after n steps, a sequential sum as MuJoCo's."""
-    times = np.append(log.t, log.t[-1] + params.control_period).tolist()
-    volts = motor_volts(np.asarray(log.u, float), params).tolist()
-    end = times[-1] + max(params.latency, 0.0)
-    clocks = np.concatenate([[0.0], np.cumsum(np.full(int(end / dt) + 2, dt))]).tolist()
-    done, acting = 0, 0.0
-    seg_volts, seg_steps, at_sample = [], [], []
-
-    def run_to(t: float, v: float) -> None:
-        nonlocal done
-        behind = int((t - clocks[done]) / dt + 1e-9)
-        if behind > 0:
-            seg_volts.append(v)
-            seg_steps.append(behind)
-            done += behind
-
-    for k, v in enumerate(volts):
-        at_sample.append(done)
-        run_to(times[k] + params.latency, acting)
-        acting = v
-        run_to(times[k + 1], acting)
-    return np.asarray(seg_volts, float), np.asarray(seg_steps, int), at_sample
-
-
 def simulate_many(jobs, nthread: int = 2) -> list[tuple[np.ndarray, np.ndarray]]:
-    """:func:`simulate` of every ``(log, params, offset)`` of ``jobs``, at once: one
-    ``mujoco.rollout`` call for all of them (one a kind of model: twin.simrig.rollout_models),
-    each on its own model, on ``nthread`` threads. The same steps and volts as SimRig, so the
-    same bits."""
-    out: list = [None] * len(jobs)
-    plain = []
-    models: dict = {}
-    for j, (log, params, offset) in enumerate(jobs):
-        params = params.replace(x_noise=0.0, theta_noise=0.0)
+    """:func:`simulate` of every ``(log, params, offset)`` of ``jobs``, at once: the one replay
+    of a log (twin.replay.replay_many: one ``mujoco.rollout`` call, each on its own model, on
+    ``nthread`` threads), from rest at the first reading moved by ``offset``."""
+    replays = []
+    for log, params, offset in jobs:
         x0, th0 = encoder.to_si(
             log.x_counts[0] + offset[0], log.theta_counts[0] + offset[1], params
         )
         th0 = th0 if th0 >= 0 else th0 + 2 * math.pi  # the rod's hanging side, unwrapped
-        init = (x0, 0.0, th0, 0.0)
-        key = params.replace(latency=0.0)  # the latency is in the schedule, not the model
-        if key not in models:
-            models[key] = build_model(params)
-        plain.append((j, log, params, init, models[key]))
-    if plain:
-        _on_rollout(plain, nthread, out)
-    return out
-
-
-def _counts(xs: np.ndarray, ths: np.ndarray, params: Params) -> tuple[np.ndarray, np.ndarray]:
-    return xs / params.x_resolution, (ths - encoder.HANGING) / params.theta_resolution
-
-
-def _on_rollout(plain: list, nthread: int, out: list) -> None:
-    schedules = [_schedule(log, p, model.opt.timestep) for _, log, p, _, model in plain]
-    nstep = max(int(steps.sum()) for _, steps, _ in schedules)
-    control = np.zeros((len(plain), max(nstep, 1), 1))
-    states = []
-    for i, ((volts, steps, _), (_, _, _, init, model)) in enumerate(zip(schedules, plain)):
-        control[i, : steps.sum(), 0] = np.repeat(volts, steps)
-        states.append(_full_state(model, mujoco.MjData(model), init))
-    initial = np.stack(states)
-    result = np.zeros((len(plain), control.shape[1], initial.shape[1]))
-    with rollout.Rollout(nthread=nthread) as pool:
-        models = [model for *_, model in plain]
-        rollout_models(pool, models, {}, nthread, initial, control, result)
-    for i, ((*_, at_sample), (j, _, params, _, _)) in enumerate(zip(schedules, plain)):
-        every = np.concatenate([initial[i : i + 1], result[i]])  # the state after n steps
-        rows = every[np.asarray(at_sample)]
-        out[j] = _counts(rows[:, S_X], rows[:, S_TH], params)
+        replays.append(Replay(params, log.t, log.u, (x0, 0.0, th0, 0.0)))
+    return [
+        encoder.exact_counts(states[:, 0], states[:, 2], params)
+        for states, (_, params, _) in zip(replay_many(replays, nthread), jobs)
+    ]
 
 
 def simulate(

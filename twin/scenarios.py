@@ -16,7 +16,7 @@ import numpy as np
 from controller.loop import Controller, Observer, run
 from controller.metrics import compute_metrics, truth_metrics
 from controller.params import Params
-from controller.runlog import Row, RunLog
+from controller.runlog import RunLog
 from controller.scenarios import (
     CLOSED_LOOP,
     DEFAULT_SCENARIO,
@@ -33,6 +33,7 @@ __all__ = [
     "SCENARIOS",
     "Scenario",
     "Disturbance",
+    "Disturbances",
     "START",
     "get_scenario",
     "initial_state",
@@ -102,20 +103,49 @@ def twin_controller(
     return build_controller(scenario, params, seed, duration, linearisation, **batch)
 
 
+class Disturbances:
+    """A scenario's disturbances on the control-period grid, for one rig or a batch of
+    ``shape``: each sets the rod's rate at the first period at or after its time, after that
+    period's sample and before its physics. The one home of that rule: the loop's observer
+    (:func:`disturbance_observer`), the vector environment (twin.vector_env) and the replay of
+    a log (twin.replay, :meth:`kicks`)."""
+
+    def __init__(self, scenario_name: str, params: Params, shape: tuple[int, ...] = ()) -> None:
+        pending = sorted(START[scenario_name].disturbances, key=lambda d: d.t)
+        #: (period, theta_dot rad/s) of each disturbance, in time order.
+        self.due = [(round(d.t * params.control_rate), d.theta_dot) for d in pending]
+        self.done = np.zeros((len(self.due), *shape), bool)
+
+    def apply(self, rig, periods, live=True) -> None:
+        """Kick ``rig`` (a SimRig, or a SimBatch where ``periods`` is an array a rig) for every
+        disturbance due at ``periods`` (periods since the start) and not yet applied, on the
+        rigs where ``live``."""
+        for j, (due, theta_dot) in enumerate(self.due):
+            now = (np.asarray(periods) >= due) & ~self.done[j] & live
+            if now.any():
+                if now.ndim:
+                    rig.kick(theta_dot, now)
+                else:
+                    rig.kick(theta_dot)
+                self.done[j] |= now
+
+    def restart(self, mask: np.ndarray) -> None:
+        """The rigs where ``mask`` is True start again: none of their disturbances is done."""
+        self.done &= ~np.asarray(mask)[None, ...]
+
+    def kicks(self, samples: int) -> tuple[tuple[int, float], ...]:
+        """(sample, theta_dot) of each disturbance within a log of ``samples`` periods, for a
+        replay of that log (twin.replay.Replay)."""
+        return tuple((due, w) for due, w in self.due if due < samples)
+
+
 def disturbance_observer(scenario: Scenario, rig) -> list[Observer]:
     """Observers that apply the scenario's disturbances to the twin (a SimRig or SimBatch) at
-    their times: after the sample at that time, before the period's physics."""
-    pending = sorted(START[scenario.name].disturbances, key=lambda d: d.t)
-    if not pending:
+    their times (:class:`Disturbances`)."""
+    schedule = Disturbances(scenario.name, rig.params)
+    if not schedule.due:
         return []
-    due = [round(d.t * rig.params.control_rate) for d in pending]
-
-    def apply(row: Row, log) -> None:
-        while due and row.period >= due[0]:
-            due.pop(0)
-            rig.kick(pending.pop(0).theta_dot)
-
-    return [apply]
+    return [lambda row, log: schedule.apply(rig, row.period)]
 
 
 def make_rig(

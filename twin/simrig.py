@@ -6,8 +6,9 @@ and takes effect ``latency`` after the sample it was computed from; until then t
 voltage acts (:func:`period_steps`). Reads return quantised encoder counts
 (controller.encoder) with optional seeded noise (:class:`SensorNoise`), exactly what the
 microcontroller would report, plus the true state for the log. The two classes share each of
-these steps; SimRig holds floats and steps one MjData with ``mj_step``, SimBatch holds arrays,
-one element a rig, and gives the same bits rig for rig (tests/test_batch.py).
+these steps (the hold is :func:`hold_steps`, which every replay of a log uses too:
+twin.replay); SimRig holds floats and steps one MjData with ``mj_step``, SimBatch holds
+arrays, one element a rig, and gives the same bits rig for rig (tests/test_batch.py).
 """
 
 from __future__ import annotations
@@ -81,11 +82,68 @@ def motor_volts(volts: Any, params: Params) -> Any:
     return volts
 
 
-def period_steps(params: Params) -> tuple[int, int]:
-    """How a control period's physics steps split: (steps the previous command still acts, for
-    ``latency``; steps the new one acts). SimRig and SimBatch hold the volts so."""
-    late = params.latency_steps
-    return late, params.steps_per_period - late
+#: How far short of a physics step's end (in steps) a time may fall and still count that
+#: step: MuJoCo's clock is a sequential sum of ``dt``, whose rounding stays under 1e-6 of a
+#: step for about a day of simulated time.
+STEP_SLACK = 1e-6
+
+
+def steps_until(t: float, clock: float, dt: float) -> int:
+    """Whole physics steps of ``dt`` s from ``clock`` to time ``t`` (s); 0 if ``t`` is past."""
+    return max(0, int((t - clock) / dt + STEP_SLACK))
+
+
+def hold_steps(
+    times: Sequence[float], latency: float, dt: float, clock: float | None = None
+) -> tuple[list[int], list[int], list[int]]:
+    """The twin's zero-order hold with latency, on the physics-step grid: the one law of
+    SimRig's and SimBatch's control period and of every replay of a log (twin.replay).
+
+    Command k, computed from the sample at ``times[k]`` (s), acts from ``times[k] + latency``
+    until command k+1 does; before command 0 acts, the command already in force does.
+    ``times`` holds one time more than there are commands: where the last one ends. Steps to
+    a time are counted on MuJoCo's own clock from ``clock`` (``times[0]`` by default), which
+    advances by ``dt`` a step as a sequential sum, rounding included.
+
+    Returns (source, steps, at_sample): segment i holds command ``source[i]`` (-1 for the one
+    in force before) for ``steps[i]`` physics steps; ``at_sample[k]`` is how many steps are
+    done at ``times[k]``."""
+    times = [float(t) for t in times]
+    clock = times[0] if clock is None else float(clock)
+    end = times[-1] + max(latency, 0.0)
+    clocks = np.cumsum(np.concatenate([[clock], np.full(steps_until(end, clock, dt) + 2, dt)]))
+    clocks = clocks.tolist()
+    source: list[int] = []
+    steps: list[int] = []
+    at_sample: list[int] = []
+    done = 0
+
+    def run_to(t: float, k: int) -> None:
+        nonlocal done
+        behind = steps_until(t, clocks[done], dt)
+        if behind and source and source[-1] == k:
+            steps[-1] += behind
+        elif behind:
+            source.append(k)
+            steps.append(behind)
+        done += behind
+
+    for k in range(len(times) - 1):
+        at_sample.append(done)
+        run_to(times[k] + latency, k - 1)
+        run_to(times[k + 1], k)
+    at_sample.append(done)
+    return source, steps, at_sample
+
+
+def period_steps(params: Params) -> tuple[list[int], list[int]]:
+    """One control period of the hold (:func:`hold_steps` over 0 .. control_period, the same
+    whenever it starts): (source, steps), source -1 for the command in force, 0 for the new
+    one."""
+    source, steps, _ = hold_steps(
+        (0.0, params.control_period), params.latency, params.physics_timestep
+    )
+    return source, steps
 
 
 def check_finite(t: Any, x: Any, theta: Any) -> None:
@@ -144,10 +202,10 @@ class SimRig(Rig):
 
     def advance(self) -> None:
         """Step one control period: the old voltage for ``latency``, then the new one."""
-        for volts, steps in zip((self._acting, self._pending), self._steps):
-            if steps:
-                self.set_volts(volts)
-                self.step(steps)
+        volts = (self._acting, self._pending)
+        for source, steps in zip(*self._steps):
+            self.set_volts(volts[source + 1])
+            self.step(steps)
         self._acting = self._pending
         d = self.data
         check_finite(d.time, float(d.qpos[CART]), float(d.qpos[ROD]))
@@ -175,8 +233,8 @@ class SimRig(Rig):
 
     def step_to(self, t: float) -> None:
         """Run the physics in whole steps up to time ``t`` (s)."""
-        behind = int((t - self.data.time) / self.model.opt.timestep + 1e-9)
-        if behind > 0:
+        behind = steps_until(t, self.data.time, self.model.opt.timestep)
+        if behind:
             self.step(behind)
 
     def hold_still(self, t: float) -> None:
@@ -236,6 +294,7 @@ class SimBatch(Rig):
         self.seeds, self.models, self.nthread = list(seeds), list(models), nthread
         self.size = len(self.inits)
         n = params.steps_per_period
+        self._steps = period_steps(params)
         self._datas = {}  # scratch MjData for the rollout threads, per kind of model
         self._control = np.zeros((self.size, n, 1))
         self._out = np.zeros((self.size, n, mujoco.mj_stateSize(self.models[0], STATE_SPEC)))
@@ -287,9 +346,11 @@ class SimBatch(Rig):
 
     def advance(self) -> None:
         """Step every rig one control period on the rollout threads (one rollout call)."""
-        start = 0
-        for volts, steps in zip((self._acting, self._pending), period_steps(self.params)):
-            self._control[:, start : start + steps, 0] = motor_volts(volts, self.params)[:, None]
+        start, volts = 0, (self._acting, self._pending)
+        for source, steps in zip(*self._steps):
+            self._control[:, start : start + steps, 0] = motor_volts(
+                volts[source + 1], self.params
+            )[:, None]
             start += steps
         self._rollout(self._control, self._out)
         self._acting = self._pending

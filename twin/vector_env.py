@@ -28,7 +28,7 @@ from controller.randomise import Randomisation
 from twin.batch import MODEL_PARAMETERS
 from twin.env import TASKS, draw_episode
 from twin.model import build_model
-from twin.scenarios import START, get_scenario
+from twin.scenarios import Disturbances, get_scenario
 from twin.simrig import SimBatch
 
 
@@ -62,10 +62,6 @@ class RigVectorEnv(gymnasium.vector.VectorEnv):
         self.scenario = get_scenario(scenario_name)
         limit = self.scenario.duration if time_limit is None else time_limit
         self._step_limit = limit / self.params.control_period  # as dm_control counts
-        self._kicks = [
-            (round(d.t * self.params.control_rate), d.theta_dot)
-            for d in START[scenario_name].disturbances
-        ]
         self.nthread = nthread
         self._models: dict[Params, object] = {}
         v = self.params.voltage_limit
@@ -112,7 +108,7 @@ class RigVectorEnv(gymnasium.vector.VectorEnv):
         self.agent = AgentLoop(self.rig, self.params)
         self.agent.reset()
         self._periods = np.zeros(self.num_envs, int)
-        self._kicked = np.zeros((len(self._kicks), self.num_envs), bool)  # per disturbance
+        self._disturbances = Disturbances(self.scenario.name, self.params, (self.num_envs,))
         self._ended = np.zeros(self.num_envs, bool)
         return observation_vector(self.agent.obs), {}
 
@@ -120,11 +116,7 @@ class RigVectorEnv(gymnasium.vector.VectorEnv):
         actions = np.asarray(actions, float).reshape(self.num_envs)
         restart = self._ended
         row = self.agent.act(np.where(restart, 0.0, actions))
-        for j, (due, theta_dot) in enumerate(self._kicks):  # after the sample, as the loop does
-            now = (self._periods >= due) & ~self._kicked[j] & ~restart
-            if now.any():
-                self.rig.kick(theta_dot, now)
-                self._kicked[j] |= now
+        self._disturbances.apply(self.rig, self._periods, ~restart)  # as the loop does
         self.rig.advance()
         if restart.any():
             episodes = self._episodes(np.flatnonzero(restart))
@@ -137,7 +129,7 @@ class RigVectorEnv(gymnasium.vector.VectorEnv):
             self.agent.estimator.restart(restart)
         obs = self.agent.sense()
         self._periods = np.where(restart, 0, self._periods + 1)
-        self._kicked &= ~restart[None, :]
+        self._disturbances.restart(restart)
         rewards = np.where(restart, 0.0, reward(obs, row.u, self.params))
         truncated = (self._periods >= self._step_limit) & ~restart
         fallen = fell(obs, self.params) if self.ends_on_fall else np.zeros(self.num_envs, bool)

@@ -1,0 +1,81 @@
+"""One replay, one control period: a twin run on SimRig, the same run in a SimBatch, and the
+replay of the run's own log (twin.replay, the replay identification and comparison use) give
+the same true states, bit for bit (``==``)."""
+
+import numpy as np
+import pytest
+
+from controller.runlog import RunLog
+from twin import tuning
+from twin.batch import Case, run_batch
+from twin.replay import Replay, replay_many, sample_times
+from twin.scenarios import Disturbances, get_scenario, initial_state, run_scenario
+from twin.simrig import hold_steps
+
+TRUTH = ("x", "x_dot", "theta", "theta_dot")
+
+
+@pytest.mark.parametrize("stribeck", [0.0, 0.5], ids=["one level", "stribeck"])
+@pytest.mark.parametrize("scenario", ["hold", "kick", "chirp"])
+def test_a_run_its_batch_and_the_replay_of_its_log_are_the_same_bits(scenario, stribeck):
+    p = tuning.scoring_params(get_scenario(scenario).base_params())
+    p = p.replace(stribeck_friction=stribeck, latency=0.004)
+    duration = 6.0  # past the kick at 5 s
+    _, own = run_scenario(scenario, p, 0, duration=duration)
+    run = own.arrays()
+    # the batch: the same case as the only rig of a SimBatch
+    batch_log = RunLog()
+    run_batch(
+        p,
+        [p.dither_amplitude],
+        [p.dither_width],
+        [Case(scenario, p.cart_friction, 0)],
+        duration=duration,
+        log=batch_log,
+    )
+    batch = batch_log.arrays()
+    # the replay of the run's own log, from its true start, with its disturbances
+    n = len(run["t"])
+    start = initial_state(get_scenario(scenario), 0)
+    kicks = Disturbances(scenario, p).kicks(n)
+    (states,) = replay_many([Replay(p, sample_times(run), run["u"], start, kicks=kicks)])
+    for k, name in enumerate(TRUTH):
+        assert batch[name][:, 0].tolist() == run[name].tolist(), name
+        assert states[:, k].tolist() == run[name].tolist(), name
+    assert np.ptp(run["x"]) > 0.005  # the cart moved: the laws acted
+    if scenario == "kick":
+        assert kicks == ((250, -2.0),)
+        assert abs(run["theta_dot"][251] - run["theta_dot"][250]) > 1.0  # the kick acted
+
+
+def test_a_replay_without_its_kick_leaves_the_run_at_the_kick():
+    """The kick is not hidden in the physics: without it, the replay parts from the run."""
+    p = get_scenario("kick").base_params()
+    _, own = run_scenario("kick", p, 0, duration=5.5)
+    run = own.arrays()
+    start = initial_state(get_scenario("kick"), 0)
+    (states,) = replay_many([Replay(p, sample_times(run), run["u"], start)])
+    assert states[:251, 3].tolist() == run["theta_dot"][:251].tolist()
+    assert abs(states[251, 3] - run["theta_dot"][251]) > 1.0
+
+
+@pytest.mark.parametrize("latency_steps", [0, 3, 20])
+def test_the_hold_on_a_regular_period(latency_steps):
+    """A period of 20 physics steps with the latency's steps of the command in force first,
+    whenever it starts on the clock (a day in, too)."""
+    dt, latency = 0.001, latency_steps * 0.001
+    for clock in (0.0, 12.34, 86400.0):
+        t = clock
+        source, steps, at = hold_steps((t, t + 0.02), latency, dt, clock)
+        expected = [(-1, latency_steps), (0, 20 - latency_steps)]
+        assert list(zip(source, steps)) == [e for e in expected if e[1]]
+        assert at == [0, 20]
+
+
+def test_the_hold_on_irregular_samples():
+    """Command k acts from its sample plus the latency to the next command's: with samples at
+    0, 0.0213 and 0.0398 s and a 4 ms latency, on 1 ms steps."""
+    source, steps, at = hold_steps((0.0, 0.0213, 0.0398), 0.004, 0.001)
+    # steps 0-3: before; 4-24 (to 25.3 ms): command 0; then command 1 to 39.8 ms
+    assert list(zip(source, steps)) == [(-1, 4), (0, 21), (1, 14)]
+    assert at == [0, 21, 39]

@@ -1,0 +1,163 @@
+"""One replay of a log through the twin: the twin from a given state, fed logged volts on the
+log's own time base, with the twin's hold and latency (twin.simrig.hold_steps).
+
+Identification (twin.identify: every residual), comparison (twin.compare: the free replay and
+the k-step predictions) and the tests replay a log this way, and only this way. Many replays
+are stepped by one ``mujoco.rollout`` call on several threads (twin.simrig.rollout_models), the
+stepping SimBatch uses; SimRig's and SimBatch's control periods are the same hold on a regular
+time base. So the replay of a twin run's own log, from the run's true start and with its
+disturbances, gives that run's true states bit for bit (tests/test_replay.py).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, replace
+
+import mujoco
+import numpy as np
+from mujoco import rollout
+
+from controller.estimator import CLOCK_WRAP_US
+from controller.params import Params
+from twin.model import build_model
+from twin.simrig import (
+    S_TH,
+    S_THD,
+    S_TIME,
+    S_X,
+    S_XD,
+    _full_state,
+    hold_steps,
+    motor_volts,
+    rollout_models,
+)
+
+
+@dataclass(frozen=True)
+class Replay:
+    """One replay: the twin with ``params`` (its noise is not used), at ``init`` (x m, x_dot
+    m/s, theta rad, theta_dot rad/s) at the first sample, fed ``volts``.
+
+    ``times`` (s) are the samples' times, the first being the start; command k (V, what the
+    driver applied, ``volts[k]``) is computed from sample k, and acts from ``times[k]`` plus
+    the latency until command k+1 does; before command 0 acts, ``acting`` V does (the command
+    in force at the start). ``volts`` has one entry a sample; the last sample's command acts
+    on no sample, so it is not stepped. ``kicks``: (sample, theta_dot rad/s) pairs: the rod's
+    rate is set so right after that sample, as a scenario's disturbance is
+    (twin.scenarios.Disturbances)."""
+
+    params: Params
+    times: np.ndarray
+    volts: np.ndarray
+    init: Sequence[float]
+    acting: float = 0.0
+    kicks: tuple[tuple[int, float], ...] = ()
+
+
+def sample_times(log: dict[str, np.ndarray]) -> np.ndarray:
+    """A run log's sample times (s, from its first sample) on the MCU's clock: ``mcu_time_us``
+    unwrapped (a rig's periods are not all 20 ms); the PC's ``t`` in a log without it."""
+    if "mcu_time_us" not in log:
+        return np.asarray(log["t"], float) - float(log["t"][0])
+    steps = np.diff(np.asarray(log["mcu_time_us"]).astype(np.int64)) % CLOCK_WRAP_US
+    return np.concatenate([[0.0], np.cumsum(steps) * 1e-6])
+
+
+def replay_many(jobs: Sequence[Replay], nthread: int = 2) -> list[np.ndarray]:
+    """Every replay's true state at each of its samples, an array (samples, 4) of x m, x_dot
+    m/s, theta rad (continuous), theta_dot rad/s, from one ``mujoco.rollout`` call for all
+    of them (one more a kick), each on the model of its own parameters (built once for each
+    distinct set, the latency aside)."""
+    models: dict = {}
+    for job in jobs:
+        if len(job.volts) != len(job.times) or len(job.times) < 1:
+            raise ValueError(
+                f"a replay needs one command a sample, at least one: got {len(job.volts)} "
+                f"commands for {len(job.times)} samples"
+            )
+        key = _model_key(job.params)
+        if key not in models:
+            models[key] = build_model(key)
+    starts = []
+    for job in jobs:
+        model = models[_model_key(job.params)]
+        state = _full_state(model, mujoco.MjData(model), tuple(float(v) for v in job.init))
+        state[S_TIME] = float(job.times[0])
+        starts.append(state)
+    return [_rows(s) for s in _replay_full(list(jobs), starts, models, nthread)]
+
+
+def _model_key(params: Params) -> Params:
+    """The parameters a replay's model is built from: the latency is in the hold, not in the
+    model, and the noise in no replay."""
+    return params.replace(latency=0.0, x_noise=0.0, theta_noise=0.0)
+
+
+def _rows(full: np.ndarray) -> np.ndarray:
+    return full[:, [S_X, S_XD, S_TH, S_THD]]
+
+
+def _replay_full(jobs: list[Replay], starts: list[np.ndarray], models: dict, nthread: int):
+    """The full physics state at each sample of each job from its full start state; a job
+    with kicks is split at its first, and its tail replayed from the kicked state."""
+    heads, tails = [], {}
+    for i, job in enumerate(jobs):
+        if job.kicks:
+            (at, theta_dot), *rest = sorted(job.kicks)
+            if not 0 <= at < len(job.times):
+                raise ValueError(f"a kick at sample {at} of a {len(job.times)}-sample replay")
+            tails[i] = (at, theta_dot, tuple(rest))
+            heads.append(replace(job, times=job.times[: at + 1], volts=job.volts[: at + 1]))
+        else:
+            heads.append(job)
+    out = _rollout_all(heads, starts, models, nthread)
+    if not tails:
+        return out
+    order = sorted(tails)
+    tail_jobs, tail_starts = [], []
+    for i in order:
+        at, theta_dot, rest = tails[i]
+        job, state = jobs[i], out[i][at].copy()
+        state[S_THD] = theta_dot
+        tail_starts.append(state)
+        tail_jobs.append(
+            replace(
+                job,
+                times=job.times[at:],
+                volts=job.volts[at:],
+                acting=float(job.volts[at - 1]) if at > 0 else job.acting,
+                kicks=tuple((k - at, w) for k, w in rest),
+            )
+        )
+    for i, rest in zip(order, _replay_full(tail_jobs, tail_starts, models, nthread)):
+        at = tails[i][0]  # the sample itself is read before the kick, as a run reads it
+        out[i] = np.concatenate([out[i][: at + 1], rest[1:]])
+    return out
+
+
+def _rollout_all(jobs: list[Replay], starts: list[np.ndarray], models: dict, nthread: int):
+    """One rollout call: each job's hold (twin.simrig.hold_steps, up to its last sample) as a
+    control array; the full state at each of its samples."""
+    plans = []
+    for job, start in zip(jobs, starts):
+        p = job.params
+        source, steps, at_sample = hold_steps(
+            job.times, p.latency, p.physics_timestep, clock=float(start[S_TIME])
+        )
+        volts = motor_volts(np.concatenate([[job.acting], np.asarray(job.volts[:-1], float)]), p)
+        plans.append((np.repeat(volts[np.asarray(source, int) + 1], steps), at_sample))
+    nstep = max(1, max(len(control) for control, _ in plans))
+    control = np.zeros((len(jobs), nstep, 1))
+    for i, (c, _) in enumerate(plans):
+        control[i, : len(c), 0] = c
+    initial = np.stack(starts)
+    result = np.zeros((len(jobs), nstep, initial.shape[1]))
+    chosen = [models[_model_key(job.params)] for job in jobs]
+    with rollout.Rollout(nthread=nthread) as pool:
+        rollout_models(pool, chosen, {}, nthread, initial, control, result)
+    out = []
+    for i, (_, at_sample) in enumerate(plans):
+        every = np.concatenate([initial[i : i + 1], result[i]])  # the state after n steps
+        out.append(every[np.asarray(at_sample)])
+    return out
