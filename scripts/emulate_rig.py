@@ -24,6 +24,7 @@ quiet_startup_interrupts("the emulator had not opened its port")
 
 from cli import add_param_args, fail, params_from_args, parse_state
 from controller.pacing import LOOP_PRIORITY, enter_realtime
+from controller.params import Params
 from controller.overrides import parse_set_args, read_params_file
 from hardware.emulator import Emulator, EmulatorSetup, parse_faults
 from hardware.emulator.mcu import emulated_params
@@ -38,7 +39,8 @@ def _sets(args: argparse.Namespace, key: str) -> bool:
     return key in given
 
 
-def main(argv: list[str] | None = None) -> int:
+def _parser() -> argparse.ArgumentParser:
+    """The command line: the emulator's options, then the twin's parameters (cli)."""
     parser = parser_for(__doc__)
     parser.add_argument(
         "--tcp",
@@ -73,8 +75,12 @@ def main(argv: list[str] | None = None) -> int:
         "--no-realtime", action="store_true", help="do not ask for real-time scheduling"
     )
     add_param_args(parser)
-    args = parser.parse_args(argv)
-    params = params_from_args(args, base=emulated_params())  # a bearing's hinge damping
+    return parser
+
+
+def _setup(args: argparse.Namespace, params: Params) -> EmulatorSetup:
+    """The emulated rig's setup the options give. Exits 2 at the first wrong option, checked in
+    this order: a latency (which the emulator has no use for), --faults, --duration, --init."""
     if _sets(args, "latency"):
         fail(
             f"latency = {params.latency:g} s has no effect here: the emulated MCU applies each "
@@ -93,8 +99,15 @@ def main(argv: list[str] | None = None) -> int:
             code=2,
         )
     init = parse_state(args.init, params) if args.init else HANGING_AT_REST
+    return EmulatorSetup(init, args.seed, faults, args.trace)
+
+
+def _started(
+    params: Params, setup: EmulatorSetup, args: argparse.Namespace
+) -> tuple[Emulator, str]:
+    """The emulator and its open port's path or URL; from here a SIGTERM ends it (exit 0).
+    Exits 2 if it cannot start (a bad ELF, a bad seed) or its port cannot be opened."""
     try:
-        setup = EmulatorSetup(init, args.seed, faults, args.trace)
         emulator = Emulator(params, setup, tcp_port=args.tcp, firmware=args.firmware)
     except (OSError, RuntimeError, ValueError) as exc:
         fail(f"cannot start the emulator: {exc}", code=2)
@@ -106,6 +119,12 @@ def main(argv: list[str] | None = None) -> int:
             f"cannot open the emulator's port ({exc}); for --tcp pick a free port, or 0 for any",
             code=2,
         )
+    return emulator, port
+
+
+def _announce(port: str, args: argparse.Namespace) -> None:
+    """Real-time scheduling (unless --no-realtime; what the OS refuses is a warning), then the
+    PORT line a PC waits for, and with --firmware the reply timeout hardware.py needs."""
     if not args.no_realtime:
         for text in enter_realtime(LOOP_PRIORITY + 10):
             print(f"warning: {text}", file=sys.stderr, flush=True)
@@ -117,6 +136,13 @@ def main(argv: list[str] | None = None) -> int:
             file=sys.stderr,
             flush=True,
         )
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
+    params = params_from_args(args, base=emulated_params())  # a bearing's hinge damping
+    emulator, port = _started(params, _setup(args, params), args)
+    _announce(port, args)
     normal_interrupts()
     try:
         emulator.serve(args.duration)
