@@ -67,9 +67,9 @@ class Ramp:
         """Nothing to forget."""
 
     def __call__(self, obs: Observation) -> tuple[float, str]:
-        """The ramp's voltage at ``obs.t``."""
+        """The ramp's voltage at ``obs.t`` (s; an array for a batch)."""
         phase = (obs.t / self.duration) % 1.0 * 4.0  # quarter periods
-        level = phase if phase < 1 else (2 - phase if phase < 3 else phase - 4)
+        level = where(phase < 1, phase, where(phase < 3, 2 - phase, phase - 4))
         return self.peak * level, RAMP
 
 
@@ -102,14 +102,15 @@ class Pulses:
             t += float(rng.uniform(*off))
             sign = -sign
         self._starts = np.array([start for start, _ in self.edges])
+        self._volts = np.array([0.0] + [volts for _, volts in self.edges])  # [0]: before any
 
     def reset(self) -> None:
         """Nothing to forget."""
 
     def __call__(self, obs: Observation) -> tuple[float, str]:
-        """The volts of the pulse or coast in force at ``obs.t``."""
-        k = int(np.searchsorted(self._starts, obs.t, side="right")) - 1
-        return (self.edges[k][1] if k >= 0 else 0.0), PULSES
+        """The volts of the pulse or coast in force at ``obs.t`` (s; an array for a batch)."""
+        volts = self._volts[np.searchsorted(self._starts, obs.t, side="right")]
+        return (volts if isinstance(obs.t, np.ndarray) else float(volts)), PULSES
 
 
 class FromRest:

@@ -18,6 +18,7 @@ from controller.params import Params
 from controller.supervisor import Supervisor
 from tests.fw_targets import BUILD, core_library, make
 from twin import mcu_loop
+from twin.scenarios import Disturbance
 
 P = Params()
 
@@ -36,7 +37,9 @@ def recorded() -> dict[str, np.ndarray]:
     noisy = P.replace(x_noise=0.5 * P.x_resolution, theta_noise=0.5 * P.theta_resolution)
     runs = [
         mcu_loop.run(noisy, (0.0, 0.0, 0.09, 0.0), 20.0, seed=1),
-        mcu_loop.run(noisy, (0.02, 0.0, 0.0, 0.0), 20.0, seed=2, kick=(5.0, 3.0)),
+        mcu_loop.run(
+            noisy, (0.02, 0.0, 0.0, 0.0), 20.0, seed=2, disturbances=(Disturbance(5.0, 3.0),)
+        ),
         mcu_loop.run(noisy, (0.0, 0.0, math.pi, 0.0), 26.25, seed=3),
     ]
     return {k: np.concatenate([r[k] for r in runs]) for k in runs[0]}
@@ -218,3 +221,16 @@ def test_the_pc_swings_up_and_the_mcu_catches():
     # the PC's swing-up (and its braking) from its first command on, 3.75 ms in
     first = set(r["mode"][(r["t"] > 0.0035) & (r["t"] < 1.0)].tolist())
     assert first == {CODE["swingup"], CODE["brake"]} and (r["mode"][:3] == CODE["off"]).all()
+
+
+@pytest.mark.parametrize("latency", [0.01, 0.02])
+def test_the_pcs_commands_act_a_latency_after_its_sample(latency):
+    """With the MCU only applying the PC's commands, the duty changes only ``latency`` after a
+    PC sample (16 or 32 ticks into a 32-tick period). At 20 ms, one period, each new sample
+    once overwrote the waiting command before it was due: no PC command ever acted."""
+    r = mcu_loop.run(P.replace(latency=latency), (0.0, 0.0, math.pi, 0.0), 3.0, loop="pc")
+    duty = r["duty"]
+    changes = np.flatnonzero(np.diff(duty)) + 1  # ticks where a new duty acts
+    assert len(changes) > 20 and np.count_nonzero(duty) > len(duty) // 2
+    offset = round(latency / TICK_S) % 32
+    assert set((changes % 32).tolist()) == {offset}

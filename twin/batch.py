@@ -103,9 +103,16 @@ def run_batch(
         [models[(c.friction, c.changes)] for c in every],
         nthread,
     )
+    seeds = {c.seed for c in cases}
+    if scenario.controller != "supervisor" and len(seeds) > 1:
+        raise ValueError(
+            f"{scenario.name} is an open-loop programme drawn from its seed, and a batch runs "
+            f"one: give its cases one seed, not {sorted(seeds)}"
+        )
     controller = twin_controller(
         scenario,
         params,
+        seed=min(seeds),
         duration=duration,
         amplitude=np.repeat(np.asarray(amplitude, float), len(cases)),
         width=np.repeat(np.asarray(width, float), len(cases)),

@@ -80,6 +80,8 @@ def _on_rail(state, params: Params) -> tuple[float, ...]:
 def replay(log: dict[str, np.ndarray], params: Params) -> dict[str, np.ndarray]:
     """The twin from the log's first measured state, fed every logged volt on the log's time
     base (twin.replay): its state (m, m/s, rad, rad/s) at each sample."""
+    if not len(log["u"]):
+        raise ValueError("the log has no rows: there is nothing to replay")
     m = measured_state(log)
     start = _on_rail([m[c][0] for c in STATE], params)
     (states,) = replay_many(

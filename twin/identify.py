@@ -21,8 +21,9 @@ The fit has two stages:
    parameters, and each training log's start (within a count of its first reading), so that
    the twin, fed the logged volts, retraces the logged counts. The latency is scanned on the
    physics-step grid (twin.fitting.latency): a fit at the start's latency, a scan of the grid
-   with its values held, then a walk from the best toward less residual. The residual is in counts, so its RMS
-   compares directly with the quantisation floor, 1/sqrt(12) = 0.29 counts.
+   with its values held, then a walk from the best toward less residual. The residual is in
+   counts, so its RMS compares directly with the quantisation floor, 1/sqrt(12) = 0.29
+   counts.
 
 scipy's least squares is used rather than MuJoCo's own system identification tools because the
 model to fit is the twin as the project runs it (SimRig, with its latency, PWM and Stribeck

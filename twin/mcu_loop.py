@@ -22,7 +22,8 @@ from controller.modes import CODE, MODES, OFF
 from controller.params import Params
 from controller.rig import Reading, duty_volts, quantise_volts
 from controller.supervisor import Supervisor
-from twin.simrig import SensorNoise, SimRig, sense
+from twin.scenarios import Disturbance, Disturbances
+from twin.simrig import SensorNoise, SimRig, period_steps, sense
 
 
 def tick_params(params: Params) -> Params:
@@ -38,11 +39,12 @@ def run(
     duration: float,
     seed: int = 0,
     loop: str = "mcu",
-    kick: tuple[float, float] | None = None,
+    disturbances: Sequence[Disturbance] = (),
 ) -> dict[str, np.ndarray]:
     """Run the twin ``duration`` s from the true state ``init`` (SI) with ``loop`` = ``mcu``
     (the MCU's law, the PC's commands where it is off) or ``pc`` (the PC's commands only).
-    ``kick`` = (t s, theta_dot rad/s) taps the rod. Returns per tick: t (s), x_counts,
+    ``disturbances`` tap the rod (twin.scenarios.Disturbances: at the PC's sample of the
+    first period at or after their time, as on the PC's loop). Returns per tick: t (s), x_counts,
     theta_counts (what the MCU read), duty (applied), mode (code; the PC's where it applied
     the PC's) and the true x (m) and theta (rad). ``params`` are taken through
     :func:`tick_params`."""
@@ -54,24 +56,26 @@ def run(
     noise = SensorNoise(p, seed)
     estimator, supervisor = Estimator(p), Supervisor(p)
     law = McuLoop(design(p))
-    per_period, late = p.steps_per_period, p.latency_steps
+    per_period = p.steps_per_period
+    # The PC's command acts as the twin holds every command (twin.simrig.hold_steps): the
+    # one before it for the period's first `late` ticks, then it.
+    source, steps = period_steps(p)
+    late = steps[0] if source[0] == -1 else 0
+    schedule = Disturbances(disturbances, p)
     n = round(duration / TICK_S)
     out = {k: np.zeros(n, dtype=int) for k in ("x_counts", "theta_counts", "duty", "mode")}
     out.update({k: np.zeros(n) for k in ("t", "x", "theta")})
-    pc_duty, pc_mode, waiting = 0, CODE[OFF], None
+    before = latest = (0, CODE[OFF])  # the PC's commands in force: (duty, mode code)
     for k in range(n):
         x, _, theta, _ = rig.state()
-        if kick is not None and abs(rig.time - kick[0]) < TICK_S / 2:
-            rig.kick(kick[1])
         xc, cc, t_us = sense(x, theta, rig.time, noise.next(), p)
         if k % per_period == 0:  # the PC's sample: the MCU's counts of this tick
             obs = estimator.update(Reading(xc, cc, t_us))
             volts, mode = supervisor(obs)
             duty = int(quantise_volts(volts, p.voltage_limit, p.pwm_levels)[1])
-            waiting = (k + late, duty, CODE[mode])  # it acts after the latency
-        if waiting is not None and k >= waiting[0]:
-            _, pc_duty, pc_mode = waiting
-            waiting = None
+            before, latest = latest, (duty, CODE[mode])
+            schedule.apply(rig, k // per_period)
+        pc_duty, pc_mode = before if k % per_period < late else latest
         duty, mode = law.step(xc, cc) if loop == "mcu" else (0, CODE[OFF])
         if mode == CODE[OFF]:
             duty, mode = pc_duty, pc_mode
@@ -110,12 +114,8 @@ def run_scenario(name: str, params: Params, seed: int = 0, duration: float | Non
 
     scenario = get_scenario(name)
     p = scenario.base_params(params)
-    kicks = START[name].disturbances
-    if len(kicks) > 1:
-        raise ValueError(f"{name}: the MCU's loop twin applies one disturbance, not {len(kicks)}")
-    kick = (kicks[0].t, kicks[0].theta_dot) if kicks else None
     duration = scenario.duration if duration is None else duration
-    out = run(p, initial_state(scenario, seed), duration, seed, "mcu", kick)
+    out = run(p, initial_state(scenario, seed), duration, seed, "mcu", START[name].disturbances)
     return compute_metrics(as_log(out, p), p)
 
 

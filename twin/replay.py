@@ -76,6 +76,11 @@ def replay_many(jobs: Sequence[Replay], nthread: int = 2) -> list[np.ndarray]:
                 f"a replay needs one command a sample, at least one: got {len(job.volts)} "
                 f"commands for {len(job.times)} samples"
             )
+        if not np.isfinite(np.asarray(job.volts, float)).all():
+            raise ValueError(
+                "a replay's volts must be finite numbers: a NaN is a command that was never "
+                "applied (a run's failed write); say what acted instead (0 V after a safe stop)"
+            )
         key = _model_key(job.params)
         if key not in models:
             models[key] = build_model(key)
@@ -104,7 +109,8 @@ def _replay_full(jobs: list[Replay], starts: list[np.ndarray], models: dict, nth
     heads, tails = [], {}
     for i, job in enumerate(jobs):
         if job.kicks:
-            (at, theta_dot), *rest = sorted(job.kicks)
+            # in sample order; two at one sample in their given order, the last one's rate stays
+            (at, theta_dot), *rest = sorted(job.kicks, key=lambda kick: kick[0])
             if not 0 <= at < len(job.times):
                 raise ValueError(f"a kick at sample {at} of a {len(job.times)}-sample replay")
             tails[i] = (at, theta_dot, tuple(rest))
@@ -142,9 +148,7 @@ def _rollout_all(jobs: list[Replay], starts: list[np.ndarray], models: dict, nth
     plans = []
     for job, start in zip(jobs, starts):
         p = job.params
-        source, steps, at_sample = hold_steps(
-            job.times, p.latency, p.physics_timestep, clock=float(start[S_TIME])
-        )
+        source, steps, at_sample = hold_steps(job.times, p.latency, p.physics_timestep)
         volts = motor_volts(np.concatenate([[job.acting], np.asarray(job.volts[:-1], float)]), p)
         plans.append((np.repeat(volts[np.asarray(source, int) + 1], steps), at_sample))
     nstep = max(1, max(len(control) for control, _ in plans))

@@ -110,11 +110,21 @@ class Disturbances:
     (:func:`disturbance_observer`), the vector environment (twin.vector_env) and the replay of
     a log (twin.replay, :meth:`kicks`)."""
 
-    def __init__(self, scenario_name: str, params: Params, shape: tuple[int, ...] = ()) -> None:
-        pending = sorted(START[scenario_name].disturbances, key=lambda d: d.t)
+    def __init__(
+        self,
+        disturbances: Sequence[Disturbance],
+        params: Params,
+        shape: tuple[int, ...] = (),
+    ) -> None:
+        pending = sorted(disturbances, key=lambda d: d.t)
         #: (period, theta_dot rad/s) of each disturbance, in time order.
         self.due = [(round(d.t * params.control_rate), d.theta_dot) for d in pending]
         self.done = np.zeros((len(self.due), *shape), bool)
+
+    @classmethod
+    def of(cls, scenario_name: str, params: Params, shape: tuple[int, ...] = ()) -> Disturbances:
+        """The disturbances of scenario ``scenario_name`` (START)."""
+        return cls(START[scenario_name].disturbances, params, shape)
 
     def apply(self, rig, periods, live=True) -> None:
         """Kick ``rig`` (a SimRig, or a SimBatch where ``periods`` is an array a rig) for every
@@ -142,7 +152,7 @@ class Disturbances:
 def disturbance_observer(scenario: Scenario, rig) -> list[Observer]:
     """Observers that apply the scenario's disturbances to the twin (a SimRig or SimBatch) at
     their times (:class:`Disturbances`)."""
-    schedule = Disturbances(scenario.name, rig.params)
+    schedule = Disturbances.of(scenario.name, rig.params)
     if not schedule.due:
         return []
     return [lambda row, log: schedule.apply(rig, row.period)]

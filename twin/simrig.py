@@ -83,8 +83,7 @@ def motor_volts(volts: Any, params: Params) -> Any:
 
 
 #: How far short of a physics step's end (in steps) a time may fall and still count that
-#: step: MuJoCo's clock is a sequential sum of ``dt``, whose rounding stays under 1e-6 of a
-#: step for about a day of simulated time.
+#: step: a log's times are microseconds, and the grid is counted from its first sample.
 STEP_SLACK = 1e-6
 
 
@@ -94,46 +93,44 @@ def steps_until(t: float, clock: float, dt: float) -> int:
 
 
 def hold_steps(
-    times: Sequence[float], latency: float, dt: float, clock: float | None = None
+    times: Sequence[float], latency: float, dt: float
 ) -> tuple[list[int], list[int], list[int]]:
     """The twin's zero-order hold with latency, on the physics-step grid: the one law of
     SimRig's and SimBatch's control period and of every replay of a log (twin.replay).
 
     Command k, computed from the sample at ``times[k]`` (s), acts from ``times[k] + latency``
     until command k+1 does; before command 0 acts, the command already in force does.
-    ``times`` holds one time more than there are commands: where the last one ends. Steps to
-    a time are counted on MuJoCo's own clock from ``clock`` (``times[0]`` by default), which
-    advances by ``dt`` a step as a sequential sum, rounding included.
+    ``times`` holds one time more than there are commands: where the last one ends. A time
+    falls on the grid of whole steps of ``dt`` counted from ``times[0]`` (not on MuJoCo's
+    running clock, whose rounding would put a long run's period a step short).
 
     Returns (source, steps, at_sample): segment i holds command ``source[i]`` (-1 for the one
     in force before) for ``steps[i]`` physics steps; ``at_sample[k]`` is how many steps are
     done at ``times[k]``."""
     times = [float(t) for t in times]
-    clock = times[0] if clock is None else float(clock)
-    end = times[-1] + max(latency, 0.0)
-    clocks = np.cumsum(np.concatenate([[clock], np.full(steps_until(end, clock, dt) + 2, dt)]))
-    clocks = clocks.tolist()
+    at_sample = [steps_until(t, times[0], dt) for t in times]
+    end = max(at_sample)
     source: list[int] = []
     steps: list[int] = []
-    at_sample: list[int] = []
-    done = 0
-
-    def run_to(t: float, k: int) -> None:
-        nonlocal done
-        behind = steps_until(t, clocks[done], dt)
-        if behind and source and source[-1] == k:
-            steps[-1] += behind
-        elif behind:
-            source.append(k)
-            steps.append(behind)
-        done += behind
-
-    for k in range(len(times) - 1):
-        at_sample.append(done)
-        run_to(times[k] + latency, k - 1)
-        run_to(times[k + 1], k)
-    at_sample.append(done)
+    done, acting = 0, -1
+    for k, t in enumerate(times[:-1]):
+        edge = min(steps_until(t + latency, times[0], dt), end)  # where command k acts
+        if edge > done:
+            _extend(source, steps, acting, edge - done)
+            done = edge
+        acting = k
+    if end > done:
+        _extend(source, steps, acting, end - done)
     return source, steps, at_sample
+
+
+def _extend(source: list[int], steps: list[int], k: int, n: int) -> None:
+    """Hold command ``k`` ``n`` steps more (one segment with the one before if it is k's)."""
+    if source and source[-1] == k:
+        steps[-1] += n
+    else:
+        source.append(k)
+        steps.append(n)
 
 
 def period_steps(params: Params) -> tuple[list[int], list[int]]:

@@ -108,7 +108,7 @@ class RigVectorEnv(gymnasium.vector.VectorEnv):
         self.agent = AgentLoop(self.rig, self.params)
         self.agent.reset()
         self._periods = np.zeros(self.num_envs, int)
-        self._disturbances = Disturbances(self.scenario.name, self.params, (self.num_envs,))
+        self._disturbances = Disturbances.of(self.scenario.name, self.params, (self.num_envs,))
         self._ended = np.zeros(self.num_envs, bool)
         return observation_vector(self.agent.obs), {}
 
