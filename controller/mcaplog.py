@@ -81,16 +81,14 @@ class McapLog:
         return self.path
 
 
-def read_mcap(path: str | Path, drop_truncated: bool = False):
-    """The arrays of an MCAP log keyed by column name, with its context
-    (controller.runlog.LogArrays), read by the ``mcap`` library record by record. A file that
-    ends early (cut while it was written) raises ValueError, or with ``drop_truncated`` gives the
-    rows before the damage as a TruncatedLog."""
+def read_mcap(path: str | Path, drop_truncated: bool = False) -> tuple[dict, dict, bool]:
+    """(the arrays of an MCAP log keyed by column name, its context, whether it was cut), read
+    by the ``mcap`` library record by record; controller.runlog.read_log makes them its
+    LogArrays. A file that ends early (cut while it was written) raises ValueError, or with
+    ``drop_truncated`` gives the rows before the damage (and True)."""
     from mcap.exceptions import McapError
     from mcap.records import Channel, Message, Metadata
     from mcap.stream_reader import StreamReader
-
-    from controller.runlog import LogArrays, TruncatedLog
 
     name = str(path)
     columns: list[str] | None = None
@@ -121,12 +119,11 @@ def read_mcap(path: str | Path, drop_truncated: bool = False):
         )
     if not rows:
         raise ValueError(f"log {name!r} has no row; the run logged nothing to replay")
-    out = TruncatedLog() if cut else LogArrays()
+    out = {}
     for c in columns:
         values = [r.get(c) for r in rows]
         if c == "mode":
             out[c] = np.array(values, dtype=object)
         else:
             out[c] = np.array([math.nan if v is None else float(v) for v in values])
-    out.context = context
-    return out
+    return out, context, cut

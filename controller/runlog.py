@@ -266,7 +266,10 @@ def read_log(path: str | Path, drop_truncated: bool = False) -> LogArrays:
     if Path(path).suffix.lower() == ".mcap":
         from controller.mcaplog import read_mcap
 
-        return read_mcap(path, drop_truncated)
+        columns, context, cut = read_mcap(path, drop_truncated)
+        out = TruncatedLog(columns) if cut else LogArrays(columns)
+        out.context = context
+        return out
     name = str(path)
     context: dict = {}
     beside = context_path(path)
