@@ -21,7 +21,6 @@ from cli import quiet_startup_interrupts
 
 quiet_startup_interrupts("nothing was scored or written")
 
-import numpy as np
 from tqdm import tqdm
 
 from cli import (
@@ -62,27 +61,23 @@ def require_optuna():
     return optuna
 
 
-def optimise(
-    params, cases, trials: int, seed: int, amp_range, width_range, threads, bar, client, loop="pc"
-):
-    """Optuna (TPE) over the same objective, asked in batches of 10 candidates."""
-    optuna = require_optuna()
-    optuna.logging.set_verbosity(optuna.logging.WARNING)
-    study = optuna.create_study(sampler=optuna.samplers.TPESampler(seed=seed))
-    found = []
-    for start in range(0, trials, 10):
-        batch = [study.ask() for _ in range(min(10, trials - start))]
-        amps = [t.suggest_float("amplitude", *amp_range) for t in batch]
-        widths = [t.suggest_float("width", *width_range, log=True) for t in batch]
-        s = tuning.score(params, amps, widths, cases, threads, bar.update, client=client, loop=loop)
-        for i, trial in enumerate(batch):
-            study.tell(trial, 1.0 if s.rejected[i] else float(s.worst_hunting[i]))
-        found.append(s)
-    return found
-
-
-def main(argv: list[str] | None = None) -> int:
+def _parser():
     parser = parser_for(__doc__)
+    _add_search_args(parser)
+    parser.add_argument("--spread", type=float, default=0.3, help="friction +-fraction")
+    parser.add_argument("--levels", type=int, default=4, help="friction levels")
+    parser.add_argument("--seeds", type=int, default=3, help="hold seeds a friction level")
+    parser.add_argument("--no-kick", action="store_true", help="score hold only")
+    parser.add_argument(
+        "--duration", type=float, help=f"hold length, s (default {HOLD.duration:g})"
+    )
+    _add_run_args(parser)
+    add_param_args(parser)
+    return parser
+
+
+def _add_search_args(parser) -> None:
+    """The grid of candidates and its ranges."""
     parser.add_argument("--grid", default="10x10", help="amplitudes x widths (default 10x10)")
     parser.add_argument(
         "--amplitude",
@@ -100,13 +95,10 @@ def main(argv: list[str] | None = None) -> int:
         metavar=("LO", "HI"),
         help="s^2/m^2, logarithmic (default 1 300)",
     )
-    parser.add_argument("--spread", type=float, default=0.3, help="friction +-fraction")
-    parser.add_argument("--levels", type=int, default=4, help="friction levels")
-    parser.add_argument("--seeds", type=int, default=3, help="hold seeds a friction level")
-    parser.add_argument("--no-kick", action="store_true", help="score hold only")
-    parser.add_argument(
-        "--duration", type=float, help=f"hold length, s (default {HOLD.duration:g})"
-    )
+
+
+def _add_run_args(parser) -> None:
+    """The optimiser after the grid, where and how the study runs, and where its files go."""
     parser.add_argument(
         "--optimise",
         type=int,
@@ -126,42 +118,46 @@ def main(argv: list[str] | None = None) -> int:
         "MCU's integer law at 1600 Hz, twin/mcu_loop.py: a run a candidate and case, so give "
         "a small --grid and --duration)",
     )
-    add_param_args(parser)
-    args = parser.parse_args(argv)
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
     params = tuning.scoring_params(params_from_args(args))  # each batch adds its scenario's
     hold_s = HOLD.duration if args.duration is None else args.duration
     if args.optimise:
         require_optuna()  # before the grid: fail in a second, not in minutes
     n_amp, n_width = parse_grid(args.grid)
-    amps, widths = tuning.grid(tuple(args.amplitude), tuple(args.width), n_amp, n_width)
-    paper_in_batch = params.compensation == "dither"
-    if paper_in_batch:  # the paper's eq. (13) setting, scored alongside
-        amps = np.append(amps, tuning.PAPER[0])
-        widths = np.append(widths, tuning.PAPER[1])
-    cases = [
-        tuning.Case(c.scenario, c.friction, c.seed + args.seed)
-        for c in tuning.make_cases(params, args.spread, args.levels, args.seeds, not args.no_kick)
-    ]
-
-    seconds = {
-        name: hold_s if name == "hold" else get_scenario(name).duration
-        for name in dict.fromkeys(k.scenario for k in cases)
-    }
-    periods = sum(round(d * params.control_rate) for d in seconds.values())
-    total = periods * (1 + -(-args.optimise // 10) + (not paper_in_batch))
-    hold_cases = sum(c.scenario == "hold" for c in cases)
-    print(
-        f"compensation: {params.compensation}; {len(amps)} candidates x {len(cases)} cases "
-        f"({hold_cases} hold x {hold_s:g} s, {len(cases) - hold_cases} kick x "
-        f"{get_scenario('kick').duration:g} s); "
-        f"x_noise {params.x_noise:.3g} m, theta_noise {params.theta_noise:.3g} rad, "
-        f"latency {params.latency * 1e3:g} ms; frictions "
-        f"{sorted({round(c.friction, 3) for c in cases})} N"
+    amps, widths = tuning.candidates(
+        params, tuple(args.amplitude), tuple(args.width), n_amp, n_width
     )
+    cases = tuning.make_cases(
+        params, args.spread, args.levels, args.seeds, not args.no_kick, args.seed
+    )
+    print(tuning.describe(params, len(amps), cases, hold_s))
     print(f"objective: {tuning.OBJECTIVE}")
     t0 = time.perf_counter()
+    scores, extra, paper_scores = _score_all(args, params, amps, widths, cases, hold_s)
+    wall = time.perf_counter() - t0
+    every = sum(extra, scores)
+    paper, best = tuning.paper_and_best(every, paper_scores)
     out = Path(args.out)
-    csv, kept = out / f"{params.compensation}.csv", None
+    png = tuning.study_heatmap(scores, n_amp, n_width, out, params.compensation, cases, paper, best)
+    seconds = tuning.case_seconds(cases, hold_s)
+    sim_s = len(every.amplitude) * sum(seconds[c.scenario] for c in cases)
+    print(
+        f"scored {len(every.amplitude)} candidates in {wall:.1f} s wall "
+        f"({sim_s / wall:.0f} simulated s per wall s); CSV {out}/{params.compensation}.csv; "
+        f"heatmap {png}"
+    )
+    return _print_verdict(params.compensation, paper, best)
+
+
+def _score_all(args, params, amps, widths, cases, hold_s):
+    """The grid (its CSV written as soon as it is scored), the optimiser's batches and the
+    paper's setting, under one progress bar. Ctrl-C is one line, exit 130, saying what was
+    kept."""
+    csv, kept = Path(args.out) / f"{params.compensation}.csv", None
+    total = tuning.progress_total(params, cases, hold_s, args.optimise)
     try:
         with (
             open_cluster(args.scheduler, args.threads) as client,
@@ -173,88 +169,47 @@ def main(argv: list[str] | None = None) -> int:
             )
             scores.write_csv(csv, params.compensation)  # whole or not at all; kept from here
             kept = f"the grid is scored: its scores are in {csv}"
-            extra = (
-                optimise(
-                    params,
-                    cases,
-                    args.optimise,
-                    args.seed,
-                    tuple(args.amplitude),
-                    tuple(args.width),
-                    args.threads,
-                    bar,
-                    client,
-                    args.loop,
-                )
-                if args.optimise
-                else []
-            )
+            extra = _optimise(args, params, cases, bar.update, client) if args.optimise else []
             paper_scores = (
                 scores
-                if paper_in_batch
-                else tuning.score(
-                    params.replace(compensation="dither"),
-                    [tuning.PAPER[0]],
-                    [tuning.PAPER[1]],
-                    cases,
-                    threads,
-                    bar.update,
-                    hold_s,
-                    client,
-                    args.loop,
+                if tuning.paper_in_grid(params)
+                else tuning.score_paper(
+                    params, cases, threads, bar.update, hold_s, client, args.loop
                 )
             )
     except KeyboardInterrupt:  # the grid's batch, the optimiser, the cluster or bar's start
         fail(f"interrupted by Ctrl-C; {kept or 'nothing was written'}", 130)
-    wall = time.perf_counter() - t0
-    every = sum(extra, scores)
-    paper = paper_scores.summary(len(paper_scores.amplitude) - 1)
-    try:
-        best = every.summary(every.best())
-    except ValueError:
-        best = None
-    marks = {"paper eq. (13)": (paper["amplitude"], paper["width"])}
-    if best is not None:
-        marks["chosen best"] = (best["amplitude"], best["width"])
-    png = tuning.heatmap(
-        scores,
-        n_amp,
-        n_width,
-        out / f"{params.compensation}_heatmap.png",
-        f"{params.compensation}: worst-case hunting over the {hold_cases} hold cases "
-        f"({len(cases)} cases in all; × = fell or hit a stop in any of them)",
-        marks,
+    return scores, extra, paper_scores
+
+
+def _optimise(args, params, cases, progress, client) -> list:
+    """--optimise N: optuna's trials after the grid, --threads rollout threads a batch."""
+    return tuning.optimise(
+        params,
+        cases,
+        args.optimise,
+        args.seed,
+        tuple(args.amplitude),
+        tuple(args.width),
+        args.threads,
+        progress,
+        client,
+        args.loop,
     )
-    sim_s = len(every.amplitude) * sum(seconds[c.scenario] for c in cases)
-    print(
-        f"scored {len(every.amplitude)} candidates in {wall:.1f} s wall "
-        f"({sim_s / wall:.0f} simulated s per wall s); CSV {out}/{params.compensation}.csv; "
-        f"heatmap {png}"
-    )
-    _print_summary("paper eq. (13)", paper)
+
+
+def _print_verdict(compensation: str, paper: dict, best: dict | None) -> int:
+    """The paper's and the best candidate's lines, and the recommendation; exit 1 if no
+    candidate survived every case."""
+    print(tuning.summary_text("paper eq. (13)", paper))
     if best is None:
         print("no candidate survived every case (all fell or hit a stop)")
         return 1
-    _print_summary("best", best)
+    print(tuning.summary_text("best", best))
     ratio = best["hunting_amplitude_worst"] / paper["hunting_amplitude_worst"]
     print(f"worst-case hunting: best / paper = {ratio:.3f}")
-    print(
-        f"recommendation: --set compensation={params.compensation} "
-        f"--set dither_amplitude={best['amplitude']:.3g} "
-        f"--set dither_width={best['width']:.3g}"
-    )
+    print(tuning.recommendation(compensation, best))
     return 0
-
-
-def _print_summary(label: str, s: dict) -> None:
-    state = "REJECTED" if s["rejected"] else "ok"
-    print(
-        f"{label:18s} amplitude {s['amplitude']:.3g} V width {s['width']:.3g}: "
-        f"hunting worst {s['hunting_amplitude_worst'] * 100:.2f} cm mean "
-        f"{s['hunting_amplitude_mean'] * 100:.2f} cm; theta_pp worst "
-        f"{s['theta_pp_worst']:.4f} rad; u_rms worst {s['u_rms_worst']:.2f} V; "
-        f"falls {s['falls']}; endstop hits {s['endstop_hits']} [{state}]"
-    )
 
 
 if __name__ == "__main__":

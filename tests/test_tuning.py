@@ -60,6 +60,26 @@ def test_bad_grid_is_a_clear_error(tmp_path):
     assert r.returncode == 2 and "AxW" in r.stderr and "Traceback" not in r.stderr
 
 
+def test_a_studys_cases_start_at_its_seed_and_its_progress_counts_every_batch():
+    from controller.scenarios import get_scenario
+    from twin.batch import Case
+
+    params = Params()
+    plain = tuning.make_cases(params, 0.3, 2, 3, True)
+    shifted = tuning.make_cases(params, 0.3, 2, 3, True, first_seed=5)
+    assert shifted == [Case(c.scenario, c.friction, c.seed + 5) for c in plain]
+    assert tuning.case_seconds(plain, 10.0) == {"hold": 10.0, "kick": get_scenario("kick").duration}
+    one_pass = 500 + round(get_scenario("kick").duration * 50)  # 50 Hz
+    # the paper's law: the grid (the paper's setting in it), then 25 trials in 3 batches
+    assert tuning.progress_total(params, plain, 10.0, 25) == 4 * one_pass
+    # another law: the paper's setting runs in a batch of its own, after the grid
+    other = params.replace(compensation="feedforward")
+    assert tuning.progress_total(other, plain, 10.0) == 2 * one_pass
+    amps, widths = tuning.candidates(params, (0.0, 5.0), (1.0, 300.0), 2, 3)
+    assert len(amps) == 7 and (amps[-1], widths[-1]) == tuning.PAPER
+    assert len(tuning.candidates(other, (0.0, 5.0), (1.0, 300.0), 2, 3)[0]) == 6
+
+
 def _robust_scores(compensation, candidates):
     params = tuning.scoring_params(Params(compensation=compensation))
     cases = tuning.make_cases(params, seeds=1)

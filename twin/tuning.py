@@ -43,15 +43,80 @@ def scoring_params(params: Params) -> Params:
 
 
 def make_cases(
-    params: Params, spread: float = 0.3, levels: int = 4, seeds: int = 3, kick: bool = True
+    params: Params,
+    spread: float = 0.3,
+    levels: int = 4,
+    seeds: int = 3,
+    kick: bool = True,
+    first_seed: int = 0,
 ) -> list[Case]:
-    """Hold cases (levels x seeds) and kick cases (levels, seed 0) around the calibrated
-    friction, from (1 - spread) to (1 + spread) times it."""
+    """Hold cases (levels x seeds) and kick cases (levels, one seed) around the calibrated
+    friction (N), from (1 - spread) to (1 + spread) times it. The hold seeds are
+    ``first_seed`` .. ``first_seed + seeds - 1``, the kick's ``first_seed``."""
     frictions = params.cart_friction * np.linspace(1 - spread, 1 + spread, levels)
-    cases = [Case("hold", float(f), s) for f in frictions for s in range(seeds)]
+    cases = [Case("hold", float(f), first_seed + s) for f in frictions for s in range(seeds)]
     if kick:
-        cases += [Case("kick", float(f), 0) for f in frictions]
+        cases += [Case("kick", float(f), first_seed) for f in frictions]
     return cases
+
+
+def paper_in_grid(params: Params) -> bool:
+    """Whether the paper's eq. (13) setting is scored as the grid's last candidate: with the
+    paper's law (compensation dither). Otherwise it is scored in a batch of its own
+    (:func:`score_paper`)."""
+    return params.compensation == "dither"
+
+
+def candidates(
+    params: Params,
+    amp_range: tuple[float, float],
+    width_range: tuple[float, float],
+    n_amp: int,
+    n_width: int,
+) -> tuple[np.ndarray, np.ndarray]:
+    """The grid's (amplitude V, width s^2/m^2) pairs (:func:`grid`), and after them, with
+    the paper's law (:func:`paper_in_grid`), its eq. (13) setting :data:`PAPER`."""
+    amps, widths = grid(amp_range, width_range, n_amp, n_width)
+    if paper_in_grid(params):  # the paper's eq. (13) setting, scored alongside
+        amps = np.append(amps, PAPER[0])
+        widths = np.append(widths, PAPER[1])
+    return amps, widths
+
+
+def case_seconds(cases: Sequence[Case], hold_duration: float) -> dict[str, float]:
+    """Each scenario's run length in ``cases``, s: ``hold_duration`` for hold, the
+    scenario's own for the others; in the order the scenarios first appear."""
+    return {
+        name: hold_duration if name == "hold" else get_scenario(name).duration
+        for name in dict.fromkeys(c.scenario for c in cases)
+    }
+
+
+def progress_total(
+    params: Params, cases: Sequence[Case], hold_duration: float, trials: int = 0
+) -> int:
+    """The control periods a study's progress counts: one pass of ``cases`` (hold
+    ``hold_duration`` s long) for the grid, one for each batch of 10 of the ``trials``
+    optuna trials (:func:`optimise`), and one for the paper's own batch when it is not in the
+    grid (:func:`paper_in_grid`)."""
+    seconds = case_seconds(cases, hold_duration)
+    periods = sum(round(d * params.control_rate) for d in seconds.values())
+    return periods * (1 + -(-trials // 10) + (not paper_in_grid(params)))
+
+
+def describe(params: Params, n_candidates: int, cases: Sequence[Case], hold_duration: float) -> str:
+    """The line that opens a study: the compensation, the candidates x cases (hold
+    ``hold_duration`` s, kick its scenario's s), the sensor noise (m, rad), the latency (ms)
+    and the friction levels (N)."""
+    hold_cases = sum(c.scenario == "hold" for c in cases)
+    return (
+        f"compensation: {params.compensation}; {n_candidates} candidates x {len(cases)} cases "
+        f"({hold_cases} hold x {hold_duration:g} s, {len(cases) - hold_cases} kick x "
+        f"{get_scenario('kick').duration:g} s); "
+        f"x_noise {params.x_noise:.3g} m, theta_noise {params.theta_noise:.3g} rad, "
+        f"latency {params.latency * 1e3:g} ms; frictions "
+        f"{sorted({round(c.friction, 3) for c in cases})} N"
+    )
 
 
 @dataclass
@@ -244,6 +309,64 @@ def _score_chunk(params, amplitude, width, cases, nthread, hold_duration, loop, 
     )
 
 
+def optimise(
+    params: Params,
+    cases: Sequence[Case],
+    trials: int,
+    seed: int,
+    amp_range: tuple[float, float],
+    width_range: tuple[float, float],
+    nthread: int = 2,
+    progress: Callable[[int], None] | None = None,
+    client=None,
+    loop: str = "pc",
+) -> list[Scores]:
+    """Optuna (TPE, seeded with ``seed``) over the same objective as the grid, ``trials``
+    candidates asked in batches of 10: amplitude (V) linear in ``amp_range``, width
+    (s^2/m^2) logarithmic in ``width_range``; each batch scored by :func:`score` at the
+    scenarios' own durations (hold's 60 s, even in a study with a shorter hold). Needs optuna
+    (the ``tune`` extra). The scores a batch."""
+    import optuna
+
+    optuna.logging.set_verbosity(optuna.logging.WARNING)
+    study = optuna.create_study(sampler=optuna.samplers.TPESampler(seed=seed))
+    found = []
+    for start in range(0, trials, 10):
+        batch = [study.ask() for _ in range(min(10, trials - start))]
+        amps = [t.suggest_float("amplitude", *amp_range) for t in batch]
+        widths = [t.suggest_float("width", *width_range, log=True) for t in batch]
+        s = score(params, amps, widths, cases, nthread, progress, client=client, loop=loop)
+        for i, trial in enumerate(batch):
+            study.tell(trial, 1.0 if s.rejected[i] else float(s.worst_hunting[i]))
+        found.append(s)
+    return found
+
+
+def score_paper(
+    params: Params,
+    cases: Sequence[Case],
+    nthread: int = 2,
+    progress: Callable[[int], None] | None = None,
+    hold_duration: float | None = None,
+    client=None,
+    loop: str = "pc",
+) -> Scores:
+    """The baseline's own batch: the paper's eq. (13) setting (:data:`PAPER`, V and s^2/m^2)
+    with its law (compensation dither), scored as :func:`score` does, for a study of another
+    compensation (:func:`paper_in_grid`)."""
+    return score(
+        params.replace(compensation="dither"),
+        [PAPER[0]],
+        [PAPER[1]],
+        cases,
+        nthread,
+        progress,
+        hold_duration,
+        client,
+        loop,
+    )
+
+
 def grid(
     amp_range: tuple[float, float], width_range: tuple[float, float], n_amp: int, n_width: int
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -316,3 +439,66 @@ def heatmap(
     fig.savefig(path, dpi=90)
     plt.close(fig)
     return path
+
+
+def paper_and_best(every: Scores, paper_scores: Scores) -> tuple[dict, dict | None]:
+    """The :meth:`Scores.summary` of the paper's eq. (13) setting (the last candidate of
+    ``paper_scores``) and of the best admissible candidate of ``every``, or None for the best
+    when every candidate fell or hit an end stop in some case."""
+    paper = paper_scores.summary(len(paper_scores.amplitude) - 1)
+    try:
+        best = every.summary(every.best())
+    except ValueError:
+        best = None
+    return paper, best
+
+
+def study_heatmap(
+    scores: Scores,
+    n_amp: int,
+    n_width: int,
+    out: Path,
+    compensation: str,
+    cases: Sequence[Case],
+    paper: dict,
+    best: dict | None,
+) -> Path:
+    """The study's :func:`heatmap`, OUT/COMPENSATION_heatmap.png: the grid's worst-case hunting
+    (cm) with the paper's eq. (13) setting and the chosen best (``best``, if any) marked, by
+    their amplitude (V) and width (s^2/m^2)."""
+    marks = {"paper eq. (13)": (paper["amplitude"], paper["width"])}
+    if best is not None:
+        marks["chosen best"] = (best["amplitude"], best["width"])
+    hold_cases = sum(c.scenario == "hold" for c in cases)
+    return heatmap(
+        scores,
+        n_amp,
+        n_width,
+        out / f"{compensation}_heatmap.png",
+        f"{compensation}: worst-case hunting over the {hold_cases} hold cases "
+        f"({len(cases)} cases in all; × = fell or hit a stop in any of them)",
+        marks,
+    )
+
+
+def summary_text(label: str, s: dict) -> str:
+    """One candidate's :meth:`Scores.summary` as a line: amplitude V, width s^2/m^2, hunting
+    cm, theta_pp rad, u_rms V, the falls and end-stop hits, and whether it was rejected."""
+    state = "REJECTED" if s["rejected"] else "ok"
+    return (
+        f"{label:18s} amplitude {s['amplitude']:.3g} V width {s['width']:.3g}: "
+        f"hunting worst {s['hunting_amplitude_worst'] * 100:.2f} cm mean "
+        f"{s['hunting_amplitude_mean'] * 100:.2f} cm; theta_pp worst "
+        f"{s['theta_pp_worst']:.4f} rad; u_rms worst {s['u_rms_worst']:.2f} V; "
+        f"falls {s['falls']}; endstop hits {s['endstop_hits']} [{state}]"
+    )
+
+
+def recommendation(compensation: str, best: dict) -> str:
+    """The best candidate as ``--set`` arguments for sim.py or hardware.py (amplitude V,
+    width s^2/m^2)."""
+    return (
+        f"recommendation: --set compensation={compensation} "
+        f"--set dither_amplitude={best['amplitude']:.3g} "
+        f"--set dither_width={best['width']:.3g}"
+    )
