@@ -24,7 +24,7 @@ from cli import add_param_args, fail, normal_interrupts, parser_for, params_from
 from twin import regress
 
 
-def main(argv: list[str] | None = None) -> int:
+def _parser():
     parser = parser_for(__doc__)
     parser.add_argument(
         "--seeds",
@@ -44,6 +44,12 @@ def main(argv: list[str] | None = None) -> int:
         help="the scenarios to run (default: every closed-loop one)",
     )
     parser.add_argument("--threads", type=int, default=2, help="rollout threads (default 2)")
+    _add_loop_and_plot_args(parser)
+    add_param_args(parser)
+    return parser
+
+
+def _add_loop_and_plot_args(parser) -> None:
     parser.add_argument(
         "--loop",
         choices=("pc", "mcu"),
@@ -59,8 +65,10 @@ def main(argv: list[str] | None = None) -> int:
         metavar="PATH.png",
         help="where the plot of per-seed changes goes (default regress.png)",
     )
-    add_param_args(parser)
-    args = parser.parse_args(argv)
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
     normal_interrupts()
     params = params_from_args(args)
     seeds = range(args.seeds)
@@ -75,12 +83,23 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         _interrupted(results, args, baselines, seeds)
     if args.update:
-        if args.scenarios != list(regress.CLOSED_LOOP):
-            print("error: --update writes every scenario's baselines: drop --scenarios")
-            return 2
-        regress.save_baselines(results, seeds, baselines)
-        print(f"baselines written to {baselines} ({len(results)} scenarios x {args.seeds})")
-        return 0
+        return _update(results, args, baselines, seeds)
+    return _report(results, args, baselines, seeds)
+
+
+def _update(results: dict, args, baselines: Path, seeds) -> int:
+    """--update: the results as the new baselines; every scenario's, or none."""
+    if args.scenarios != list(regress.CLOSED_LOOP):
+        print("error: --update writes every scenario's baselines: drop --scenarios")
+        return 2
+    regress.save_baselines(results, seeds, baselines)
+    print(f"baselines written to {baselines} ({len(results)} scenarios x {args.seeds})")
+    return 0
+
+
+def _report(results: dict, args, baselines: Path, seeds) -> int:
+    """The table of changes, the plot, the verdicts' counts and the regressions; exit 1 on
+    any regression, 2 if the baselines were run over other seeds."""
     try:
         changes, regressions = regress.compare(
             results, regress.load_baselines(baselines), seeds, bars=args.loop == "pc"
@@ -92,11 +111,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.loop == "mcu":
         print("the paper's bars describe its 50 Hz loop: the MCU's is held to its baselines only")
     print(f"plot of the per-seed changes: {regress.plot(changes, args.plot)}")
-    counts = {v: sum(c.verdict == v for c in changes) for v in regress.VERDICTS}
-    print(
-        f"{len(results)} scenarios x {args.seeds} seeds: "
-        + ", ".join(f"{n} {v}" for v, n in counts.items())
-    )
+    print(regress.summary(changes, len(results), args.seeds))
     if regressions:
         print("REGRESSIONS:")
         for line in regressions:

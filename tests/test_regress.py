@@ -117,3 +117,13 @@ def test_the_mcus_law_has_its_own_regression_runs_that_see_a_dither_change():
     hunting = {c.metric: c for c in changes}["hunting_amplitude"]
     assert hunting.verdict == "worse" and 0.01 < hunting.lo < hunting.hi, hunting
     assert any("release: hunting_amplitude worse" in line for line in regressions)
+
+
+def test_the_summary_line_counts_each_verdict_in_order():
+    def change(verdict):
+        return regress.Change("hold", "theta_pp", 0, 0, 0, 0, 0, 0.002, verdict, ())
+
+    changes = [change(v) for v in ("worse", "no change", "no change", "info")]
+    assert regress.summary(changes, 2, 30) == (
+        "2 scenarios x 30 seeds: 1 worse, 0 better, 2 no change, 0 unclear, 1 info"
+    )

@@ -199,6 +199,15 @@ def table(changes: list[Change]) -> str:
     return "\n".join(lines)
 
 
+def summary(changes: list[Change], scenarios: int, seeds: int) -> str:
+    """The line after the table: how many scenarios x seeds ran, and how many of the changes
+    got each verdict (in :data:`VERDICTS` order)."""
+    counts = {v: sum(c.verdict == v for c in changes) for v in VERDICTS}
+    return f"{scenarios} scenarios x {seeds} seeds: " + ", ".join(
+        f"{n} {v}" for v, n in counts.items()
+    )
+
+
 def plot(changes: list[Change], path: Path) -> Path:
     """Per-seed changes of every judged metric (dots), their mean and 95 % interval (bar), and
     the threshold band (grey), one panel a metric and a row a scenario; written to ``path``."""
