@@ -180,16 +180,8 @@ def _excite_once_more_if_lost(port: str, params, args, k: int, folder: Path):
 
 def _fit(paths: list[Path], params, out: Path, structures) -> None:
     """Step 7 (twin.identify.fit_menu): Coulomb, and the whole menu when it misses. The fit is
-    written either way; past FAIL_FLOORS it is a FAIL (exit 1) with what to try, past the
-    misfit gate a PASS with the warning."""
-    from twin.fit_report import (
-        FAIL_FLOORS,
-        QUANTISATION_FLOOR,
-        choose,
-        misfit,
-        to_toml,
-        travel_warnings,
-    )
+    written either way, then judged (:func:`_judge`)."""
+    from twin.fit_report import choose, to_toml
     from twin.identify import RigLog, fit_menu, split
 
     def escalate(coulomb) -> None:
@@ -207,6 +199,14 @@ def _fit(paths: list[Path], params, out: Path, structures) -> None:
     result = choose(fits)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(to_toml(fits, result))
+    _judge(result, logs, params, out)
+
+
+def _judge(result, logs, params, out: Path) -> None:
+    """The written fit's verdict: past FAIL_FLOORS quantisation floors a FAIL (exit 1) with
+    what to try, past the misfit gate a PASS with the warning, else a PASS."""
+    from twin.fit_report import FAIL_FLOORS, QUANTISATION_FLOOR, misfit, travel_warnings
+
     values = ", ".join(f"{n} {result.values[n]:.4g}" for n in result.names)
     summary = (
         f"fit ({result.structure}): {values}, latency {result.values['latency'] * 1e3:g} ms; "

@@ -36,11 +36,19 @@ from cli import (
 quiet_startup_interrupts("nothing was fitted or written")
 
 from controller.runlog import read_log
-from twin.fit_report import PARSIMONY, QUANTISATION_FLOOR, choose, misfit, to_toml, travel_warnings
+from twin.fit_report import (
+    PARSIMONY,
+    QUANTISATION_FLOOR,
+    choose,
+    misfit,
+    table,
+    to_toml,
+    travel_warnings,
+)
 from twin.identify import DEFAULT_STRUCTURES, STRUCTURES, RigLog, fit, split
 
 
-def main(argv: list[str] | None = None) -> int:
+def _parser():
     parser = parser_for(__doc__)
     parser.add_argument("logs", nargs="+", metavar="LOG.csv", help="run logs (sim.py/hardware.py)")
     parser.add_argument("--out", metavar="FIT.toml", required=True, help="where the fit goes")
@@ -64,38 +72,20 @@ def main(argv: list[str] | None = None) -> int:
         "and fitted x and theta, the volts, and the residual against t and against x)",
     )
     add_param_args(parser)
-    args = parser.parse_args(argv)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
     params = params_from_args(args)
     check_writable(args.out, "--out")
-    logs = []
-    for path in args.logs:
-        try:
-            logs.append(RigLog.from_arrays(Path(path).name, read_log(path)))
-        except (OSError, ValueError) as exc:
-            fail(f"cannot use {path}: {exc}", code=2)
+    logs = _read_logs(args.logs)
     train, validation = split(logs)
     t0 = time.perf_counter()
     fits = _fit_all(train, validation, params, args)
     wall = time.perf_counter() - t0
     best = choose(fits)
-    print(
-        f"{len(logs)} logs: train {[log.name for log in train]}, validation "
-        f"{[log.name for log in validation] or 'the last 30 % of the log'}"
-    )
-    print(f"{'structure':10s} {'train RMS':>10s} {'valid RMS':>10s}  values (95 % interval)")
-    for f in fits:
-        values = ", ".join(f"{n} {f.values[n]:.4g} ±{f.intervals[n]:.2g}" for n in f.names)
-        print(
-            f"{f.structure:10s} {f.train_rms:10.3f} {f.validation_rms:10.3f}  {values}, "
-            f"latency {f.values['latency'] * 1e3:g} ±{f.intervals['latency'] * 1e3:.2g} ms"
-        )
-    print(f"residuals in counts; the quantisation floor is {QUANTISATION_FLOOR:.3f}")
-    if best.unidentified:
-        print(f"not identified by these logs: {'; '.join(best.unidentified)}")
-    if warning := misfit(best):
-        print(f"WARNING: {warning}")
-    for warning in travel_warnings(logs, params):  # the fit rests on the other logs
-        print(f"WARNING: {warning}")
+    _print_fits(logs, train, validation, fits, best, params)
     Path(args.out).write_text(to_toml(fits, best))
     if not args.no_plots:
         for png in _plots(logs, best, params, Path(args.out)):
@@ -105,6 +95,33 @@ def main(argv: list[str] | None = None) -> int:
         f"validation residual); wrote {args.out} ({wall:.1f} s)"
     )
     return 0
+
+
+def _read_logs(paths: list[str]) -> list[RigLog]:
+    """The logs, each named by its file; one that cannot be read or used exits 2."""
+    logs = []
+    for path in paths:
+        try:
+            logs.append(RigLog.from_arrays(Path(path).name, read_log(path)))
+        except (OSError, ValueError) as exc:
+            fail(f"cannot use {path}: {exc}", code=2)
+    return logs
+
+
+def _print_fits(logs, train, validation, fits, best, params) -> None:
+    """Which logs trained and validated, the table of fits, and the warnings."""
+    print(
+        f"{len(logs)} logs: train {[log.name for log in train]}, validation "
+        f"{[log.name for log in validation] or 'the last 30 % of the log'}"
+    )
+    print(table(fits))
+    print(f"residuals in counts; the quantisation floor is {QUANTISATION_FLOOR:.3f}")
+    if best.unidentified:
+        print(f"not identified by these logs: {'; '.join(best.unidentified)}")
+    if warning := misfit(best):
+        print(f"WARNING: {warning}")
+    for warning in travel_warnings(logs, params):  # the fit rests on the other logs
+        print(f"WARNING: {warning}")
 
 
 def _fit_all(train, validation, params, args) -> list:

@@ -145,3 +145,17 @@ def to_toml(fits: Sequence[Fit], best: Fit) -> str:
         "the profile of the fit's cost over the physics-step grid)"
     )
     return "\n".join(lines) + "\n"
+
+
+def table(fits: Sequence[Fit]) -> str:
+    """The printed table of the fits: a line a structure with its train and validation
+    residuals (counts RMS) and each value with its 95 % interval (the units of
+    controller/params.py; the latency in ms)."""
+    lines = [f"{'structure':10s} {'train RMS':>10s} {'valid RMS':>10s}  values (95 % interval)"]
+    for f in fits:
+        values = ", ".join(f"{n} {f.values[n]:.4g} ±{f.intervals[n]:.2g}" for n in f.names)
+        lines.append(
+            f"{f.structure:10s} {f.train_rms:10.3f} {f.validation_rms:10.3f}  {values}, "
+            f"latency {f.values['latency'] * 1e3:g} ±{f.intervals['latency'] * 1e3:.2g} ms"
+        )
+    return "\n".join(lines)
