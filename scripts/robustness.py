@@ -17,9 +17,7 @@ An interrupted study keeps every finished chunk; run the same command again to r
 
 from __future__ import annotations
 
-import csv
 from pathlib import Path
-
 
 from cli import (
     add_param_args,
@@ -72,9 +70,8 @@ def main(argv: list[str] | None = None) -> int:
 def _run(args) -> int:
     from tqdm import tqdm
 
-    from controller.overrides import parse_set_args, with_overrides
     from controller.params import ParamError
-    from controller.randomise import Randomisation, load_randomisation
+    from controller.randomise import load_randomisation
     from twin import robustness
 
     params = params_from_args(args)
@@ -82,19 +79,10 @@ def _run(args) -> int:
         if args.ranges:
             ranges = load_randomisation(args.ranges, params)
         else:
-            ranges = Randomisation(
-                tuple(
-                    (n, getattr(params, n) * (1 - f), getattr(params, n) * (1 + f))
-                    for n, f in sorted(DEFAULT_RANGES.items())
-                )
-            )
-        settings = []
-        for text in args.setting or [""]:
-            items = parse_set_args([t for t in text.split(",") if t.strip()])
-            with_overrides(params, items)  # checked now, not on a worker
-            settings.append(tuple(sorted(items.items())))
+            ranges = robustness.around(params, DEFAULT_RANGES)
+        settings = robustness.parse_settings(args.setting or [""], params)
         study = robustness.Study(
-            args.scenario, tuple(settings), ranges, args.draws, args.seed, args.duration, args.chunk
+            args.scenario, settings, ranges, args.draws, args.seed, args.duration, args.chunk
         )
     except (ParamError, ValueError) as exc:
         fail(str(exc), code=2)
@@ -106,10 +94,7 @@ def _run(args) -> int:
         except ValueError as exc:
             fail(str(exc), code=2)
     summary = robustness.summarise(study, rows)
-    with (out / "summary.csv").open("w", newline="") as fh:
-        writer = csv.DictWriter(fh, list(summary[0]))
-        writer.writeheader()
-        writer.writerows(summary)
+    robustness.write_summary(summary, out / "summary.csv")
     png = robustness.plot(
         summary, out / "summary.png", f"{args.scenario}: {args.draws} rigs a setting"
     )

@@ -86,6 +86,20 @@ def test_a_study_on_the_cluster_gives_the_in_process_rows(cluster, tmp_path):
     assert robustness.summarise(STUDY, here) == robustness.summarise(STUDY, there)
 
 
+def test_a_studys_default_ranges_and_settings_are_read_and_checked_before_it_runs():
+    from controller.params import ParamError
+
+    ranges = robustness.around(P, {"motor_gain": 0.1, "cart_friction": 0.3})
+    assert ranges.ranges == (
+        ("cart_friction", P.cart_friction * 0.7, P.cart_friction * 1.3),
+        ("motor_gain", P.motor_gain * 0.9, P.motor_gain * 1.1),
+    )
+    settings = robustness.parse_settings(["", "dither_width=30, dither_amplitude=2"], P)
+    assert settings == ((), (("dither_amplitude", "2"), ("dither_width", "30")))
+    with pytest.raises(ParamError, match="nosuch"):
+        robustness.parse_settings(["nosuch=1"], P)
+
+
 def test_an_interrupted_study_resumes_and_keeps_what_finished(tmp_path):
     full = tmp_path / "full"
     robustness.run_study(STUDY, P, full)

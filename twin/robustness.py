@@ -18,12 +18,12 @@ import csv
 import dataclasses
 import functools
 import json
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 
 import numpy as np
 
-from controller.overrides import with_overrides
+from controller.overrides import parse_set_args, with_overrides
 from controller.params import Params
 from controller.randomise import Randomisation
 from twin.batch import MODEL_PARAMETERS, Case, run_batch
@@ -72,6 +72,29 @@ class Study:
 
     def to_json(self) -> str:
         return json.dumps(dataclasses.asdict(self), sort_keys=True)
+
+
+def around(params: Params, fractions: Mapping[str, float]) -> Randomisation:
+    """Each named parameter drawn within +/- its fraction (0.3: 30 %) of its value in
+    ``params``, in its own unit; the names sorted."""
+    return Randomisation(
+        tuple(
+            (n, getattr(params, n) * (1 - f), getattr(params, n) * (1 + f))
+            for n, f in sorted(fractions.items())
+        )
+    )
+
+
+def parse_settings(texts: Sequence[str], params: Params) -> tuple[tuple[tuple[str, str], ...], ...]:
+    """A study's settings from ``--setting`` texts: ``key=value,...`` overrides of
+    controller/params.py (its units), ``""`` the defaults. Each is checked against ``params``
+    now, not on a worker: a bad key or value raises ParamError."""
+    settings = []
+    for text in texts:
+        items = parse_set_args([t for t in text.split(",") if t.strip()])
+        with_overrides(params, items)  # checked now, not on a worker
+        settings.append(tuple(sorted(items.items())))
+    return tuple(settings)
 
 
 def draw_case(study: Study, params: Params, k: int) -> Case:
@@ -193,6 +216,14 @@ def summarise(study: Study, rows: Sequence[dict]) -> list[dict]:
             line[f"p_{name}_low"], line[f"p_{name}_high"] = ci.low, ci.high
         out.append(line)
     return out
+
+
+def write_summary(summary: Sequence[dict], path: Path) -> None:
+    """The :func:`summarise` lines as a CSV, a row a setting (probabilities as fractions)."""
+    with path.open("w", newline="") as fh:
+        writer = csv.DictWriter(fh, list(summary[0]))
+        writer.writeheader()
+        writer.writerows(summary)
 
 
 def plot(summary: Sequence[dict], path: Path, title: str) -> Path:
