@@ -12,8 +12,6 @@ defaults.
 from __future__ import annotations
 
 import sys
-import time
-
 
 from cli import normal_interrupts, quiet_startup_interrupts
 
@@ -33,7 +31,7 @@ from cli import (
 from controller.runlog import context_params, read_log
 
 
-def main(argv: list[str] | None = None) -> int:
+def _parser():
     parser = parser_for(__doc__)
     parser.add_argument("log", help="a run log, CSV or MCAP")
     add_viewer_args(parser, default="meshcat", what="the replay")
@@ -48,11 +46,32 @@ def main(argv: list[str] | None = None) -> int:
     )
     parser.add_argument("--json", action="store_true", help="last line: the metrics as JSON")
     add_param_args(parser)
-    args = parser.parse_args(argv)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
     exit_cleanly_on_sigterm()
     normal_interrupts()
     if not args.speed > 0:
         fail(f"--speed {args.speed} must be positive", code=2)
+    log, params = _read(args)
+    from twin.viewer import export_html
+
+    if args.record:
+        check_writable(args.record, "--record")
+        print(f"recording: {export_html(log, params, args.record)}")
+        return 0
+    if args.viewer == "none":
+        print(f"{len(log['t'])} rows of {args.log} read; nothing shown (--viewer none)")
+        _print_metrics(log, params, args.json)
+        return 0
+    return _show(log, params, args)
+
+
+def _read(args):
+    """The log and its run's parameters (its context's, then --params and --set); a log that
+    cannot be read exits 2, a cut-short last row left out is warned of."""
     try:
         log = read_log(args.log, drop_truncated=args.drop_truncated)
         base = context_params(log.context)
@@ -65,30 +84,21 @@ def main(argv: list[str] | None = None) -> int:
             "is left out",
             file=sys.stderr,
         )
-    from twin.viewer import RigScene, export_html, log_states, open_visualizer
+    return log, params
 
-    if args.record:
-        check_writable(args.record, "--record")
-        print(f"recording: {export_html(log, params, args.record)}")
-        return 0
-    if args.viewer == "none":
-        print(f"{len(log['t'])} rows of {args.log} read; nothing shown (--viewer none)")
-        _print_metrics(log, params, args.json)
-        return 0
+
+def _show(log, params, args) -> int:
+    """The replay in the meshcat viewer at --speed; Ctrl-C ends it, exit 130."""
+    from twin.viewer import RigScene, open_visualizer, play
+
     try:
         vis = open_visualizer(args.zmq_url)
     except KeyboardInterrupt:
         return 130
     print(f"viewer: {vis.url()}", flush=True)
     scene = RigScene(vis, params)
-    t_wall0 = time.perf_counter()
-    t_log0 = float(log["t"][0])
     try:
-        for t, x, theta, u, mode in log_states(log):
-            delay = t_wall0 + (t - t_log0) / args.speed - time.perf_counter()
-            if delay > 0:
-                time.sleep(delay)
-            scene.draw(x, theta, u, str(mode))
+        play(scene, log, args.speed)
     except KeyboardInterrupt:
         return 130
     print(f"replayed {len(log['t'])} rows of {args.log}")

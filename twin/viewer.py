@@ -232,6 +232,21 @@ def log_states(log: dict[str, np.ndarray]):
     return zip(log["t"][keep], x[keep], theta[keep], u[keep], log["mode"][keep])
 
 
+def play(scene: RigScene, log: dict[str, np.ndarray], speed: float = 1.0) -> None:
+    """Draw the log's rows (:func:`log_states`) in ``scene`` at ``speed`` times the log's own
+    pace: the row at log time t (s) is drawn (t - t0) / speed s of wall time after the start.
+    A Ctrl-C (KeyboardInterrupt) passes through."""
+    import time
+
+    t_wall0 = time.perf_counter()
+    t_log0 = float(log["t"][0])
+    for t, x, theta, u, mode in log_states(log):
+        delay = t_wall0 + (t - t_log0) / speed - time.perf_counter()
+        if delay > 0:
+            time.sleep(delay)
+        scene.draw(x, theta, u, str(mode))
+
+
 def export_html(
     log: dict[str, np.ndarray],
     params: Params,
