@@ -46,7 +46,7 @@ def _job(args):
     )
 
 
-def main(argv: list[str] | None = None) -> int:
+def _parser():
     parser = parser_for(__doc__)
     parser.add_argument(
         "--frictions",
@@ -60,7 +60,11 @@ def main(argv: list[str] | None = None) -> int:
     )
     add_scheduler_arg(parser)
     add_param_args(parser)
-    args = parser.parse_args(argv)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
     normal_interrupts()
     params = params_from_args(args)
     jobs = [(params, f, s) for f in args.frictions for s in args.seeds]
@@ -74,16 +78,7 @@ def main(argv: list[str] | None = None) -> int:
         ):
             results = sweep.map_jobs(client, _job, jobs, bar.update, finished=finished)
     except KeyboardInterrupt:
-        done = [finished[k] for k in sorted(finished)]
-        levels = [f for f in args.frictions if sum(r[0] == f for r in done) == len(args.seeds)]
-        if levels:
-            _table(levels, done)
-        kept = f"the table above has the levels whose every seed finished ({len(levels)})"
-        fail(
-            f"interrupted by Ctrl-C after {len(done)} of {len(jobs)} runs; "
-            + (kept if levels else "no friction level had finished"),
-            130,
-        )
+        _interrupted(finished, args, len(jobs))
     feasible = _table(args.frictions, results)
     if not feasible:
         print("no friction level meets both bars; widen --frictions")
@@ -91,6 +86,20 @@ def main(argv: list[str] | None = None) -> int:
     best = feasible[len(feasible) // 2]
     print(f"recommended: --set cart_friction={best:g}  (feasible: {feasible})")
     return 0
+
+
+def _interrupted(finished: dict, args, jobs: int) -> None:
+    """Ctrl-C: the table of the levels whose every seed finished, then one line, exit 130."""
+    done = [finished[k] for k in sorted(finished)]
+    levels = [f for f in args.frictions if sum(r[0] == f for r in done) == len(args.seeds)]
+    if levels:
+        _table(levels, done)
+    kept = f"the table above has the levels whose every seed finished ({len(levels)})"
+    fail(
+        f"interrupted by Ctrl-C after {len(done)} of {jobs} runs; "
+        + (kept if levels else "no friction level had finished"),
+        130,
+    )
 
 
 def _table(frictions, results) -> list[float]:

@@ -33,7 +33,7 @@ from twin.compare import (
 )
 
 
-def main(argv: list[str] | None = None) -> int:
+def _parser():
     parser = parser_for(__doc__)
     parser.add_argument("log", metavar="LOG.csv", help="a run log (hardware.py or sim.py)")
     parser.add_argument("--out", default="runs/compare", help="folder for the PNG and HTML")
@@ -52,7 +52,11 @@ def main(argv: list[str] | None = None) -> int:
         help="largest RMS error of theta predicted 0.1 s ahead, rad",
     )
     add_param_args(parser)
-    args = parser.parse_args(argv)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
     params = params_from_args(args)
     name = Path(args.log).stem
     out = Path(args.out)
@@ -64,15 +68,7 @@ def main(argv: list[str] | None = None) -> int:
         fail(f"cannot compare {args.log}: {exc}", code=2)
     failed = gate_failures(c, args.gate_x, args.gate_theta)
     verdict = "FAIL: " + "; ".join(failed) if failed else "ok: within the gates"
-    print(f"{args.log}: {len(c.t)} periods")
-    print("replay RMSE: " + ", ".join(rmse_text(c)))
-    for h in HORIZONS:
-        e = c.kstep[h]
-        print(
-            f"predicted {h:g} s ahead: x {e['x'] * 1e3:.2f} mm RMS, theta {e['theta']:.4f} rad RMS"
-        )
-    if note := horizon_note(c):
-        print(note)
+    _print_errors(args.log, c)
     png = plot(c, out / f"{name}.png", f"{name}: measured and twin")
     page = out / f"{name}.html"
     page.write_text(report_html(c, params, png, f"{name}: the twin against the log", verdict))
@@ -81,6 +77,19 @@ def main(argv: list[str] | None = None) -> int:
         print(f"WARNING: {warning}")
     print(verdict)
     return 1 if failed else 0
+
+
+def _print_errors(path: str, c) -> None:
+    """The replay's RMSE and the prediction errors at each horizon (x in mm, theta in rad)."""
+    print(f"{path}: {len(c.t)} periods")
+    print("replay RMSE: " + ", ".join(rmse_text(c)))
+    for h in HORIZONS:
+        e = c.kstep[h]
+        print(
+            f"predicted {h:g} s ahead: x {e['x'] * 1e3:.2f} mm RMS, theta {e['theta']:.4f} rad RMS"
+        )
+    if note := horizon_note(c):
+        print(note)
 
 
 if __name__ == "__main__":

@@ -43,7 +43,7 @@ def episode_returns(venv, gains: np.ndarray, episodes: int, seed: int) -> np.nda
     return total.reshape(len(gains), episodes).mean(axis=1)
 
 
-def main(argv: list[str] | None = None) -> int:
+def _parser():
     parser = parser_for(__doc__)
     parser.add_argument("--out", default="runs/learnt_policy.py", help="the policy file")
     parser.add_argument("--episodes", type=int, default=8, help="per candidate and generation")
@@ -52,7 +52,11 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--target", type=float, default=0.95, help="of the most an episode earns")
     parser.add_argument("--sigma", type=float, default=20.0, help="CMA-ES's first step, V/unit")
     parser.add_argument("--seed", type=int, default=0, help="seed of CMA-ES and the episodes")
-    args = parser.parse_args(argv)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
     check_writable(args.out, "--out")
     try:
         import cma
@@ -65,7 +69,20 @@ def main(argv: list[str] | None = None) -> int:
     es = cma.CMAEvolutionStrategy(np.zeros(4), args.sigma, {"seed": args.seed + 1, "verbose": -9})
     venv = RigVectorEnv(es.popsize * args.episodes, "balance", params, time_limit=args.seconds)
     most = args.seconds * params.control_rate  # a reward of 1 every period
-    start, episodes, best = time.perf_counter(), 0, (-np.inf, None)
+    start = time.perf_counter()
+    (score, K), episodes = _search(es, venv, args, most, start)
+    venv.close()
+    _write_policy(args, K, score / most, episodes, start)
+    print(f"wrote {args.out}: run it with --policy {args.out}:policy")
+    return 0 if score >= args.target * most else 1
+
+
+def _search(es, venv, args, most: float, start: float):
+    """The generations: each scores every candidate K (V per unit of the state) on
+    --episodes episodes, prints a line, and the search stops once the best candidate's mean
+    return reaches --target of ``most`` (the most an episode earns). The best (mean return,
+    K) of all, and the episodes run; ``start`` is the wall clock's (s) for the lines."""
+    episodes, best = 0, (-np.inf, None)
     for generation in range(args.generations):
         gains = np.array(es.ask())
         scores = episode_returns(venv, gains, args.episodes, args.seed + 1000 * generation)
@@ -82,18 +99,20 @@ def main(argv: list[str] | None = None) -> int:
         )
         if scores[k] >= args.target * most:
             break
-    venv.close()
-    score, K = best
+    return best, episodes
+
+
+def _write_policy(args, K, share: float, episodes: int, start: float) -> None:
+    """The policy file: the learnt K as a LinearPolicy, with its mean return (``share`` of the
+    most an episode earns) and what the search took as a comment."""
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     Path(args.out).write_text(
         '"""A balancing policy learnt by scripts/learn_cma.py (CMA-ES, linear feedback)."""\n\n'
         "from controller.policy import LinearPolicy\n\n"
-        f"# mean return {score / most:.3f} of the most over {args.episodes} episodes of "
+        f"# mean return {share:.3f} of the most over {args.episodes} episodes of "
         f"{args.seconds:g} s; {episodes} episodes, {time.perf_counter() - start:.0f} s\n"
         "policy = LinearPolicy(\n    [" + ", ".join(repr(float(k)) for k in K) + "]\n)\n"
     )
-    print(f"wrote {args.out}: run it with --policy {args.out}:policy")
-    return 0 if score >= args.target * most else 1
 
 
 if __name__ == "__main__":

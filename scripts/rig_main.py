@@ -83,8 +83,38 @@ class DrillStall(DrillFault):
         return self.controller(obs)
 
 
-def main(argv: list[str] | None = None) -> int:
+def _parser():
     parser = parser_for(__doc__)
+    _add_link_args(parser)
+    _add_run_args(parser)
+    parser.add_argument(
+        "--log", metavar="PATH.csv", help="write the run log as CSV (default: no log)"
+    )
+    parser.add_argument(
+        "--plot",
+        metavar="PATH.png",
+        help="write the run plot (x, theta, u, mode against t; with --loop mcu the MCU's own "
+        "ticks too: the range and mean of the volts it applied each period), and beside it "
+        "PATH-timing.png, the histograms of the period error and the round trip; default: none",
+    )
+    parser.add_argument("--json", action="store_true", help="last line: metrics as JSON")
+    _add_drill_args(parser)
+    add_viewer_args(parser, what="the measured state live")
+    add_scope_arg(parser)
+    parser.add_argument(
+        "--shadow",
+        action="store_true",
+        help="run the twin beside the rig from the same commands, re-anchored to the measured "
+        "state every 0.5 s: report its prediction error, warn when the model goes stale "
+        "(with --viewer: drawn translucent)",
+    )
+    add_policy_arg(parser)
+    add_param_args(parser)
+    return parser
+
+
+def _add_link_args(parser) -> None:
+    """The serial line: its port, rate and reply timeout."""
     parser.add_argument(
         "--port",
         required=True,
@@ -98,6 +128,10 @@ def main(argv: list[str] | None = None) -> int:
         metavar="S",
         help=f"wait this long for each reply (default {REPLY_TIMEOUT} s)",
     )
+
+
+def _add_run_args(parser) -> None:
+    """What runs: the scenario, its duration and seed, and who closes the loop."""
     parser.add_argument(
         "--scenario",
         choices=RIG_SCENARIOS,
@@ -129,17 +163,10 @@ def main(argv: list[str] | None = None) -> int:
         "parameters; if the PC falls silent the MCU holds the rod mcu_hold_time s, brings the "
         "cart to rest and disarms)",
     )
-    parser.add_argument(
-        "--log", metavar="PATH.csv", help="write the run log as CSV (default: no log)"
-    )
-    parser.add_argument(
-        "--plot",
-        metavar="PATH.png",
-        help="write the run plot (x, theta, u, mode against t; with --loop mcu the MCU's own "
-        "ticks too: the range and mean of the volts it applied each period), and beside it "
-        "PATH-timing.png, the histograms of the period error and the round trip; default: none",
-    )
-    parser.add_argument("--json", action="store_true", help="last line: metrics as JSON")
+
+
+def _add_drill_args(parser) -> None:
+    """The safety drills, the real-time request and the wait for a still rod."""
     parser.add_argument(
         "--drill-fault-at",
         type=float,
@@ -168,18 +195,10 @@ def main(argv: list[str] | None = None) -> int:
         "waiting up to S s (default 60); 0 starts after one period of the rod's swing "
         "(1.3 s), and the run says whether the rod was still",
     )
-    add_viewer_args(parser, what="the measured state live")
-    add_scope_arg(parser)
-    parser.add_argument(
-        "--shadow",
-        action="store_true",
-        help="run the twin beside the rig from the same commands, re-anchored to the measured "
-        "state every 0.5 s: report its prediction error, warn when the model goes stale "
-        "(with --viewer: drawn translucent)",
-    )
-    add_policy_arg(parser)
-    add_param_args(parser)
-    args = parser.parse_args(argv)
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
     return run_main(_run, args, "before the run started; the motor was not driven (0 V, disarmed)")
 
 
@@ -218,6 +237,34 @@ def _start_from_rest(rig: SerialRig, timeout: float) -> None:
 def _run(args) -> int:
     scenario = get_scenario(args.scenario)
     params = params_from_args(args, scenario)  # hold: fallback off, lift the rod by hand
+    duration = _checked(args, scenario, params)
+    controller = _controller(args, scenario, params, duration)
+    pacer = RealTimePacer(params.control_period)
+    rig = SerialRig(
+        args.port, params, baud=args.baud, reply_timeout=args.reply_timeout, loop=args.loop
+    )
+    log = RunLog(
+        args.log,
+        context=run_context(params, args.scenario, args.seed, port=args.port, loop=args.loop),
+    )
+    shadow, observers = _observers(args, params)
+    if not args.no_realtime:  # after the viewer: its processes stay at normal priority
+        for text in enter_realtime():
+            print(f"warning: {text}", file=sys.stderr, flush=True)
+    _drive(args, rig, controller, duration, params, log, pacer, observers)
+    metrics = _metrics(args, log, params, controller, pacer, shadow)
+    print(format_table(metrics))
+    if args.plot:
+        _plot(args, log, params)
+    print(_summary(log, args))
+    if args.json:
+        print_json(metrics)
+    return 0
+
+
+def _checked(args, scenario, params) -> float:
+    """The run's duration (s), with the line's options and the output paths checked before
+    anything is opened; bad options exit 2."""
     duration = args.duration if args.duration is not None else scenario.duration
     if not (duration > 0 and math.isfinite(duration)):
         fail(
@@ -240,6 +287,11 @@ def _run(args) -> int:
         )
     check_writable(args.log, "--log")
     check_writable(args.plot, "--plot")
+    return duration
+
+
+def _controller(args, scenario, params, duration: float):
+    """The --policy, or the scenario's controllers, wrapped in the drills asked for."""
     # the excitations span the run's duration, as on the twin (sim.py)
     controller = policy_from_args(args, params) or build_controller(
         scenario, params, seed=args.seed, duration=duration
@@ -248,14 +300,11 @@ def _run(args) -> int:
         controller = DrillFault(controller, args.drill_fault_at)
     if args.drill_stall_at is not None:
         controller = DrillStall(controller, args.drill_stall_at)
-    pacer = RealTimePacer(params.control_period)
-    rig = SerialRig(
-        args.port, params, baud=args.baud, reply_timeout=args.reply_timeout, loop=args.loop
-    )
-    log = RunLog(
-        args.log,
-        context=run_context(params, args.scenario, args.seed, port=args.port, loop=args.loop),
-    )
+    return controller
+
+
+def _observers(args, params):
+    """The shadow twin (or None) and the loop's observers: the shadow, the viewer, the scope."""
     shadow = start_shadow(params) if args.shadow else None
     observers = [shadow] if shadow else []
     viewer = start_viewer(args, params, shadow) if args.viewer == "meshcat" else None
@@ -263,9 +312,13 @@ def _run(args) -> int:
         observers.append(viewer)
     if args.scope:  # its server runs in its own process, at normal priority
         observers.append(start_scope(params, shadow, viewer))
-    if not args.no_realtime:  # after the viewer: its processes stay at normal priority
-        for text in enter_realtime():
-            print(f"warning: {text}", file=sys.stderr, flush=True)
+    return shadow, observers
+
+
+def _drive(args, rig, controller, duration, params, log, pacer, observers) -> None:
+    """The run on the rig. Leaving the rig's context commands 0 V, disarms and closes the
+    port; then the log is flushed and the observers stopped, on every exit. A rig fault exits
+    1, an aborted run 130 (Ctrl-C) or 1, each with what was logged."""
     try:
         with rig:
             log.context.update(rig.context())  # the firmware's version, known once connected
@@ -282,8 +335,12 @@ def _run(args) -> int:
         log.close()
         for observer in observers:
             getattr(observer, "stop", lambda: None)()
+
+
+def _metrics(args, log, params, controller, pacer, shadow) -> dict:
+    """The run's metrics, its timing (ms) and the shadow twin's prediction errors."""
     metrics = compute_metrics(log.arrays(), params, controller.K)
-    metrics = {
+    return {
         "scenario": args.scenario,
         "port": args.port,
         "loop": args.loop,
@@ -293,20 +350,16 @@ def _run(args) -> int:
         "realtime": is_realtime(),
         **(shadow.metrics() if shadow else {}),
     }
-    print(format_table(metrics))
-    if args.plot:
-        from twin.plots import plot_run, plot_timing, timing_path  # matplotlib: only here
 
-        title = f"{args.scenario} on {args.port}, the {args.loop.upper()} closing the loop"
-        print(f"plot: {plot_run(log.arrays(), params, args.plot, title)}")
-        timing = plot_timing(
-            log.arrays(), params, timing_path(args.plot), title, args.reply_timeout
-        )
-        print(f"timing plot: {timing}")
-    print(_summary(log, args))
-    if args.json:
-        print_json(metrics)
-    return 0
+
+def _plot(args, log, params) -> None:
+    """--plot: the run plot and, beside it, the timing histograms."""
+    from twin.plots import plot_run, plot_timing, timing_path  # matplotlib: only here
+
+    title = f"{args.scenario} on {args.port}, the {args.loop.upper()} closing the loop"
+    print(f"plot: {plot_run(log.arrays(), params, args.plot, title)}")
+    timing = plot_timing(log.arrays(), params, timing_path(args.plot), title, args.reply_timeout)
+    print(f"timing plot: {timing}")
 
 
 def start_shadow(params):

@@ -45,7 +45,7 @@ def export_html(log, params, path, vis):
     return export(log, params, path, vis)
 
 
-def main(argv: list[str] | None = None) -> int:
+def _parser():
     parser = parser_for(__doc__)
     parser.add_argument(
         "--scenario",
@@ -63,14 +63,7 @@ def main(argv: list[str] | None = None) -> int:
         help="initial true state X,XDOT,THETA,THETADOT (SI) (default: the scenario's start)",
     )
     parser.add_argument("--seed", type=int, default=0, help="seed of noise and perturbation")
-    parser.add_argument(
-        "--log", metavar="PATH.csv", help="write the run log as CSV (default: no log)"
-    )
-    parser.add_argument(
-        "--plot", metavar="PATH.png", help="plot x, theta, u, mode vs t (default runs/SCENARIO.png)"
-    )
-    parser.add_argument("--no-plot", action="store_true", help="do not write a plot")
-    parser.add_argument("--json", action="store_true", help="last line: metrics as JSON")
+    _add_output_args(parser)
     add_viewer_args(parser, what="the run, paced to real time")
     add_scope_arg(parser)
     parser.add_argument(
@@ -86,7 +79,22 @@ def main(argv: list[str] | None = None) -> int:
     )
     add_policy_arg(parser)
     add_param_args(parser)
-    args = parser.parse_args(argv)
+    return parser
+
+
+def _add_output_args(parser) -> None:
+    parser.add_argument(
+        "--log", metavar="PATH.csv", help="write the run log as CSV (default: no log)"
+    )
+    parser.add_argument(
+        "--plot", metavar="PATH.png", help="plot x, theta, u, mode vs t (default runs/SCENARIO.png)"
+    )
+    parser.add_argument("--no-plot", action="store_true", help="do not write a plot")
+    parser.add_argument("--json", action="store_true", help="last line: metrics as JSON")
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
     # The physics engine after --help (which does not need it), still under the quiet start-up:
     # a Ctrl-C inside MuJoCo's import would otherwise surface as its ImportError.
     import twin.scenarios  # noqa: F401
@@ -95,10 +103,31 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _main(args) -> int:
-    from twin.scenarios import run_scenario  # MuJoCo: not needed for --help
-
     scenario = get_scenario(args.scenario)
     params = params_from_args(args, scenario)
+    duration, init = _checked(args, scenario, params)
+    controller = policy_from_args(args, params)
+    log = RunLog(args.log, context=run_context(params, scenario.name, args.seed, loop="twin"))
+    viewer = start_viewer(args, params) if args.viewer == "meshcat" else None
+    scope = start_scope(params, viewer=viewer) if args.scope else None
+    metrics = _run(args, scenario, params, duration, init, log, controller, viewer, scope)
+    print(f"scenario {scenario.name}: {scenario.description}")
+    print(format_table(metrics))
+    if args.log:
+        print(f"log: {args.log}")
+    _write_outputs(args, scenario, params, log)
+    if args.json:
+        print_json(metrics)
+    if (viewer or scope) and sys.stdin.isatty():
+        input("run finished; press Enter to close the viewer and the scope ")
+    if scope:
+        scope.stop()
+    return 0
+
+
+def _checked(args, scenario, params):
+    """The run's duration (s) and initial state (or None), with every output path checked
+    writable before anything runs; bad options exit 2."""
     duration = args.duration if args.duration is not None else scenario.duration
     if not (duration > 0 and math.isfinite(duration)):
         fail(f"--duration {duration} s must be a positive number of seconds", code=2)
@@ -109,10 +138,14 @@ def _main(args) -> int:
     if not args.no_plot:
         check_writable(args.plot or f"runs/{scenario.name}.png", "--plot")
     check_writable(args.record, "--record")
-    controller = policy_from_args(args, params)
-    log = RunLog(args.log, context=run_context(params, scenario.name, args.seed, loop="twin"))
-    viewer = start_viewer(args, params) if args.viewer == "meshcat" else None
-    scope = start_scope(params, viewer=viewer) if args.scope else None
+    return duration, init
+
+
+def _run(args, scenario, params, duration, init, log, controller, viewer, scope) -> dict:
+    """The run on the twin, paced to real time when something watches it; the log is closed
+    and the viewer stopped on every exit. An aborted run exits 130 (Ctrl-C) or 1."""
+    from twin.scenarios import run_scenario  # MuJoCo: not needed for --help
+
     observers = [o for o in (viewer, scope) if o is not None]
     pacer = RealTimePacer(params.control_period, args.speed) if observers else None
     try:
@@ -133,10 +166,11 @@ def _main(args) -> int:
         log.close()
         if viewer:
             viewer.stop()
-    print(f"scenario {scenario.name}: {scenario.description}")
-    print(format_table(metrics))
-    if args.log:
-        print(f"log: {args.log}")
+    return metrics
+
+
+def _write_outputs(args, scenario, params, log) -> None:
+    """The plot (unless --no-plot) and the --record animation."""
     if not args.no_plot:
         from twin.plots import plot_run  # matplotlib: imported only when a plot is made
 
@@ -150,13 +184,6 @@ def _main(args) -> int:
     if args.record:
         path = export_html(log.arrays(), params, args.record, None)
         print(f"recording: {path}")
-    if args.json:
-        print_json(metrics)
-    if (viewer or scope) and sys.stdin.isatty():
-        input("run finished; press Enter to close the viewer and the scope ")
-    if scope:
-        scope.stop()
-    return 0
 
 
 def start_viewer(args, params):

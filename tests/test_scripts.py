@@ -204,6 +204,21 @@ def test_every_scripts_help_describes_it_in_whole_sentences():
         assert text.endswith((".", ")", "?")), (path, text)
 
 
+def test_no_function_in_scripts_is_over_40_lines():
+    """#21: the scripts stay thin; a study's logic lives in the library. A function's lines
+    run from its ``def`` to its last line, docstring included."""
+    import ast
+
+    long = [
+        f"{path.name}:{node.name} {node.end_lineno - node.lineno + 1} lines"
+        for path in sorted((ROOT / "scripts").glob("*.py"))
+        for node in ast.walk(ast.parse(path.read_text()))
+        if isinstance(node, ast.FunctionDef | ast.AsyncFunctionDef)
+        and node.end_lineno - node.lineno + 1 > 40
+    ]
+    assert long == []
+
+
 def test_the_run_plot_has_a_row_for_every_mode():
     from controller.modes import MODES
     from twin.plots import MODE_LEVELS
