@@ -17,9 +17,12 @@
 
   <!-- noslip makes the slide's dry friction (frictionloss) hold exactly instead of creeping.
        Nothing in the rig collides (the stops are joint limits), so collision is switched off;
-       with one tree there is nothing for island discovery to split, so it is off too. -->
+       with one tree there is nothing for island discovery to split, so it is off too.
+       The solver's warm start is off: it is state that mjSTATE_FULLPHYSICS does not hold, so
+       a rollout (SimBatch, every replay of a log) started each period from none while mj_step
+       (SimRig) carried it, and x_dot parted in its last bit while the cart stuck. -->
   <option timestep="0.001" gravity="0 0 -9.81" noslip_iterations="20" integrator="Euler">
-    <flag contact="disable" island="disable"/>
+    <flag contact="disable" island="disable" warmstart="disable"/>
   </option>
 
   <asset>

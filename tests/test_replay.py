@@ -127,3 +127,23 @@ def test_the_hold_on_irregular_samples():
     source, steps, at = hold_steps((0.0, 0.01, 0.03), 0.015, 0.001)
     assert list(zip(source, steps)) == [(-1, 15), (0, 10), (1, 5)]
     assert at == [0, 10, 30]
+
+
+def test_a_sticking_cart_does_not_part_the_batch_from_the_run():
+    """While the rack's friction holds the cart, MuJoCo's solver iterates, and its warm start
+    is state that a rollout's start (SimBatch, each period) does not carry: with it on, the
+    kick's batch parted from its run in x_dot's last bit at sample 194. The model turns it
+    off (models/cartpole_rig.xml)."""
+    p = get_scenario("kick").base_params()
+    _, own = run_scenario("kick", p, 0, duration=6.0)
+    log = RunLog()
+    run_batch(
+        p,
+        [p.dither_amplitude],
+        [p.dither_width],
+        [Case("kick", p.cart_friction, 0)],
+        duration=6.0,
+        log=log,
+    )
+    for name in TRUTH:
+        assert log.column(name)[:, 0].tolist() == own.column(name).tolist(), name
