@@ -61,7 +61,7 @@ class Estimator:
 
     def restart(self, mask: Any) -> None:
         """Make the next sample a first sample for the elements where ``mask`` (a batch's
-        boolean array) is True: a new episode of those rigs (twin/vector_env.py)."""
+        boolean array) is True: a new episode of those rigs (twin/envs/vector_env.py)."""
         self._restart = mask
 
     def update(self, reading: Reading) -> Observation:

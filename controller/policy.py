@@ -1,7 +1,7 @@
 """A user's policy in place of the stack's laws: observation vector in, volts out.
 
 The vector is :data:`OBSERVATION`, the PC's estimate from the encoder counts at the control
-rate, the same on the twin's environments (twin/env.py) and on the rig. A policy is any
+rate, the same on the twin's environments (twin/envs/env.py) and on the rig. A policy is any
 callable ``policy(obs: numpy.ndarray) -> float`` (V); it may have a ``reset()``. On a rig it
 runs inside the supervisor's shield (:func:`shielded`): the voltage cap and the rail braking
 override it, and the MCU's watchdog stops the motor if the PC stops talking.

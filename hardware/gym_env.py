@@ -8,7 +8,7 @@
         obs, reward, terminated, truncated, info = env.step([2.0])   # one 20 ms period
 
 The observation, the action (V), the reward (controller.agent.reward) and the period are the
-twin's (twin/gym_env.py, task ``swingup``): a policy trained on the twin runs here unchanged.
+twin's (twin/envs/gym_env.py, task ``swingup``): a policy trained on the twin runs here unchanged.
 Every command, the agent's and the reset's, goes through the supervisor's shield (the voltage
 cap, the rail braking), and the MCU's watchdog stops the motor if ``step`` is not called within
 its timeout. Each ``step`` waits for the period's wall-clock deadline. An episode is a run of

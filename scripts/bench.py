@@ -11,7 +11,7 @@ Rows (simulated seconds per wall second):
 - the closed-loop `hold` run through the whole pipeline (SimRig, estimator, supervisor, loop,
   log): the same trajectory, bit for bit;
 - the same model and supervisor through dm_control's control.Environment;
-- a batch of `hold` runs (twin.batch: SimBatch on mujoco.rollout) on 1 and on 2 threads,
+- a batch of `hold` runs (twin.studies.batch: SimBatch on mujoco.rollout) on 1 and on 2 threads,
   counted as the sum of the rigs' simulated seconds;
 - the closed loop and the 2-thread batch again with each of the rack's laws (LAWS): Stribeck
   friction, a friction map along the rail, a reverse gain.
@@ -82,7 +82,7 @@ def physics_alone(params: Params, log: RunLog, check: bool) -> float:
 
 def dm_control_loop(params: Params, seconds: float) -> float:
     """Sim s per wall s of `hold` through dm_control's control.Environment."""
-    from twin.dmc import run_dm_control
+    from twin.envs.dmc import run_dm_control
     from twin.scenarios import initial_state
 
     controller = twin_controller(HOLD, params)
@@ -93,7 +93,7 @@ def dm_control_loop(params: Params, seconds: float) -> float:
 
 def batch(params: Params, seconds: float, size: int, nthread: int) -> float:
     """Rig-seconds simulated per wall s by a batch of ``size`` closed-loop hold runs."""
-    from twin.batch import Case, run_batch
+    from twin.studies.batch import Case, run_batch
 
     t0 = time.perf_counter()
     run_batch(

@@ -34,8 +34,8 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     import gymnasium
 
-    from twin.gym_env import RigEnv
-    from twin.vector_env import RigVectorEnv
+    from twin.envs.gym_env import RigEnv
+    from twin.envs.vector_env import RigVectorEnv
 
     from controller.params import Params
 

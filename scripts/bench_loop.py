@@ -110,7 +110,7 @@ def _normal_priority() -> None:
 def measure_with_scope(params, seconds: float) -> dict:
     """The loop with the scope's observer, its server and a browser page on it (the browser
     at normal priority, as a user's would be)."""
-    from twin.scope import start_scope
+    from twin.viewing.scope import start_scope
 
     scope = start_scope(params)
     page = subprocess.Popen(
@@ -131,8 +131,8 @@ def measure_with_scope(params, seconds: float) -> dict:
 
 def viewer_observers(params) -> list:
     """The same observers hardware.py --viewer meshcat --shadow adds to the loop."""
-    from twin.shadow import ShadowTwin
-    from twin.viewer import start_viewer
+    from twin.fitting.shadow import ShadowTwin
+    from twin.viewing.viewer import start_viewer
 
     shadow = ShadowTwin(params)
     _, viewer = start_viewer(params, shadow_rig=shadow)

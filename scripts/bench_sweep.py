@@ -33,7 +33,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--workers", type=int, default=2, help="worker processes")
     args = parser.parse_args(argv)
     from controller.params import Params
-    from twin import sweep, tuning
+    from twin.studies import sweep, tuning
 
     a, w = (int(v) for v in args.grid.split("x"))
     params = tuning.scoring_params(Params())

@@ -68,7 +68,7 @@ def main(argv: list[str] | None = None) -> int:
     normal_interrupts()
     params = params_from_args(args)
     jobs = [(params, f, s) for f in args.frictions for s in args.seeds]
-    from twin import sweep
+    from twin.studies import sweep
 
     finished: dict = {}
     try:

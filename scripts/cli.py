@@ -172,7 +172,7 @@ def add_viewer_args(
 
 
 def add_scope_arg(parser: argparse.ArgumentParser) -> None:
-    """Add ``--scope``: the live scope in the browser (twin/scope.py)."""
+    """Add ``--scope``: the live scope in the browser (twin/viewing/scope.py)."""
     parser.add_argument(
         "--scope",
         action="store_true",
@@ -184,7 +184,7 @@ def add_scope_arg(parser: argparse.ArgumentParser) -> None:
 def start_scope(params: Params, shadow=None, viewer=None):
     """The live scope's loop observer (its server runs in its own process, off the loop's
     path); prints its URL. ``viewer``: the 3D viewer's observer, shown beside it."""
-    from twin.scope import start_scope as start
+    from twin.viewing.scope import start_scope as start
 
     try:
         scope = start(params, shadow_rig=shadow, viewer_url=getattr(viewer, "url", None))
@@ -199,14 +199,14 @@ def add_scheduler_arg(parser: argparse.ArgumentParser) -> None:
         "--scheduler",
         metavar="tcp://HOST:8786",
         help="run the sweep's chunks on this Dask cluster (or local:N for N local worker "
-        "processes); by default in this process (twin/sweep.py)",
+        "processes); by default in this process (twin/studies/sweep.py)",
     )
 
 
 @contextlib.contextmanager
 def open_cluster(scheduler: str | None, threads_per_worker: int = 1):
-    """twin.sweep.cluster, with a clear exit 2 if the scheduler is wrong or unreachable."""
-    from twin import sweep
+    """twin.studies.sweep.cluster, with a clear exit 2 if the scheduler is wrong or unreachable."""
+    from twin.studies import sweep
 
     with contextlib.ExitStack() as stack:
         try:

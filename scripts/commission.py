@@ -32,7 +32,7 @@ from controller.loop import RunAborted
 from controller.runlog import RunLog, read_log, run_context
 from hardware import commissioning as steps
 from hardware.serial_rig import RigFault, SerialRig
-from twin.identify import DEFAULT_STRUCTURES, STRUCTURES
+from twin.fitting.identify import DEFAULT_STRUCTURES, STRUCTURES
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -179,10 +179,10 @@ def _excite_once_more_if_lost(port: str, params, args, k: int, folder: Path):
 
 
 def _fit(paths: list[Path], params, out: Path, structures) -> None:
-    """Step 7 (twin.identify.fit_menu): Coulomb, and the whole menu when it misses. The fit is
-    written either way, then judged (:func:`_judge`)."""
-    from twin.fit_report import choose, to_toml
-    from twin.identify import RigLog, fit_menu, split
+    """Step 7 (twin.fitting.identify.fit_menu): Coulomb, and the whole menu when it misses. The fit
+    is written either way, then judged (:func:`_judge`)."""
+    from twin.fitting.fit_report import choose, to_toml
+    from twin.fitting.identify import RigLog, fit_menu, split
 
     def escalate(coulomb) -> None:
         _say(
@@ -205,7 +205,7 @@ def _fit(paths: list[Path], params, out: Path, structures) -> None:
 def _judge(result, logs, params, out: Path) -> None:
     """The written fit's verdict: past FAIL_FLOORS quantisation floors a FAIL (exit 1) with
     what to try, past the misfit gate a PASS with the warning, else a PASS."""
-    from twin.fit_report import FAIL_FLOORS, QUANTISATION_FLOOR, misfit, travel_warnings
+    from twin.fitting.fit_report import FAIL_FLOORS, QUANTISATION_FLOOR, misfit, travel_warnings
 
     values = ", ".join(f"{n} {result.values[n]:.4g}" for n in result.names)
     summary = (

@@ -19,7 +19,7 @@ from pathlib import Path
 from cli import add_param_args, check_writable, parser_for, fail, params_from_args
 
 from controller.runlog import read_log
-from twin.compare import (
+from twin.fitting.compare import (
     HORIZONS,
     THETA_GATE,
     X_GATE,

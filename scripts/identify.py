@@ -36,7 +36,7 @@ from cli import (
 quiet_startup_interrupts("nothing was fitted or written")
 
 from controller.runlog import read_log
-from twin.fit_report import (
+from twin.fitting.fit_report import (
     PARSIMONY,
     QUANTISATION_FLOOR,
     choose,
@@ -45,7 +45,7 @@ from twin.fit_report import (
     to_toml,
     travel_warnings,
 )
-from twin.identify import DEFAULT_STRUCTURES, STRUCTURES, RigLog, fit, split
+from twin.fitting.identify import DEFAULT_STRUCTURES, STRUCTURES, RigLog, fit, split
 
 
 def _parser():
@@ -161,8 +161,8 @@ def _fit_all(train, validation, params, args) -> list:
 def _plots(logs, best, params, out: Path) -> list[Path]:
     """One PNG a log: the best fit's twin replaying its volts (its start fitted, as a
     validation log's), beside what the log measured."""
-    from twin.identify import fit_offsets, simulate
-    from twin.plots import plot_fit
+    from twin.fitting.identify import fit_offsets, simulate
+    from twin.viewing.plots import plot_fit
 
     fitted = best.params(params)
     paths = []

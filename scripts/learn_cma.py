@@ -7,7 +7,7 @@
 The policy is u = -K . [x, x_dot, theta, theta_dot] (controller.policy.LinearPolicy), K found
 by the ``cma`` package from K = 0. Each generation scores every candidate on ``--episodes``
 balance episodes (the rod released near upright, sensor noise, the 50 Hz estimate from the
-counts, the shield) in one vector environment (twin/vector_env.py): the candidates x episodes
+counts, the shield) in one vector environment (twin/envs/vector_env.py): the candidates x episodes
 rigs step together in mujoco.rollout. The score is the mean return of each candidate's first
 episodes, ``--seconds`` long; the search stops when the best candidate's mean return reaches
 ``--target`` of the most an episode can earn, or after ``--generations``.
@@ -63,7 +63,7 @@ def main(argv: list[str] | None = None) -> int:
     except ImportError:
         fail("learn_cma.py needs the cma package: pip install -e '.[env]'", code=2)
     from controller.params import Params
-    from twin.vector_env import RigVectorEnv
+    from twin.envs.vector_env import RigVectorEnv
 
     params = Params()
     es = cma.CMAEvolutionStrategy(np.zeros(4), args.sigma, {"seed": args.seed + 1, "verbose": -9})

@@ -2,12 +2,12 @@
 
     python scripts/regress.py                              # exit 1 on any regression
     python scripts/regress.py --set cart_friction=1.248    # a rig 4 % stiffer: reports, exits 1
-    python scripts/regress.py --update                     # refresh twin/baselines.json
+    python scripts/regress.py --update                     # refresh twin/studies/baselines.json
     python scripts/regress.py --loop mcu                   # the MCU's law (baselines_mcu.json)
 
 Every closed-loop scenario runs over 30 seeds on the batch; each metric's mean change against
 the committed baselines is printed with its paired 95 % interval and a verdict (worse, better,
-no change, unclear) against a practical threshold (twin/regress.py, THRESHOLDS). A plot of
+no change, unclear) against a practical threshold (twin/studies/regress.py, THRESHOLDS). A plot of
 the per-seed changes is written too. The paper's bars are checked on every run.
 """
 
@@ -21,7 +21,7 @@ from cli import quiet_startup_interrupts
 quiet_startup_interrupts("nothing was run or written")
 
 from cli import add_param_args, fail, normal_interrupts, parser_for, params_from_args
-from twin import regress
+from twin.studies import regress
 
 
 def _parser():
@@ -56,7 +56,7 @@ def _add_loop_and_plot_args(parser) -> None:
         default="pc",
         help="who closes the loop: pc (default: the PC's 50 Hz supervisor, on the batch) or mcu "
         "(the MCU's integer law at 1600 Hz, twin/mcu_loop.py, a run a seed; its own "
-        "baselines, twin/baselines_mcu.json)",
+        "baselines, twin/studies/baselines_mcu.json)",
     )
     parser.add_argument(
         "--plot",

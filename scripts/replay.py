@@ -56,7 +56,7 @@ def main(argv: list[str] | None = None) -> int:
     if not args.speed > 0:
         fail(f"--speed {args.speed} must be positive", code=2)
     log, params = _read(args)
-    from twin.viewer import export_html
+    from twin.viewing.viewer import export_html
 
     if args.record:
         check_writable(args.record, "--record")
@@ -89,7 +89,7 @@ def _read(args):
 
 def _show(log, params, args) -> int:
     """The replay in the meshcat viewer at --speed; Ctrl-C ends it, exit 130."""
-    from twin.viewer import RigScene, open_visualizer, play
+    from twin.viewing.viewer import RigScene, open_visualizer, play
 
     try:
         vis = open_visualizer(args.zmq_url)

@@ -354,7 +354,7 @@ def _metrics(args, log, params, controller, pacer, shadow) -> dict:
 
 def _plot(args, log, params) -> None:
     """--plot: the run plot and, beside it, the timing histograms."""
-    from twin.plots import plot_run, plot_timing, timing_path  # matplotlib: only here
+    from twin.viewing.plots import plot_run, plot_timing, timing_path  # matplotlib: only here
 
     title = f"{args.scenario} on {args.port}, the {args.loop.upper()} closing the loop"
     print(f"plot: {plot_run(log.arrays(), params, args.plot, title)}")
@@ -364,14 +364,14 @@ def _plot(args, log, params) -> None:
 
 def start_shadow(params):
     """The shadow twin, a loop observer (it steps the twin about 0.1 ms a period)."""
-    from twin.shadow import ShadowTwin
+    from twin.fitting.shadow import ShadowTwin
 
     return ShadowTwin(params)
 
 
 def start_viewer(args, params, shadow=None):
     """The viewer's loop observer; drawing happens in its own process, off the 50 Hz path."""
-    from twin.viewer import start_viewer as start
+    from twin.viewing.viewer import start_viewer as start
 
     url, viewer = start(params, args.zmq_url, shadow_rig=shadow)
     print(f"viewer: {url}", flush=True)

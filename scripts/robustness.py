@@ -72,7 +72,7 @@ def _run(args) -> int:
 
     from controller.params import ParamError
     from controller.randomise import load_randomisation
-    from twin import robustness
+    from twin.studies import robustness
 
     params = params_from_args(args)
     try:

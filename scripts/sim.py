@@ -39,8 +39,8 @@ from controller.scenarios import DEFAULT_SCENARIO, SCENARIOS, get_scenario
 
 
 def export_html(log, params, path, vis):
-    """The self-contained HTML animation (see twin.viewer.export_html)."""
-    from twin.viewer import export_html as export
+    """The self-contained HTML animation (see twin.viewing.viewer.export_html)."""
+    from twin.viewing.viewer import export_html as export
 
     return export(log, params, path, vis)
 
@@ -172,7 +172,7 @@ def _run(args, scenario, params, duration, init, log, controller, viewer, scope)
 def _write_outputs(args, scenario, params, log) -> None:
     """The plot (unless --no-plot) and the --record animation."""
     if not args.no_plot:
-        from twin.plots import plot_run  # matplotlib: imported only when a plot is made
+        from twin.viewing.plots import plot_run  # matplotlib: imported only when a plot is made
 
         plot = plot_run(
             log.arrays(),
@@ -188,7 +188,7 @@ def _write_outputs(args, scenario, params, log) -> None:
 
 def start_viewer(args, params):
     """A meshcat server (or --zmq-url), the rig scene, and the process that draws it."""
-    from twin.viewer import start_viewer as start
+    from twin.viewing.viewer import start_viewer as start
 
     url, viewer = start(params, args.zmq_url)
     print(f"viewer: {url}", flush=True)

@@ -52,7 +52,7 @@ def main(argv: list[str] | None = None) -> int:
     params = params_from_args(args)
     candidates = [dict(zip(GRID, values)) for values in itertools.product(*GRID.values())]
     jobs = [(params.replace(swingup_law="centred", **c), f) for c in candidates for f in FRICTIONS]
-    from twin import sweep
+    from twin.studies import sweep
 
     with open_cluster(args.scheduler) as client, tqdm(total=len(jobs), desc=DESC) as bar:
         results = sweep.map_jobs(client, _case, jobs, bar.update)

@@ -33,7 +33,7 @@ from cli import (
     parser_for,
 )
 from controller.scenarios import get_scenario
-from twin import tuning
+from twin.studies import tuning
 
 HOLD = get_scenario("hold")
 

@@ -15,8 +15,8 @@ from controller.rig import Reading
 from controller.runlog import RunLog
 from controller.scenarios import get_scenario
 from controller.supervisor import Supervisor
-from twin import tuning
-from twin.batch import Case, run_batch
+from twin.studies import tuning
+from twin.studies.batch import Case, run_batch
 from twin.scenarios import run_scenario
 
 

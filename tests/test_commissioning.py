@@ -86,8 +86,8 @@ def test_the_whole_procedure_in_virtual_time_fits_the_emulators_defaults_within_
     of the emulator's twin."""
     from controller.runlog import RunLog, read_log
     from hardware.emulator.mcu import emulated_params
-    from twin.fit_report import choose, misfit
-    from twin.identify import RigLog, fit_menu, split
+    from twin.fitting.fit_report import choose, misfit
+    from twin.fitting.identify import RigLog, fit_menu, split
 
     params, truth = P, emulated_params()
     mcu = Mcu(
@@ -161,7 +161,7 @@ def test_the_fit_step_fails_a_fit_past_the_misfit_gate(tmp_path, rack, verdict, 
     """commission.py --refit (step 7 alone) on chirp logs of a twin with hidden drive and
     friction: in-menu physics passes; a rippled rack, which no structure of the menu has,
     makes Coulomb miss, the menu is tried, and the best is still past the fail bar (147 floors
-    against twin.fit_report.FAIL_FLOORS, 50): FAIL on
+    against twin.fitting.fit_report.FAIL_FLOORS, 50): FAIL on
     screen, exit 1, and the TOML written to look at. (The menu is cut to Coulomb and direction
     to save the test time: each structure of it misses a ripple alike.)"""
     from tests.common import run_script
@@ -225,7 +225,7 @@ def test_a_slow_mcus_logs_fit_within_3_percent_for_the_first_command_is_0_volts(
     chirp's rod came to rest), and the latency's interval holds it. (With the first period at
     the chirp's 3 V, Stribeck fits of such logs were 14-87 % off.)"""
     from controller.runlog import RunLog
-    from twin.identify import RigLog, fit, split
+    from twin.fitting.identify import RigLog, fit, split
 
     truth = P.replace(motor_gain=0.61, motor_damping=2.7, cart_friction=1.1, rod_damping=0.002)
     link = VirtualLink(

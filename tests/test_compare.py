@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 
 from controller.params import Params
-from twin.compare import compare, gate_failures, kstep_errors
+from twin.fitting.compare import compare, gate_failures, kstep_errors
 from twin.scenarios import run_scenario
 
 
@@ -25,7 +25,7 @@ def test_the_short_horizon_predicts_best_and_a_longer_one_that_does_better_is_ex
     """A drifted twin (friction 1.0 N against 0.95 N): 0.1 s ahead it predicts best. With dry
     friction the error need not grow with the horizon (the cart stops where the friction holds
     it): where 1 s ahead does better than 0.5 s ahead from the same starts, compare says why."""
-    from twin.compare import horizon_note
+    from twin.fitting.compare import horizon_note
 
     p = Params()
     grew = []
@@ -51,7 +51,7 @@ def test_a_log_shorter_than_the_horizon_is_a_clear_error():
 def test_the_report_states_units_and_every_friction_and_drive_law(tmp_path):
     """The printed and the HTML replay RMSE carry units (mm, mrad), fixed-point; the page's
     parameter table has the Stribeck terms, the rack map and the reverse gain."""
-    from twin.compare import report_html, rmse_text
+    from twin.fitting.compare import report_html, rmse_text
 
     p = Params().replace(stribeck_friction=0.2, reverse_gain_ratio=0.9)
     _, log = run_scenario("chirp", p, 1, duration=3.0)
@@ -75,7 +75,7 @@ def test_the_report_states_units_and_every_friction_and_drive_law(tmp_path):
 def test_a_log_that_hardly_moves_the_cart_is_warned_of():
     """A chirp of 0.8 V never breaks the 1.22 N friction (0.5 N of drive): the twin predicts
     the still cart perfectly, and the comparison says that this proves little."""
-    from twin.compare import excitation_warning
+    from twin.fitting.compare import excitation_warning
 
     p = Params()
     _, still = run_scenario("chirp", p.replace(excitation_voltage=0.8), 1, duration=3.0)

@@ -1,6 +1,6 @@
-"""The twin as standard environments (twin/env.py, twin/gym_env.py, twin/vector_env.py):
-dm_env's and Gymnasium's own checks, the vector environment against single ones bit for bit,
-seeded domain randomisation, and the shield over an agent's volts."""
+"""The twin as standard environments (twin/envs/env.py, twin/envs/gym_env.py,
+twin/envs/vector_env.py): dm_env's and Gymnasium's own checks, the vector environment against single
+ones bit for bit, seeded domain randomisation, and the shield over an agent's volts."""
 
 from __future__ import annotations
 
@@ -17,9 +17,9 @@ from gymnasium.utils.env_checker import check_env
 
 from controller.params import Params, ParamError
 from controller.randomise import Randomisation, fit_intervals, load_randomisation
-from twin.env import TASKS, environment
-from twin.gym_env import IDS, RigEnv
-from twin.vector_env import RigVectorEnv
+from twin.envs.env import TASKS, environment
+from twin.envs.gym_env import IDS, RigEnv
+from twin.envs.vector_env import RigVectorEnv
 
 from tests.common import ROOT
 
@@ -49,7 +49,7 @@ class TestSwingupEnvironment(BalanceEnvironmentTest, unittest.TestCase):
 
 @pytest.mark.parametrize("task", list(TASKS))
 def test_gymnasium_check_env_passes(task):
-    env = gymnasium.make(f"twin.gym_env:{IDS[task]}").unwrapped
+    env = gymnasium.make(f"twin.envs.gym_env:{IDS[task]}").unwrapped
     with pytest.warns(UserWarning):  # its advice on the unnormalised volts and the bounds
         check_env(env, skip_render_check=True)
 
@@ -193,14 +193,14 @@ def test_a_bad_randomisation_file_is_a_clear_error(tmp_path, text, words):
 
 
 def test_the_ids_work_without_the_module_prefix_and_the_spec_ends_where_the_episode_does():
-    """In a fresh process, after ``gymnasium.register_envs(twin.gym_env)`` (Gymnasium's way
+    """In a fresh process, after ``gymnasium.register_envs(twin.envs.gym_env)`` (Gymnasium's way
     for environment packages), the bare id makes the env; its spec's max_episode_steps is the
     episode's own limit: swing-up (no fall ends it) truncates at exactly that step, 30 s at
     50 Hz, once, as the dm_control time limit says."""
     code = """
 import gymnasium
-import twin.gym_env
-gymnasium.register_envs(twin.gym_env)
+import twin.envs.gym_env
+gymnasium.register_envs(twin.envs.gym_env)
 env = gymnasium.make("CartPoleRig-Swingup-v0")
 env.reset(seed=0)
 steps = 0

@@ -13,8 +13,8 @@ from controller.overrides import load_params
 from controller.params import Params
 from controller.runlog import RunLog
 from tests.common import run_script
-from twin.fit_report import QUANTISATION_FLOOR, Fit, choose, misfit, to_toml
-from twin.identify import ROD, STRUCTURES, RigLog, fit, fit_bounds, split
+from twin.fitting.fit_report import QUANTISATION_FLOOR, Fit, choose, misfit, to_toml
+from twin.fitting.identify import ROD, STRUCTURES, RigLog, fit, fit_bounds, split
 from twin.scenarios import run_scenario
 
 HIDDEN = dict(motor_gain=0.58, motor_damping=3.1, cart_friction=0.95, latency=0.006)
@@ -263,7 +263,7 @@ def test_a_batch_of_replays_gives_the_bits_of_each_replay_on_its_own_simrig():
     the same volts on the log's time base, bit for bit: irregular periods, a latency, a dead
     band, a start offset, and models with the native friction law (Stribeck, a map along the
     rail) and a reverse gain beside models without, in one call."""
-    from twin.identify import simulate_many
+    from twin.fitting.identify import simulate_many
 
     p = Params().replace(latency=0.004, drive_deadband=0.3)
     free = p.replace(drive_deadband=0.0)
@@ -288,7 +288,7 @@ def test_a_batch_of_replays_gives_the_bits_of_each_replay_on_its_own_simrig():
 
 def test_a_first_reading_that_noise_moved_by_two_counts_does_not_bias_the_fit():
     """Sensor noise of half a count moves a log's first reading by up to 2 counts now and
-    then (the fit starts each replay from it, within twin.identify.START_OFFSET). With the
+    then (the fit starts each replay from it, within twin.fitting.identify.START_OFFSET). With the
     start held to 1 count, such a log settled 2 ms off in latency with C1 3 % off."""
     truth = Params().replace(**HIDDEN)
     logs = []

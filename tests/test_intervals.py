@@ -1,4 +1,4 @@
-"""The fit's 95 % intervals (twin.intervals.sandwich_covariance) on problems whose truth is
+"""The fit's 95 % intervals (twin.fitting.intervals.sandwich_covariance) on problems whose truth is
 known: a linear fit with white and with strongly correlated errors, many times over, and a
 long-run variance against its closed form."""
 
@@ -7,7 +7,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from twin.intervals import andrews_bandwidth, bartlett_long_run, sandwich_covariance
+from twin.fitting.intervals import andrews_bandwidth, bartlett_long_run, sandwich_covariance
 
 
 def _ar1(rng: np.random.Generator, n: int, rho: float) -> np.ndarray:

@@ -143,7 +143,7 @@ def test_identify_and_compare_read_an_mcap_log_as_its_csv(tmp_path):
         assert out.returncode == 0, out.stdout + out.stderr
         outs.append(out.stdout.replace(str(path), "LOG").replace(path.suffix[1:], "X"))
     assert outs[0] == outs[1]
-    from twin.identify import RigLog
+    from twin.fitting.identify import RigLog
 
     a = RigLog.from_arrays("a", read_log(log))
     b = RigLog.from_arrays("a", read_log(tmp_path / "chirp.mcap"))

@@ -81,7 +81,7 @@ def test_the_mcu_catches_the_pcs_swing_up_and_says_so_in_every_reply(target, tmp
         np.array(log.column(f"mcu_volts_{k}"), dtype=float) for k in ("min", "mean", "max")
     )
     assert (lo <= mean + 1e-12).all() and (mean <= hi + 1e-12).all() and (hi - lo).max() > 0.5
-    from twin.plots import plot_run  # hardware.py --plot: the MCU's band on the u panel
+    from twin.viewing.plots import plot_run  # hardware.py --plot: the MCU's band on the u panel
 
     assert plot_run(log.arrays(), PARAMS, tmp_path / "run.png", "mcu").stat().st_size > 10_000
 

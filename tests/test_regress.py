@@ -1,5 +1,5 @@
 """The regression runs: paired statistics over 30 seeds against the committed baselines
-(twin/regress.py, scripts/regress.py)."""
+(twin/studies/regress.py, scripts/regress.py)."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ from scipy import stats
 
 from controller.params import Params
 from tests.common import run_script
-from twin import regress
+from twin.studies import regress
 
 P = Params()
 
@@ -66,7 +66,7 @@ def test_a_friction_4_percent_lower_is_flagged_better():
 
 
 def test_the_interval_is_the_paired_t_interval():
-    """Against scipy's own paired t-test (an implementation apart from twin/regress.py)."""
+    """Against scipy's own paired t-test (an implementation apart from twin/studies/regress.py)."""
     rng = np.random.default_rng(4)
     base = rng.normal(0.075, 0.003, 30)
     now = base + rng.normal(0.001, 0.002, 30)

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from controller.runlog import RunLog
-from twin import tuning
-from twin.batch import Case, run_batch
+from twin.studies import tuning
+from twin.studies.batch import Case, run_batch
 from twin.replay import Replay, replay_many, sample_times
 from twin.scenarios import Disturbances, get_scenario, initial_state, run_scenario
 from twin.simrig import hold_steps

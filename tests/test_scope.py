@@ -1,4 +1,4 @@
-"""The live scope (twin/scope.py) in headless Chromium: during a sim.py run and during a
+"""The live scope (twin/viewing/scope.py) in headless Chromium: during a sim.py run and during a
 hardware.py run against the emulator, the values read from the page are the log's rows, every
 period of the history is there, the page keeps up with the loop, and the server listens on
 loopback only."""

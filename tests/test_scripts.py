@@ -221,7 +221,7 @@ def test_no_function_in_scripts_is_over_40_lines():
 
 def test_the_run_plot_has_a_row_for_every_mode():
     from controller.modes import MODES
-    from twin.plots import MODE_LEVELS
+    from twin.viewing.plots import MODE_LEVELS
 
     assert set(MODE_LEVELS) == set(MODES)
 
@@ -340,11 +340,11 @@ def test_emulate_rig_refuses_a_firmware_that_is_not_an_avr_elf_in_one_line(tmp_p
 
 
 def test_the_run_plot_draws_balancing_at_0_before_and_after_a_full_turn():
-    """twin.plots.display_angle: a rod balanced, knocked over a whole turn and caught again
+    """twin.viewing.plots.display_angle: a rod balanced, knocked over a whole turn and caught again
     (paper Fig. 9's kick) reads about 0 both times, with one break where it is caught in the
     next turn (it was drawn at 2 pi for the first 5 s); a rod swinging about hanging reads as a
     swing about pi, unbroken (not a square wave between -pi and pi)."""
-    from twin.plots import display_angle
+    from twin.viewing.plots import display_angle
 
     t = np.linspace(0.0, 10.0, 501)
     turn = np.clip((t - 4.0) / 2.0, 0.0, 1.0) * -2.0 * np.pi  # a whole turn toward -X, 4-6 s
@@ -368,7 +368,7 @@ def test_the_run_plot_marks_the_catch_and_names_its_lines(tmp_path, monkeypatch)
     import matplotlib.pyplot as plt
 
     from controller.params import Params
-    from twin import plots
+    from twin.viewing import plots
     from twin.scenarios import run_scenario
 
     metrics, log = run_scenario("swingup", Params(), 0)

@@ -7,7 +7,7 @@ from controller.loop import run
 from controller.params import Params
 from controller.scenarios import get_scenario
 from twin.scenarios import make_rig, twin_controller
-from twin.shadow import ShadowTwin
+from twin.fitting.shadow import ShadowTwin
 
 
 def _hold_with_shadow(rig_params: Params, shadow_params: Params, seconds: float = 12.0):
@@ -38,7 +38,7 @@ def test_the_shadow_compiles_its_model_before_the_run_not_at_its_first_period(mo
     """Compiling the model at the first period held hardware.py's second command past the MCU's
     watchdog on a busy PC: the shadow's twin is built when the shadow is, and no period of
     the run builds another (a SimRig built during the run fails this test)."""
-    import twin.shadow as shadow_module
+    import twin.fitting.shadow as shadow_module
 
     shadow = ShadowTwin(Params())
     built = shadow.rig

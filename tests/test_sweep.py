@@ -1,5 +1,5 @@
-"""Sweeps on Dask distributed (twin/sweep.py): a LocalCluster of 2 workers on 127.0.0.1 gives
-the same CSV as the in-process run, byte for byte; a study resumes; a killed worker loses
+"""Sweeps on Dask distributed (twin/studies/sweep.py): a LocalCluster of 2 workers on 127.0.0.1
+gives the same CSV as the in-process run, byte for byte; a study resumes; a killed worker loses
 nothing; a wrong scheduler is one clear line."""
 
 from __future__ import annotations
@@ -13,7 +13,7 @@ import pytest
 from controller.params import Params
 from controller.randomise import Randomisation
 from tests.common import run_script
-from twin import robustness, sweep
+from twin.studies import robustness, sweep
 
 P = Params()
 RANGES = Randomisation((("cart_friction", 0.9, 1.5), ("motor_gain", 0.55, 0.7)))

@@ -6,7 +6,7 @@ from __future__ import annotations
 
 from controller.params import Params
 from tests.common import run_script
-from twin import tuning
+from twin.studies import tuning
 
 
 def _tune(out, *extra):
@@ -62,7 +62,7 @@ def test_bad_grid_is_a_clear_error(tmp_path):
 
 def test_a_studys_cases_start_at_its_seed_and_its_progress_counts_every_batch():
     from controller.scenarios import get_scenario
-    from twin.batch import Case
+    from twin.studies.batch import Case
 
     params = Params()
     plain = tuning.make_cases(params, 0.3, 2, 3, True)
@@ -99,7 +99,7 @@ def test_recommended_dither_cuts_worst_case_hunting_to_a_third():
 def test_each_batch_runs_its_own_scenarios_fallback():
     """hold's fallback (off) must not reach kick, whose rod swings through 0.4 rad and is
     caught again by the swing-up: the paper's setting survives the kick."""
-    from twin.batch import Case
+    from twin.studies.batch import Case
 
     params = tuning.scoring_params(Params())
     scores = tuning.score(
@@ -140,7 +140,7 @@ def test_the_sweep_gives_kick_its_own_fallback(tmp_path):
 
 
 def test_a_sweep_scores_the_mcus_law_at_its_own_rate():
-    """tune_dither.py --loop mcu: twin.tuning.score with the MCU's integer law closing the
+    """tune_dither.py --loop mcu: twin.studies.tuning.score with the MCU's integer law closing the
     loop (twin/mcu_loop.py): each candidate's dither reaches the law's table, so the paper's
     dither and none score differently, and each score is that candidate's own run."""
     from twin import mcu_loop
@@ -164,7 +164,7 @@ def test_the_heatmap_marks_the_papers_point_and_the_best_where_their_values_lie(
     import pytest
     import numpy as np
 
-    from twin.tuning import Scores, grid, heatmap
+    from twin.studies.tuning import Scores, grid, heatmap
 
     amps, widths = grid((0.0, 5.0), (1.0, 300.0), 4, 4)
     n = len(amps)

@@ -13,7 +13,7 @@ from controller.params import Params
 from tests.browser import foreground_pixels, require_browser, screenshots
 from tests.netcheck import descendants, is_loopback, listening
 from tests.common import ROOT, run_script
-from twin.viewer import RigScene
+from twin.viewing.viewer import RigScene
 
 MIN_RIG_PIXELS = 1500
 
@@ -195,7 +195,7 @@ def test_recording_starts_no_server(tmp_path):
     import os
 
     from controller.runlog import read_log
-    from twin.viewer import export_html
+    from twin.viewing.viewer import export_html
 
     log = tmp_path / "release.csv"
     subprocess.run(

@@ -90,7 +90,7 @@ def as_log(out: dict[str, np.ndarray], params: Params) -> dict[str, np.ndarray]:
     """A :func:`run`'s ticks as the rows of a run log at the PC's rate (every
     ``steps_per_period`` tick, the PC's samples): t (s), x_meas (m), theta_meas (rad, from
     the counts), u (V applied), mode (names), and the true x, theta; what
-    controller.metrics.compute_metrics and twin.plots.plot_run read."""
+    controller.metrics.compute_metrics and twin.viewing.plots.plot_run read."""
     p = tick_params(params)
     rows = slice(0, None, p.steps_per_period)
     x_meas, theta_meas = to_si(out["x_counts"][rows], out["theta_counts"][rows], p)
@@ -120,10 +120,10 @@ def run_scenario(name: str, params: Params, seed: int = 0, duration: float | Non
 
 
 def run_cases(params, amplitude, width, cases, duration=None, progress=None) -> dict:
-    """twin.batch.run_batch's study with the MCU's law closing the loop: every candidate dither
-    (``amplitude`` V, ``width`` s^2/m^2) in every case (twin.batch.Case: one scenario, its
-    friction, seed and changes), a run each at the MCU's tick. Returns each metric as an
-    array of shape (candidates, cases); ``progress`` gets the control periods as they run."""
+    """twin.studies.batch.run_batch's study with the MCU's law closing the loop: every candidate
+    dither (``amplitude`` V, ``width`` s^2/m^2) in every case (twin.studies.batch.Case: one
+    scenario, its friction, seed and changes), a run each at the MCU's tick. Returns each metric as
+    an array of shape (candidates, cases); ``progress`` gets the control periods as they run."""
     names = {c.scenario for c in cases}
     if len(names) != 1:
         raise ValueError(f"one scenario per study, got {sorted(names)}")

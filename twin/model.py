@@ -5,7 +5,7 @@ writes every parameter of the run into the spec before compiling, so the paramet
 authority and an override always reaches the compiled model: the physics and the geometry that
 follows from it (the rack and its stops from rail_length, the rod from rod_length, the rail's
 height so the hanging rod clears the floor). The viewer draws the compiled geoms
-(twin/viewer.py), so it shows what the model is.
+(twin/viewing/viewer.py), so it shows what the model is.
 
 A run's physics model (``visual=False``) leaves out the geoms, which have no mass and collide
 with nothing, and the sensors, which no run reads: the dynamics are the same bits, faster.

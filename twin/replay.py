@@ -1,10 +1,10 @@
 """One replay of a log through the twin: the twin from a given state, fed logged volts on the
 log's own time base, with the twin's hold and latency (twin.simrig.hold_steps).
 
-Identification (twin.identify: every residual), comparison (twin.compare: the free replay and
-the k-step predictions) and the tests replay a log this way, and only this way. Many replays
-are stepped by one ``mujoco.rollout`` call on several threads (twin.simrig.rollout_models), the
-stepping SimBatch uses; SimRig's and SimBatch's control periods are the same hold on a regular
+Identification (twin.fitting.identify: every residual), comparison (twin.fitting.compare: the free
+replay and the k-step predictions) and the tests replay a log this way, and only this way. Many
+replays are stepped by one ``mujoco.rollout`` call on several threads (twin.simrig.rollout_models),
+the stepping SimBatch uses; SimRig's and SimBatch's control periods are the same hold on a regular
 time base. So the replay of a twin run's own log, from the run's true start and with its
 disturbances, gives that run's true states bit for bit (tests/test_replay.py).
 """

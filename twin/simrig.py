@@ -168,7 +168,7 @@ class SimRig(Rig):
         self.init = check_state(init, params)
         self.seed = seed
         self.model = model if model is not None else build_model(params)
-        # ``data``: step an MjData that another owner holds (a dm_control Physics, twin/env.py)
+        # ``data``: step an MjData that another owner holds (a dm_control Physics, twin/envs/env.py)
         self.data = data if data is not None else mujoco.MjData(self.model)
         self._steps = period_steps(params)
         self._pending = self._acting = 0.0
@@ -257,7 +257,7 @@ class SimRig(Rig):
     def reanchor(self, state: Sequence[float], acting: float) -> None:
         """Place the twin in ``state`` (x, x_dot, theta, theta_dot; SI) with ``acting`` V the
         command in force (it acts until the next write's latency has passed): a prediction
-        from a measured state (twin.compare, the shadow twin). A measured x a count beyond
+        from a measured state (twin.fitting.compare, the shadow twin). A measured x a count beyond
         the end stop is placed on it."""
         x, x_dot, theta, theta_dot = (float(v) for v in state)
         limit = self.params.x_limit

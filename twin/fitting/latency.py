@@ -10,7 +10,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from controller.params import Params
-from twin.fit_report import MISFIT_FLOORS, QUANTISATION_FLOOR
+from twin.fitting.fit_report import MISFIT_FLOORS, QUANTISATION_FLOOR
 from twin.fitting.logs import RigLog
 from twin.fitting.problem import Problem, value_of
 from twin.fitting.residual import residual_of, simulate_many

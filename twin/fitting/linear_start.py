@@ -1,5 +1,5 @@
 """Stage 1 of identification: a linear least-squares start on the samples where the cart
-slides (twin.identify's docstring gives the equation), and the rack map's start."""
+slides (twin.fitting.identify's docstring gives the equation), and the rack map's start."""
 
 from __future__ import annotations
 

@@ -10,11 +10,11 @@ import numpy as np
 from scipy.optimize import least_squares
 
 from controller.params import Params, param_fields, upper_bound
-from twin.fit_report import assign
+from twin.fitting.fit_report import assign
 from twin.fitting.logs import RigLog
 from twin.fitting.residual import START_OFFSET, residual, residual_of, simulate_many
 from twin.fitting.structures import MAP, MAP_SMOOTHING, STARTS
-from twin.intervals import sandwich_covariance
+from twin.fitting.intervals import sandwich_covariance
 
 
 class Problem:

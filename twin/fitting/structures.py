@@ -1,4 +1,4 @@
-"""The model structures identification chooses among (twin.identify), the rack map's knots,
+"""The model structures identification chooses among (twin.fitting.identify), the rack map's knots,
 and the coarse starts of the terms the linear start cannot see."""
 
 from __future__ import annotations

@@ -20,7 +20,7 @@ import numpy as np
 
 from controller.params import Params
 from controller.scenarios import get_scenario
-from twin.batch import Case, run_batch
+from twin.studies.batch import Case, run_batch
 
 #: The paper's eq. (13) setting (amplitude V, width s^2/m^2): the parameters' defaults.
 PAPER = (Params().dither_amplitude, Params().dither_width)
@@ -254,7 +254,7 @@ def score(
 ) -> Scores:
     """Run every candidate in every case and collect the scores; ``hold_duration`` (s)
     overrides the hold scenario's. Without ``client``: one batch here, ``progress`` per
-    control period. With a Dask ``client`` (twin/sweep.py): in chunks of candidates on its
+    control period. With a Dask ``client`` (twin/studies/sweep.py): in chunks of candidates on its
     workers, ``progress`` as each chunk finishes. The scores are the same bits either way.
     ``loop = "mcu"``: the MCU's integer law closes the loop instead (twin/mcu_loop.py, a run
     a candidate and case at its tick)."""
@@ -285,7 +285,7 @@ def score(
 def _score_in_chunks(
     client, params, amplitude, width, cases, nthread, progress, hold_duration, loop="pc"
 ):
-    from twin import sweep
+    from twin.studies import sweep
 
     amplitude, width = np.asarray(amplitude, float), np.asarray(width, float)
     n = len(amplitude)

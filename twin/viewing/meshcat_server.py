@@ -1,10 +1,10 @@
 """meshcat's server, bound to 127.0.0.1 only, and an in-process recorder that needs no server.
 
-meshcat's own ``meshcat-server`` binds its ZeroMQ socket to 127.0.0.1 but serves the web page
-on every interface (0.0.0.0 and [::]), which exposes the rig's view to the whole network. This
-module runs the same server (meshcat's ``ZMQWebSocketBridge``) with its web page on loopback
-only. Run as ``python -m twin.meshcat_server``; it prints ``zmq_url=...`` and ``web_url=...``
-as meshcat's server does.
+meshcat's own ``meshcat-server`` binds its ZeroMQ socket to 127.0.0.1 but serves the web page on
+every interface (0.0.0.0 and [::]), which exposes the rig's view to the whole network. This module
+runs the same server (meshcat's ``ZMQWebSocketBridge``) with its web page on loopback only. Run as
+``python -m twin.viewing.meshcat_server``; it prints ``zmq_url=...`` and ``web_url=...`` as
+meshcat's server does.
 
 :class:`RecordingWindow` keeps a scene in-process with meshcat's own scene tree and HTML export,
 so writing an HTML recording starts no server and opens no socket.
@@ -23,7 +23,7 @@ from meshcat.servers.tree import SceneTree
 from meshcat.servers.zmqserver import ZMQWebSocketBridge
 
 LOOPBACK = "127.0.0.1"
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 
 
 class LoopbackBridge(ZMQWebSocketBridge):
@@ -48,7 +48,7 @@ def start_server() -> tuple[subprocess.Popen, str, str]:
         PYTHONPATH=os.pathsep.join([str(ROOT), *filter(None, [os.environ.get("PYTHONPATH")])]),
     )
     proc = subprocess.Popen(
-        [sys.executable, "-u", "-m", "twin.meshcat_server"],
+        [sys.executable, "-u", "-m", "twin.viewing.meshcat_server"],
         env=env,
         stdout=subprocess.PIPE,
         stderr=subprocess.DEVNULL,

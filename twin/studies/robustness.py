@@ -1,9 +1,9 @@
 """A Monte Carlo robustness study: each controller setting on many rigs drawn from the
-parameter uncertainty, in chunks that can run on a Dask cluster (twin/sweep.py).
+parameter uncertainty, in chunks that can run on a Dask cluster (twin/studies/sweep.py).
 
 Draw k of a study is ``randomisation.draw(params, default_rng([seed, k]))``; its rig's seed is
 from ``SeedSequence([seed, k])``. A chunk is one setting and a run of draws, run as one batch
-(twin/batch.py). Each result row depends only on the study and its (setting, draw), so a
+(twin/studies/batch.py). Each result row depends only on the study and its (setting, draw), so a
 cluster, a local run and a resumed run give the same rows; the CSV is written sorted.
 
 The outcomes of a run: ``caught`` (the LQR caught the rod: a ``caught_at`` time), ``fell``
@@ -26,7 +26,7 @@ import numpy as np
 from controller.overrides import parse_set_args, with_overrides
 from controller.params import Params
 from controller.randomise import Randomisation
-from twin.batch import MODEL_PARAMETERS, Case, run_batch
+from twin.studies.batch import MODEL_PARAMETERS, Case, run_batch
 
 OUTCOMES = ("caught", "fell", "touched")
 
@@ -155,7 +155,7 @@ def run_study(
     Raises:
         ValueError: ``out`` holds another study's results.
     """
-    from twin import sweep
+    from twin.studies import sweep
 
     out.mkdir(parents=True, exist_ok=True)
     config, results = out / "study.json", out / "results.csv"

@@ -10,7 +10,7 @@ afterwards.
 
 Off the control loop's path: the loop's observer (:class:`ScopeProcess`, called once a
 period) only writes the row into a ring of shared memory and counts it, as the 3D viewer's
-observer does (twin/viewer.py). A separate process runs the Bokeh server on 127.0.0.1; each
+observer does (twin/viewing/viewer.py). A separate process runs the Bokeh server on 127.0.0.1; each
 page's session reads the rows it has not yet sent every ``refresh`` s and streams them.
 
 On the page, the ColumnDataSource named ``scope`` holds the rows shown (columns t s, x m,
@@ -34,7 +34,7 @@ from controller.params import Params
 from controller.runlog import Row
 
 if TYPE_CHECKING:
-    from twin.shadow import ShadowTwin
+    from twin.fitting.shadow import ShadowTwin
 
 #: The columns of a scope row, in the ring's order.
 COLUMNS = ("t", "x", "theta", "u", "mode", "shadow_x", "shadow_theta", "wall", "period")
@@ -45,7 +45,7 @@ CODE = {mode: float(i) for i, mode in enumerate(MODES)}
 
 def stop_process(proc, stop) -> None:
     """Ask a drawing or serving child process to end (its ``stop`` Event), give it 5 s, then
-    terminate it: the 3D viewer's (twin/viewer.py) and the scope's."""
+    terminate it: the 3D viewer's (twin/viewing/viewer.py) and the scope's."""
     stop.set()
     proc.join(timeout=5)
     if proc.is_alive():
@@ -68,7 +68,7 @@ class ScopeProcess:
             the page has every 50 Hz period. 10 Hz: in software-rendered headless Chromium
             on 2 cores beside a real-time hardware.py run, a page updated at 20 Hz fell 1-2 s
             behind; at 10 Hz its newest row is about 0.1-0.2 s old.
-        shadow_rig: the shadow twin (twin/shadow.py), whose predicted x and theta are drawn
+        shadow_rig: the shadow twin (twin/fitting/shadow.py), whose predicted x and theta are drawn
             too; None for none.
         viewer_url: the meshcat viewer's URL, shown beside the scope; None for none.
         port: the TCP port on 127.0.0.1 (a free one by default).

@@ -1,7 +1,7 @@
-"""The twin as Gymnasium environments, over the dm_control environment of twin/env.py.
+"""The twin as Gymnasium environments, over the dm_control environment of twin/envs/env.py.
 
     import gymnasium
-    import twin.gym_env  # registers CartPoleRig-Balance-v0, -Swingup-, -Release-, -Kick-
+    import twin.envs.gym_env  # registers CartPoleRig-Balance-v0, -Swingup-, -Release-, -Kick-
     env = gymnasium.make("CartPoleRig-Balance-v0")
     obs, info = env.reset(seed=0)      # obs: [x m, x_dot m/s, theta rad, theta_dot rad/s]
     obs, reward, terminated, truncated, info = env.step([2.0])    # volts
@@ -23,15 +23,15 @@ from gymnasium import spaces
 from controller.params import Params
 from controller.policy import OBSERVATION
 from controller.randomise import Randomisation
-from twin.env import TASKS, environment
+from twin.envs.env import TASKS, environment
 from twin.scenarios import get_scenario
 
-#: Gymnasium id of each task (twin/env.py TASKS).
+#: Gymnasium id of each task (twin/envs/env.py TASKS).
 IDS = {task: f"CartPoleRig-{task.capitalize()}-v0" for task in TASKS}
 
 
 class RigEnv(gymnasium.Env):
-    """One twin of the rig; ``task`` is one of twin.env.TASKS."""
+    """One twin of the rig; ``task`` is one of twin.envs.env.TASKS."""
 
     metadata = {"render_modes": [], "render_fps": 50}
 
@@ -93,14 +93,15 @@ def max_episode_steps(task: str, params: Params | None = None) -> int:
 
 def register() -> None:
     """Register the ids of :data:`IDS` (an id already registered is left alone). Importing this
-    module does it, so after ``import twin.gym_env`` (or ``gymnasium.register_envs(twin.gym_env)``,
-    as Gymnasium asks of environment packages) ``gymnasium.make("CartPoleRig-Balance-v0")``
-    works, and ``gymnasium.make("twin.gym_env:CartPoleRig-Balance-v0")`` does in any process."""
+    module does it, so after ``import twin.envs.gym_env`` (or
+    ``gymnasium.register_envs(twin.envs.gym_env)``, as Gymnasium asks of environment packages)
+    ``gymnasium.make("CartPoleRig-Balance-v0")`` works, and
+    ``gymnasium.make("twin.envs.gym_env:CartPoleRig-Balance-v0")`` does in any process."""
     for task, env_id in IDS.items():
         if env_id not in gymnasium.registry:
             gymnasium.register(
                 env_id,
-                entry_point="twin.gym_env:RigEnv",
+                entry_point="twin.envs.gym_env:RigEnv",
                 kwargs={"task": task},
                 max_episode_steps=max_episode_steps(task),
             )

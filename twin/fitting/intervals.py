@@ -1,4 +1,4 @@
-"""The 95 % intervals of a fit whose residuals are correlated in time (twin.identify's): the
+"""The 95 % intervals of a fit whose residuals are correlated in time (twin.fitting.identify's): the
 sandwich covariance with a Newey-West long-run covariance of the scores, and Andrews'
 bandwidth for it. Pure numpy; tests/test_intervals.py holds them to closed forms and to their
 coverage on problems whose truth is known."""

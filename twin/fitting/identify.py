@@ -31,15 +31,14 @@ friction set every physics step), which a residual function reproduces in a few 
 scipy gives the Jacobian for the intervals.
 
 Model structures (STRUCTURES): ``coulomb`` (C1, C2, F_c), ``deadband`` (+ drive_deadband),
-``stribeck`` (+ stribeck_friction, stribeck_velocity), ``hinge`` (+ rod_damping),
-``direction`` (+ reverse_gain_ratio) and ``rack`` (C1, C2 and the rack's friction as a map along
-the rail, rack_friction_map, in place of one level; fitted only when named); ``rod`` adds
-rod_mass and rod_length to any. The latency's interval is the profile of the cost over the
-physics-step grid, and a step more each side (the rig's delay lies between steps). Each is
-fitted on the training logs and scored on the validation logs, whose starts are fitted with the
-parameters held. The result is a
-twin.fit_report.Fit; twin.fit_report chooses between structures (the simpler of two that score
-within 2 %) and writes the TOML."""
+``stribeck`` (+ stribeck_friction, stribeck_velocity), ``hinge`` (+ rod_damping), ``direction`` (+
+reverse_gain_ratio) and ``rack`` (C1, C2 and the rack's friction as a map along the rail,
+rack_friction_map, in place of one level; fitted only when named); ``rod`` adds rod_mass and
+rod_length to any. The latency's interval is the profile of the cost over the physics-step grid, and
+a step more each side (the rig's delay lies between steps). Each is fitted on the training logs and
+scored on the validation logs, whose starts are fitted with the parameters held. The result is a
+twin.fitting.fit_report.Fit; twin.fitting.fit_report chooses between structures (the simpler of two
+that score within 2 %) and writes the TOML."""
 
 from __future__ import annotations
 
@@ -48,7 +47,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from controller.params import Params
-from twin.fit_report import Fit, misfit
+from twin.fitting.fit_report import Fit, misfit
 from twin.fitting.latency import LatencyScan, latency_spread
 from twin.fitting.linear_start import linear_start, map_start
 from twin.fitting.logs import RigLog, split
@@ -149,9 +148,9 @@ def fit_menu(
     structures: Sequence[str] = DEFAULT_STRUCTURES,
 ) -> list[Fit]:
     """The fits commissioning makes: the plain ``coulomb`` structure, and when it leaves more
-    than the misfit gate (twin.fit_report.misfit), the other ``structures`` too (by default
+    than the misfit gate (twin.fitting.fit_report.misfit), the other ``structures`` too (by default
     DEFAULT_STRUCTURES; ``on_escalate(coulomb_fit)`` is called first, to say so). Choose with
-    twin.fit_report.choose; a best fit still past the gate is not this rig's twin."""
+    twin.fitting.fit_report.choose; a best fit still past the gate is not this rig's twin."""
     fits = [fit(train, validation, params, "coulomb")]
     if misfit(fits[0]):
         if on_escalate is not None:

@@ -60,6 +60,36 @@ class Case:
         return params.replace(cart_friction=self.friction, **dict(self.changes))
 
 
+def _scenario_of(cases: Sequence[Case]):
+    """The one scenario of ``cases``; an open-loop programme (drawn from its seed, one for a
+    batch) must have one seed too."""
+    names = {c.scenario for c in cases}
+    if len(names) != 1:
+        raise ValueError(f"one scenario per batch, got {sorted(names)}")
+    scenario = get_scenario(names.pop())
+    seeds = {c.seed for c in cases}
+    if scenario.controller != "supervisor" and len(seeds) > 1:
+        raise ValueError(
+            f"{scenario.name} is an open-loop programme drawn from its seed, and a batch runs "
+            f"one: give its cases one seed, not {sorted(seeds)}"
+        )
+    return scenario
+
+
+def _rigs(params: Params, scenario, every: Sequence[Case], nthread: int) -> SimBatch:
+    """A SimBatch of a rig a case of ``every``, each on the model of its own parameters (one
+    model for each distinct friction and changes)."""
+    keys = {(c.friction, c.changes): c for c in every}
+    models = {key: build_model(c.params(params)) for key, c in keys.items()}
+    return SimBatch(
+        params,
+        [initial_state(scenario, c.seed) for c in every],
+        [c.seed for c in every],
+        [models[(c.friction, c.changes)] for c in every],
+        nthread,
+    )
+
+
 def run_batch(
     params: Params,
     amplitude: Sequence[float],
@@ -86,33 +116,15 @@ def run_batch(
     Returns:
         compute_metrics' metrics, each an array of shape (candidates, cases).
     """
-    names = {c.scenario for c in cases}
-    if len(names) != 1:
-        raise ValueError(f"one scenario per batch, got {sorted(names)}")
-    scenario = get_scenario(names.pop())
+    scenario = _scenario_of(cases)
     params = scenario.base_params(params)  # the scenario's own fallback
     duration = scenario.duration if duration is None else duration
     shape = (len(amplitude), len(cases))
-    keys = {(c.friction, c.changes): c for c in cases}
-    models = {key: build_model(c.params(params)) for key, c in keys.items()}
-    every = [c for _ in amplitude for c in cases]
-    rig = SimBatch(
-        params,
-        [initial_state(scenario, c.seed) for c in every],
-        [c.seed for c in every],
-        [models[(c.friction, c.changes)] for c in every],
-        nthread,
-    )
-    seeds = {c.seed for c in cases}
-    if scenario.controller != "supervisor" and len(seeds) > 1:
-        raise ValueError(
-            f"{scenario.name} is an open-loop programme drawn from its seed, and a batch runs "
-            f"one: give its cases one seed, not {sorted(seeds)}"
-        )
+    rig = _rigs(params, scenario, [c for _ in amplitude for c in cases], nthread)
     controller = twin_controller(
         scenario,
         params,
-        seed=min(seeds),
+        seed=cases[0].seed,
         duration=duration,
         amplitude=np.repeat(np.asarray(amplitude, float), len(cases)),
         width=np.repeat(np.asarray(width, float), len(cases)),

@@ -1,7 +1,7 @@
 """What an identification gives and how it is reported: the :class:`Fit` of one model
 structure, the choice between structures, the misfit warning and the ``--params`` TOML.
 
-twin/identify.py makes the fits; scripts/identify.py and scripts/commission.py report them.
+twin/fitting/identify.py makes the fits; scripts/identify.py and scripts/commission.py report them.
 """
 
 from __future__ import annotations
@@ -20,7 +20,7 @@ QUANTISATION_FLOOR = 1.0 / math.sqrt(12.0)
 
 
 def travel_warnings(logs: Sequence, params: Params) -> list[str]:
-    """:func:`travel_warning` of each log (twin.identify.RigLog: its name and cart counts)
+    """:func:`travel_warning` of each log (twin.fitting.identify.RigLog: its name and cart counts)
     that hardly moved the cart."""
     said = (
         travel_warning(log.name, np.asarray(log.x_counts) * params.x_resolution) for log in logs

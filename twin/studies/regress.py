@@ -2,8 +2,8 @@
 how sure is that?
 
 Every closed-loop scenario runs over ``SEEDS`` noise and disturbance seeds on the batch
-(twin/batch.py: one rollout for all seeds). Each metric's change is paired, seed by seed,
-against the committed baselines (twin/baselines.json, the same seeds run by the code and
+(twin/studies/batch.py: one rollout for all seeds). Each metric's change is paired, seed by seed,
+against the committed baselines (twin/studies/baselines.json, the same seeds run by the code and
 parameters of the last ``--update``), and reported as the mean change with its 95 %
 t-interval. A change is
 
@@ -30,7 +30,7 @@ from scipy import stats
 
 from controller.params import Params
 from controller.scenarios import CLOSED_LOOP, get_scenario, paper_failures
-from twin.batch import Case, run_batch
+from twin.studies.batch import Case, run_batch
 
 BASELINES = Path(__file__).resolve().parent / "baselines.json"
 #: The same with the MCU's integer law closing the loop at its 1600 Hz (twin/mcu_loop.py).

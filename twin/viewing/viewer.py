@@ -23,8 +23,8 @@ import numpy as np
 from controller.modes import BRAKE, CHIRP, CODE, LQR, MODES, OFF, POLICY, PULSES, RAMP, SWINGUP
 from controller.params import Params
 from controller.runlog import Row
-from twin.scope import stop_process
-from twin.meshcat_server import RecordingWindow, start_server
+from twin.viewing.scope import stop_process
+from twin.viewing.meshcat_server import RecordingWindow, start_server
 from twin.model import build_model
 
 ARROW_M_PER_V = 0.01

@@ -25,15 +25,15 @@ from controller.agent import AgentLoop, fell, reward
 from controller.params import Params
 from controller.policy import OBSERVATION, observation_vector
 from controller.randomise import Randomisation
-from twin.batch import MODEL_PARAMETERS
-from twin.env import TASKS, draw_episode
+from twin.studies.batch import MODEL_PARAMETERS
+from twin.envs.env import TASKS, draw_episode
 from twin.model import build_model
 from twin.scenarios import Disturbances, get_scenario
 from twin.simrig import SimBatch
 
 
 class RigVectorEnv(gymnasium.vector.VectorEnv):
-    """``num_envs`` twins of ``task`` (twin.env.TASKS), each episode at most ``time_limit`` s
+    """``num_envs`` twins of ``task`` (twin.envs.env.TASKS), each episode at most ``time_limit`` s
     (the scenario's duration by default)."""
 
     metadata = {"autoreset_mode": AutoresetMode.NEXT_STEP}
@@ -79,7 +79,7 @@ class RigVectorEnv(gymnasium.vector.VectorEnv):
         return self._models[params]
 
     def _episodes(self, which: Sequence[int]):
-        """Draw the next twin.env.Episode of each sub-environment in ``which``."""
+        """Draw the next twin.envs.env.Episode of each sub-environment in ``which``."""
         out = []
         for i in which:
             random = np.random.RandomState(int(self._rngs[i].integers(2**31)))

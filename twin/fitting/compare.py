@@ -24,7 +24,7 @@ from controller.estimator import wrap_angles
 from controller.modes import BRAKE, CHIRP, OFF, PULSES, RAMP
 from controller.params import Params
 from controller.metrics import travel_warning
-from twin.fit_report import FAIL_FLOORS, QUANTISATION_FLOOR
+from twin.fitting.fit_report import FAIL_FLOORS, QUANTISATION_FLOOR
 from twin.replay import Replay, replay_many, sample_times
 
 #: The modes of an open-loop log (an excitation on the hanging rod, with the shield's braking):
@@ -36,7 +36,7 @@ OPEN_LOOP_MODES = frozenset({CHIRP, PULSES, RAMP, BRAKE, OFF})
 HORIZONS = (0.1, 0.5, 1.0)
 #: The drift gate's defaults: the largest RMS error of x predicted 0.5 s ahead (m), and of
 #: theta 0.1 s ahead (rad). compare.py gates a log with them, and the shadow twin warns past
-#: the first (twin/shadow.py).
+#: the first (twin/fitting/shadow.py).
 X_GATE, THETA_GATE = 0.004, 0.02
 
 
@@ -183,8 +183,8 @@ def plot(c: Comparison, path: Path, title: str) -> Path:
 
 
 def excitation_warning(c: Comparison) -> str | None:
-    """What to say of a log that hardly moved the cart (twin.fit_report.travel_warning), else
-    None: passing the gates on it says little."""
+    """What to say of a log that hardly moved the cart (twin.fitting.fit_report.travel_warning),
+    else None: passing the gates on it says little."""
     warning = travel_warning("this log", c.measured["x"])
     return None if warning is None else f"{warning}; passing the gates on it says little"
 
@@ -252,10 +252,10 @@ def gate_failures(
 
     The horizons are chosen so the gates hold on balancing runs too, where an upright rod's
     prediction diverges within a second whatever the model. The k-step gates re-anchor to the
-    measured state every window, so a twin that misses the rack's friction along the rail can
-    pass them (2.6 mm at 0.5 s against 4 mm) while its free replay is 17 mm off: on an
-    excitation log the free replay is gated too, at the floors past which commissioning fails
-    a fit (twin.fit_report.FAIL_FLOORS; a rig's timing jitter alone leaves up to about 30)."""
+    measured state every window, so a twin that misses the rack's friction along the rail can pass
+    them (2.6 mm at 0.5 s against 4 mm) while its free replay is 17 mm off: on an excitation log the
+    free replay is gated too, at the floors past which commissioning fails a fit
+    (twin.fitting.fit_report.FAIL_FLOORS; a rig's timing jitter alone leaves up to about 30)."""
     failed = []
     if c.open_loop and not c.free_replay_floors() <= free_floors:
         failed.append(

@@ -18,7 +18,7 @@ import numpy as np
 
 from controller.params import Params
 from controller.runlog import Row, RunLog
-from twin.compare import X_GATE
+from twin.fitting.compare import X_GATE
 from twin.simrig import SimRig
 
 

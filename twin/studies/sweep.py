@@ -1,6 +1,6 @@
 """Sweeps in chunks, on Dask distributed or in this process.
 
-A sweep is cut into chunks, each a batched run (twin/batch.py: one SimBatch stepped by
+A sweep is cut into chunks, each a batched run (twin/studies/batch.py: one SimBatch stepped by
 mujoco.rollout) whose result depends only on its inputs and seeds: a rig's bits in a batch are
 its own run's (tests/test_batch.py), whatever else shares the batch. So the chunks can run
 anywhere, in any order, and the joined result is the same as one in-process batch's, byte for
