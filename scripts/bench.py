@@ -36,6 +36,7 @@ from controller.params import Params
 from controller.runlog import RunLog
 from controller.scenarios import get_scenario
 from twin.scenarios import make_rig, twin_controller
+from twin.simrig import period_steps
 
 REFERENCE_XML = Path(__file__).resolve().parent / "bench_reference_rig.xml"
 HOLD = get_scenario("hold")
@@ -62,14 +63,13 @@ def physics_alone(params: Params, log: RunLog, check: bool) -> float:
     data.qpos[:], data.qvel[:] = (x0[1], x0[3]), (x0[2], x0[4])
     mujoco.mj_forward(model, data)
     volts = log.column("u").tolist()
-    late, rest = params.latency_steps, params.steps_per_period - params.latency_steps
+    hold = list(zip(*period_steps(params)))  # the twin's hold: (-1: the previous, 0: u; steps)
     previous, xs = 0.0, []
     t0 = time.perf_counter()
     for u in volts:
-        data.ctrl[0] = previous
-        mujoco.mj_step(model, data, late)
-        data.ctrl[0] = u
-        mujoco.mj_step(model, data, rest)
+        for source, steps in hold:
+            data.ctrl[0] = previous if source == -1 else u
+            mujoco.mj_step(model, data, steps)
         previous = u
         if check:
             xs.append(data.qpos[0])

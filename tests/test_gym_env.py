@@ -1,4 +1,4 @@
-"""hardware/gym_env.py in virtual time: the real-time environment over a SerialRig to the
+"""twin/envs/realtime.py in virtual time: the real-time environment over a SerialRig to the
 emulated MCU (hardware/virtual.py), its automatic reset and its failures."""
 
 from __future__ import annotations
@@ -10,7 +10,7 @@ import pytest
 from controller.pacing import RealTimePacer
 from controller.params import Params
 from hardware.emulator import EmulatorSetup, Mcu
-from hardware.gym_env import RealTimeRigEnv
+from twin.envs.realtime import RealTimeRigEnv
 from hardware.serial_rig import SerialRig
 from hardware.virtual import VirtualLink
 

@@ -426,10 +426,10 @@ def test_a_full_voltage_policy_is_stopped_by_the_shield_on_the_emulator(tmp_path
 
 @pytest.mark.quiet  # its client runs in the test's process
 def test_the_real_time_env_resets_the_emulated_rig_and_runs_episodes():
-    """hardware/gym_env.py over a pty: reset re-centres the cart (0.1 m off) and waits for the
+    """twin/envs/realtime.py over a pty: reset re-centres the cart (0.1 m off) and waits for the
     rod to hang still; an episode of 0.5 s at 2 V is truncated at its limit; a second reset
     re-centres again. The MCU ends at 0 V."""
-    from hardware.gym_env import RealTimeRigEnv
+    from twin.envs.realtime import RealTimeRigEnv
     from hardware.serial_rig import RigFault
 
     params = P.replace(rod_damping=0.02)  # the emulator's bearing, below

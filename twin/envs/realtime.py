@@ -1,7 +1,7 @@
 """A connected rig in real time as a Gymnasium environment, with an automatic reset.
 
     from hardware.serial_rig import SerialRig
-    from hardware.gym_env import RealTimeRigEnv
+    from twin.envs.realtime import RealTimeRigEnv
     with SerialRig("/dev/ttyUSB0", params) as rig:
         env = RealTimeRigEnv(rig, params, time_limit=10.0)
         obs, info = env.reset()          # re-centres the cart, waits for the rod to hang still
