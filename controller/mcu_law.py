@@ -17,8 +17,8 @@ with protocol v1.2's LOOP_SELECT, naming the :class:`Deployment` it designed by 
 The law, each tick, for the counts ``x`` (cart) and ``c`` (rod, 0 hanging):
 
 * velocities as the PC's estimator takes them, by finite differences of the counts, but over
-  the last ``window`` ticks (32 ticks = 20 ms: the PC's resolution, updated every 625 us):
-  ``dx = x - x[n - window]``, ``dc`` likewise, each clamped to +/-DIFF_LIMIT;
+  the last ``window`` ticks (``mcu_velocity_window``, 16 ticks = 10 ms by default, updated every 625
+  us): ``dx = x - x[n - window]``, ``dc`` likewise, each clamped to +/-DIFF_LIMIT;
 * the rod's angle from upright in counts, ``th = (c mod turn) - turn/2``;
 * where ``|th| < switch``: ``u = -((kx x + kv dx + kt th + kw dc + half) >> shift)``, plus the
   dither of eq. (13), ``sgn(dx) dither[min(|dx|, len - 1)]`` (or, with the ``feedforward``

@@ -26,7 +26,9 @@ from controller.rig import (  # the two exceptions are the Rig interface's, rais
     duty_volts,
     quantise_volts,
 )
+from controller.estimator import CLOCK_WRAP_US
 from hardware import protocol as P
+from hardware.firmware import WATCHDOG_S
 from hardware.protocol import Fault, Loop, MsgType, Status
 
 #: How long (s) the PC waits for each reply: wire time ~2 ms at 115200, plus margin for the
@@ -87,7 +89,7 @@ class SerialRig(Rig):
             does, v1.2: LOOP_SELECT right after the ARM, naming the law these ``params``
             design; the MCU refuses another).
 
-    Arming: the first write() of a session arms the MCU, so its 100 ms watchdog starts with
+    Arming: the first write() of a session arms the MCU, so its watchdog (WATCHDOG_S) starts with
     the first command; :meth:`stop` (the loop's end of a run) disarms it at once. Nothing
     else ever arms: after a fault, a safe stop or a disarm, writes of 0 V are no-ops and any
     other write raises :class:`RigFault`. A new session (connect) is needed to drive the
@@ -453,7 +455,8 @@ class SerialRig(Rig):
             self._safe_stop()
             step = "braking the cart to rest" if status & Status.RESTING else "holding the rod"
             raise RigFault(
-                f"the MCU lost this PC (100 ms without a frame; {self._timing_text()}) and "
+                f"the MCU lost this PC ({WATCHDOG_S * 1e3:g} ms without a frame; "
+                f"{self._timing_text()}) and "
                 f"was {step} by itself (status {Status(status).name}); the PC stopped the run "
                 "(0 V, disarmed). Check the PC's load, the cable and the USB adapter's "
                 "latency, then re-run"
@@ -494,7 +497,7 @@ class SerialRig(Rig):
         """The MCU's clock only moves forward (modulo its 2^32 us wrap): a step back is a
         reset that the ARMED check cannot see (e.g. before the first command)."""
         last, self._last_t_us = self._last_t_us, t_us
-        if last is not None and (t_us - last) % (1 << 32) >= 1 << 31:
+        if last is not None and (t_us - last) % CLOCK_WRAP_US >= CLOCK_WRAP_US // 2:
             self._safe_stop()
             raise RigFault(
                 f"the MCU reset during the run: its clock went back from {last} us "
@@ -537,8 +540,8 @@ def _hint(fault: Fault) -> str:
 
 
 _FAULT_HINTS = {
-    Fault.WATCHDOG: "The MCU saw no motor command for 100 ms: check the PC's load, the cable "
-    "and the USB adapter's latency",
+    Fault.WATCHDOG: f"The MCU saw no motor command for {WATCHDOG_S * 1e3:g} ms: check the PC's "
+    "load, the cable and the USB adapter's latency",
     Fault.END_OF_TRAVEL: "The cart count went beyond the rail: re-centre the cart by hand and "
     "restart the MCU to zero the encoder",
     Fault.FRAMING_STORM: "Many corrupt frames arrived: check the cable, ground and baud rate",

@@ -36,7 +36,7 @@ from controller.params import Params
 from controller.runlog import RunLog
 from controller.scenarios import get_scenario
 from twin.scenarios import make_rig, twin_controller
-from twin.simrig import period_steps
+from twin.simrig import motor_volts, period_steps
 
 REFERENCE_XML = Path(__file__).resolve().parent / "bench_reference_rig.xml"
 HOLD = get_scenario("hold")
@@ -68,7 +68,7 @@ def physics_alone(params: Params, log: RunLog, check: bool) -> float:
     t0 = time.perf_counter()
     for u in volts:
         for source, steps in hold:
-            data.ctrl[0] = previous if source == -1 else u
+            data.ctrl[0] = motor_volts(previous if source == -1 else u, params)
             mujoco.mj_step(model, data, steps)
         previous = u
         if check:

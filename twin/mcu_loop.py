@@ -27,8 +27,8 @@ from twin.simrig import SensorNoise, SimRig, period_steps, sense
 
 
 def tick_params(params: Params) -> Params:
-    """``params`` with the physics stepped once an MCU tick and the latency rounded to whole
-    ticks (the PC's command acts at the tick after it arrives): the twin of the MCU loop."""
+    """``params`` with the physics stepped once an MCU tick and the latency rounded to the
+    nearest whole tick (the MCU applies a command at a tick): the twin of the MCU loop."""
     ticks = max(round(params.latency / TICK_S), 0)
     return params.replace(physics_timestep=TICK_S, latency=ticks * TICK_S)
 
@@ -44,7 +44,7 @@ def run(
     """Run the twin ``duration`` s from the true state ``init`` (SI) with ``loop`` = ``mcu``
     (the MCU's law, the PC's commands where it is off) or ``pc`` (the PC's commands only).
     ``disturbances`` tap the rod (twin.scenarios.Disturbances: at the PC's sample of the
-    first period at or after their time, as on the PC's loop). Returns per tick: t (s), x_counts,
+    period nearest their time, as on the PC's loop). Returns per tick: t (s), x_counts,
     theta_counts (what the MCU read), duty (applied), mode (code; the PC's where it applied
     the PC's) and the true x (m) and theta (rad). ``params`` are taken through
     :func:`tick_params`."""

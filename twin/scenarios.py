@@ -104,9 +104,9 @@ def twin_controller(
 
 
 class Disturbances:
-    """A scenario's disturbances on the control-period grid, for one rig or a batch of
-    ``shape``: each sets the rod's rate at the first period at or after its time, after that
-    period's sample and before its physics. The one home of that rule: the loop's observer
+    """A scenario's disturbances on the control-period grid, for one rig or a batch of ``shape``:
+    each sets the rod's rate at the period nearest its time (its time in periods, rounded), after
+    that period's sample and before its physics. The one home of that rule: the loop's observer
     (:func:`disturbance_observer`), the vector environment (twin.envs.vector_env) and the replay of
     a log (twin.replay, :meth:`kicks`)."""
 

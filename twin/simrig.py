@@ -143,6 +143,13 @@ def period_steps(params: Params) -> tuple[list[int], list[int]]:
     return source, steps
 
 
+def on_rail(state: Sequence[float], params: Params) -> tuple[float, float, float, float]:
+    """A measured state (x m, x_dot m/s, theta rad, theta_dot rad/s) as a start of the twin:
+    an x a count beyond the end stop (the encoder's quantisation) is placed on it."""
+    x, x_dot, theta, theta_dot = (float(v) for v in state)
+    return (max(-params.x_limit, min(params.x_limit, x)), x_dot, theta, theta_dot)
+
+
 def check_finite(t: Any, x: Any, theta: Any) -> None:
     """Raise FloatingPointError if the physics diverged."""
     if not (all_finite(x) and all_finite(theta)):
@@ -259,9 +266,7 @@ class SimRig(Rig):
         command in force (it acts until the next write's latency has passed): a prediction
         from a measured state (twin.fitting.compare, the shadow twin). A measured x a count beyond
         the end stop is placed on it."""
-        x, x_dot, theta, theta_dot = (float(v) for v in state)
-        limit = self.params.x_limit
-        self.set_state((max(-limit, min(limit, x)), x_dot, theta, theta_dot))
+        self.set_state(on_rail(state, self.params))
         self._pending = self._acting = acting
 
 

@@ -14,6 +14,7 @@ import math
 from collections.abc import Callable
 from dataclasses import dataclass
 
+from controller.estimator import CLOCK_WRAP_US
 from controller.mcu_law import TICK_S, deployment
 from controller.params import Params
 from controller.rig import duty_volts
@@ -180,7 +181,7 @@ class Mcu:
     def t_us(self, now: float) -> int:
         """The MCU's microsecond clock at ``now`` (s): 1 us resolution, counted from its
         last boot, wrapping at 2^32."""
-        return round((now - self._boot_time) * 1e6) & 0xFFFFFFFF
+        return round((now - self._boot_time) * 1e6) % CLOCK_WRAP_US
 
     def volts(self) -> float:
         """The motor voltage the applied duty gives, V."""

@@ -1,2 +1,2 @@
 """The twin as environments for learning: dm_control, Gymnasium, and a vector environment on
-SimBatch."""
+SimBatch, and the real-time environment over any Rig."""

@@ -26,6 +26,7 @@ from controller.params import Params
 from controller.metrics import travel_warning
 from twin.fitting.fit_report import FAIL_FLOORS, QUANTISATION_FLOOR
 from twin.replay import Replay, replay_many, sample_times
+from twin.simrig import on_rail
 
 #: The modes of an open-loop log (an excitation on the hanging rod, with the shield's braking):
 #: its free replay, fed the logged volts, stays near the rig's with a right twin, so it is
@@ -70,20 +71,13 @@ def measured_state(log: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
 STATE = ("x", "x_dot", "theta", "theta_dot")
 
 
-def _on_rail(state, params: Params) -> tuple[float, ...]:
-    """A measured state as a start of the twin: an x a count beyond the end stop is placed
-    on it."""
-    x, x_dot, theta, theta_dot = (float(v) for v in state)
-    return (max(-params.x_limit, min(params.x_limit, x)), x_dot, theta, theta_dot)
-
-
 def replay(log: dict[str, np.ndarray], params: Params) -> dict[str, np.ndarray]:
     """The twin from the log's first measured state, fed every logged volt on the log's time
     base (twin.replay): its state (m, m/s, rad, rad/s) at each sample."""
     if not len(log["u"]):
         raise ValueError("the log has no rows: there is nothing to replay")
     m = measured_state(log)
-    start = _on_rail([m[c][0] for c in STATE], params)
+    start = on_rail([m[c][0] for c in STATE], params)
     (states,) = replay_many(
         [Replay(params, sample_times(log), np.nan_to_num(log["u"]), start)], nthread=1
     )
@@ -112,7 +106,7 @@ def kstep_errors(
             params,
             times[start : start + k + 1],
             u[start : start + k + 1],
-            _on_rail([m[c][start] for c in STATE], params),
+            on_rail([m[c][start] for c in STATE], params),
             acting=float(u[start - 1]),
         )
         for start in starts

@@ -4,7 +4,9 @@ that horizon (scripts/hardware.py --shadow).
 
 An open-loop shadow falls while the rig balances (an upright rod is unstable, and the two part
 within a second); re-anchored, the shadow's error at the end of each window is the model's
-prediction error, the same quantity scripts/compare.py reports, live.
+prediction error, the quantity scripts/compare.py reports, live. It steps on the nominal
+control period (SimRig, by twin.simrig.period_steps), where compare.py replays each window on
+the log's own time base (twin.replay): a rig's jitter makes the two differ a little.
 """
 
 from __future__ import annotations

@@ -17,7 +17,7 @@
  * efc_frictionloss = dof_frictionloss); the passive stage, where this plugin runs, comes
  * after it and before the constraint solver; the plugin overwrites that row's level with
  * F(qpos, qvel) of this step. It is the same as setting dof_frictionloss from the state before
- * each mj_step (tests/test_rack_friction.py holds the two bit for bit). A level below
+ * each mj_step (tests/test_simrig.py holds the two bit for bit). A level below
  * MIN_LEVEL is held there: a friction row cannot go negative.
  */
 #include <math.h>

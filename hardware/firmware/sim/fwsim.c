@@ -1,5 +1,5 @@
 /* The firmware in the loop: the rig's ELF on simavr's ATmega16, with the rig's wiring.
- * A small C library for hardware/avr.py (ctypes). The caller owns the clock and the physics:
+ * A small C library for hardware/emulator/avr.py (ctypes). The caller owns the clock and the physics:
  * it runs the AVR to a cycle, queues bytes for its RX line (fed at the line rate), collects
  * the bytes it sends (each with the cycle it was sent), sets where each encoder should be (in
  * quarter steps of its quadrature cycle; the harness walks the pins there, one edge at a
