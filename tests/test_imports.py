@@ -56,7 +56,7 @@ def _imports(path: Path) -> set[str]:
     return {f"scripts.{m}" if m.split(".")[0] in SCRIPT_NAMES else m for m in out}
 
 
-def _graph() -> dict[str, set[str]]:
+def _graph() -> tuple[dict[str, set[str]], dict[str, set[str]]]:
     files = [p for room in ROOMS for p in (ROOT / room).rglob("*.py")]
     modules = {_module(p): p for p in files}
     graph = {}

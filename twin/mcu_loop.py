@@ -22,7 +22,7 @@ from controller.modes import CODE, MODES, OFF
 from controller.params import Params
 from controller.rig import Reading, duty_volts, quantise_volts
 from controller.supervisor import Supervisor
-from twin.scenarios import Disturbance, Disturbances
+from twin.scenarios import START, Disturbance, Disturbances, get_scenario, initial_state
 from twin.simrig import SensorNoise, SimRig, period_steps, sense
 
 
@@ -110,7 +110,6 @@ def run_scenario(name: str, params: Params, seed: int = 0, duration: float | Non
     perturbation, disturbance and duration unless given (s), as twin.scenarios runs it with
     the PC's): the metrics of controller.metrics.compute_metrics."""
     from controller.metrics import compute_metrics
-    from twin.scenarios import START, get_scenario, initial_state
 
     scenario = get_scenario(name)
     p = scenario.base_params(params)

@@ -24,7 +24,6 @@ from twin.model import build_model
 from twin.simrig import (
     S_TH,
     S_THD,
-    S_TIME,
     S_X,
     S_XD,
     _full_state,
@@ -87,9 +86,7 @@ def replay_many(jobs: Sequence[Replay], nthread: int = 2) -> list[np.ndarray]:
     starts = []
     for job in jobs:
         model = models[_model_key(job.params)]
-        state = _full_state(model, mujoco.MjData(model), tuple(float(v) for v in job.init))
-        state[S_TIME] = float(job.times[0])
-        starts.append(state)
+        starts.append(_full_state(model, mujoco.MjData(model), tuple(float(v) for v in job.init)))
     return [_rows(s) for s in _replay_full(list(jobs), starts, models, nthread)]
 
 
