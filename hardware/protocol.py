@@ -75,9 +75,11 @@ class Loop(IntEnum):
 class Fault(IntFlag):
     """Latched faults; they stay set until an ARM clears them."""
 
-    WATCHDOG = 0x01  # armed, 100 ms without a MOTOR_COMMAND (the MCU's loop: without a frame)
+    # armed, the watchdog's time (hardware.firmware.WATCHDOG_S) without a MOTOR_COMMAND (the
+    # MCU's loop: without a frame)
+    WATCHDOG = 0x01
     END_OF_TRAVEL = 0x02  # cart count beyond the rail
-    FRAMING_STORM = 0x04  # more than 10 bad frames within 1 s
+    FRAMING_STORM = 0x04  # more than STORM_FRAMES bad frames within STORM_WINDOW_S (firmware.py)
     DRIVER = 0x08  # the motor driver pulled a fault line (DIAGA/ENA or DIAGB/ENB) low
 
 

@@ -46,10 +46,13 @@ from controller.metrics import compute_metrics
 from controller.pacing import RealTimePacer, enter_realtime, is_realtime, timing_stats
 from controller.runlog import RunLog, run_context
 from controller.scenarios import RIG_SCENARIOS, build_controller, get_scenario
+from hardware.firmware import WATCHDOG_S
 from hardware.serial_rig import REPLY_TIMEOUT, RigFault, SerialRig
 
 #: The fastest line rate accepted (an FTDI adapter's 3 Mbaud, with margin).
 MAX_BAUD = 4_000_000
+#: How long --drill-stall-at blocks the loop (s): past the MCU's watchdog (WATCHDOG_S).
+DRILL_STALL_S = 0.15
 
 
 class DrillFault:
@@ -72,7 +75,7 @@ class DrillStall(DrillFault):
     """Wraps a controller and blocks the control loop for ``seconds`` once, at ``at`` s: a
     drill of the MCU's watchdog (the PC's own code stalls; the MCU must stop the motor)."""
 
-    def __init__(self, controller, at: float, seconds: float = 0.15) -> None:
+    def __init__(self, controller, at: float, seconds: float = DRILL_STALL_S) -> None:
         super().__init__(controller, at)
         self.seconds, self.done = seconds, False
 
@@ -177,9 +180,9 @@ def _add_drill_args(parser) -> None:
         "--drill-stall-at",
         type=float,
         metavar="S",
-        help="block the control loop for 150 ms at S s, once (watchdog drill: the MCU stops "
-        "the motor 100 ms after the last command, and the run ends with WATCHDOG) (default: "
-        "never)",
+        help=f"block the control loop for {DRILL_STALL_S * 1e3:g} ms at S s, once (watchdog "
+        f"drill: the MCU stops the motor {WATCHDOG_S * 1e3:g} ms after the last command, and "
+        "the run ends with WATCHDOG) (default: never)",
     )
     parser.add_argument(
         "--no-realtime",

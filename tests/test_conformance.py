@@ -8,6 +8,7 @@ from __future__ import annotations
 import pytest
 
 from hardware import protocol as P
+from hardware.firmware import WATCHDOG_S
 from hardware.protocol import Fault, MsgType, Status
 from tests.fw_targets import TARGETS, X_LIMIT
 
@@ -131,14 +132,16 @@ def test_D3_the_first_arm_clears_booted(mcu):
     assert mcu.request(P.arm(1)).fields()[0] == Status.ARMED
 
 
-def test_D4_watchdog_fires_100_ms_after_the_last_command(mcu):
+def test_D4_watchdog_fires_its_time_after_the_last_command(mcu):
+    """WATCHDOG_S (100 ms) after the command's last byte: driving 1 ms before, off 1.5 ms
+    after."""
     armed(mcu)
     command = P.motor_command(2, 100)
     t_cmd = mcu.now + mcu.wire_s(len(command))  # when its last byte is in
     mcu.request(command)
-    mcu.wait(t_cmd + 0.099 - mcu.now)
-    assert mcu.duty == 100, "still driving before 100 ms"
-    mcu.wait(t_cmd + 0.1015 - mcu.now)
+    mcu.wait(t_cmd + WATCHDOG_S - 0.001 - mcu.now)
+    assert mcu.duty == 100, f"still driving before {WATCHDOG_S * 1e3:g} ms"
+    mcu.wait(t_cmd + WATCHDOG_S + 0.0015 - mcu.now)
     assert mcu.duty == 0
     _, faults, _ = mcu.request(P.disarm(3)).fields()
     assert faults == Fault.WATCHDOG
@@ -146,7 +149,7 @@ def test_D4_watchdog_fires_100_ms_after_the_last_command(mcu):
 
 def test_D5_the_watchdog_runs_from_arm(mcu):
     armed(mcu)
-    mcu.wait(0.095)
+    mcu.wait(WATCHDOG_S - 0.005)
     assert mcu.request(P.state_request(2)).fields()[4] == 0
     mcu.wait(0.01)
     assert mcu.request(P.state_request(3)).fields()[4] == Fault.WATCHDOG
@@ -155,19 +158,19 @@ def test_D5_the_watchdog_runs_from_arm(mcu):
 def test_D6_arm_while_armed_does_not_feed_the_watchdog(mcu):
     armed(mcu)
     mcu.request(P.motor_command(2, 50))
-    mcu.wait(0.06)
+    mcu.wait(0.6 * WATCHDOG_S)
     assert mcu.request(P.arm(3)).fields()[0] & Status.ARMED
     assert mcu.duty == 50, "ARM while armed changes nothing"
-    mcu.wait(0.045)
+    mcu.wait(0.45 * WATCHDOG_S)  # 1.05 WATCHDOG_S since the command, 0.45 since the ARM
     assert mcu.duty == 0 and mcu.request(P.state_request(4)).fields()[4] == Fault.WATCHDOG
 
 
 def test_D7_state_requests_do_not_feed_the_watchdog(mcu):
     armed(mcu)
     mcu.request(P.motor_command(2, 50))
-    for k in range(25):
+    for k in range(25):  # over 1.25 WATCHDOG_S
         mcu.request(P.state_request(10 + k))
-        mcu.wait(0.005)
+        mcu.wait(WATCHDOG_S / 20)
     assert mcu.request(P.state_request(30)).fields()[4] == Fault.WATCHDOG
 
 
@@ -203,7 +206,7 @@ def test_D9_end_of_travel_latches_armed_or_not_and_a_refused_arm_clears_nothing(
 
 def test_D10_faults_stay_latched_until_arm_and_disarm_clears_none(mcu):
     armed(mcu)
-    mcu.wait(0.11)  # WATCHDOG
+    mcu.wait(WATCHDOG_S + 0.01)  # WATCHDOG
     _, faults, _ = mcu.request(P.disarm(2)).fields()
     assert faults == Fault.WATCHDOG
     assert mcu.request(P.motor_command(3, 80)).fields()[1:] == (Fault.WATCHDOG, 0)

@@ -83,10 +83,14 @@ def test_D4_D7_the_watchdog_trips_on_time_with_requests_in_flight(mcu, n):
     t_cmd = mcu.now + mcu.wire_s(len(command))  # when its last byte is in
     assert mcu.request(command).fields()[2] == 200
     replies = watch(
-        mcu, 0 if n == "flood" else n, t_cmd + 0.2, flood=n == "flood", stop=lambda: not mcu.duty
+        mcu,
+        0 if n == "flood" else n,
+        t_cmd + 2 * WATCHDOG_S,
+        flood=n == "flood",
+        stop=lambda: not mcu.duty,
     )
     t_off = mcu.now
-    assert not mcu.duty, "the motor still ran 200 ms after the last command"
+    assert not mcu.duty, f"the motor still ran {2e3 * WATCHDOG_S:g} ms after the last command"
     assert WATCHDOG_S - 1e-9 <= t_off - t_cmd <= WATCHDOG_S + 0.001 + STEP_S, (
         f"motor off {1e3 * (t_off - t_cmd):.2f} ms after the last command"
     )
@@ -107,11 +111,13 @@ def test_D4_D7_under_a_flood_the_watchdog_trips_on_time_whatever_the_phase(mcu):
         command = P.motor_command(2, 200)
         t_cmd = mcu.now + mcu.wire_s(len(command))
         mcu.request(command)
-        watch(mcu, 0, t_cmd + 0.2, flood=True, stop=lambda: not mcu.duty)
+        watch(mcu, 0, t_cmd + 2 * WATCHDOG_S, flood=True, stop=lambda: not mcu.duty)
         late.append(round(1e3 * (mcu.now - t_cmd - WATCHDOG_S), 2))
         mcu.wait(mcu.queued_s() + 0.03)
         mcu.replies()
-    assert max(late) <= 1.0 + 1e3 * STEP_S and min(late) >= 0, f"ms past 100 ms: {late}"
+    assert max(late) <= 1.0 + 1e3 * STEP_S and min(late) >= 0, (
+        f"ms past {WATCHDOG_S * 1e3:g} ms: {late}"
+    )
 
 
 # --- D9: the end of travel under traffic ----------------------------------------------------
@@ -499,10 +505,10 @@ def test_the_readme_s_flash_and_stack_figures_are_the_measured_ones():
 
 @pytest.mark.parametrize("loop", [False, True], ids=["pc-loop", "mcu-loop"])
 def test_D4_L5_a_frame_in_just_before_the_deadline_feeds_the_watchdog_at_every_phase(loop):
-    """The ELF: a command (the MCU's loop: a request) whose 0x00 arrives 20 us before the 100 ms
-    deadline, by the firmware's own stamps, at phases swept over a tick period. A tick that
-    falls between that 0x00 and its handling must wait for it (F6): no WATCHDOG, no PC_LOST.
-    An outside review found a trip at about 6 % of the phases."""
+    """The ELF: a command (the MCU's loop: a request) whose 0x00 arrives 20 us before the
+    WATCHDOG_S deadline, by the firmware's own stamps, at phases swept over a tick period. A
+    tick that falls between that 0x00 and its handling must wait for it (F6): no WATCHDOG, no
+    PC_LOST. An outside review found a trip at about 6 % of the phases."""
     from hardware.emulator import avr
     from tests.fw_targets import DEPLOYMENT
 
@@ -532,10 +538,10 @@ def test_D4_L5_a_frame_in_just_before_the_deadline_feeds_the_watchdog_at_every_p
         send(feed(4))
         run(lib.fwsim_cycles(sim) + f // 500)
         first = last_command_us()
-        run(start + f // 200 + k + round((0.1 - 20e-6) * f))
+        run(start + f // 200 + k + round((WATCHDOG_S - 20e-6) * f))
         send(feed(5))
         run(lib.fwsim_cycles(sim) + f // 500)
-        if last_command_us() - first >= 100_000:
+        if last_command_us() - first >= round(WATCHDOG_S * 1e6):
             continue  # the line put it past the deadline: not this case
         tried += 1
         if lib.fwsim_peek(sim, at + faults_at) or lib.fwsim_peek(sim, at + phase_at):

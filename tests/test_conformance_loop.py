@@ -19,6 +19,7 @@ import pytest
 
 from controller.mcu_law import STILL_TICKS, TICK_S, McuLoop
 from hardware import protocol as P
+from hardware.firmware import WATCHDOG_S
 from hardware.protocol import Fault, Loop, MsgType, Status
 from tests.fw_targets import DEPLOYMENT, TARGETS
 from tests.test_conformance import armed, bad_frames
@@ -114,8 +115,8 @@ def test_L4_with_the_rod_up_the_law_drives_bit_for_bit(placed):
 def test_L5_in_the_mcus_loop_any_request_feeds_the_watchdog(mcu):
     armed(mcu)
     select(mcu)
-    for k in range(10):  # 0.5 s of STATE_REQUESTs only
-        mcu.wait(0.05)
+    for k in range(10):  # 5 WATCHDOG_S of STATE_REQUESTs only, each half of it apart
+        mcu.wait(WATCHDOG_S / 2)
         st = status(mcu, seq=k)
         assert st & Status.ARMED and st & Status.MCU_LOOP and not st & Status.PC_LOST, k
 
@@ -123,16 +124,16 @@ def test_L5_in_the_mcus_loop_any_request_feeds_the_watchdog(mcu):
 def test_L6_silence_leaves_the_rod_to_the_mcu_which_holds_it_then_rests_and_disarms(placed):
     mcu = placed
     want = upright(mcu)
-    mcu.wait(0.09)
-    assert not status(mcu) & Status.PC_LOST, "90 ms of silence is not a loss"
+    mcu.wait(WATCHDOG_S - 0.01)
+    assert not status(mcu) & Status.PC_LOST, "silence short of WATCHDOG_S is not a loss"
     heard = mcu.now  # the last request's 0x00 was in just before its reply
-    mcu.wait(0.11)
+    mcu.wait(WATCHDOG_S + 0.01)
     st = status(mcu)
     assert st & Status.PC_LOST and st & Status.ARMED and not st & Status.RESTING
     assert mcu.duty == want, "the MCU holds the rod with its law"
     hold_s = DEPLOYMENT.hold * TICK_S
     t_rest = None
-    while mcu.now < heard + 0.1 + hold_s + 0.5:
+    while mcu.now < heard + WATCHDOG_S + hold_s + 0.5:
         mcu.wait(0.02)
         st = status(mcu)  # these requests no longer feed anything: the PC is lost
         if st & Status.RESTING:
@@ -140,7 +141,7 @@ def test_L6_silence_leaves_the_rod_to_the_mcu_which_holds_it_then_rests_and_disa
             break
         assert st & Status.PC_LOST and mcu.duty == want
     assert t_rest is not None, "the hold never ended"
-    assert heard + 0.1 + hold_s - 0.01 <= t_rest <= heard + 0.1 + hold_s + 0.05
+    assert heard + WATCHDOG_S + hold_s - 0.01 <= t_rest <= heard + WATCHDOG_S + hold_s + 0.05
     assert mcu.duty == 0, "standing still, the rest brakes with duty 0"
     st = Status(0)
     while mcu.now < t_rest + 0.5 and not st & Status.FAULT:
@@ -148,14 +149,14 @@ def test_L6_silence_leaves_the_rod_to_the_mcu_which_holds_it_then_rests_and_disa
         reply = mcu.request(P.state_request(60))
         st, faults = Status(reply.fields()[3]), Fault(reply.fields()[4])
     assert faults == Fault.WATCHDOG and not st & (Status.ARMED | Status.MCU_LOOP)
-    assert mcu.now - t_rest <= STILL_TICKS * TICK_S + 0.05, "at rest, it disarms in 0.1 s"
+    assert mcu.now - t_rest <= STILL_TICKS * TICK_S + 0.05, "at rest, it disarms in time"
     assert not select(mcu).fields()[0] & Status.MCU_LOOP, "disarmed: refused"
 
 
 def test_L7_a_rod_that_falls_during_the_hold_ends_it_at_once(placed):
     mcu = placed
     upright(mcu)
-    mcu.wait(0.15)
+    mcu.wait(WATCHDOG_S + 0.05)
     assert status(mcu) & Status.PC_LOST
     mcu.set_rod(0)  # it fell: the law is off
     mcu.wait(2 * TICK_S)
@@ -169,11 +170,11 @@ def test_L8_loop_select_pc_takes_it_back_with_the_pcs_duty_but_not_once_the_pc_w
     mcu.request(P.motor_command(5, 90))
     st, _, duty = select(mcu, loop=Loop.PC).fields()
     assert not st & Status.MCU_LOOP and duty == 90
-    mcu.wait(0.11)  # the PC's loop again: STATE_REQUESTs do not feed the watchdog
+    mcu.wait(WATCHDOG_S + 0.01)  # the PC's loop again: STATE_REQUESTs do not feed the watchdog
     assert status(mcu) & Status.FAULT
     armed(mcu)
     select(mcu)
-    mcu.wait(0.15)  # lost: the MCU finishes what it began
+    mcu.wait(WATCHDOG_S + 0.05)  # lost: the MCU finishes what it began
     st = select(mcu, loop=Loop.PC).fields()[0]
     assert st & Status.MCU_LOOP and st & Status.PC_LOST
 
@@ -224,15 +225,16 @@ def test_L10_a_report_while_disarmed_counts_nothing(mcu):
 
 
 def test_L10_in_the_pcs_loop_the_report_counts_the_firmwares_ticks_not_its_callers(mcu):
-    """0.5 s armed in the PC's loop: 800 ticks of 625 us on every target, however often the
-    caller lets time pass (the emulator counted its update calls; an outside review found it).
-    The ELF's count also holds the line's time of the reports (a few ticks)."""
+    """5 WATCHDOG_S (0.5 s) armed in the PC's loop: a tick every 625 us (800) on every target,
+    however often the caller lets time pass (the emulator counted its update calls; an
+    outside review found it). The ELF's count also holds the line's time of the reports (a
+    few ticks)."""
     armed(mcu)
     mcu.request(P.motor_command(3, 40))
     report(mcu)
     start = mcu.now
     for k in range(10):  # commands keep the watchdog fed
-        mcu.wait(0.05)
+        mcu.wait(WATCHDOG_S / 2)
         mcu.request(P.motor_command(60 + k, 40))
     ticks, low, high, total, law = report(mcu, 51)
     elapsed = mcu.now - start

@@ -14,7 +14,7 @@ from hypothesis import strategies as st
 from controller.params import Params
 from hardware import protocol as P
 from hardware.emulator import EmulatorSetup, Mcu, parse_faults
-from hardware.firmware import Firmware
+from hardware.firmware import WATCHDOG_S, Firmware
 from tests.emulator_process import EmulatorProcess
 
 PARAMS = Params()
@@ -146,7 +146,7 @@ def test_a_storm_is_reported_once_however_long_it_lasts():
 @pytest.mark.xdist_group("realtime")
 def test_a_tcp_client_that_stops_reading_does_not_freeze_the_mcu():
     """The PC floods requests and never reads: the MCU must keep its watchdog running (a real
-    UART never waits for the PC), so the motor stops about 100 ms after the last command."""
+    UART never waits for the PC), so the motor stops about WATCHDOG_S after the last command."""
     with EmulatorProcess("--tcp", "0", "--init", "0,0,3.14159,0", "--trace") as emu:
         host, port = emu.port.removeprefix("socket://").split(":")
         s = socket.socket()
@@ -172,7 +172,7 @@ def test_a_tcp_client_that_stops_reading_does_not_freeze_the_mcu():
 
 @pytest.mark.parametrize("loop", ["pc", "mcu"])
 def test_a_frame_that_arrives_after_the_deadline_does_not_feed_the_watchdog(loop):
-    """The server's turn: update to just before the 100 ms, then bytes whose 0x00 arrived just
+    """The server's turn: update to just before WATCHDOG_S, then bytes whose 0x00 arrived just
     after it (F6: a frame's time is its 0x00's). The ticks up to the arrival run first, so the
     watchdog has spoken (PC's loop: WATCHDOG; the MCU's: PC_LOST). Found by an outside
     review: the late frame used to feed it."""
@@ -185,9 +185,10 @@ def test_a_frame_that_arrives_after_the_deadline_does_not_feed_the_watchdog(loop
         mcu.receive(P.loop_select(2, P.Loop.MCU, deployment(PARAMS).ident()), 0.0)
     else:
         mcu.receive(P.motor_command(2, 30), 0.0)
-    mcu.update(0.0995)
-    mcu.receive(P.motor_command(3, 30) if loop == "pc" else P.state_request(3), 0.1004)
-    mcu.update(0.102)
+    mcu.update(WATCHDOG_S - 0.0005)
+    late = WATCHDOG_S + 0.0004
+    mcu.receive(P.motor_command(3, 30) if loop == "pc" else P.state_request(3), late)
+    mcu.update(WATCHDOG_S + 0.002)
     if loop == "pc":
         assert mcu.firmware.faults == P.Fault.WATCHDOG and mcu.firmware.duty == 0
     else:

@@ -63,9 +63,10 @@ def test_a_cart_that_cannot_reach_the_middle_is_a_clear_error_at_0_V():
 
 def test_an_agent_may_think_between_episodes_for_as_long_as_it_likes():
     """Between episodes a learner updates its policy, for seconds. An episode is a run: it
-    ends at its time limit at 0 V and disarmed (P2a), so the MCU's 100 ms watchdog does not
-    trip in the pause, and the next reset arms again (P2). Before this, the pause latched
-    WATCHDOG and the next reset stopped with a RigFault."""
+    ends at its time limit at 0 V and disarmed (P2a), so the MCU's watchdog
+    (hardware.firmware.WATCHDOG_S) does not trip in the pause, and the next reset arms again
+    (P2). Before this, the pause latched WATCHDOG and the next reset stopped with a
+    RigFault."""
     params, events = Params().replace(rod_damping=0.01), []
     env, link, rig = _env(params, (0.05, 0.0, math.pi, 0.0), events, time_limit=0.4)
     fw = link.mcu.firmware
@@ -85,8 +86,8 @@ def test_an_agent_may_think_between_episodes_for_as_long_as_it_likes():
 
 def test_a_pause_inside_an_episode_is_stopped_by_the_watchdog_and_the_reset_says_so():
     """The watchdog is the rig's own safety: an agent that stops calling step mid-episode
-    has the motor stopped 100 ms after its last command; the next reset warns with the
-    fault, its ARM clears it (D3), and the new episode runs."""
+    has the motor stopped hardware.firmware.WATCHDOG_S after its last command; the next reset
+    warns with the fault, its ARM clears it (D3), and the new episode runs."""
     from hardware.serial_rig import FaultBeforeRunWarning
 
     params = Params().replace(rod_damping=0.01)

@@ -352,7 +352,8 @@ def test_hardware_shadow_reports_its_prediction_error(tmp_path):
     # commands: only a measured one excuses a miss (test_shadow.py checks it in virtual time).
     within = x_error < 0.02 and theta_error < 1.0  # 0.36 rad on a loaded run; fallen: ~pi
     # The shadow's model is compiled before the rig arms: the periods after ARM keep their
-    # deadline (compiling it at the first period held the second command >100 ms on a busy PC).
+    # deadline (compiling it at the first period held the second command past the watchdog's
+    # hardware.firmware.WATCHDOG_S on a busy PC).
     on_time = metrics["period_err_ms_first10"] < 20.0
     if not (within and on_time):
         excuse_miss(emu, f"shadow x error {x_error:.3f} m, {metrics['period_err_ms_first10']} ms")

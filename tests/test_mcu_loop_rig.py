@@ -19,6 +19,7 @@ from controller.runlog import RunLog
 from controller.supervisor import Supervisor
 from hardware import protocol as P
 from hardware.emulator import EmulatorSetup, Mcu
+from hardware.firmware import WATCHDOG_S
 from hardware.protocol import Status
 from hardware.serial_rig import RigFault, SerialRig
 from hardware.virtual import VirtualLink
@@ -145,15 +146,16 @@ def test_a_pc_that_falls_silent_leaves_the_rod_up_for_the_hold_then_the_cart_res
 
 
 def test_the_pc_stops_its_run_when_the_mcu_says_it_lost_it():
-    """A PC that paused past 100 ms (its process stopped) finds the MCU holding the rod alone:
-    it stops with a message that says so, rather than steering a rod it no longer owns."""
+    """A PC that paused past the watchdog's WATCHDOG_S (its process stopped) finds the MCU
+    holding the rod alone: it stops with a message that says so, rather than steering a rod
+    it no longer owns."""
     mcu = Mcu(PARAMS, EmulatorSetup(NEAR_UPRIGHT))
     link = VirtualLink(mcu)
     rig = SerialRig(link, PARAMS, clock=link, loop="mcu")
     rig.connect()
     rig.write(0.0)
     rig.read()
-    link.sleep_until(link.now() + 0.15)
+    link.sleep_until(link.now() + WATCHDOG_S + 0.05)
     with pytest.raises(RigFault, match="lost this PC.*holding the rod"):
         rig.read()
     assert not mcu.firmware.armed and mcu.firmware.duty == 0

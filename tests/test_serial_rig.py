@@ -107,7 +107,7 @@ def test_a_run_reads_writes_and_ends_disarmed():
 def test_a_run_disarms_as_it_ends_so_the_work_after_it_latches_nothing(target):
     """The loop stops the rig when its last period is done: 0 V, then DISARM, at once. The PC
     then takes its time before it closes the port (0.5 s here: writing a log, a plot), and
-    the MCU's watchdog, which trips 100 ms after the last command of an armed MCU, latches
+    the MCU's watchdog, which trips WATCHDOG_S after the last command of an armed MCU, latches
     nothing. Before, the MCU sat armed until the port closed: commissioning's next chirp met a
     latched WATCHDOG."""
     bench = Bench(target=target)
@@ -176,7 +176,7 @@ def test_a_ctrl_c_as_the_run_sends_its_closing_disarm_still_disarms_the_mcu():
 def test_a_second_ctrl_c_while_the_run_stops_still_stops_the_motor():
     """A Ctrl-C mid-run at 5 V, then another at every motor command the stop sends: the run
     still ends in RunAborted with its log, the DISARM still reaches the MCU, and the motor
-    is off at once, not after the watchdog's 100 ms."""
+    is off at once, not after the watchdog's WATCHDOG_S."""
     bench, link = _watched_bench()
     periods = []
 
