@@ -40,9 +40,12 @@ import struct
 from collections import deque
 from dataclasses import dataclass
 
+from controller.encoder import rail_counts
+from controller.laws import dither as dither_volts
 from controller.lqr import design_gains
 from controller.modes import BRAKE, CODE, LQR, OFF
 from controller.params import Params
+from controller.rig import duty_per_volt
 
 #: The MCU's safety tick (s): Timer1 in CTC mode at 14.7456 MHz / 8 with TOP 1151 (main.c).
 #: The law runs at every tick. 1 kHz exactly is not a whole number of cycles of that crystal.
@@ -205,7 +208,7 @@ def design(params: Params, K=None, window: int | None = None) -> McuLaw:
     p = params
     W = p.mcu_velocity_window if window is None else window
     K = design_gains(p) if K is None else K
-    per_volt = p.pwm_levels / p.voltage_limit  # duty per V
+    per_volt = duty_per_volt(p.voltage_limit, p.pwm_levels)
     span = W * TICK_S  # s: the baseline of a difference
     turn = 2 * math.pi / p.theta_resolution
     if abs(turn - round(turn)) > 1e-6:
@@ -226,7 +229,7 @@ def design(params: Params, K=None, window: int | None = None) -> McuLaw:
     dither = []
     for n in range(MAX_TABLE):
         v = n * p.x_resolution / span
-        duty = round(p.dither_amplitude * math.exp(-p.dither_width * v * v) * per_volt)
+        duty = round(dither_volts(v, p.dither_amplitude, p.dither_width) * per_volt)
         dither.append(duty)
         if duty == 0 and n > 0:
             break
@@ -252,7 +255,7 @@ def design(params: Params, K=None, window: int | None = None) -> McuLaw:
         dither=tuple(dither),
         feedforward=p.compensation == "feedforward",
         cap=p.pwm_levels,  # the voltage limit is the supply: full duty
-        x_limit=math.floor(p.x_limit / p.x_resolution),
+        x_limit=rail_counts(p),  # the end stop's count, as the PC's encoder model has it
         brake_zone=round(p.brake_zone / p.x_resolution),
         stop_a=stop_a,
         stop_b=stop_b,

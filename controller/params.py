@@ -161,7 +161,13 @@ class Params:
         40.0,
         lo_open=True,
     )
-    pwm_levels: int = _p(255, "count", "assumption: 8-bit PWM duty, +/-255 steps", 1, 65535)
+    pwm_levels: int = _p(
+        255,
+        "count",
+        "assumption: 8-bit PWM: duty +/-255 of a 256-count period (controller.rig.pwm_period)",
+        1,
+        65535,
+    )
 
     # --- sensing and timing (paper section 3.2) ------------------------------------------
     x_resolution: float = _p(0.1091e-3, "m/count", "paper, section 3.2: motor encoder", **POSITIVE)

@@ -57,23 +57,42 @@ class Reading(NamedTuple):
 
 
 def quantise_volts(u: Any, voltage_limit: float, pwm_levels: int) -> tuple[Any, Any]:
-    """Clip ``u`` (V) to +/-voltage_limit and round to the PWM grid.
+    """Round ``u`` (V) to the PWM grid of a ``voltage_limit`` V supply, and clip it to the
+    largest duty.
 
     Returns the applied volts and the signed duty in [-pwm_levels, pwm_levels] (an int, or a
-    float array of whole numbers for an array ``u``). A NaN or infinite request raises
-    ValueError: it would otherwise become an arbitrary duty.
+    float array of whole numbers for an array ``u``). The largest duty applies
+    pwm_levels / (pwm_levels + 1) of the supply (``duty_volts``), so +/-voltage_limit gets
+    +/-pwm_levels. A NaN or infinite request raises ValueError: it would otherwise become an
+    arbitrary duty.
     """
     if not all_finite(u):
         raise ValueError(f"commanded voltage is {u!r}; a controller produced a non-finite value")
-    duty = rint(clip(u / voltage_limit, -1.0, 1.0) * pwm_levels)
+    duty = clip(rint(u * duty_per_volt(voltage_limit, pwm_levels)), -pwm_levels, pwm_levels)
     return duty_volts(duty, voltage_limit, pwm_levels), duty
 
 
+def pwm_period(pwm_levels: int) -> int:
+    """The drive's PWM period (timer counts) for a largest duty of ``pwm_levels``: the one
+    home of the PWM's full scale.
+
+    The firmware's Timer2 fast PWM counts 0..pwm_levels, and duty d sets OCR2 = d - 1, so the
+    bridge is on for d of the pwm_levels + 1 counts (hardware/firmware/main.c, ``drive``):
+    the largest duty is a step short of the supply.
+    """
+    return pwm_levels + 1
+
+
+def duty_per_volt(voltage_limit: float, pwm_levels: int) -> float:
+    """Duty steps per volt (1/V) from a supply of ``voltage_limit`` V (``pwm_period``)."""
+    return pwm_period(pwm_levels) / voltage_limit
+
+
 def duty_volts(duty: Any, voltage_limit: float, pwm_levels: int) -> Any:
-    """The motor voltage (V) a signed PWM duty (of ``pwm_levels`` a full period) applies from
-    a supply of ``voltage_limit`` V: the one conversion the PC, the emulator and the firmware's
-    simulation share."""
-    return duty * voltage_limit / pwm_levels
+    """The motor voltage (V) a signed PWM duty (at most ``pwm_levels``) applies from a supply
+    of ``voltage_limit`` V: d / ``pwm_period`` of it. The one conversion the PC, the twin,
+    both emulators and the MCU law's design share."""
+    return duty * voltage_limit / pwm_period(pwm_levels)  # exact: 24 V / 256 is binary
 
 
 def check_state(state: Sequence[float], params: Params) -> tuple[float, float, float, float]:

@@ -76,9 +76,14 @@ def test_a_clock_that_goes_back_gives_no_velocity_and_no_time_jump():
 
 
 def test_quantise_volts_clips_and_rounds_to_the_pwm_grid():
-    assert quantise_volts(30.0, 24.0, 255) == (24.0, 255)
-    assert quantise_volts(-30.0, 24.0, 255) == (-24.0, -255)
-    u, duty = quantise_volts(1.0, 24.0, 255)
-    assert duty == 11 and u == pytest.approx(11 * 24 / 255)
+    # The firmware's 8-bit fast PWM: duty d is on for d of 256 counts (main.c, OCR2 = d - 1),
+    # so a step is 24/256 V and the largest duty, 255, is 255/256 of the supply.
+    assert quantise_volts(30.0, 24.0, 255) == (24.0 * 255 / 256, 255)
+    assert quantise_volts(-30.0, 24.0, 255) == (-24.0 * 255 / 256, -255)
+    assert quantise_volts(24.0, 24.0, 255) == (23.90625, 255)
+    u, duty = quantise_volts(1.0, 24.0, 255)  # 1 V / 93.75 mV = 10.67 steps
+    assert duty == 11 and u == 11 * 24 / 256 == 1.03125
+    assert quantise_volts(0.046875, 24.0, 255)[1] == 0  # half a step rounds to even: 0
+    assert quantise_volts(0.047, 24.0, 255)[1] == 1
     with pytest.raises(ValueError, match="non-finite"):
         quantise_volts(math.nan, 24.0, 255)

@@ -146,7 +146,7 @@ def test_the_shield_stops_a_full_voltage_command_before_the_stop():
         log = run(rig, Shielded(FullVolts(), p, cap=24.0), 6.0, p)
     x = log.column("x")
     assert abs(x).max() < p.x_limit - 0.005, abs(x).max()
-    assert "brake" in set(log.column("mode")) and log.column("u").max() == 24.0
+    assert "brake" in set(log.column("mode")) and log.column("u").max() == 24.0 * 255 / 256
 
 
 def test_the_centring_law_is_its_closed_form():

@@ -68,7 +68,7 @@ def test_the_integer_law_is_the_pcs_law_within_a_duty_step():
         )
         assert mode == code
         if abs(duty) < law.cap:  # both saturate alike
-            errors.append(duty - volts * p.pwm_levels / p.voltage_limit)
+            errors.append(duty - volts * (p.pwm_levels + 1) / p.voltage_limit)  # d/256 of 24 V
     assert len(errors) > 1000 and np.max(np.abs(errors)) <= 1.0
     assert abs(np.mean(errors)) < 0.05 and 0.2 < np.mean(np.abs(errors)) < 0.6  # no bias
 
@@ -77,7 +77,7 @@ def test_the_design_is_python_controls_gains_in_duty_per_count():
     """Each gain is K (python-control, as the PC's supervisor has it) times the count's size,
     over the window for a velocity, in duty: to within its fixed-point step."""
     law, K = design(P), Supervisor(P).K
-    per_volt, span = P.pwm_levels / P.voltage_limit, law.window * TICK_S
+    per_volt, span = 256 / 24.0, law.window * TICK_S  # main.c: duty d is on d of 256 counts
     want = [
         K[0] * P.x_resolution,
         K[1] * P.x_resolution / span,

@@ -76,8 +76,10 @@ def test_pulses_alternate_in_sign_with_coasts_at_zero_volts():
 @pytest.mark.parametrize("peak, breaks", [(3.0, False), (5.0, True)])
 def test_the_ramp_breaks_the_cart_away_at_the_static_friction(peak, breaks):
     """`ramp` on a rig whose static friction is 1.12 + 1.0 N: the default 3 V peak
-    (1.875 N) never moves it; with ramp_peak = 5 V the cart breaks away at F_s / C1 = 3.39 V
-    (within 0.15 V: a PWM step, and the two counts it must move)."""
+    (1.875 N) never moves it; with ramp_peak = 5 V the cart first moves a count under the
+    first PWM step above F_s / C1 = 3.39 V (the ramp climbs about 1 V a second, so each step
+    of 93.75 mV holds for about 5 periods: the cart moves while that step acts)."""
+    from controller.rig import duty_volts
     from twin.scenarios import run_scenario
 
     p = Params().replace(cart_friction=1.12, stribeck_friction=1.0, ramp_peak=peak)
@@ -85,11 +87,14 @@ def test_the_ramp_breaks_the_cart_away_at_the_static_friction(peak, breaks):
     a = log.arrays()
     ramp = a["mode"] == "ramp"  # (a cart that breaks away runs into the rail braking)
     assert np.abs(a["u"][ramp]).max() == pytest.approx(peak, abs=0.1)
-    moved = np.flatnonzero(np.abs(a["x_counts"] - a["x_counts"][0]) >= 2)
+    moved = np.flatnonzero(np.abs(a["x_counts"] - a["x_counts"][0]) >= 1)
     assert bool(len(moved)) is breaks
     if breaks:
         static = (p.cart_friction + p.stribeck_friction) / p.motor_gain
-        assert a["u"][moved[0]] == pytest.approx(static, abs=0.15)
+        step = duty_volts(1, p.voltage_limit, p.pwm_levels)
+        acting = a["u"][moved[0] - 1]  # held since the sample before: the move's volts
+        assert static <= acting < static + step
+        assert a["u"][moved[0] - 2] == acting  # held a whole period and more
 
 
 def test_the_pulses_scenario_draws_its_pulses_between_pulse_low_and_pulse_high():

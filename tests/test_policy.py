@@ -83,7 +83,7 @@ def test_the_shield_stops_a_full_voltage_policy_before_an_end_stop():
     a = log.arrays()
     assert metrics["true_endstop_hits"] == 0 and metrics["true_max_abs_x"] < P.x_limit
     assert set(a["mode"]) == {POLICY, BRAKE}
-    assert max(a["u"]) == P.voltage_limit  # the policy ran at the cap until the brake
+    assert max(a["u"]) == P.voltage_limit * 255 / 256  # the largest duty, until the brake
     assert a["x"].max() > P.x_limit - P.brake_zone  # it did drive into the braking zone
 
 

@@ -39,8 +39,9 @@ def test_write_clips_quantises_and_holds_after_the_latency():
     p = Params(cart_friction=0.0)
     rig = SimRig(p, init=(0.0, 0.0, math.pi, 0.0))
     rig.connect()
-    assert rig.write(7.0) == round(7 / 24 * 255) * 24 / 255  # the 8-bit PWM grid
-    assert rig.write(100.0) == 24.0 and rig.write(-100.0) == -24.0
+    # The firmware's 8-bit PWM grid: steps of 24/256 V, the largest duty 255 of 256.
+    assert rig.write(7.0) == round(7 / 24 * 256) * 24 / 256 == 75 * 0.09375
+    assert rig.write(100.0) == 23.90625 and rig.write(-100.0) == -23.90625
 
 
 @pytest.mark.parametrize("latency", [0.0, 0.006, 0.02])

@@ -26,7 +26,6 @@ from pathlib import Path
 
 from controller import encoder
 from controller.params import Params
-from controller.rig import duty_volts
 from hardware import protocol as P
 from hardware.firmware import (
     HOLD,
@@ -51,8 +50,11 @@ CHUNK_S = 0.0005
 #: The firmware's safety tick (main.c: Timer1 compare B, every 625 us), s: the watchdog, the
 #: end of travel and the driver's fault lines are checked this often whatever the traffic.
 SAFETY_TICK_S = 0.000625
-#: Timer2's fast-PWM period, counts: duty d drives d/PWM_PERIOD of the supply (OCR2 = d - 1).
-PWM_PERIOD = 256
+#: The ATmega16's Timer2 is 8 bits: a fast-PWM period is 256 counts. The volts are read from
+#: the pins (the pulse's width in counts over this), not from the duty the PC asked for, so a
+#: firmware whose full scale parts from controller.rig.pwm_period shows it
+#: (tests/test_pwm_scale.py).
+TIMER2_COUNTS = 256
 #: The firmware's boot (the C start-up, its set-up and the law's identity), s: a rig's MCU has
 #: been up long before a PC opens the port, so bytes that come sooner wait for it here (the
 #: UART is off until the set-up enables it, and would lose them).
@@ -319,7 +321,7 @@ class AvrMcu(Mcu):
     def volts(self) -> float:
         """The motor voltage the PWM and direction pins give, V."""
         p = self.params
-        return duty_volts(self.lib.fwsim_motor(self.sim), p.voltage_limit, PWM_PERIOD)
+        return self.lib.fwsim_motor(self.sim) * p.voltage_limit / TIMER2_COUNTS
 
     # --- wiring --------------------------------------------------------------------------------
     def _reboot(self, now: float) -> None:

@@ -35,6 +35,13 @@
 
 #include "fw_core.h"
 
+/* Timer2 is 8 bits: its fast PWM period is 256 counts, so duty d drives d/256 of the supply
+ * (OCR2 = d - 1). The PC, the twin and the emulators convert with pwm_levels + 1
+ * (controller/rig.py pwm_period): this firmware is right only for pwm_levels = 255. */
+#if FW_PWM_LEVELS != 255
+#error "pwm_levels must be 255 for this firmware: Timer2's fast PWM period is 256 counts"
+#endif
+
 #ifndef F_CPU
 #define F_CPU 14745600UL
 #endif
