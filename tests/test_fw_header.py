@@ -1,6 +1,8 @@
-"""The firmware's numbers come from controller/params.py through the generated fw_params.h
-(hardware/fw_header.py): the header the build holds says what the parameters say, and a rig
-of another rail length gets an ELF whose travel limit, under simavr, is that rail's."""
+"""The firmware's numbers come from controller/params.py through the generated fw_params.h,
+and the protocol's from hardware/protocol.py through the generated fw_protocol.h
+(hardware/fw_header.py): the headers the build holds say what the Python says, the C types
+none of them again, and a rig of another rail length gets an ELF whose travel limit, under
+simavr, is that rail's."""
 
 from __future__ import annotations
 
@@ -8,17 +10,22 @@ import math
 import re
 from pathlib import Path
 
+from controller import mcu_law
 from controller.mcu_law import design
+from controller.modes import CODE
 from controller.params import Params
+from hardware import firmware
 from hardware import protocol as P
 from hardware.firmware import STORM_FRAMES, STORM_WINDOW_S, WATCHDOG_S
-from hardware.fw_header import header
+from hardware.fw_header import header, protocol_header
 from hardware.protocol import Fault, Status
-from tests.fw_targets import BUILD, AvrTarget, make
+from tests.fw_targets import BUILD, FIRMWARE, AvrTarget, make
 
 
 def _defines(text: str) -> dict[str, int]:
-    return {m[1]: int(m[2]) for m in re.finditer(r"^#define (FW_\w+) (\d+)(?:UL)?\b", text, re.M)}
+    """Each ``#define NAME number`` (decimal or hex, UL or not) of a header."""
+    found = re.finditer(r"^#define ([A-Z]\w*) (0x[0-9a-f]+|\d+)(?:UL)?\b", text, re.M)
+    return {m[1]: int(m[2], 0) for m in found}
 
 
 def _limit(params: Params) -> int:
@@ -43,11 +50,61 @@ def test_the_built_header_says_what_the_parameters_say():
         "FW_MCU_HOLD_TICKS": round(Params().mcu_hold_time / 625e-6),  # 3 s: 4800
         "FW_MCU_REST_TICKS": round(Params().mcu_rest_time / 625e-6),
         "FW_MCU_STILL_TICKS": 160,  # 0.1 s without a count
+        "FW_LAW_FLAT_LEN": len(design(Params()).flat()),
+        "FW_LAW_DIFF_LIMIT": mcu_law.DIFF_LIMIT,
+        "FW_LAW_X_CLAMP": mcu_law.X_CLAMP,
+        "FW_LAW_MAX_WINDOW": mcu_law.MAX_WINDOW,
+        "FW_LAW_MAX_TABLE": mcu_law.MAX_TABLE,
+        "FW_MODE_LQR": CODE["lqr"],
+        "FW_MODE_BRAKE": CODE["brake"],
+        "FW_MODE_OFF": CODE["off"],
+        "PHASE_LINKED": firmware.LINKED,
+        "PHASE_HOLD": firmware.HOLD,
+        "PHASE_REST": firmware.REST,
     }
     assert built["FW_MCU_HOLD_TICKS"] == 4800
     other = Params().replace(rail_length=0.6, pwm_levels=200)
     assert _defines(header(other))["FW_X_LIMIT_COUNTS"] == _limit(other) == 2770
     assert _defines(header(other))["FW_PWM_LEVELS"] == 200
+
+
+def _protocol() -> dict[str, int]:
+    """What fw_protocol.h must define, read from hardware/protocol.py here."""
+    want = {
+        "FW_VERSION_BYTE": P.VERSION,
+        "FW_PROTOCOL_MAJOR": P.VERSION,
+        "FW_PROTOCOL_MINOR": P.MINOR,
+        "FW_MAX_DECODED": P.MAX_FRAME,
+        "FW_MAX_ENCODED": P.MAX_ENCODED,
+        "FW_MAX_REPLY": P.MAX_ENCODED + 1,  # with the 0x00
+    }
+    for codes, prefix in ((P.MsgType, "MSG_"), (Status, "ST_"), (Fault, "F_"), (P.Loop, "LOOP_")):
+        want |= {prefix + code.name: int(code) for code in codes}
+    return want | {f"MSG_{t.name}_LEN": P.PAYLOAD[t].size for t in P.MsgType}
+
+
+def test_the_built_protocol_header_says_what_protocol_py_says():
+    make(["host"])
+    built = _defines((Path(BUILD) / "fw_protocol.h").read_text())
+    assert built == _defines(protocol_header()) == _protocol()
+    assert built["MSG_ACK"] == 0x82 and built["F_DRIVER"] == 0x08 and built["MSG_ACK_LEN"] == 4
+
+
+def test_the_c_types_none_of_the_generated_numbers_again():
+    """No source of the firmware defines a name the headers generate (as a #define or an enum
+    member), nor a payload's length or size of its own: one home, in Python."""
+    generated = set(_defines(header(Params()))) | set(_defines(protocol_header()))
+    sources = [*Path(FIRMWARE).glob("*.[ch]"), *Path(FIRMWARE).glob("sim/*.[ch]")]
+    assert len(sources) >= 6
+    for source in sources:
+        text = source.read_text()
+        for name in generated:
+            assert not re.search(rf"#define {name}\b|\b{name}\s*=[^=]", text), (source, name)
+    core = (Path(FIRMWARE) / "fw_core.c").read_text()
+    lengths = core[core.index("payload_length(uint8_t type)") :]
+    lengths = lengths[: lengths.index("\n}\n")]
+    assert re.findall(r"return (-?\d+);", lengths) == ["-1"], "a payload length typed in C"
+    assert not re.search(r"uint8_t p\[\d+\]", core), "a payload's size typed in C"
 
 
 def _end_of_travel_at(mcu: AvrTarget, counts: int) -> bool:

@@ -2,10 +2,12 @@
 # prints avr-size; `make host` builds the same protocol core for this PC (build/libfwcore.so,
 # used by the tests); `make sim` builds the simavr harness (build/libfwsim.so) and the balance
 # law alone for the ATmega16 (build/law_test.elf, its bit-exact test under simavr).
-# The rig's numbers (travel limit, PWM levels, watchdog) and the MCU law's tables come from
-# controller/params.py through build/fw_params.h, which hardware/fw_header.py writes (Python
-# with the project's dependencies: numpy and python-control design the law; the project need
-# not be installed). `make PARAMS=rigs/lab.toml` builds for a rig of other parameters.
+# The rig's numbers (travel limit, PWM levels, watchdog) and the MCU law's tables, limits and
+# mode codes come from controller/ through build/fw_params.h, and the protocol's (version, frame
+# sizes, message types, status and fault bits) from hardware/protocol.py through
+# build/fw_protocol.h; hardware/fw_header.py writes both (Python with the project's
+# dependencies: numpy and python-control design the law; the project need not be installed).
+# `make PARAMS=rigs/lab.toml` builds for a rig of other parameters.
 MCU     ?= atmega16
 F_CPU   ?= 14745600UL
 BUILD   ?= build
@@ -18,6 +20,8 @@ PYTHON  ?= python3
 PARAMS  ?=
 ROOT    := $(abspath ../..)
 HEADER   = $(BUILD)/fw_params.h
+PROTOCOL = $(BUILD)/fw_protocol.h
+HEADERS  = $(HEADER) $(PROTOCOL)
 
 .PHONY: all host sim law size clean FORCE
 all: $(BUILD)/rig.elf $(BUILD)/rig.hex size
@@ -25,12 +29,15 @@ all: $(BUILD)/rig.elf $(BUILD)/rig.hex size
 $(BUILD):
 	mkdir -p $(BUILD)
 
-# Always asked for; rewritten (and so a rebuild) only when its text changes.
+# Both headers by one run, always asked for; each is rewritten (and so a rebuild) only when
+# its text changes.
 $(HEADER): FORCE | $(BUILD)
 	cd $(ROOT) && PYTHONPATH=$(ROOT) $(PYTHON) -m hardware.fw_header $(abspath $@) \
-	    $(if $(PARAMS),--params $(abspath $(PARAMS)))
+	    --protocol $(abspath $(PROTOCOL)) $(if $(PARAMS),--params $(abspath $(PARAMS)))
 
-$(BUILD)/rig.elf: main.c fw_core.c fw_core.h fw_law.c fw_law.h $(HEADER) | $(BUILD)
+$(PROTOCOL): $(HEADER) ;
+
+$(BUILD)/rig.elf: main.c fw_core.c fw_core.h fw_law.c fw_law.h $(HEADERS) | $(BUILD)
 	$(AVRCC) $(AVRFLAGS) -I$(BUILD) -Wl,-u,fw_state_layout -o $@ main.c fw_core.c fw_law.c
 
 $(BUILD)/rig.hex: $(BUILD)/rig.elf
@@ -41,7 +48,7 @@ size: $(BUILD)/rig.elf
 
 host: $(BUILD)/libfwcore.so
 
-$(BUILD)/libfwcore.so: fw_core.c fw_core.h fw_law.c fw_law.h $(HEADER) | $(BUILD)
+$(BUILD)/libfwcore.so: fw_core.c fw_core.h fw_law.c fw_law.h $(HEADERS) | $(BUILD)
 	$(CC) $(HOSTFLAGS) -I$(BUILD) -o $@ fw_core.c fw_law.c
 
 sim: $(BUILD)/libfwsim.so $(BUILD)/law_test.elf
@@ -49,8 +56,8 @@ sim: $(BUILD)/libfwsim.so $(BUILD)/law_test.elf
 # The balance law alone on the ATmega16, for its bit-exact test under simavr.
 law: $(BUILD)/law_test.elf
 
-$(BUILD)/law_test.elf: sim/law_test.c fw_law.c fw_law.h | $(BUILD)
-	$(AVRCC) $(AVRFLAGS) -I. -o $@ sim/law_test.c fw_law.c
+$(BUILD)/law_test.elf: sim/law_test.c fw_law.c fw_law.h $(HEADER) | $(BUILD)
+	$(AVRCC) $(AVRFLAGS) -I. -I$(BUILD) -o $@ sim/law_test.c fw_law.c
 
 $(BUILD)/libfwsim.so: sim/fwsim.c | $(BUILD)
 	$(CC) $(HOSTFLAGS) $(shell pkg-config --cflags simavr 2>/dev/null || echo -I/usr/include/simavr) \

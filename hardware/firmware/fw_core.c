@@ -209,8 +209,9 @@ static uint8_t frame(uint8_t type, uint8_t seq, const uint8_t *payload, uint8_t 
 
 static uint8_t ack(fw_state *s, uint8_t seq, uint8_t *out)
 {
-    uint8_t p[4] = {fw_status(s), s->faults, (uint8_t)s->duty, (uint8_t)(s->duty >> 8)};
-    return frame(MSG_ACK, seq, p, 4, out);
+    uint8_t p[MSG_ACK_LEN] = {fw_status(s), s->faults, (uint8_t)s->duty,
+                              (uint8_t)(s->duty >> 8)};
+    return frame(MSG_ACK, seq, p, MSG_ACK_LEN, out);
 }
 
 static void arm(fw_state *s, uint32_t now_us)
@@ -256,28 +257,33 @@ static void select_loop(fw_state *s, uint8_t loop, uint16_t ident, uint32_t now_
     s->last_command_us = now_us;
 }
 
-/* The payload length (bytes) of each message type, as PROTOCOL.md gives it; -1 for a byte
-   that names no message. */
+/* The payload length (bytes) of each message type, as PROTOCOL.md gives it (fw_protocol.h,
+   from hardware/protocol.py's PAYLOAD); -1 for a byte that names no message. */
 static int8_t payload_length(uint8_t type)
 {
     switch (type) {
     case MSG_STATE_REQUEST:
+        return MSG_STATE_REQUEST_LEN;
     case MSG_ARM:
+        return MSG_ARM_LEN;
     case MSG_DISARM:
+        return MSG_DISARM_LEN;
     case MSG_VERSION_REQUEST:
+        return MSG_VERSION_REQUEST_LEN;
     case MSG_LOOP_REPORT_REQUEST:
-        return 0;
+        return MSG_LOOP_REPORT_REQUEST_LEN;
     case MSG_MOTOR_COMMAND:
-        return 2;                 /* int16 duty */
+        return MSG_MOTOR_COMMAND_LEN;         /* int16 duty */
     case MSG_LOOP_SELECT:
-        return 3;                 /* uint8 loop, uint16 law identity */
+        return MSG_LOOP_SELECT_LEN;           /* uint8 loop, uint16 law identity */
     case MSG_STATE_REPLY:
-        return 14;
+        return MSG_STATE_REPLY_LEN;
     case MSG_ACK:
+        return MSG_ACK_LEN;
     case MSG_VERSION_REPLY:
-        return 4;
+        return MSG_VERSION_REPLY_LEN;
     case MSG_LOOP_REPORT:
-        return 12;
+        return MSG_LOOP_REPORT_LEN;
     default:
         return -1;
     }
@@ -287,19 +293,19 @@ static uint8_t state_reply(fw_state *s, uint8_t seq, uint8_t *out)
 {
     int32_t x, theta;
     uint32_t t;
-    uint8_t p[14];
+    uint8_t p[MSG_STATE_REPLY_LEN];
     s->sample(&x, &theta, &t);
     put_u32(p, (uint32_t)x);
     put_u32(p + 4, (uint32_t)theta);
     put_u32(p + 8, t);
     p[12] = fw_status(s);
     p[13] = s->faults;
-    return frame(MSG_STATE_REPLY, seq, p, 14, out);
+    return frame(MSG_STATE_REPLY, seq, p, MSG_STATE_REPLY_LEN, out);
 }
 
 static uint8_t loop_report(fw_state *s, uint8_t seq, uint8_t *out)
 {
-    uint8_t p[12];
+    uint8_t p[MSG_LOOP_REPORT_LEN];
     p[0] = (uint8_t)s->rep_ticks; p[1] = (uint8_t)(s->rep_ticks >> 8);
     p[2] = (uint8_t)s->rep_low; p[3] = (uint8_t)((uint16_t)s->rep_low >> 8);
     p[4] = (uint8_t)s->rep_high; p[5] = (uint8_t)((uint16_t)s->rep_high >> 8);
@@ -308,7 +314,7 @@ static uint8_t loop_report(fw_state *s, uint8_t seq, uint8_t *out)
     s->rep_ticks = s->rep_law = 0;
     s->rep_low = s->rep_high = 0;
     s->rep_sum = 0;
-    return frame(MSG_LOOP_REPORT, seq, p, 12, out);
+    return frame(MSG_LOOP_REPORT, seq, p, MSG_LOOP_REPORT_LEN, out);
 }
 
 static uint8_t motor_command(fw_state *s, const uint8_t *body, uint8_t seq, uint32_t now_us,
@@ -359,9 +365,10 @@ static uint8_t handle(fw_state *s, const uint8_t *body, uint8_t n, uint32_t now_
     case MSG_LOOP_REPORT_REQUEST:
         return loop_report(s, seq, out);
     case MSG_VERSION_REQUEST: {
-        uint8_t p[4] = {FW_PROTOCOL_MAJOR, FW_PROTOCOL_MINOR, (uint8_t)s->pwm_levels,
-                        (uint8_t)(s->pwm_levels >> 8)};
-        return frame(MSG_VERSION_REPLY, seq, p, 4, out);
+        uint8_t p[MSG_VERSION_REPLY_LEN] = {FW_PROTOCOL_MAJOR, FW_PROTOCOL_MINOR,
+                                            (uint8_t)s->pwm_levels,
+                                            (uint8_t)(s->pwm_levels >> 8)};
+        return frame(MSG_VERSION_REPLY, seq, p, MSG_VERSION_REPLY_LEN, out);
     }
     case MSG_ARM:
         arm(s, now_us);

@@ -7,26 +7,14 @@
 
 #include <stdint.h>
 
-#include "fw_params.h"  /* generated from controller/params.py: FW_X_LIMIT_COUNTS, ... */
+/* Generated (hardware/fw_header.py, make does it), so that no number is typed twice:
+ * fw_params.h from controller/params.py and hardware/firmware.py (FW_X_LIMIT_COUNTS, the
+ * watchdog, the storm, the phases PHASE_* of the MCU's loop, the law's tables), fw_protocol.h
+ * from hardware/protocol.py (FW_VERSION_BYTE, FW_MAX_*, MSG_* with their MSG_*_LEN, ST_*,
+ * F_*, LOOP_*). */
+#include "fw_params.h"
+#include "fw_protocol.h"
 #include "fw_law.h"
-
-#define FW_VERSION_BYTE 1      /* the frame's version byte (v1 framing) */
-#define FW_PROTOCOL_MAJOR 1    /* v1.2, reported by VERSION_REPLY */
-#define FW_PROTOCOL_MINOR 2
-#define FW_MAX_DECODED 19      /* version + type + seq + 14 payload + CRC */
-#define FW_MAX_ENCODED 20      /* COBS adds one byte; the 0x00 delimiter is not counted */
-#define FW_MAX_REPLY 21        /* encoded reply with its delimiter */
-
-
-enum { MSG_STATE_REQUEST = 0x01, MSG_MOTOR_COMMAND = 0x02, MSG_ARM = 0x03, MSG_DISARM = 0x04,
-       MSG_VERSION_REQUEST = 0x05, MSG_LOOP_SELECT = 0x06, MSG_LOOP_REPORT_REQUEST = 0x07,
-       MSG_STATE_REPLY = 0x81, MSG_ACK = 0x82, MSG_VERSION_REPLY = 0x83, MSG_LOOP_REPORT = 0x84 };
-enum { ST_ARMED = 0x01, ST_MOTOR_ON = 0x02, ST_FAULT = 0x04, ST_BOOTED = 0x08,
-       ST_MCU_LOOP = 0x10, ST_PC_LOST = 0x20, ST_RESTING = 0x40 };
-/* Who closes the loop, and the phases of the MCU's loop (hardware/firmware.py: the same). */
-enum { LOOP_PC = 0, LOOP_MCU = 1 };
-enum { PHASE_LINKED = 0, PHASE_HOLD = 1, PHASE_REST = 2 };
-enum { F_WATCHDOG = 0x01, F_END_OF_TRAVEL = 0x02, F_FRAMING_STORM = 0x04, F_DRIVER = 0x08 };
 
 /* The encoders and the clock, read by the platform at the moment of a request. */
 typedef void (*fw_sample_fn)(int32_t *x, int32_t *theta, uint32_t *t_us);

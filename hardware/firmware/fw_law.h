@@ -7,12 +7,12 @@
 
 #include <stdint.h>
 
-#define FW_LAW_DIFF_LIMIT 2047   /* a difference over the window is clamped to this */
-#define FW_LAW_X_CLAMP 8191      /* |x| is clamped to this before the products */
-#define FW_LAW_MAX_WINDOW 64
-
-/* The mode codes of controller/modes.py. */
-enum { FW_MODE_LQR = 0, FW_MODE_BRAKE = 2, FW_MODE_OFF = 3 };
+/* Generated from controller/mcu_law.py and controller/modes.py (hardware/fw_header.py):
+ * FW_LAW_DIFF_LIMIT (a difference over the window is clamped to this), FW_LAW_X_CLAMP (|x| is
+ * clamped to this before the products), FW_LAW_MAX_WINDOW (the longest ring), FW_LAW_MAX_TABLE
+ * (the longest dither table), FW_LAW_FLAT_LEN (fw_law_configure's flat entries) and the mode
+ * codes FW_MODE_LQR, FW_MODE_BRAKE, FW_MODE_OFF. */
+#include "fw_params.h"
 
 typedef struct {
     int32_t kx, kv, kt, kw;      /* duty * 2^shift per count of x, dx, th, dc */

@@ -9,8 +9,8 @@
 
 #define LAW_BATCH 16
 
-volatile int32_t law_flat[18];
-volatile uint8_t law_dither[255];
+volatile int32_t law_flat[FW_LAW_FLAT_LEN];
+volatile uint8_t law_dither[FW_LAW_MAX_TABLE];
 volatile int32_t law_x[LAW_BATCH], law_c[LAW_BATCH];
 volatile int16_t law_duty[LAW_BATCH];
 volatile uint8_t law_mode[LAW_BATCH];
