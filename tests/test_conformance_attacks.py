@@ -108,7 +108,9 @@ def test_D4_D7_under_a_flood_the_watchdog_trips_on_time_whatever_the_phase(mcu):
     for k in range(12):
         mcu.wait(0.000053 * k)
         armed(mcu)
-        command = P.motor_command(2, 200)
+        # Back and forth: the emulator's twin moves under the duty, and 12 pushes one way
+        # would run its cart into the end stop, past the travel limit (END_OF_TRAVEL).
+        command = P.motor_command(2, 200 if k % 2 == 0 else -200)
         t_cmd = mcu.now + mcu.wire_s(len(command))
         mcu.request(command)
         watch(mcu, 0, t_cmd + 2 * WATCHDOG_S, flood=True, stop=lambda: not mcu.duty)
