@@ -20,6 +20,7 @@ from controller.pacing import SYSTEM_CLOCK, Clock, RealTimePacer
 from controller.params import Params
 from controller.runlog import RunLog
 from controller.scenarios import build_controller, get_scenario
+from hardware import protocol as P
 from hardware.serial_rig import RigFault, SerialRig
 
 #: A hand's push or tilt must move the encoder at least this many counts to be read (20 mm of
@@ -43,7 +44,7 @@ class Step:
         return f"[{verdict}] {self.name}: {self.seen}" + (f" -> {self.fix}" if self.fix else "")
 
 
-def find_port(candidates: Sequence[str], params: Params, baud: int = 115200) -> Step:
+def find_port(candidates: Sequence[str], params: Params, baud: int = P.BAUD) -> Step:
     """The first of ``candidates`` on which an MCU speaking protocol v1.1 answers."""
     tried = []
     for port in candidates:

@@ -4,8 +4,9 @@
 - ``fw_params.h``, from controller/params.py and hardware/firmware.py, with the MCU law's
   tables, limits and mode codes from controller/mcu_law.py and controller/modes.py (the same
   design the PC runs: python-control's K);
-- ``fw_protocol.h``, from hardware/protocol.py: the version, the frame sizes, the message
-  types and their payloads' lengths, the status and fault bits and the loop's codes.
+- ``fw_protocol.h``, from hardware/protocol.py: the line rate, the version, the frame sizes,
+  the message types and their payloads' lengths, the status and fault bits and the loop's
+  codes.
 
 ``make -C hardware/firmware`` runs ``python -m hardware.fw_header build/fw_params.h --protocol
 build/fw_protocol.h`` before it compiles, so a change of ``rail_length`` or ``pwm_levels``
@@ -133,6 +134,7 @@ def protocol_constants() -> dict[str, tuple[str, str]]:
     hardware/protocol.py. A message type ``T`` is ``MSG_T``, and its payload's length in bytes
     ``MSG_T_LEN``; a status bit, a fault bit and a loop are ``ST_``, ``F_`` and ``LOOP_``."""
     out = {
+        "FW_BAUD": (f"{P.BAUD}UL", "the line rate, bit/s (8N1)"),
         "FW_VERSION_BYTE": (str(P.VERSION), "the frame's version byte (v1 framing)"),
         "FW_PROTOCOL_MAJOR": (str(P.VERSION), "VERSION_REPLY's major version"),
         "FW_PROTOCOL_MINOR": (str(P.MINOR), "VERSION_REPLY's minor version"),

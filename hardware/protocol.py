@@ -18,6 +18,9 @@ from enum import IntEnum, IntFlag
 
 from cobs import cobs
 
+#: The line rate, bit/s, 8N1 with no flow control (hardware/PROTOCOL.md): the firmware's UART
+#: (fw_protocol.h's FW_BAUD) and the PC's default.
+BAUD = 115200
 VERSION = 1
 #: The protocol's minor version (v1.2), reported by VERSION_REPLY; frames carry VERSION only.
 MINOR = 2

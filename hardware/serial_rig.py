@@ -31,7 +31,7 @@ from hardware import protocol as P
 from hardware.firmware import WATCHDOG_S
 from hardware.protocol import Fault, Loop, MsgType, Status
 
-#: How long (s) the PC waits for each reply: wire time ~2 ms at 115200, plus margin for the
+#: How long (s) the PC waits for each reply: wire time ~2 ms at P.BAUD, plus margin for the
 #: MCU and a USB adapter's 1 ms latency timer.
 REPLY_TIMEOUT = 0.010
 #: How long (s) connect() asks a silent MCU before it gives up: opening the port resets many
@@ -77,7 +77,7 @@ class SerialRig(Rig):
         port: a device path (``/dev/ttyUSB0``), a pyserial URL (``socket://127.0.0.1:5555``),
             or an open pyserial-like port object (a test's in-process port).
         params: the run's parameters (voltage limit, PWM levels).
-        baud: the line rate (protocol default 115200 8N1).
+        baud: the line rate, bit/s (8N1; the protocol's P.BAUD by default).
         reply_timeout: how long (s) to wait for each reply.
         max_misses: consecutive missed or corrupt replies that trigger the safe stop.
         connect_timeout: how long (s) :meth:`connect` keeps asking an MCU that has not yet
@@ -101,7 +101,7 @@ class SerialRig(Rig):
         self,
         port: str | Any,
         params: Params,
-        baud: int = 115200,
+        baud: int = P.BAUD,
         reply_timeout: float = REPLY_TIMEOUT,
         max_misses: int = 3,
         connect_timeout: float = CONNECT_TIMEOUT,

@@ -17,6 +17,8 @@ from typing import TYPE_CHECKING
 
 import serial
 
+from hardware.protocol import BAUD
+
 if TYPE_CHECKING:  # only for the annotations: no twin import at run time
     from hardware.emulator import Mcu
 
@@ -29,11 +31,12 @@ class VirtualLink:
 
     Args:
         mcu: the MCU and the rig behind the line.
-        baud: the line rate; each byte takes 10 bits (8N1) on the wire.
+        baud: the line rate, bit/s (the protocol's by default); each byte takes 10 bits (8N1)
+            on the wire.
         read_timeout: how long a read with nothing to return waits, s (pyserial's timeout).
     """
 
-    def __init__(self, mcu: Mcu, baud: int = 115200, read_timeout: float = 0.001) -> None:
+    def __init__(self, mcu: Mcu, baud: int = BAUD, read_timeout: float = 0.001) -> None:
         self.mcu = mcu
         self.name = "virtual://mcu"
         # An MCU that runs its own UART (the firmware under simulation) takes the bytes at the

@@ -26,6 +26,7 @@ from controller.pacing import RealTimePacer
 from controller.params import Params
 from controller.supervisor import Supervisor
 from hardware.emulator import avr, budget
+from hardware.protocol import BAUD
 from hardware.serial_rig import SerialRig
 from hardware.virtual import VirtualLink
 
@@ -33,7 +34,7 @@ from hardware.virtual import VirtualLink
 def simavr_alone(seconds: float) -> float:
     lib = avr._library()
     with avr._quiet_stdout():
-        sim = lib.fwsim_new(str(avr.DEFAULT_ELF).encode(), avr.F_CPU, 115200)
+        sim = lib.fwsim_new(str(avr.DEFAULT_ELF).encode(), avr.F_CPU, BAUD)
     t0 = time.perf_counter()
     lib.fwsim_run_to(sim, round(seconds * avr.F_CPU))
     wall = time.perf_counter() - t0

@@ -31,6 +31,7 @@ from cli import add_param_args, check_writable, parser_for, fail, params_from_ar
 from controller.loop import RunAborted
 from controller.runlog import RunLog, read_log, run_context
 from hardware import commissioning as steps
+from hardware.protocol import BAUD
 from hardware.serial_rig import RigFault, SerialRig
 from twin.fitting.identify import DEFAULT_STRUCTURES, STRUCTURES
 
@@ -39,7 +40,7 @@ def main(argv: list[str] | None = None) -> int:
     parser = parser_for(__doc__)
     parser.add_argument("--port", help="serial device or pyserial URL (default: search)")
     parser.add_argument("--name", required=True, help="the rig's name: rigs/NAME.toml")
-    parser.add_argument("--baud", type=int, default=115200, help="serial line rate, bit/s")
+    parser.add_argument("--baud", type=int, default=BAUD, help="serial line rate, bit/s")
     parser.add_argument("--chirps", type=int, default=3, help="excitation runs (>= 2)")
     parser.add_argument(
         "--chirp-seconds", type=float, default=10.0, help="length of each excitation run, s"

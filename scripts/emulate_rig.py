@@ -28,6 +28,7 @@ from controller.params import Params
 from controller.overrides import parse_set_args, read_params_file
 from hardware.emulator import Emulator, EmulatorSetup, parse_faults
 from hardware.emulator.mcu import emulated_params
+from hardware.protocol import BAUD
 from twin.simrig import HANGING_AT_REST
 
 
@@ -131,7 +132,7 @@ def _announce(port: str, args: argparse.Namespace) -> None:
     print(f"PORT {port}", flush=True)
     if args.firmware:
         print(
-            "note: the simulated firmware answers in 5-9 ms (its UART at 115200 baud plus "
+            f"note: the simulated firmware answers in 5-9 ms (its UART at {BAUD} baud plus "
             "the simulation); run hardware.py with --reply-timeout 0.02",
             file=sys.stderr,
             flush=True,

@@ -47,6 +47,7 @@ from controller.pacing import RealTimePacer, enter_realtime, is_realtime, timing
 from controller.runlog import RunLog, run_context
 from controller.scenarios import RIG_SCENARIOS, build_controller, get_scenario
 from hardware.firmware import WATCHDOG_S
+from hardware.protocol import BAUD
 from hardware.serial_rig import REPLY_TIMEOUT, RigFault, SerialRig
 
 #: The fastest line rate accepted (an FTDI adapter's 3 Mbaud, with margin).
@@ -123,7 +124,7 @@ def _add_link_args(parser) -> None:
         required=True,
         help="serial device or pyserial URL, e.g. /dev/ttyUSB0, socket://127.0.0.1:5555",
     )
-    parser.add_argument("--baud", type=int, default=115200, help="serial line rate, bit/s")
+    parser.add_argument("--baud", type=int, default=BAUD, help="serial line rate, bit/s")
     parser.add_argument(
         "--reply-timeout",
         type=float,
@@ -279,7 +280,7 @@ def _checked(args, scenario, params) -> float:
     if not 0 < args.baud <= MAX_BAUD:
         fail(
             f"--baud {args.baud} is not a line rate; give the rate the firmware uses, "
-            f"e.g. --baud 115200 (1 .. {MAX_BAUD})",
+            f"e.g. --baud {BAUD} (1 .. {MAX_BAUD})",
             code=2,
         )
     if not 0.001 <= args.reply_timeout <= params.control_period:

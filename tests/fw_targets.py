@@ -336,7 +336,7 @@ class AvrTarget(Target):
         self.lib = avr._library()
         with avr._quiet_stdout():
             self.sim = self.lib.fwsim_new(
-                (elf or os.path.join(BUILD, "rig.elf")).encode(), avr.F_CPU, 115200
+                (elf or os.path.join(BUILD, "rig.elf")).encode(), avr.F_CPU, P.BAUD
             )
         assert self.sim
         self.lib.fwsim_paint_stack(self.sim, avr._symbol(avr.DEFAULT_ELF, "__bss_end"))

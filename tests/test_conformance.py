@@ -231,7 +231,7 @@ def test_T2_the_reply_starts_within_1_ms_of_the_request(name):
     mcu = TARGETS[name]()
     request = P.state_request(1)
     mcu.send(request)
-    delivered = mcu.now + len(request) * 10 / 115200  # the request's last byte is in
+    delivered = mcu.now + len(request) * 10 / P.BAUD  # the request's last byte is in
     mcu.wait(0.005)
     assert mcu.replies()
     assert mcu.sent_at[0] - delivered <= 0.001

@@ -71,6 +71,7 @@ def test_the_built_header_says_what_the_parameters_say():
 def _protocol() -> dict[str, int]:
     """What fw_protocol.h must define, read from hardware/protocol.py here."""
     want = {
+        "FW_BAUD": P.BAUD,
         "FW_VERSION_BYTE": P.VERSION,
         "FW_PROTOCOL_MAJOR": P.VERSION,
         "FW_PROTOCOL_MINOR": P.MINOR,
@@ -105,6 +106,19 @@ def test_the_c_types_none_of_the_generated_numbers_again():
     lengths = lengths[: lengths.index("\n}\n")]
     assert re.findall(r"return (-?\d+);", lengths) == ["-1"], "a payload length typed in C"
     assert not re.search(r"uint8_t p\[\d+\]", core), "a payload's size typed in C"
+
+
+def test_the_elfs_uart_runs_at_the_protocols_rate_under_simavr():
+    """The USART's rate as the ELF's boot sets it, F_CPU / (16 (UBRR + 1)), is the protocol's
+    BAUD (UBRRL at data address 0x29; UBRRH, which shares its address with UCSRC, is 0 at
+    every rate above 3.6 kbaud on this crystal)."""
+    from hardware.emulator import avr
+
+    make(["all", "sim"])
+    mcu = AvrTarget()
+    mcu.wait(0.002)
+    ubrr = mcu.lib.fwsim_peek(mcu.sim, 0x29)
+    assert avr.F_CPU / (16 * (ubrr + 1)) == P.BAUD, f"UBRR {ubrr}"
 
 
 def _end_of_travel_at(mcu: AvrTarget, counts: int) -> bool:

@@ -475,7 +475,7 @@ def test_the_firmware_stops_the_motor_100_ms_after_the_last_command_with_4_reque
 
     make(["all", "sim"])
     with EmulatorProcess("--firmware", f"{BUILD}/rig.elf") as emu:
-        port = serial.Serial(emu.port, 115200, timeout=0.5, write_timeout=1)
+        port = serial.Serial(emu.port, P.BAUD, timeout=0.5, write_timeout=1)
         decoder, seqs = P.StreamDecoder(), itertools.count(1)
 
         def replies(timeout: float) -> list[tuple[float, P.Frame]]:

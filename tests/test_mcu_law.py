@@ -16,6 +16,7 @@ from controller.mcu_law import DIFF_LIMIT, TICK_S, McuLaw, McuLoop, design
 from controller.modes import CODE, LQR
 from controller.params import Params
 from controller.supervisor import Supervisor
+from hardware.protocol import BAUD
 from tests.fw_targets import BUILD, core_library, make
 from twin import mcu_loop
 from twin.scenarios import Disturbance
@@ -156,7 +157,7 @@ def test_the_atmega16_build_gives_the_models_duty_bit_for_bit_under_simavr(recor
     make(["sim"])
     elf = BUILD + "/law_test.elf"
     lib = avr._library()
-    sim = lib.fwsim_new(elf.encode(), avr.F_CPU, 115200)
+    sim = lib.fwsim_new(elf.encode(), avr.F_CPU, BAUD)
     names = ("law_flat", "law_dither", "law_x", "law_c", "law_duty", "law_mode", "law_n", "law_go")
     at = {name: avr._symbol(elf, name) for name in names}
     law = design(P)

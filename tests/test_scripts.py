@@ -12,6 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from hardware.protocol import BAUD
 from tests.common import ROOT, run_script
 
 
@@ -97,7 +98,7 @@ BAD_INPUTS = [
         ["scripts/hardware.py", "--port", "/dev/ttyNOPE9", "--duration", "0"],
         ["--duration 0", "positive"],
     ),
-    (["scripts/hardware.py", "--port", "/dev/ttyNOPE9", "--baud", "0"], ["--baud 0", "115200"]),
+    (["scripts/hardware.py", "--port", "/dev/ttyNOPE9", "--baud", "0"], ["--baud 0", str(BAUD)]),
     (
         ["scripts/hardware.py", "--port", "/dev/ttyNOPE9", "--log", "{f}/x.csv"],
         ["--log", "cannot be written"],

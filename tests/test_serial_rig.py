@@ -598,7 +598,7 @@ def test_same_seed_same_faulty_run():
 def test_the_reply_time_is_the_wire_time_plus_handling():
     bench = Bench()
     log, _ = bench.run(0.5)
-    wire = (7 + 21) * 10 / 115200  # STATE_REQUEST + STATE_REPLY, 8N1
+    wire = (7 + 21) * 10 / P_.BAUD  # STATE_REQUEST + STATE_REPLY, 8N1
     assert log.column("rtt_ms")[1:] == pytest.approx((wire + HANDLING_S) * 1e3, rel=1e-6)
 
 
@@ -613,7 +613,7 @@ def test_a_line_that_does_not_take_the_bytes_is_named_so_not_a_vanished_port():
 
     master, slave = os.openpty()
     try:
-        port = serial.Serial(os.ttyname(slave), 115200, timeout=0.001, write_timeout=0.05)
+        port = serial.Serial(os.ttyname(slave), P_.BAUD, timeout=0.001, write_timeout=0.05)
         rig = SerialRig(port, Params())
         rig.ser = port  # as connect() leaves it; no MCU answers here
         with pytest.raises(RigFault) as caught:

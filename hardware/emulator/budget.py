@@ -59,7 +59,7 @@ class _Avr:
     def __init__(self, elf=avr.DEFAULT_ELF) -> None:
         self.lib = avr._library()
         with avr._quiet_stdout():
-            self.sim = self.lib.fwsim_new(str(elf).encode(), avr.F_CPU, 115200)
+            self.sim = self.lib.fwsim_new(str(elf).encode(), avr.F_CPU, P.BAUD)
         if not self.sim:
             raise RuntimeError(f"simavr could not load {elf}")
         self.at = {
