@@ -133,8 +133,7 @@ def test_D3_the_first_arm_clears_booted(mcu):
 
 
 def test_D4_watchdog_fires_its_time_after_the_last_command(mcu):
-    """WATCHDOG_S (100 ms) after the command's last byte: driving 1 ms before, off 1.5 ms
-    after."""
+    """WATCHDOG_S after the command's last byte: driving 1 ms before, off 1.5 ms after."""
     armed(mcu)
     command = P.motor_command(2, 100)
     t_cmd = mcu.now + mcu.wire_s(len(command))  # when its last byte is in
@@ -176,7 +175,7 @@ def test_D7_state_requests_do_not_feed_the_watchdog(mcu):
 
 def test_D8_storm_window_slides_and_arm_empties_it(mcu):
     armed(mcu)
-    for _ in range(15):  # 15 rejected frames, over 100 ms apart
+    for _ in range(15):  # 15 rejected frames, over STORM_WINDOW_S / STORM_FRAMES apart
         mcu.request(P.motor_command(1, 0))
         mcu.send(bad_frames(1))
         mcu.wait(0.055)

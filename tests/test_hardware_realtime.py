@@ -462,14 +462,16 @@ def test_the_real_time_env_resets_the_emulated_rig_and_runs_episodes():
 
 
 @pytest.mark.quiet  # its client runs in the test's process
-def test_the_firmware_stops_the_motor_100_ms_after_the_last_command_with_4_requests_in_flight():
+def test_the_firmware_stops_the_motor_on_time_after_the_last_command_with_4_requests_in_flight():
     """A client of the test's own over the pty, against emulate_rig.py --firmware in real time:
     a MOTOR_COMMAND, then 4 STATE_REQUESTs kept in flight and no more commands (D4, D7). The
-    motor is off 95-115 ms after the command left the PC, by the PC's clock, and the MCU's own
-    clock puts the trip 100-101 ms after the command (to the spacing of its replies)."""
+    motor is off WATCHDOG_S -5/+15 ms after the command left the PC, by the PC's clock, and the
+    MCU's own clock puts the trip WATCHDOG_S -1/+1 ms after the command (to the spacing of its
+    replies)."""
     import serial
 
     from hardware import protocol as P
+    from hardware.firmware import WATCHDOG_S
     from hardware.protocol import Fault, MsgType, Status
     from tests.fw_targets import BUILD, make
 
@@ -511,8 +513,12 @@ def test_the_firmware_stops_the_motor_100_ms_after_the_last_command_with_4_reque
     wall = off[0][0] - t_cmd
     mcu = (off[0][1].fields()[2] - stamped[0]) / 1e6
     print(f"motor off {1e3 * wall:.1f} ms (PC clock), WATCHDOG {1e3 * mcu:.1f} ms (MCU clock)")
-    assert 0.095 <= wall <= 0.115, f"motor off {1e3 * wall:.1f} ms after the command (PC clock)"
-    assert 0.099 <= mcu <= 0.101 + 0.006, f"WATCHDOG {1e3 * mcu:.1f} ms after it (MCU clock)"
+    assert WATCHDOG_S - 0.005 <= wall <= WATCHDOG_S + 0.015, (
+        f"motor off {1e3 * wall:.1f} ms after the command (PC clock)"
+    )
+    assert WATCHDOG_S - 0.001 <= mcu <= WATCHDOG_S + 0.001 + 0.006, (
+        f"WATCHDOG {1e3 * mcu:.1f} ms after it (MCU clock)"
+    )
 
 
 def _state(line: str) -> dict[str, float]:

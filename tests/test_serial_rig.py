@@ -359,7 +359,7 @@ def test_first_read_before_arming_is_the_state_at_rest():
         assert len(bench.times("^armed")) == 1
 
 
-def test_the_watchdog_stops_the_motor_100_ms_after_the_last_command():
+def test_the_watchdog_stops_the_motor_its_time_after_the_last_command():
     bench = Bench(init=(0.0, 0.0, 3.14159, 0.0))
     rig, link = bench.rig, bench.link
     rig.connect()
