@@ -42,11 +42,23 @@ def exact_counts(x: Any, theta: Any, params: Params) -> tuple[Any, Any]:
     return x / params.x_resolution, (theta - HANGING) / params.theta_resolution
 
 
+def x_metres(x_counts: Any, params: Params) -> Any:
+    """Cart counts in metres (m): the cart's position from the middle of the rack for its
+    count, or the length of a difference of counts."""
+    return x_counts * params.x_resolution
+
+
+def theta_radians(theta_counts: Any, params: Params) -> Any:
+    """Rod counts in radians (rad), neither offset nor wrapped: the angle from hanging for
+    the rod's count, or the angle of a count difference (a swing)."""
+    return theta_counts * params.theta_resolution
+
+
 def to_si(x_counts: Any, theta_counts: Any, params: Params) -> tuple[Any, Any]:
     """Cart position (m) and rod angle (rad, wrapped to (-pi, pi]) of the counts."""
     return (
-        x_counts * params.x_resolution,
-        wrap_angle(theta_counts * params.theta_resolution + HANGING),
+        x_metres(x_counts, params),
+        wrap_angle(theta_radians(theta_counts, params) + HANGING),
     )
 
 

@@ -14,6 +14,7 @@ from collections import deque
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
+from controller.encoder import theta_radians, x_metres
 from controller.loop import run
 from controller.metrics import travel_warning
 from controller.pacing import SYSTEM_CLOCK, Clock, RealTimePacer
@@ -169,7 +170,7 @@ def _pulse(rig: SerialRig, params: Params, clock: Clock, volts: float, seconds: 
         rig.write(volts)
         clock.sleep_until(clock.now() + params.control_period)
         reading = rig.read()
-        if abs(reading.x_counts * params.x_resolution) > params.x_limit - params.brake_zone:
+        if abs(x_metres(reading.x_counts, params)) > params.x_limit - params.brake_zone:
             break
     rig.stop()  # not armed and silent while the caller goes on: its watchdog would trip
     return rig.read().x_counts - start
@@ -223,7 +224,7 @@ def wait_still(
     while clock.now() - calm_since < still:
         if clock.now() - t0 > timeout:
             swing = max(recent) - min(recent)
-            degrees = math.degrees(swing * rig.params.theta_resolution)
+            degrees = math.degrees(theta_radians(swing, rig.params))
             raise RuntimeError(
                 f"the rod did not come to rest within {timeout:g} s (it still swings by "
                 f"{swing} counts, {degrees:.2g} deg, over {still:g} s); steady it by hand and "

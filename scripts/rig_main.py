@@ -215,13 +215,14 @@ def _start_from_rest(rig: SerialRig, timeout: float) -> None:
     """Wait (disarmed, motor off) until the rod has hung still for 1 s, up to ``timeout`` s;
     with 0, watch it for one period of its swing and say whether it was still. Exits 1 if it
     does not come to rest."""
+    from controller.encoder import theta_radians
     from hardware.commissioning import STILL_POLL_S, rod_swing, wait_still
 
     if timeout <= 0:
         window = rig.params.hanging_period + STILL_POLL_S  # one whole swing, then a read
         swing = rod_swing(rig, window)
         if swing > 1:
-            degrees = math.degrees(swing * rig.params.theta_resolution)
+            degrees = math.degrees(theta_radians(swing, rig.params))
             print(
                 f"warning: the rod swung by {swing} counts ({degrees:.2g} deg) in "
                 f"{window:.2g} s: this log starts with it swinging, which biases a fit of it "

@@ -184,3 +184,13 @@ def test_the_heatmap_marks_the_papers_point_and_the_best_where_their_values_lie(
     assert points["paper"] == pytest.approx((3 * np.log(20) / np.log(300), 0.9))
     assert points["best"] == pytest.approx((0.0, 3.0))
     assert ax.get_title().replace("\n", " ") == title
+
+
+def test_the_scoring_noise_is_half_a_count_in_si():
+    """Half a count of each encoder (controller.encoder's metres and radians)."""
+    from controller.encoder import theta_radians, x_metres
+
+    p = Params()
+    noisy = tuning.scoring_params(p)
+    assert noisy.x_noise == 0.5 * p.x_resolution == x_metres(0.5, p)
+    assert noisy.theta_noise == 0.5 * p.theta_resolution == theta_radians(0.5, p)

@@ -18,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
+from controller.encoder import theta_radians, x_metres
 from controller.params import Params
 from controller.scenarios import get_scenario
 from twin.studies.batch import Case, run_batch
@@ -36,9 +37,9 @@ def scoring_params(params: Params) -> Params:
     """The run's parameters with sensor noise on (half a count, unless set) and latency kept."""
     changes = {}
     if params.x_noise == 0.0:
-        changes["x_noise"] = 0.5 * params.x_resolution
+        changes["x_noise"] = x_metres(0.5, params)
     if params.theta_noise == 0.0:
-        changes["theta_noise"] = 0.5 * params.theta_resolution
+        changes["theta_noise"] = theta_radians(0.5, params)
     return params.replace(**changes)
 
 

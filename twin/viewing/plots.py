@@ -12,6 +12,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from controller.encoder import theta_radians, x_metres  # noqa: E402
 from controller.estimator import wrap_angles  # noqa: E402
 from controller.metrics import SETTLE_BAND, caught_at, holding, settle_time  # noqa: E402
 from controller.modes import BRAKE, CHIRP, LQR, OFF, POLICY, PULSES, RAMP, SWINGUP  # noqa: E402
@@ -170,8 +171,8 @@ def plot_fit(
     axis; theta (mrad from hanging) measured and fitted; the residual (counts) against t; and
     the cart's residual against x, where friction that varies along the rail shows as a
     pattern in position."""
-    x_m, th_m = measured[0] * params.x_resolution, measured[1] * params.theta_resolution
-    x_f, th_f = fitted[0] * params.x_resolution, fitted[1] * params.theta_resolution
+    x_m, th_m = x_metres(measured[0], params), theta_radians(measured[1], params)
+    x_f, th_f = x_metres(fitted[0], params), theta_radians(fitted[1], params)
     res_x, res_th = fitted[0] - measured[0], fitted[1] - measured[1]
     fig, axes = plt.subplots(4, 1, figsize=(9, 10), gridspec_kw={"height_ratios": [3, 3, 2, 2]})
     ax_x, ax_th, ax_r, ax_p = axes
