@@ -46,6 +46,7 @@ from twin.fitting.fit_report import (
     travel_warnings,
 )
 from twin.fitting.identify import DEFAULT_STRUCTURES, STRUCTURES, RigLog, fit, split
+from twin.fitting.logs import STILL_COUNTS, moved
 
 
 def _parser():
@@ -114,6 +115,11 @@ def _print_fits(logs, train, validation, fits, best, params) -> None:
         f"{len(logs)} logs: train {[log.name for log in train]}, validation "
         f"{[log.name for log in validation] or 'the last 30 % of the log'}"
     )
+    if still := [log.name for log in logs if not moved(log)]:
+        print(
+            f"left out: {still}: the cart never moved more than {STILL_COUNTS} counts, so they "
+            "say only that the breakaway was not reached"
+        )
     print(table(fits))
     print(f"residuals in counts; the quantisation floor is {QUANTISATION_FLOOR:.3f}")
     if best.unidentified:

@@ -44,9 +44,33 @@ class RigLog:
         )
 
 
+#: A log whose cart count spans no more than this (counts) never moved the cart: its volts
+#: stayed below the breakaway throughout.
+STILL_COUNTS = 2
+
+
+def moved(log: RigLog) -> bool:
+    """Whether ``log``'s cart moved: its count spanned more than STILL_COUNTS."""
+    x = np.asarray(log.x_counts, float)
+    return bool(len(x)) and float(np.max(x) - np.min(x)) > STILL_COUNTS
+
+
 def split(logs: Sequence[RigLog], share: float = 0.7) -> tuple[list[RigLog], list[RigLog]]:
     """Training and validation logs: every third log validates; a single log is cut in time:
-    its first ``share`` trains, and the rest validates (simulated from the log's start)."""
+    its first ``share`` trains, and the rest validates (simulated from the log's start).
+
+    A log in which the cart never moved (``moved``) is in neither. It says only that the
+    breakaway was not reached, a bound and not a trajectory: in training, the cliff of its
+    residual where a model first breaks the cart away threw a Stribeck fit 5-32 % off with its
+    latency at half the truth; in validation, it would score any model that does not move the
+    cart as perfect. A ValueError says so when no log moved the cart."""
+    logs = [log for log in logs if moved(log)]
+    if not logs:
+        raise ValueError(
+            f"the cart moved no more than {STILL_COUNTS} counts in any log: they tell a fit "
+            "nothing of the drive; record logs that move the cart (a chirp of more volts, "
+            "--set chirp_amplitude=4.5, or --scenario pulses)"
+        )
     if len(logs) >= 2:
         val = [log for k, log in enumerate(logs) if k % 3 == 2] or [logs[-1]]
         return [log for log in logs if log not in val], val
