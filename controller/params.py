@@ -183,7 +183,7 @@ class Params:
     latency: float = _p(
         0.004,
         "s",
-        "assumption: request, reply and command at 115200 baud "
+        "assumption: request, reply and command at 115200 baud (hardware.protocol.BAUD) "
         "take about 4 ms, so a command acts 4 ms after its sample",
         0.0,
         1.0,
@@ -361,7 +361,8 @@ class Params:
         3.0,
         "s",
         "this project: with the MCU closing the loop, how long it keeps the rod up after the "
-        "PC falls silent (100 ms without a frame) before it brings the cart to rest and "
+        "PC falls silent (the watchdog's hardware.firmware.WATCHDOG_S without a frame) before it "
+        "brings the cart to rest and "
         "disarms; hardware/PROTOCOL.md, v1.2",
         0.0,
         30.0,
@@ -370,7 +371,7 @@ class Params:
         2.0,
         "s",
         "this project: the longest the MCU brakes the cart toward rest after the hold "
-        "(it disarms sooner once the cart stands still for 0.1 s)",
+        "(it disarms sooner once the cart stands still for controller.mcu_law.STILL_TICKS)",
         0.0,
         30.0,
     )

@@ -269,7 +269,7 @@ class AvrMcu(Mcu):
     def _make_firmware(self) -> _FirmwareView:
         """The ELF loaded on simavr; the firmware's state read from its SRAM."""
         with _quiet_stdout():  # simavr prints "Loaded ..." on stdout
-            self.sim = self.lib.fwsim_new(str(self.elf).encode(), F_CPU, 115200)
+            self.sim = self.lib.fwsim_new(str(self.elf).encode(), F_CPU, P.BAUD)
         if not self.sim:
             raise RuntimeError(f"simavr could not load {self.elf} as an ATmega16 ELF")
         size = _symbol_size(self.elf, "fw_state_layout")

@@ -45,7 +45,7 @@
 #ifndef F_CPU
 #define F_CPU 14745600UL
 #endif
-#define BAUD 115200UL
+#define BAUD FW_BAUD  /* hardware/protocol.py BAUD, through the generated fw_protocol.h */
 #define UBRR_VALUE ((F_CPU / (16UL * BAUD)) - 1)
 #define RX_RING 64            /* bytes; a power of two */
 #define TX_RING 128           /* bytes; a power of two */

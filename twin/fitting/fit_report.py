@@ -12,6 +12,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from controller.encoder import x_metres
 from controller.metrics import travel_warning
 from controller.params import Params
 
@@ -22,9 +23,7 @@ QUANTISATION_FLOOR = 1.0 / math.sqrt(12.0)
 def travel_warnings(logs: Sequence, params: Params) -> list[str]:
     """:func:`travel_warning` of each log (twin.fitting.identify.RigLog: its name and cart counts)
     that hardly moved the cart."""
-    said = (
-        travel_warning(log.name, np.asarray(log.x_counts) * params.x_resolution) for log in logs
-    )
+    said = (travel_warning(log.name, x_metres(np.asarray(log.x_counts), params)) for log in logs)
     return [w for w in said if w is not None]
 
 

@@ -47,7 +47,7 @@ class ShadowTwin:
         self.k = max(1, round(horizon * params.control_rate))
         self.horizon, self.x_gate, self.warn = horizon, x_gate, warn
         # The model is compiled here, before the run arms the rig: compiling it at the first
-        # period held the second command over 100 ms on a busy PC, and the MCU's watchdog
+        # period held the second command past the MCU's watchdog on a busy PC, and it
         # stopped the run.
         self.rig = SimRig(self.params.replace(x_noise=0.0, theta_noise=0.0))
         self.rig.connect()
