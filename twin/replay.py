@@ -13,6 +13,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
+from functools import lru_cache
 
 import mujoco
 import numpy as np
@@ -69,6 +70,8 @@ def replay_many(jobs: Sequence[Replay], nthread: int = 2) -> list[np.ndarray]:
     of them (one more a kick), each on the model of its own parameters (built once for each
     distinct set, the latency aside)."""
     models: dict = {}
+    datas: dict = {}  # scratch for the start states, one a model
+    starts = []
     for job in jobs:
         if len(job.volts) != len(job.times) or len(job.times) < 1:
             raise ValueError(
@@ -82,18 +85,38 @@ def replay_many(jobs: Sequence[Replay], nthread: int = 2) -> list[np.ndarray]:
             )
         key = _model_key(job.params)
         if key not in models:
-            models[key] = build_model(key)
-    starts = []
-    for job in jobs:
-        model = models[_model_key(job.params)]
-        starts.append(_full_state(model, mujoco.MjData(model), tuple(float(v) for v in job.init)))
+            models[key] = _model(key)
+            datas[key] = mujoco.MjData(models[key])
+        init = tuple(float(v) for v in job.init)
+        starts.append(_full_state(models[key], datas[key], init))
     return [_rows(s) for s in _replay_full(list(jobs), starts, models, nthread)]
 
 
+@lru_cache(maxsize=256)
 def _model_key(params: Params) -> Params:
     """The parameters a replay's model is built from: the latency is in the hold, not in the
-    model, and the noise in no replay."""
+    model, and the noise in no replay. (Kept for the parameters seen last: a fit replays
+    the same ones many times, and a copy of Params is validated anew.)"""
     return params.replace(latency=0.0, x_noise=0.0, theta_noise=0.0)
+
+
+@lru_cache(maxsize=64)
+def _model(key: Params) -> mujoco.MjModel:
+    """The physics model of ``key`` (a :func:`_model_key`), compiled once for the last
+    parameters seen: a fit's replays at many latencies and start offsets share one. A replay
+    only reads it (rollout steps its own MjData)."""
+    return build_model(key)
+
+
+@lru_cache(maxsize=64)
+def _hold(times: bytes, latency: float, dt: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """twin.simrig.hold_steps of the sample ``times`` (their float64 bytes), as arrays
+    (source, steps, at_sample), kept for the last time bases: every replay of a log at one
+    latency holds its commands alike."""
+    plan = tuple(np.array(a, int) for a in hold_steps(np.frombuffer(times), latency, dt))
+    for a in plan:  # shared by every caller: read-only
+        a.flags.writeable = False
+    return plan
 
 
 def _rows(full: np.ndarray) -> np.ndarray:
@@ -145,9 +168,10 @@ def _rollout_all(jobs: list[Replay], starts: list[np.ndarray], models: dict, nth
     plans = []
     for job, start in zip(jobs, starts):
         p = job.params
-        source, steps, at_sample = hold_steps(job.times, p.latency, p.physics_timestep)
+        times = np.ascontiguousarray(job.times, float).tobytes()
+        source, steps, at_sample = _hold(times, p.latency, p.physics_timestep)
         volts = motor_volts(np.concatenate([[job.acting], np.asarray(job.volts[:-1], float)]), p)
-        plans.append((np.repeat(volts[np.asarray(source, int) + 1], steps), at_sample))
+        plans.append((np.repeat(volts[source + 1], steps), at_sample))
     nstep = max(1, max(len(control) for control, _ in plans))
     control = np.zeros((len(jobs), nstep, 1))
     for i, (c, _) in enumerate(plans):
@@ -159,6 +183,8 @@ def _rollout_all(jobs: list[Replay], starts: list[np.ndarray], models: dict, nth
         rollout_models(pool, chosen, {}, nthread, initial, control, result)
     out = []
     for i, (_, at_sample) in enumerate(plans):
-        every = np.concatenate([initial[i : i + 1], result[i]])  # the state after n steps
-        out.append(every[np.asarray(at_sample)])
+        # the state after n steps: the start for n = 0, else the rollout's row n - 1
+        rows = result[i, np.maximum(at_sample - 1, 0)]
+        rows[at_sample == 0] = initial[i]
+        out.append(rows)
     return out

@@ -83,6 +83,7 @@ class Problem:
         J = np.zeros((len(f0) + len(self.penalty), len(z)))
         J[len(f0) :] = self.penalty
         p = len(self.names)
+        at_z = self.params(z)
         steps, jobs, owners = [], [], []  # each replay: (column, log)
         for i in range(len(z)):
             h = 1e-3 * max(1.0, abs(z[i]))
@@ -98,7 +99,7 @@ class Problem:
                     owners.append((i, j))
             else:  # log j's start: only log j moves
                 j = (i - p) // 2
-                jobs.append((self.logs[j], self.params(z), self.offsets(zi)[j]))
+                jobs.append((self.logs[j], at_z, self.offsets(zi)[j]))
                 owners.append((i, j))
         for (i, j), replay in zip(owners, simulate_many(jobs)):
             piece = residual_of(self.logs[j], replay)
