@@ -27,7 +27,7 @@ EXAMPLES = {
     "06 01 03 01 de be 00": P.arm(1),
     "06 01 04 02 2a 17 00": P.disarm(2),
     "06 01 82 09 04 01 01 03 72 43 00": P.ack(9, 0x04, 0x01, 0),
-    "09 01 06 0a 01 64 96 3f fd 00": P.loop_select(10, 1, 0x9664),
+    "09 01 06 0a 01 85 b7 ff ea 00": P.loop_select(10, 1, 0xb785),
     "05 01 82 0a 13 01 01 03 1a d0 00": P.ack(10, 0x13, 0x00, 0),
 }
 
@@ -35,7 +35,7 @@ EXAMPLES = {
 def test_the_documented_law_identity_is_the_crc_of_the_documented_image():
     """PROTOCOL.md, "The MCU's loop": the identity is CRC-16/CCITT-FALSE of the flat tables as
     little-endian int32, the dither bytes, then hold and rest as little-endian uint16; the
-    default parameters' is 0x9664. Built here from the law's fields, with the test's own CRC."""
+    default parameters' is 0xb785. Built here from the law's fields, with the test's own CRC."""
     from controller.mcu_law import deployment
     from controller.params import Params
 
@@ -46,7 +46,7 @@ def test_the_documented_law_identity_is_the_crc_of_the_documented_image():
     flat += [law.stop_b, law.stop_shift, law.kb, law.brake_shift, len(law.dither)]
     image = b"".join(v.to_bytes(4, "little", signed=True) for v in flat) + bytes(law.dither)
     image += dep.hold.to_bytes(2, "little") + dep.rest.to_bytes(2, "little")
-    assert crc16_bitwise(image) == dep.ident() == 0x9664
+    assert crc16_bitwise(image) == dep.ident() == 0xb785
     assert (dep.hold, dep.rest) == (4800, 3200)
 
 
