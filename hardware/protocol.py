@@ -29,10 +29,6 @@ MINOR = 2
 OLDEST_MINOR = 1
 #: The first minor version with LOOP_SELECT (the MCU closing the loop).
 LOOP_MINOR = 2
-#: Longest decoded frame (version + type + seq + payload + CRC), bytes: a STATE_REPLY.
-MAX_FRAME = 19
-#: Longest encoded frame without its 0x00 delimiter (COBS adds 1 byte per 254).
-MAX_ENCODED = MAX_FRAME + 1
 DELIMITER = b"\x00"
 
 
@@ -102,6 +98,14 @@ PAYLOAD = {
     # and how many of them its own law drove
     MsgType.LOOP_REPORT: struct.Struct("<HhhiH"),
 }
+#: Bytes of a decoded frame before its payload (version, type, seq) and after it (the CRC).
+HEAD_LEN = 3
+CRC_LEN = 2
+#: Longest decoded frame (version + type + seq + payload + CRC), bytes: the longest payload's
+#: (a STATE_REPLY's), so a grown payload grows it, and fw_protocol.h's FW_MAX_DECODED.
+MAX_FRAME = HEAD_LEN + max(layout.size for layout in PAYLOAD.values()) + CRC_LEN
+#: Longest encoded frame without its 0x00 delimiter (COBS adds 1 byte, and 1 more per 254).
+MAX_ENCODED = MAX_FRAME + 1 + MAX_FRAME // 254
 #: Types only the MCU sends; an MCU that receives one ignores it (no reply).
 REPLY_TYPES = (MsgType.STATE_REPLY, MsgType.ACK, MsgType.VERSION_REPLY, MsgType.LOOP_REPORT)
 
@@ -129,8 +133,8 @@ def encode_frame(msg_type: MsgType, seq: int, payload: bytes = b"") -> bytes:
     if not 0 <= seq <= 255:
         raise ProtocolError(f"sequence number {seq} is outside 0..255")
     body = bytes((VERSION, int(msg_type), seq)) + payload
-    if len(body) + 2 > MAX_FRAME:
-        raise ProtocolError(f"frame of {len(body) + 2} bytes exceeds {MAX_FRAME}")
+    if len(body) + CRC_LEN > MAX_FRAME:
+        raise ProtocolError(f"frame of {len(body) + CRC_LEN} bytes exceeds {MAX_FRAME}")
     return cobs.encode(body + struct.pack("<H", crc16(body))) + DELIMITER
 
 
@@ -142,9 +146,9 @@ def decode_frame(encoded: bytes) -> Frame:
         raw = cobs.decode(encoded)
     except cobs.DecodeError as exc:
         raise ProtocolError(f"bad COBS: {exc}") from None
-    if len(raw) < 5:
-        raise ProtocolError(f"frame of {len(raw)} bytes is shorter than 5")
-    body, (crc,) = raw[:-2], struct.unpack("<H", raw[-2:])
+    if len(raw) < HEAD_LEN + CRC_LEN:
+        raise ProtocolError(f"frame of {len(raw)} bytes is shorter than {HEAD_LEN + CRC_LEN}")
+    body, (crc,) = raw[:-CRC_LEN], struct.unpack("<H", raw[-CRC_LEN:])
     if crc16(body) != crc:
         raise ProtocolError("CRC mismatch")
     if body[0] != VERSION:

@@ -4,6 +4,7 @@ decoder over valid frames mixed with garbage."""
 from __future__ import annotations
 
 import pytest
+from cobs import cobs
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -27,7 +28,7 @@ EXAMPLES = {
     "06 01 03 01 de be 00": P.arm(1),
     "06 01 04 02 2a 17 00": P.disarm(2),
     "06 01 82 09 04 01 01 03 72 43 00": P.ack(9, 0x04, 0x01, 0),
-    "09 01 06 0a 01 85 b7 ff ea 00": P.loop_select(10, 1, 0xb785),
+    "09 01 06 0a 01 85 b7 ff ea 00": P.loop_select(10, 1, 0xB785),
     "05 01 82 0a 13 01 01 03 1a d0 00": P.ack(10, 0x13, 0x00, 0),
 }
 
@@ -46,7 +47,7 @@ def test_the_documented_law_identity_is_the_crc_of_the_documented_image():
     flat += [law.stop_b, law.stop_shift, law.kb, law.brake_shift, len(law.dither)]
     image = b"".join(v.to_bytes(4, "little", signed=True) for v in flat) + bytes(law.dither)
     image += dep.hold.to_bytes(2, "little") + dep.rest.to_bytes(2, "little")
-    assert crc16_bitwise(image) == dep.ident() == 0xb785
+    assert crc16_bitwise(image) == dep.ident() == 0xB785
     assert (dep.hold, dep.rest) == (4800, 3200)
 
 
@@ -93,8 +94,6 @@ def test_bad_frames_raise_protocol_error(raw, words):
 
 def test_bad_crc_version_type_and_length():
     good = P.state_request(3)[:-1]
-    from cobs import cobs
-
     raw = bytearray(cobs.decode(good))
     for i, expect in [(0, "CRC"), (1, "CRC")]:
         bad = bytearray(raw)
@@ -111,6 +110,19 @@ def test_bad_crc_version_type_and_length():
         P.decode_frame(framed(b"\x01\x55\x00"))
     with pytest.raises(ProtocolError, match="payload of 1 bytes"):
         P.decode_frame(framed(b"\x01\x02\x00\x05"))
+
+
+def test_the_longest_frame_is_the_longest_payload_framed():
+    """MAX_FRAME follows PAYLOAD: the longest message fills it exactly (COBS adds its one byte),
+    and a payload one byte longer than the longest is refused."""
+    longest = max(P.PAYLOAD, key=lambda t: P.PAYLOAD[t].size)
+    payload = bytes(range(1, P.PAYLOAD[longest].size + 1))
+    encoded = P.encode_frame(longest, 7, payload)[:-1]
+    assert len(encoded) == P.MAX_ENCODED
+    assert len(cobs.decode(encoded)) == P.MAX_FRAME
+    assert P.decode_frame(encoded).payload == payload
+    with pytest.raises(ProtocolError, match="exceeds"):
+        P.encode_frame(longest, 7, payload + b"\x01")
 
 
 def test_encode_rejects_bad_sequence_numbers():
