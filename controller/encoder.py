@@ -54,6 +54,12 @@ def theta_radians(theta_counts: Any, params: Params) -> Any:
     return theta_counts * params.theta_resolution
 
 
+def from_counts(x_counts: Any, theta_counts: Any, params: Params) -> tuple[Any, Any]:
+    """Cart position (m) and rod angle (rad, unwrapped: a turn of the rod's count is 2 pi
+    more) of the counts: the inverse of :func:`exact_counts`, where a replay starts."""
+    return x_metres(x_counts, params), theta_radians(theta_counts, params) + HANGING
+
+
 def to_si(x_counts: Any, theta_counts: Any, params: Params) -> tuple[Any, Any]:
     """Cart position (m) and rod angle (rad, wrapped to (-pi, pi]) of the counts."""
     return (

@@ -33,3 +33,16 @@ def test_the_readings_si_are_the_metres_and_the_radians_from_hanging_wrapped():
         assert encoder.to_si(int(xs[k]), int(cs[k]), P) == (x[k], theta[k])
     back, _ = encoder.exact_counts(x, theta, P)
     assert np.allclose(back, xs, rtol=0, atol=1e-9)
+
+
+def test_from_counts_inverts_exact_counts_across_turns():
+    """The replay's start: counts of any turn back to an unwrapped angle (and to_si wraps)."""
+    from controller.encoder import HANGING, exact_counts, from_counts, to_si
+
+    p = Params()
+    counts = np.array([-7250.0, -3600.0, -1.0, 0.0, 1799.0, 1900.0, 3600.0, 5450.5])
+    x, theta = from_counts(counts * 0.5, counts, p)
+    assert np.allclose(exact_counts(x, theta, p)[1], counts, rtol=0, atol=1e-9)
+    assert np.allclose(theta, HANGING + counts * p.theta_resolution)
+    wrapped = to_si(counts * 0.5, counts, p)[1]
+    assert np.allclose(np.cos(wrapped), np.cos(theta)) and np.all(np.abs(wrapped) <= np.pi)

@@ -81,3 +81,22 @@ def test_a_first_chirp_too_weak_to_break_the_cart_away_leaves_the_fit_within_3_p
         assert result.values[name] == pytest.approx(getattr(truth, name), rel=0.03), name
     assert result.values["stribeck_velocity"] == pytest.approx(0.02, rel=0.03)
     assert abs(result.values["latency"] - 0.0103) <= result.intervals["latency"]
+
+
+@pytest.mark.parametrize("turns", [-1, 1, 2])
+def test_a_log_that_starts_turns_from_power_ups_zero_replays_where_its_rod_is(turns):
+    """The rod's count keeps its turns from power-up (PROTOCOL.md E2): an excitation recorded
+    after a swing-up starts at 3600 counts a turn. Its replay starts there, not a turn off (the
+    wrapped angle, unwrapped by hand to the hanging side, started it at 0: every rod row of
+    the residual was 3600 counts), and swings as the same log one turn down does."""
+    from twin.fitting.residual import log_residual, simulate
+
+    n, turn = 50, round(2 * math.pi / P.theta_resolution)
+    t, u = np.arange(n) * 0.02, np.where(np.arange(n) < 10, 2.0, 0.0)
+    still = RigLog("still", np.zeros(n), np.full(n, turns * turn, float), t, np.zeros(n))
+    assert np.max(np.abs(log_residual(still, P))) < 1e-6
+    low = RigLog("low", np.zeros(n), np.full(n, 50.0), t, u)  # 5 degrees off, pushed
+    high = RigLog("high", np.zeros(n), np.full(n, 50.0 + turns * turn), t, u)
+    (x_low, th_low), (x_high, th_high) = simulate(low, P), simulate(high, P)
+    assert np.ptp(th_low) > 20  # it swings
+    assert np.allclose(th_high - turns * turn, th_low, atol=1e-6) and np.allclose(x_high, x_low)

@@ -3,7 +3,6 @@ of a log, twin.replay) against the logged counts, and each log's start offset.""
 
 from __future__ import annotations
 
-import math
 from collections.abc import Sequence
 
 import numpy as np
@@ -21,10 +20,9 @@ def simulate_many(jobs, nthread: int = 2) -> list[tuple[np.ndarray, np.ndarray]]
     ``nthread`` threads), from rest at the first reading moved by ``offset``."""
     replays = []
     for log, params, offset in jobs:
-        x0, th0 = encoder.to_si(
+        x0, th0 = encoder.from_counts(  # unwrapped: a log may start turns from power-up's 0
             log.x_counts[0] + offset[0], log.theta_counts[0] + offset[1], params
         )
-        th0 = th0 if th0 >= 0 else th0 + 2 * math.pi  # the rod's hanging side, unwrapped
         replays.append(Replay(params, log.t, log.u, (x0, 0.0, th0, 0.0)))
     return [
         encoder.exact_counts(states[:, 0], states[:, 2], params)
