@@ -23,6 +23,10 @@ from hardware.protocol import Fault, Frame, Loop, MsgType, Status
 END_MARGIN_COUNTS = 20
 #: A command gap of this long (s) or more, while armed, latches WATCHDOG.
 WATCHDOG_S = 0.100
+#: A stall this long (s) is well past the watchdog: the drills that must trip it (the emulator's
+#: ``--faults hang``, hardware.py's ``--drill-stall-at``) block for it, so a raised watchdog
+#: raises them too.
+PAST_WATCHDOG_S = 1.5 * WATCHDOG_S
 #: The 11th rejected frame less than STORM_WINDOW_S after the first of them latches a storm.
 STORM_FRAMES = 10
 STORM_WINDOW_S = 1.0

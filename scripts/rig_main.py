@@ -46,14 +46,14 @@ from controller.metrics import compute_metrics
 from controller.pacing import RealTimePacer, enter_realtime, is_realtime, timing_stats
 from controller.runlog import RunLog, run_context
 from controller.scenarios import RIG_SCENARIOS, build_controller, get_scenario
-from hardware.firmware import WATCHDOG_S
+from hardware.firmware import PAST_WATCHDOG_S, WATCHDOG_S
 from hardware.protocol import BAUD
 from hardware.serial_rig import REPLY_TIMEOUT, RigFault, SerialRig
 
 #: The fastest line rate accepted (an FTDI adapter's 3 Mbaud, with margin).
 MAX_BAUD = 4_000_000
 #: How long --drill-stall-at blocks the loop (s): past the MCU's watchdog (WATCHDOG_S).
-DRILL_STALL_S = 0.15
+DRILL_STALL_S = PAST_WATCHDOG_S
 
 
 class DrillFault:

@@ -17,7 +17,7 @@ from controller.rig import quantise_volts
 from controller.runlog import RunLog
 from controller.supervisor import Supervisor
 from hardware.emulator import HANDLING_S, EmulatorSetup, Mcu, avr, parse_faults
-from hardware.firmware import WATCHDOG_S
+from hardware.firmware import PAST_WATCHDOG_S, WATCHDOG_S
 from hardware import protocol as P_
 from hardware.protocol import Fault, MsgType
 from hardware.serial_rig import REPLY_TIMEOUT, RigFault, SerialRig
@@ -149,8 +149,8 @@ def _watched_bench() -> tuple[Bench, _Watched]:
 
 
 def _stopped(bench: Bench) -> bool:
-    """150 ms after the run: the MCU disarmed at 0 V, with no fault latched since."""
-    bench.link.sleep_until(bench.link.now() + 0.15)
+    """Past the watchdog after the run: the MCU disarmed at 0 V, with no fault latched since."""
+    bench.link.sleep_until(bench.link.now() + PAST_WATCHDOG_S)
     fw = bench.mcu.firmware
     return not fw.armed and fw.duty == 0 and not bench.times("^fault WATCHDOG")
 

@@ -13,6 +13,7 @@ import time
 
 import pytest
 
+from hardware.emulator.faults import HANG_S
 from tests.common import ROOT, run_script
 from tests.emulator_process import EmulatorProcess, Excused, excuse_stop
 from tests.witness import Witness
@@ -69,20 +70,21 @@ def test_a_process_of_the_run_that_keeps_a_cpu_busy_is_not_a_freeze(tmp_path):
 
 
 def test_a_stall_of_the_emulators_own_loop_is_not_excused():
-    """The emulator's loop blocks 150 ms (--faults hang=1): the PC gets no replies and stops
-    safely. The emulator reports its stall (the old excuse), but the witness saw no freeze."""
+    """The emulator's loop blocks past the watchdog (HANG_S, --faults hang=1): the PC gets no
+    replies and stops safely. The emulator reports its stall (the old excuse), but the witness
+    saw no freeze."""
     with EmulatorProcess("--init", "0,0,0.02,0", "--faults", "hang=1") as emu:
         r = run_script("scripts/hardware.py", "--port", emu.port, "--duration", "3", timeout=90)
         emu.settle()
     assert r.returncode == 1, r.stderr
-    assert emu.events("^hang 150 ms") and emu.events("^stalled"), emu.lines
+    assert emu.events(f"^hang {HANG_S * 1e3:.0f} ms") and emu.events("^stalled"), emu.lines
     with pytest.raises(AssertionError, match="the witness saw no freeze"):
         excuse_stop(r, emu)
 
 
 def test_a_stall_of_the_pcs_own_loop_is_not_excused():
-    """hardware.py's loop blocks 150 ms (--drill-stall-at 1): the MCU's watchdog stops the
-    motor and the PC stops with WATCHDOG. Its own code did it: no excuse."""
+    """hardware.py's loop blocks past the watchdog (--drill-stall-at 1): the MCU's watchdog
+    stops the motor and the PC stops with WATCHDOG. Its own code did it: no excuse."""
     with EmulatorProcess("--init", "0,0,0.02,0") as emu:
         r = run_script(
             "scripts/hardware.py",

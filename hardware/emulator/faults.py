@@ -13,6 +13,8 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 
+from hardware.firmware import PAST_WATCHDOG_S
+
 
 @dataclass(frozen=True)
 class FaultPlan:
@@ -73,7 +75,7 @@ def parse_faults(text: str | None) -> FaultPlan:
 
 
 #: How long the emulator's loop blocks at the plan's ``hang``, s: past the MCU's watchdog.
-HANG_S = 0.15
+HANG_S = PAST_WATCHDOG_S
 #: A person's hand (push, tilt): how far, and over how long (m, rad, s).
 HAND_PUSH_M, HAND_TILT_RAD, HAND_S = 0.05, 0.2, 0.5
 
