@@ -23,7 +23,14 @@ import numpy as np
 
 from controller.params import ParamError, Params, param_fields
 
-_FIT_LINE = re.compile(r"^(\w+)\s*=\s*([-+0-9.eE]+)\s*#\s*\+/-\s*([0-9.eE+-]+)\s*\(95 %\)")
+_FIT_LINE = re.compile(r"^(\w+)\s*=\s*([-+0-9.eE]+)\s*#\s*\+/-\s*([0-9.eE+-]+)\s*\(95 %[,)]")
+
+
+def fit_line(name: str, value: float, half: float, how: str = "") -> str:
+    """A fitted value and its 95 % half-width (the value's unit) as a fit's TOML writes it
+    (twin.fitting.fit_report.to_toml) and :func:`fit_intervals` reads it back: the one home of
+    the format. ``how`` says how the interval was computed, inside the comment."""
+    return f"{name} = {value!r}  # +/- {half:.3g} (95 %{', ' + how if how else ''})"
 
 
 @dataclasses.dataclass(frozen=True)

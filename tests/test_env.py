@@ -176,6 +176,30 @@ def test_randomisation_file_takes_ranges_fractions_and_a_fits_intervals(tmp_path
     assert r["rod_mass"] == pytest.approx((0.9 * P.rod_mass, 1.1 * P.rod_mass))
 
 
+def test_a_fits_toml_as_identify_writes_it_gives_every_interval_the_latencys_too(tmp_path):
+    """The writer (twin.fitting.fit_report.to_toml) and the reader share one format
+    (controller.randomise.fit_line): the latency's comment says how its interval was computed,
+    and the reader dropped it."""
+    from twin.fitting.fit_report import Fit, to_toml
+
+    fit = Fit(
+        "coulomb",
+        ("motor_gain", "cart_friction"),
+        {"motor_gain": 0.6244, "cart_friction": 1.219, "latency": 0.006},
+        {"motor_gain": 0.0031, "cart_friction": 0.02, "latency": 0.002},
+        np.eye(2),
+        0.31,
+        0.33,
+        ("chirp0",),
+    )
+    (tmp_path / "fit.toml").write_text(to_toml([fit], fit))
+    assert fit_intervals(tmp_path / "fit.toml") == {
+        "motor_gain": pytest.approx((0.6213, 0.6275)),
+        "cart_friction": pytest.approx((1.199, 1.239)),
+        "latency": pytest.approx((0.004, 0.008)),
+    }
+
+
 @pytest.mark.parametrize(
     "text, words",
     [

@@ -15,6 +15,7 @@ import numpy as np
 from controller.encoder import x_metres
 from controller.metrics import travel_warning
 from controller.params import Params
+from controller.randomise import fit_line
 
 #: The RMS residual (counts) of perfect quantisation of a continuous signal.
 QUANTISATION_FLOOR = 1.0 / math.sqrt(12.0)
@@ -130,7 +131,7 @@ def to_toml(fits: Sequence[Fit], best: Fit) -> str:
     listed = False
     for name in best.names:
         if "[" not in name:
-            lines.append(f"{name} = {best.values[name]!r}  # +/- {best.intervals[name]:.3g} (95 %)")
+            lines.append(fit_line(name, best.values[name], best.intervals[name]))
         elif not listed:  # the rack's map: its level and knots, as Fit.params writes them
             listed = True
             p = best.params(Params())
@@ -139,10 +140,8 @@ def to_toml(fits: Sequence[Fit], best: Fit) -> str:
             lines.append(f"cart_friction = {p.cart_friction!r}  # the knots' mean level")
             lines.append(f"# rack_friction_map knots +/- {widths} N (95 %)")
             lines.append(f"rack_friction_map = [{', '.join(repr(v) for v in p.rack_friction_map)}]")
-    lines.append(
-        f"latency = {best.values['latency']!r}  # +/- {best.intervals['latency']:.3g} (95 %, "
-        "the profile of the fit's cost over the physics-step grid)"
-    )
+    how = "the profile of the fit's cost over the physics-step grid"
+    lines.append(fit_line("latency", best.values["latency"], best.intervals["latency"], how))
     return "\n".join(lines) + "\n"
 
 
