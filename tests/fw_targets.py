@@ -205,9 +205,20 @@ class EmulatorTarget(Target):
         return self.mcu.firmware.duty
 
 
+#: The plain targets (no make variables) built by this process: they stay built for the run.
+_BUILT: set[tuple[str, ...]] = set()
+
+
 def make(args: list[str]) -> None:
     """Build hardware/firmware targets, or skip (fail under CI) without the toolchain.
-    ``args`` may set make's variables too (``BUILD=DIR``, ``PARAMS=FILE.toml``)."""
+    ``args`` may set make's variables too (``BUILD=DIR``, ``PARAMS=FILE.toml``).
+
+    The default build's targets are made once a process: the Makefile always reruns
+    hardware/fw_header.py (it designs the MCU's law, 0.4 s), and the conformance suite makes
+    a target for each of its ~200 MCUs, from the same sources and parameters all run long.
+    A build with variables is made every time (its parameter file may be new)."""
+    if tuple(args) in _BUILT:
+        return
     need = ["make", "gcc"] + (["avr-gcc"] if "all" in args or "sim" in args else [])
     missing = [tool for tool in need if shutil.which(tool) is None]
     if missing:
@@ -223,6 +234,8 @@ def make(args: list[str]) -> None:
         fcntl.flock(lock, fcntl.LOCK_EX)  # the test workers
         r = subprocess.run(["make", "-s", "-C", FIRMWARE, *args], capture_output=True, text=True)
     assert r.returncode == 0, r.stderr + r.stdout
+    if not any("=" in arg for arg in args):
+        _BUILT.add(tuple(args))
 
 
 _SAMPLE = ctypes.CFUNCTYPE(
