@@ -47,9 +47,12 @@ from controller.modes import BRAKE, CODE, LQR, OFF
 from controller.params import Params
 from controller.rig import duty_per_volt
 
-#: The MCU's safety tick (s): Timer1 in CTC mode at 14.7456 MHz / 8 with TOP 1151 (main.c).
+#: The MCU's safety tick, us: a period of Timer1 (main.c; hardware.firmware.timer1_counts
+#: makes it a whole number of the crystal's cycles, hardware.firmware.F_CPU, or refuses it).
 #: The law runs at every tick. 1 kHz exactly is not a whole number of cycles of that crystal.
-TICK_S = 625e-6
+TICK_US = 625
+#: The same in s.
+TICK_S = TICK_US / 1e6
 
 #: A velocity difference (counts over the window) is clamped to this. The rig's top speed,
 #: 5.3 m/s, moves the cart 972 counts in 20 ms, the rod at 15 rad/s 172.

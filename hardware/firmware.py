@@ -12,11 +12,31 @@ from collections import deque
 from collections.abc import Callable
 
 from controller.encoder import rail_counts
-from controller.mcu_law import STILL_TICKS, Deployment, McuLoop
+from controller.mcu_law import STILL_TICKS, TICK_US, Deployment, McuLoop
 from controller.modes import CODE, OFF
 from controller.params import Params
 from hardware import protocol as P
 from hardware.protocol import Fault, Frame, Loop, MsgType, Status
+
+#: The rig's crystal, Hz (hardware/PROTOCOL.md, hardware annex: 0 % baud error at 115200).
+#: The firmware's build reads it from here (fw_params.h's FW_F_CPU), as the simulators do.
+F_CPU = 14_745_600
+#: Timer1's prescaler (main.c: CTC at clk/8), whose period is the MCU's clock and safety tick.
+TIMER1_PRESCALE = 8
+
+
+def timer1_counts() -> int:
+    """Timer1's counts a safety tick (its TOP + 1): controller.mcu_law.TICK_US at F_CPU /
+    TIMER1_PRESCALE. ValueError if that is not a whole number of counts or does not fit the
+    16-bit timer."""
+    counts, rest = divmod(F_CPU * TICK_US, TIMER1_PRESCALE * 1_000_000)
+    if rest or not 2 <= counts <= 1 << 16:
+        raise ValueError(
+            f"a tick of {TICK_US} us is {F_CPU * TICK_US / (TIMER1_PRESCALE * 1e6):g} counts of "
+            f"Timer1 at {F_CPU} Hz / {TIMER1_PRESCALE}: it must be a whole number, 2..65536"
+        )
+    return counts
+
 
 #: Counts past an end stop's count before END_OF_TRAVEL latches (hardware/PROTOCOL.md D9): the
 #: count passes the stop's only when an impact compresses the stop or the encoder slipped.

@@ -29,6 +29,7 @@ from controller.mcu_law import (
     MAX_WINDOW,
     STILL_TICKS,
     TICK_S,
+    TICK_US,
     X_CLAMP,
     deployment,
 )
@@ -37,14 +38,34 @@ from controller.overrides import load_params
 from controller.params import Params
 from hardware import protocol as P
 from hardware.firmware import (
+    F_CPU,
     HOLD,
     LINKED,
     REST,
     STORM_FRAMES,
     STORM_WINDOW_S,
+    TIMER1_PRESCALE,
     WATCHDOG_S,
+    timer1_counts,
     travel_limit_counts,
 )
+
+#: The generated numbers that are C's unsigned long besides the ``_US`` times.
+UNSIGNED_LONG = ("FW_F_CPU", "FW_CLOCK_MUL")
+
+
+def clock_fraction(counts: int, tick_us: int) -> tuple[int, int]:
+    """The multiplier and shift by which main.c's clock turns Timer1's count ``t`` into
+    microseconds with no division: ``(t * mul) >> shift == t * tick_us // counts`` for every
+    ``t < counts``, the product within 32 bits; the smallest shift that is exact. ValueError if
+    none is."""
+    for shift in range(32):
+        mul = (tick_us << shift) // counts
+        if (counts - 1) * mul >= 1 << 32:
+            break
+        if all((t * mul) >> shift == t * tick_us // counts for t in range(counts)):
+            return mul, shift
+    raise ValueError(f"no 32-bit multiply and shift gives floor(t * {tick_us} / {counts})")
 
 
 def constants(params: Params) -> dict[str, tuple[int, str]]:
@@ -57,12 +78,28 @@ def constants(params: Params) -> dict[str, tuple[int, str]]:
             "rounded up, + END_MARGIN_COUNTS",
         ),
         "FW_PWM_LEVELS": (params.pwm_levels, "the largest |duty| a MOTOR_COMMAND may give"),
+        **clock_constants(),
         "FW_WATCHDOG_US": (round(WATCHDOG_S * 1e6), "us without a command, armed: WATCHDOG"),
         "FW_STORM_FRAMES": (STORM_FRAMES, "more rejected frames than this within the window"),
         "FW_STORM_WINDOW_US": (round(STORM_WINDOW_S * 1e6), "the storm's window, us"),
         "PHASE_LINKED": (LINKED, "the MCU's loop: the PC linked"),
         "PHASE_HOLD": (HOLD, "the PC lost, the MCU holds the rod"),
         "PHASE_REST": (REST, "the hold over, the MCU brakes the cart"),
+    }
+
+
+def clock_constants() -> dict[str, tuple[int, str]]:
+    """The crystal, Timer1 and the tick (hardware/firmware.py, controller/mcu_law.py): main.c's
+    clock and safety tick."""
+    counts = timer1_counts()
+    mul, shift = clock_fraction(counts, TICK_US)
+    return {
+        "FW_F_CPU": (F_CPU, "the crystal, Hz (hardware/firmware.py F_CPU)"),
+        "FW_TIMER1_PRESCALE": (TIMER1_PRESCALE, "Timer1's prescaler"),
+        "FW_TIMER1_COUNTS": (counts, f"Timer1's counts a tick (TOP + 1): {TICK_US} us"),
+        "FW_TICK_US": (TICK_US, "the safety tick, the clock's period (controller/mcu_law.py)"),
+        "FW_CLOCK_MUL": (mul, "t_us within a period: (TCNT1 * FW_CLOCK_MUL) >> FW_CLOCK_SHIFT"),
+        "FW_CLOCK_SHIFT": (shift, "is floor(TCNT1 * FW_TICK_US / FW_TIMER1_COUNTS) exactly"),
     }
 
 
@@ -112,7 +149,7 @@ def header(params: Params) -> str:
         "",
     ]
     for name, (value, what) in constants(params).items():
-        suffix = "UL" if name.endswith("_US") else ""
+        suffix = "UL" if name.endswith("_US") or name in UNSIGNED_LONG else ""
         lines.append(f"#define {name} {value}{suffix}  /* {what} */")
     for name, (value, what) in law_constants(params).items():
         lines.append(f"/* {what} */")

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import math
 import re
+import subprocess
 from pathlib import Path
 
 from controller import mcu_law
@@ -17,8 +18,10 @@ from controller.params import Params
 from hardware import firmware
 from hardware import protocol as P
 from hardware.firmware import STORM_FRAMES, STORM_WINDOW_S, WATCHDOG_S
-from hardware.fw_header import header, protocol_header
+from hardware.fw_header import clock_constants, clock_fraction, header, protocol_header
 from hardware.protocol import Fault, Status
+import pytest
+
 from tests.fw_targets import BUILD, FIRMWARE, AvrTarget, make
 
 
@@ -40,6 +43,7 @@ def test_the_built_header_says_what_the_parameters_say():
     assert built == {
         "FW_X_LIMIT_COUNTS": 4475,  # the number PROTOCOL.md gives
         "FW_PWM_LEVELS": Params().pwm_levels,
+        **{name: value for name, (value, _) in clock_constants().items()},
         "FW_WATCHDOG_US": round(WATCHDOG_S * 1e6),
         "FW_STORM_FRAMES": STORM_FRAMES,
         "FW_STORM_WINDOW_US": round(STORM_WINDOW_S * 1e6),
@@ -142,3 +146,41 @@ def test_a_shorter_rail_moves_the_elfs_travel_limit_under_simavr(tmp_path):
     assert _end_of_travel_at(AvrTarget(short), 2771)
     assert not _end_of_travel_at(AvrTarget(short), 2770)
     assert not _end_of_travel_at(AvrTarget(), 2771)  # the default rail: 4475
+
+
+def test_the_clock_is_the_annexs_crystal_and_timer1_period():
+    """The generated clock is hardware/PROTOCOL.md's annex: its crystal, Timer1's TOP and the
+    multiply and shift of t_us; a tick is a whole number of Timer1's counts, and the fraction
+    is floor(TCNT1 * tick / counts) at every TCNT1 of a period."""
+    annex = (Path(__file__).parents[1] / "hardware" / "PROTOCOL.md").read_text()
+    clock = {name: value for name, (value, _) in clock_constants().items()}
+    assert float(re.search(r"\*\*Crystal\.\*\* ([\d.]+) MHz", annex)[1]) * 1e6 == clock["FW_F_CPU"]
+    assert int(re.search(r"with TOP (\d+)", annex)[1]) + 1 == clock["FW_TIMER1_COUNTS"]
+    mul, shift = map(int, re.search(r"\(TCNT1 · (\d+)\) >> (\d+)", annex).groups())
+    assert (mul, shift) == (clock["FW_CLOCK_MUL"], clock["FW_CLOCK_SHIFT"])
+    counts = firmware.timer1_counts()
+    assert counts * firmware.TIMER1_PRESCALE / firmware.F_CPU == mcu_law.TICK_S
+    assert all((t * mul) >> shift == t * mcu_law.TICK_US // counts for t in range(counts))
+
+
+def test_a_crystal_whose_tick_is_not_whole_counts_is_refused(monkeypatch):
+    """16 MHz makes 625 us 1250 counts (the clock's fraction is then t >> 1); 12 MHz would make
+    it 937.5, and is refused rather than rounded (the clock would drift)."""
+    monkeypatch.setattr(firmware, "F_CPU", 16_000_000)
+    assert firmware.timer1_counts() == 1250
+    assert clock_fraction(1250, mcu_law.TICK_US) == (1, 1)
+    monkeypatch.setattr(firmware, "F_CPU", 12_000_000)
+    with pytest.raises(ValueError, match="937.5 counts"):
+        firmware.timer1_counts()
+
+
+def test_the_build_refuses_an_f_cpu_that_is_not_the_generated_crystal(tmp_path):
+    """make F_CPU=16000000UL (the crystal of many boards): main.c refuses to build, as the clock
+    would run 8.5 % fast and the UART at 125000 baud; the generated crystal builds."""
+    make(["all"])  # skips without avr-gcc
+    build = tmp_path / "build"
+    run = ["make", "-s", "-C", FIRMWARE, f"BUILD={build}"]
+    r = subprocess.run([*run, "F_CPU=16000000UL", "all"], capture_output=True, text=True)
+    assert r.returncode != 0 and "F_CPU differs" in r.stderr, r.stderr
+    r = subprocess.run([*run, f"F_CPU={firmware.F_CPU}UL", "all"], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr

@@ -25,9 +25,11 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 
 from controller import encoder
+from controller.mcu_law import TICK_S
 from controller.params import Params
 from hardware import protocol as P
 from hardware.firmware import (
+    F_CPU,
     HOLD,
     LINKED,
     MCU_LOOP_ON,
@@ -43,13 +45,12 @@ from hardware.protocol import Fault
 FIRMWARE_DIR = Path(__file__).resolve().parent.parent / "firmware"
 DEFAULT_ELF = FIRMWARE_DIR / "build" / "rig.elf"
 SIM_LIBRARY = FIRMWARE_DIR / "build" / "libfwsim.so"
-#: The rig's crystal (PROTOCOL.md, hardware annex): 0 % baud error at 115200.
-F_CPU = 14_745_600
 #: AVR time between looks at the firmware's state and pins, s.
 CHUNK_S = 0.0005
-#: The firmware's safety tick (main.c: Timer1 compare B, every 625 us), s: the watchdog, the
-#: end of travel and the driver's fault lines are checked this often whatever the traffic.
-SAFETY_TICK_S = 0.000625
+#: The firmware's safety tick (main.c: Timer1 compare B, every controller.mcu_law.TICK_S), s:
+#: the watchdog, the end of travel and the driver's fault lines are checked this often whatever
+#: the traffic.
+SAFETY_TICK_S = TICK_S
 #: The ATmega16's Timer2 is 8 bits: a fast-PWM period is 256 counts. The volts are read from
 #: the pins (the pulse's width in counts over this), not from the duty the PC asked for, so a
 #: firmware whose full scale parts from controller.rig.pwm_period shows it

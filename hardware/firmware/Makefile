@@ -7,13 +7,13 @@
 # sizes, message types, status and fault bits) from hardware/protocol.py through
 # build/fw_protocol.h; hardware/fw_header.py writes both (Python with the project's
 # dependencies: numpy and python-control design the law; the project need not be installed).
-# `make PARAMS=rigs/lab.toml` builds for a rig of other parameters.
+# `make PARAMS=rigs/lab.toml` builds for a rig of other parameters. The crystal is
+# hardware/firmware.py's F_CPU (FW_F_CPU): `make F_CPU=...` that differs is refused by main.c.
 MCU     ?= atmega16
-F_CPU   ?= 14745600UL
 BUILD   ?= build
 AVRCC   ?= avr-gcc
 CC      ?= gcc
-AVRFLAGS = -mmcu=$(MCU) -DF_CPU=$(F_CPU) -Os -std=gnu99 -Wall -Wextra -Werror \
+AVRFLAGS = -mmcu=$(MCU) $(if $(F_CPU),-DF_CPU=$(F_CPU)) -Os -std=gnu99 -Wall -Wextra -Werror \
            -ffunction-sections -fdata-sections -Wl,--gc-sections
 HOSTFLAGS = -O2 -std=gnu99 -Wall -Wextra -Werror -fPIC -shared
 PYTHON  ?= python3

@@ -42,18 +42,32 @@
 #error "pwm_levels must be 255 for this firmware: Timer2's fast PWM period is 256 counts"
 #endif
 
+/* The crystal is hardware/firmware.py's F_CPU, through the generated FW_F_CPU: a -DF_CPU
+ * (make F_CPU=...) that differs is refused, as it would run the clock, the safety tick and the
+ * UART off their rates. Timer1's period is FW_TIMER1_COUNTS at clk/8 (hardware/fw_header.py
+ * derives it from F_CPU and controller/mcu_law.py's TICK_US, or refuses them). */
 #ifndef F_CPU
-#define F_CPU 14745600UL
+#define F_CPU FW_F_CPU
+#elif F_CPU != FW_F_CPU
+#error "F_CPU differs from hardware/firmware.py's F_CPU (FW_F_CPU): change the crystal there"
+#endif
+#if FW_TIMER1_PRESCALE != 8
+#error "Timer1 runs at clk/8 (TCCR1B's CS11): hardware/firmware.py's TIMER1_PRESCALE must be 8"
 #endif
 #define BAUD FW_BAUD  /* hardware/protocol.py BAUD, through the generated fw_protocol.h */
 #define UBRR_VALUE ((F_CPU / (16UL * BAUD)) - 1)
+/* The UART's rate on this crystal within 2 % of BAUD (8N1 fails past about 4 %). */
+#define BAUD_REAL (F_CPU / (16UL * (UBRR_VALUE + 1)))
+#if BAUD_REAL * 100 > BAUD * 102 || BAUD_REAL * 100 < BAUD * 98
+#error "the crystal F_CPU gives no UBRR within 2 % of FW_BAUD"
+#endif
 #define RX_RING 64            /* bytes; a power of two */
 #define TX_RING 128           /* bytes; a power of two */
 #define STAMPS 8              /* frames ended but not yet handled */
 #define RX_ERROR 0x100        /* ring entry flags: a line error at this byte, */
 #define RX_STAMPED 0x200      /* a 0x00 with its sample in stamps[] */
-#define CLOCK_TOP 1151        /* Timer1 at clk/8: 1152 ticks = 625 us exactly */
-#define TICK_AT 575           /* the safety tick's compare, half a clock period in */
+#define CLOCK_TOP (FW_TIMER1_COUNTS - 1)  /* Timer1 at clk/8: FW_TICK_US exactly a period */
+#define TICK_AT (CLOCK_TOP / 2)           /* the safety tick's compare, half a period in */
 #define DIAG_MASK (_BV(PC4) | _BV(PC5))
 
 typedef struct {
@@ -136,10 +150,11 @@ static int32_t extend(int32_t base, uint16_t base16, uint16_t count16)
     return base + (int16_t)(uint16_t)(count16 - base16);
 }
 
-ISR(TIMER1_COMPA_vect) { base_us += 625; }
+ISR(TIMER1_COMPA_vect) { base_us += FW_TICK_US; }
 
-/* Microseconds since boot, wrapping at 2^32, with no division: 625 us per Timer1 period plus
- * floor(TCNT1 * 625 / 1152), which (TCNT1 * 71111) >> 17 equals exactly for TCNT1 < 1152. */
+/* Microseconds since boot, wrapping at 2^32, with no division: FW_TICK_US per Timer1 period
+ * plus floor(TCNT1 * FW_TICK_US / FW_TIMER1_COUNTS), which (TCNT1 * FW_CLOCK_MUL) >>
+ * FW_CLOCK_SHIFT equals exactly for every TCNT1 of a period (hardware/fw_header.py checks). */
 static uint32_t now_us(void)
 {
     uint32_t b;
@@ -148,9 +163,9 @@ static uint32_t now_us(void)
         b = base_us;
         t = TCNT1;
         if ((TIFR & _BV(OCF1A)) && t < (CLOCK_TOP + 1) / 2)
-            b += 625;                /* the period ended and its interrupt is still pending */
+            b += FW_TICK_US;         /* the period ended and its interrupt is still pending */
     }
-    return b + (uint32_t)(((uint32_t)t * 71111UL) >> 17);
+    return b + (uint32_t)(((uint32_t)t * FW_CLOCK_MUL) >> FW_CLOCK_SHIFT);
 }
 
 /* Each byte with its line errors; at each 0x00 that ends a frame, the counts and the clock. A
