@@ -144,8 +144,15 @@ class McuLaw:
         return (self.kx, self.kv, self.kt, self.kw)
 
 
-#: Ticks without a count of the cart over the window that make the cart "at rest" (0.1 s).
-STILL_TICKS = 160
+def ticks(seconds: float) -> int:
+    """``seconds`` in whole MCU ticks (TICK_S), rounded: how the firmware counts a time."""
+    return round(seconds / TICK_S)
+
+
+#: How long the cart goes without a count over the window before it is "at rest", s.
+STILL_S = 0.1
+#: The same in ticks (160).
+STILL_TICKS = ticks(STILL_S)
 
 
 @dataclass(frozen=True)
@@ -183,9 +190,7 @@ class Deployment:
 def deployment(params: Params) -> Deployment:
     """The :class:`Deployment` for ``params``: :func:`design`'s tables, and ``mcu_hold_time``
     and ``mcu_rest_time`` in whole ticks."""
-    return Deployment(
-        design(params), round(params.mcu_hold_time / TICK_S), round(params.mcu_rest_time / TICK_S)
-    )
+    return Deployment(design(params), ticks(params.mcu_hold_time), ticks(params.mcu_rest_time))
 
 
 def _worst(gains, bounds) -> int:

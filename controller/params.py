@@ -371,7 +371,7 @@ class Params:
         2.0,
         "s",
         "this project: the longest the MCU brakes the cart toward rest after the hold "
-        "(it disarms sooner once the cart stands still for controller.mcu_law.STILL_TICKS)",
+        "(it disarms sooner once the cart stands still for controller.mcu_law.STILL_S)",
         0.0,
         30.0,
     )

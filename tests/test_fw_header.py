@@ -48,12 +48,12 @@ def test_the_built_header_says_what_the_parameters_say():
         "FW_STORM_FRAMES": STORM_FRAMES,
         "FW_STORM_WINDOW_US": round(STORM_WINDOW_S * 1e6),
         # The MCU law's numbers (its tables are checked bit for bit in test_mcu_law.py and by
-        # LOOP_SELECT's identity in test_conformance_loop.py): 625 us ticks.
+        # LOOP_SELECT's identity in test_conformance_loop.py): in ticks of TICK_S.
         "FW_LAW_WINDOW": Params().mcu_velocity_window,
         "FW_LAW_DITHER_LEN": len(design(Params()).dither),
-        "FW_MCU_HOLD_TICKS": round(Params().mcu_hold_time / 625e-6),  # 3 s: 4800
-        "FW_MCU_REST_TICKS": round(Params().mcu_rest_time / 625e-6),
-        "FW_MCU_STILL_TICKS": 160,  # 0.1 s without a count
+        "FW_MCU_HOLD_TICKS": round(Params().mcu_hold_time / mcu_law.TICK_S),  # 3 s: 4800
+        "FW_MCU_REST_TICKS": round(Params().mcu_rest_time / mcu_law.TICK_S),
+        "FW_MCU_STILL_TICKS": round(mcu_law.STILL_S / mcu_law.TICK_S),  # without a count
         "FW_LAW_FLAT_LEN": len(design(Params()).flat()),
         "FW_LAW_DIFF_LIMIT": mcu_law.DIFF_LIMIT,
         "FW_LAW_X_CLAMP": mcu_law.X_CLAMP,
