@@ -44,7 +44,7 @@ from controller.encoder import rail_counts
 from controller.laws import dither as dither_volts
 from controller.lqr import design_gains
 from controller.modes import BRAKE, CODE, LQR, OFF
-from controller.params import Params
+from controller.params import MCU_MAX_WINDOW, Params
 from controller.rig import duty_per_volt
 
 #: The MCU's safety tick, us: a period of Timer1 (main.c; hardware.firmware.timer1_counts
@@ -61,8 +61,9 @@ DIFF_LIMIT = 2047
 #: |x| is clamped to this before the products (the firmware latches END_OF_TRAVEL past 4475).
 X_CLAMP = 8191
 
-#: The longest ring of past counts the firmware keeps (its RAM is 1 KB): 64 ticks, 40 ms.
-MAX_WINDOW = 64
+#: The longest ring of past counts the firmware keeps (its RAM is 1 KB), ticks (40 ms): its home
+#: is controller.params.MCU_MAX_WINDOW, mcu_velocity_window's bound.
+MAX_WINDOW = MCU_MAX_WINDOW
 
 #: The longest dither table (uint8 index).
 MAX_TABLE = 255

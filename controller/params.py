@@ -47,6 +47,13 @@ def _p(
 
 
 POSITIVE = {"lo": 0.0, "lo_open": True}
+#: The largest int16: the duty travels as one (MOTOR_COMMAND's and ACK's payloads) and the
+#: firmware holds it in an int16_t, so no pwm_levels beyond it can be commanded.
+INT16_MAX = 2**15 - 1
+#: The longest ring of past counts the MCU keeps (its RAM is 1 KB), ticks: the bound of
+#: mcu_velocity_window and controller/mcu_law.py's MAX_WINDOW (the mcu_law imports this
+#: module, so the home is here).
+MCU_MAX_WINDOW = 64
 
 
 @dataclass(frozen=True)
@@ -164,9 +171,10 @@ class Params:
     pwm_levels: int = _p(
         255,
         "count",
-        "assumption: 8-bit PWM: duty +/-255 of a 256-count period (controller.rig.pwm_period)",
+        "assumption: 8-bit PWM: duty +/-255 of a 256-count period (controller.rig.pwm_period); "
+        "at most INT16_MAX, as the duty travels as an int16",
         1,
-        65535,
+        INT16_MAX,
     )
 
     # --- sensing and timing (paper section 3.2) ------------------------------------------
@@ -355,7 +363,7 @@ class Params:
         "the twin's 30 s hold it hunts 6.2 cm (8 ticks 6.2, 32 ticks 7.2, 64 ticks 7.3; the "
         "PC's 50 Hz loop 7.5); controller/mcu_law.py",
         1,
-        64,
+        MCU_MAX_WINDOW,
     )
     mcu_hold_time: float = _p(
         3.0,

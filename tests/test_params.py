@@ -34,6 +34,7 @@ def test_set_and_toml_overrides(tmp_path):
         ("cart_mass=-1", ["cart_mass", "-1", "out of range", "(0.0, inf]"]),
         ("rod_length=nan", ["rod_length", "not a number"]),
         ("pwm_levels=10.5", ["pwm_levels", "whole number"]),
+        ("pwm_levels=40000", ["pwm_levels", "out of range", "32767"]),  # an int16 on the wire
         ("lqr_design=magic", ["lqr_design", "magic", "analytic"]),
         ("control_rate=30", ["not a whole number of physics steps", "0.0333"]),
         ("latency=0.0035", ["latency", "multiple of physics_timestep"]),

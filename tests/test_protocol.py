@@ -3,11 +3,15 @@ decoder over valid frames mixed with garbage."""
 
 from __future__ import annotations
 
+import dataclasses
+import struct
+
 import pytest
 from cobs import cobs
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from controller.params import Params
 from hardware import protocol as P
 from hardware.protocol import Frame, MsgType, ProtocolError, StreamDecoder
 from tests.common import crc16_bitwise
@@ -123,6 +127,17 @@ def test_the_longest_frame_is_the_longest_payload_framed():
     assert P.decode_frame(encoded).payload == payload
     with pytest.raises(ProtocolError, match="exceeds"):
         P.encode_frame(longest, 7, payload + b"\x01")
+
+
+def test_every_pwm_levels_the_parameters_allow_travels_as_a_duty():
+    """Params' largest pwm_levels is the int16 a MOTOR_COMMAND and an ACK carry: +/- it
+    encodes and decodes, one more does not encode."""
+    (hi,) = [f.metadata["hi"] for f in dataclasses.fields(Params) if f.name == "pwm_levels"]
+    for duty in (hi, -hi):
+        assert P.decode_frame(P.motor_command(1, duty)[:-1]).fields() == (duty,)
+        assert P.decode_frame(P.ack(1, 0, 0, duty)[:-1]).fields()[2] == duty
+    with pytest.raises(struct.error):
+        P.motor_command(1, hi + 1)
 
 
 def test_encode_rejects_bad_sequence_numbers():
