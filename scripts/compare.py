@@ -5,11 +5,12 @@ a gate that catches a drifted twin.
     python scripts/compare.py runs/rig_chirp.csv --params fit.toml    # the fitted twin
     python scripts/compare.py runs/rig_hold.csv --gate-x 0.004 --out runs/compare
 
-It prints the replay's per-state RMSE and the prediction errors 0.1, 0.5 and 1 s ahead of
-measured states, writes OUT/NAME.png (measured against simulated, as the paper's Fig. 8) and
-OUT/NAME.html (the table, the plot and the parameters), and exits 1 when a prediction error
-passes its gate: x 0.5 s ahead (default 4 mm), theta 0.1 s ahead (default 0.02 rad), and on
-an open-loop log (an excitation) the free replay's x within 50 quantisation floors.
+It prints the replay's per-state RMSE and the prediction errors at each horizon ahead of
+measured states (twin.fitting.compare.HORIZONS), writes OUT/NAME.png (measured against
+simulated, as the paper's Fig. 8) and OUT/NAME.html (the table, the plot and the parameters),
+and exits 1 when a prediction error passes its gate (--gate-x, --gate-theta), and on an
+open-loop log (an excitation) when the free replay's x is not within FAIL_FLOORS quantisation
+floors (twin.fitting.fit_report).
 """
 
 from __future__ import annotations
@@ -22,7 +23,9 @@ from controller.runlog import read_log
 from twin.fitting.compare import (
     HORIZONS,
     THETA_GATE,
+    THETA_HORIZON,
     X_GATE,
+    X_HORIZON,
     compare,
     excitation_warning,
     gate_failures,
@@ -42,14 +45,14 @@ def _parser():
         type=float,
         default=X_GATE,
         metavar="M",
-        help="largest RMS error of x predicted 0.5 s ahead, m",
+        help=f"largest RMS error of x predicted {X_HORIZON:g} s ahead, m",
     )
     parser.add_argument(
         "--gate-theta",
         type=float,
         default=THETA_GATE,
         metavar="RAD",
-        help="largest RMS error of theta predicted 0.1 s ahead, rad",
+        help=f"largest RMS error of theta predicted {THETA_HORIZON:g} s ahead, rad",
     )
     add_param_args(parser)
     return parser

@@ -109,8 +109,9 @@ def _parser():
         "--shadow",
         action="store_true",
         help="run the twin beside the rig from the same commands, re-anchored to the measured "
-        "state every 0.5 s: report its prediction error, warn when the model goes stale "
-        "(with --viewer: drawn translucent)",
+        "state at every horizon of the drift gate's x (twin.fitting.compare.X_HORIZON): report "
+        "its prediction error, warn when the model goes stale (with --viewer: drawn "
+        "translucent)",
     )
     add_policy_arg(parser)
     add_param_args(parser)

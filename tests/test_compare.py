@@ -5,7 +5,15 @@ from __future__ import annotations
 import pytest
 
 from controller.params import Params
-from twin.fitting.compare import compare, gate_failures, kstep_errors
+from twin.fitting.compare import (
+    HORIZONS,
+    THETA_GATE,
+    X_GATE,
+    X_HORIZON,
+    compare,
+    gate_failures,
+    kstep_errors,
+)
 from twin.scenarios import run_scenario
 
 
@@ -16,9 +24,9 @@ def test_a_twin_predicts_its_own_log_to_the_quantisation_and_a_drifted_one_does_
     own, drifted = compare(log, p), compare(log, p.replace(cart_friction=1.46))
     # Its own log: the replay is the run (the counts are the only difference: half a count).
     assert own.replay_rmse["x"] < 0.5 * p.x_resolution * 2
-    assert gate_failures(own, 0.004, 0.02) == []
-    assert drifted.kstep[0.5]["x"] > 5 * own.kstep[0.5]["x"]
-    assert gate_failures(drifted, 0.004, 0.02)
+    assert gate_failures(own, X_GATE, THETA_GATE) == []
+    assert drifted.kstep[X_HORIZON]["x"] > 5 * own.kstep[X_HORIZON]["x"]
+    assert gate_failures(drifted, X_GATE, THETA_GATE)
 
 
 def test_the_short_horizon_predicts_best_and_a_longer_one_that_does_better_is_explained():
@@ -32,14 +40,14 @@ def test_the_short_horizon_predicts_best_and_a_longer_one_that_does_better_is_ex
     for seed in (0, 1):
         _, log = run_scenario("chirp", p.replace(cart_friction=1.0), seed)
         c = compare(log.arrays(), p)
-        e = [c.kstep[h]["x"] for h in (0.1, 0.5, 1.0)]
+        e = [c.kstep[h]["x"] for h in HORIZONS]  # shortest first
         assert e[0] < e[1] and e[0] < e[2]
         assert (horizon_note(c) is None) == (e[0] < e[1] < e[2])
         grew.append(e[1] < e[2])
     assert grew == [False, True]  # both cases are met: the note is tested both ways
     # its own twin predicts it to within the re-anchoring's own error (quantised counts)
     own = compare(log.arrays(), p.replace(cart_friction=1.0)).kstep
-    assert own[0.5]["x"] < 0.2 * e[1] and own[1.0]["x"] < 0.2 * e[2]
+    assert own[HORIZONS[1]]["x"] < 0.2 * e[1] and own[HORIZONS[2]]["x"] < 0.2 * e[2]
 
 
 def test_a_log_shorter_than_the_horizon_is_a_clear_error():
@@ -96,11 +104,12 @@ def test_an_excitation_logs_free_replay_is_gated_so_a_missed_rack_fails():
     truth = p.replace(rack_friction_map=spots)
     _, log = run_scenario("ramp", truth, 1)
     missed = compare(log.arrays(), p)
-    assert missed.open_loop and missed.kstep[0.5]["x"] < 0.004  # the k-step gate alone passes
-    (failed,) = gate_failures(missed, 0.004, 0.02)
+    # the k-step gate alone passes
+    assert missed.open_loop and missed.kstep[X_HORIZON]["x"] < X_GATE
+    (failed,) = gate_failures(missed, X_GATE, THETA_GATE)
     assert "free replay" in failed and missed.free_replay_floors() > 1000
-    assert gate_failures(compare(log.arrays(), truth), 0.004, 0.02) == []
+    assert gate_failures(compare(log.arrays(), truth), X_GATE, THETA_GATE) == []
     _, hold = run_scenario("hold", p, 0, duration=10.0)
     balancing = compare(hold.arrays(), p.replace(cart_friction=1.2))
     assert not balancing.open_loop and balancing.free_replay_floors() > 100
-    assert gate_failures(balancing, 0.004, 0.02) == []
+    assert gate_failures(balancing, X_GATE, THETA_GATE) == []

@@ -7,6 +7,7 @@ from controller.loop import run
 from controller.params import Params
 from controller.scenarios import get_scenario
 from twin.scenarios import make_rig, twin_controller
+from twin.fitting.compare import X_GATE, X_HORIZON
 from twin.fitting.shadow import ShadowTwin
 
 
@@ -21,7 +22,7 @@ def test_a_shadow_of_the_same_model_follows_a_balancing_rig():
     p = Params()
     shadow, warnings, log = _hold_with_shadow(p, p)
     m = shadow.metrics()
-    assert len(shadow.errors) == 23  # every 0.5 s of 12 s, after the first
+    assert len(shadow.errors) == round(12.0 / X_HORIZON) - 1  # every horizon, after the first
     assert m["shadow_x_error"] < 0.003 and m["shadow_theta_error"] < 0.1
     assert warnings == []
     assert max(abs(x) for x, _ in shadow.errors) < 0.01, "re-anchored, it does not fall away"
@@ -30,7 +31,7 @@ def test_a_shadow_of_the_same_model_follows_a_balancing_rig():
 def test_a_stale_shadow_warns_once_with_the_fix():
     p = Params()
     shadow, warnings, _ = _hold_with_shadow(p, p.replace(motor_gain=0.45, cart_friction=1.8))
-    assert shadow.metrics()["shadow_x_error"] > 0.004
+    assert shadow.metrics()["shadow_x_error"] > X_GATE
     assert len(warnings) == 1 and "gone stale" in warnings[0] and "identify.py" in warnings[0]
 
 

@@ -33,11 +33,14 @@ from twin.simrig import on_rail
 #: gated too. A balancing log's free replay diverges within a second whatever the model.
 OPEN_LOOP_MODES = frozenset({CHIRP, PULSES, RAMP, BRAKE, OFF})
 
+#: The horizons (s) at which the drift gate reads x's and theta's prediction errors (the shadow
+#: twin re-anchors every X_HORIZON, twin/fitting/shadow.py).
+X_HORIZON, THETA_HORIZON = 0.5, 0.1
 #: The horizons (s) of the k-step prediction errors.
-HORIZONS = (0.1, 0.5, 1.0)
-#: The drift gate's defaults: the largest RMS error of x predicted 0.5 s ahead (m), and of
-#: theta 0.1 s ahead (rad). compare.py gates a log with them, and the shadow twin warns past
-#: the first (twin/fitting/shadow.py).
+HORIZONS = (THETA_HORIZON, X_HORIZON, 1.0)
+#: The drift gate's defaults: the largest RMS error of x predicted X_HORIZON ahead (m), and of
+#: theta THETA_HORIZON ahead (rad). compare.py gates a log with them, and the shadow twin warns
+#: past the first (twin/fitting/shadow.py).
 X_GATE, THETA_GATE = 0.004, 0.02
 
 
@@ -241,8 +244,9 @@ def report_html(c: Comparison, params: Params, png: Path, title: str, verdict: s
 def gate_failures(
     c: Comparison, x_gate: float, theta_gate: float, free_floors: float = FAIL_FLOORS
 ) -> list[str]:
-    """The prediction errors past their gates: x 0.5 s ahead (m), theta 0.1 s ahead (rad),
-    and for an open-loop log the free replay's x past ``free_floors`` quantisation floors.
+    """The prediction errors past their gates: x X_HORIZON ahead (m), theta THETA_HORIZON
+    ahead (rad), and for an open-loop log the free replay's x past ``free_floors``
+    quantisation floors.
 
     The horizons are chosen so the gates hold on balancing runs too, where an upright rod's
     prediction diverges within a second whatever the model. The k-step gates re-anchor to the
@@ -258,20 +262,24 @@ def gate_failures(
             "an open-loop log): the twin misses the physics, however well it predicts from "
             "each measured state"
         )
-    x_err, th_err = c.kstep[0.5]["x"], c.kstep[0.1]["theta"]
+    x_err, th_err = c.kstep[X_HORIZON]["x"], c.kstep[THETA_HORIZON]["theta"]
     if not x_err <= x_gate:
         failed.append(
-            f"x predicted 0.5 s ahead is off by {x_err * 1e3:.2f} mm RMS (gate {x_gate * 1e3:g} mm)"
+            f"x predicted {X_HORIZON:g} s ahead is off by {x_err * 1e3:.2f} mm RMS "
+            f"(gate {x_gate * 1e3:g} mm)"
         )
     if not th_err <= theta_gate:
         failed.append(
-            f"theta predicted 0.1 s ahead is off by {th_err:.4f} rad RMS (gate {theta_gate:g} rad)"
+            f"theta predicted {THETA_HORIZON:g} s ahead is off by {th_err:.4f} rad RMS "
+            f"(gate {theta_gate:g} rad)"
         )
     return failed
 
 
 __all__ = [
     "HORIZONS",
+    "THETA_HORIZON",
+    "X_HORIZON",
     "Comparison",
     "compare",
     "gate_failures",

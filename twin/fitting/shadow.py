@@ -20,7 +20,7 @@ import numpy as np
 
 from controller.params import Params
 from controller.runlog import Row, RunLog
-from twin.fitting.compare import X_GATE
+from twin.fitting.compare import X_GATE, X_HORIZON
 from twin.simrig import SimRig
 
 
@@ -38,7 +38,7 @@ class ShadowTwin:
     def __init__(
         self,
         params: Params,
-        horizon: float = 0.5,
+        horizon: float = X_HORIZON,
         x_gate: float = X_GATE,
         window: int = 10,
         warn: Callable[[str], None] = _warn,
