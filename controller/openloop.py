@@ -11,6 +11,7 @@ import numpy as np
 from controller.arrays import sin, where
 from controller.estimator import Observation
 from controller.modes import CHIRP, OFF, PULSES, RAMP
+from controller.params import Params
 
 
 class ZeroVolts:
@@ -24,8 +25,13 @@ class ZeroVolts:
         return 0.0, OFF
 
 
+#: The chirp's default sweep, Hz.
+CHIRP_F0, CHIRP_F1 = 0.3, 3.0
+
+
 class Chirp:
-    """A linear chirp of ``amplitude`` V from ``f0`` to ``f1`` Hz over ``duration`` s.
+    """A linear chirp of ``amplitude`` V (default: Params' chirp_amplitude) from ``f0`` to
+    ``f1`` Hz over ``duration`` s.
 
     The seed draws the starting phase and a small amplitude scatter, so different seeds give
     different but reproducible excitations.
@@ -33,9 +39,9 @@ class Chirp:
 
     def __init__(
         self,
-        amplitude: float = 3.0,
-        f0: float = 0.3,
-        f1: float = 3.0,
+        amplitude: float = Params.chirp_amplitude,
+        f0: float = CHIRP_F0,
+        f1: float = CHIRP_F1,
         duration: float = 10.0,
         seed: int = 0,
     ) -> None:
@@ -57,10 +63,10 @@ class Chirp:
 
 class Ramp:
     """A slow triangle of volts for the breakaway: 0 -> +peak -> 0 -> -peak -> 0 over
-    ``duration`` s (peak in V). The cart starts to slide where the drive beats the static
-    friction, in each direction."""
+    ``duration`` s (peak in V; default: Params' ramp_peak). The cart starts to slide where the
+    drive beats the static friction, in each direction."""
 
-    def __init__(self, peak: float = 3.0, duration: float = 20.0) -> None:
+    def __init__(self, peak: float = Params.ramp_peak, duration: float = 20.0) -> None:
         self.peak, self.duration = peak, duration
 
     def reset(self) -> None:
@@ -76,17 +82,18 @@ class Ramp:
 class Pulses:
     """Seeded voltage pulses of alternating sign, each followed by a coast at 0 V.
 
-    A pulse of ``lo``..``hi`` V lasts ``on`` s (drawn from the range), then the drive is off
-    for ``off`` s while the cart coasts to a stop. The coasts tell a drive's dead band from
-    the rack's friction: both stop a cart under low volts, but only the rack's friction brakes
-    a cart that coasts at 0 V. Pulses near the breakaway level tell static friction from
-    sliding friction. The signs alternate, so the cart stays near the middle.
+    A pulse of ``lo``..``hi`` V (default: Params' pulse_low..pulse_high) lasts ``on`` s (drawn
+    from the range), then the drive is off for ``off`` s while the cart coasts to a stop. The
+    coasts tell a drive's dead band from the rack's friction: both stop a cart under low
+    volts, but only the rack's friction brakes a cart that coasts at 0 V. Pulses near the
+    breakaway level tell static friction from sliding friction. The signs alternate, so the cart
+    stays near the middle.
     """
 
     def __init__(
         self,
-        lo: float = 1.5,
-        hi: float = 4.0,
+        lo: float = Params.pulse_low,
+        hi: float = Params.pulse_high,
         on: tuple[float, float] = (0.15, 0.4),
         off: tuple[float, float] = (0.3, 0.8),
         duration: float = 10.0,

@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from controller.loop import Controller
-from controller.openloop import Chirp, FromRest, Pulses, Ramp, ZeroVolts
+from controller.openloop import CHIRP_F0, CHIRP_F1, Chirp, FromRest, Pulses, Ramp, ZeroVolts
 from controller.params import Params
 from controller.supervisor import Shielded, Supervisor
 
@@ -84,21 +84,24 @@ SCENARIOS: dict[str, Scenario] = {
         ),
         Scenario(
             "chirp",
-            "open loop: a seeded voltage chirp (0.3-3 Hz, about 3 V) on the hanging rod, for "
+            f"open loop: a seeded voltage chirp ({CHIRP_F0:g}-{CHIRP_F1:g} Hz, about "
+            f"{Params.chirp_amplitude:g} V, chirp_amplitude) on the hanging rod, for "
             "identification",
             10.0,
             controller="chirp",
         ),
         Scenario(
             "pulses",
-            "open loop: seeded pulses of 1.5-4 V, alternating in sign, each followed by a "
+            f"open loop: seeded pulses of {Params.pulse_low:g}-{Params.pulse_high:g} V "
+            "(pulse_low, pulse_high), alternating in sign, each followed by a "
             "coast at 0 V, on the hanging rod: tells a drive dead band from the rack's friction",
             10.0,
             controller="pulses",
         ),
         Scenario(
             "ramp",
-            "open loop: a slow triangle of volts, 0 -> +3 V -> -3 V -> 0 (ramp_peak), on the "
+            f"open loop: a slow triangle of volts, 0 -> +{Params.ramp_peak:g} V -> "
+            f"-{Params.ramp_peak:g} V -> 0 (ramp_peak), on the "
             "hanging rod: the breakaway in each direction",
             20.0,
             controller="ramp",
