@@ -67,6 +67,14 @@ class RunAborted(RuntimeError):
         return isinstance(self.cause, KeyboardInterrupt)
 
 
+def periods_in(duration: float, params: Params) -> int:
+    """The control periods of a run or an episode of ``duration`` s: it ends at the first
+    period whose start is ``duration`` or later, as dm_control's time limit does (so 0.05 s
+    at 50 Hz is 3 periods), with 1e-9 of a period's slack for the float product. The one
+    count of the loop, the environments and the studies' progress."""
+    return math.ceil(duration * params.control_rate - 1e-9)
+
+
 def run(
     rig: Rig,
     controller: Controller,
@@ -81,7 +89,7 @@ def run(
     Args:
         rig: a connected Rig (SimRig or SerialRig).
         controller: maps observations to volts.
-        duration: run length, s; the loop runs round(duration * control_rate) periods.
+        duration: run length, s; the loop runs periods_in(duration, params) periods.
         params: the run's parameters (control rate, encoder resolutions).
         log: where rows go; a new in-memory RunLog by default.
         pacer: wall-clock pacing; None runs as fast as the rig allows.
@@ -94,7 +102,7 @@ def run(
     log = log if log is not None else RunLog()
     estimator = Estimator(params)
     controller.reset()
-    n_periods = round(duration * params.control_rate)
+    n_periods = periods_in(duration, params)
     k = 0
     paused_gc = pacer is not None and gc.isenabled()
     if paused_gc:  # a wall-clock run: no garbage-collector pauses in the loop

@@ -242,3 +242,28 @@ print(env.spec.max_episode_steps, steps, terminated, truncated)
     limit, steps, terminated, truncated = r.stdout.split()
     assert int(limit) == int(steps) == 1500  # 30 s at 50 Hz
     assert (terminated, truncated) == ("False", "True")
+
+
+@pytest.mark.parametrize("limit, periods", [(0.05, 3), (0.06, 3), (0.1, 5), (0.101, 6)])
+def test_a_time_limit_is_as_many_periods_in_the_loop_and_every_environment(limit, periods):
+    """controller.loop.periods_in: a run or an episode ends at the first period whose start
+    is the limit or later, as dm_control's time limit does. The vector environment counted
+    limit / period (3 periods for 0.05 s) where the loop rounded (2)."""
+    from controller.loop import run
+    from controller.scenarios import build_controller, get_scenario
+    from twin.simrig import SimRig
+
+    with SimRig(P, init=(0.0, 0.0, 0.05, 0.0)) as rig:
+        law = build_controller(get_scenario("hold"), P)
+        assert len(run(rig, law, limit, P).arrays()["t"]) == periods
+    env = environment("balance", P, time_limit=limit)
+    env.reset()
+    steps = 1
+    while not env.step(np.zeros(1)).last():
+        steps += 1
+    assert steps == periods
+    vec = RigVectorEnv(2, "balance", P, time_limit=limit)
+    vec.reset(seed=0)
+    for k in range(1, periods + 1):
+        *_, truncated, _ = vec.step(np.zeros((2, 1)))
+        assert bool(truncated.all()) is (k == periods), k

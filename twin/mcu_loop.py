@@ -22,6 +22,7 @@ from controller.modes import CODE, MODES, OFF
 from controller.params import Params
 from controller.rig import Reading, duty_volts, quantise_volts
 from controller.supervisor import Supervisor
+from controller.loop import periods_in
 from twin.scenarios import START, Disturbance, Disturbances, get_scenario, initial_state
 from twin.simrig import SensorNoise, SimRig, period_steps, sense
 
@@ -139,7 +140,7 @@ def run_cases(params, amplitude, width, cases, duration=None, progress=None) -> 
         for a, w in zip(amplitude, width)
     ]
     if progress is not None:
-        progress(round(runs[0][0]["duration"] * params.control_rate))
+        progress(periods_in(runs[0][0]["duration"], params))
     return {
         key: np.array([[r[key] for r in row] for row in runs])
         for key in runs[0][0]

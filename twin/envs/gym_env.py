@@ -23,6 +23,7 @@ from gymnasium import spaces
 from controller.params import Params
 from controller.policy import OBSERVATION
 from controller.randomise import Randomisation
+from controller.loop import periods_in
 from twin.envs.env import TASKS, environment
 from twin.scenarios import get_scenario
 
@@ -88,7 +89,7 @@ def max_episode_steps(task: str, params: Params | None = None) -> int:
     duration) and ``params``' control rate: the spec's ``max_episode_steps``, which RL libraries
     read. (A longer ``time_limit`` needs ``gymnasium.make(..., max_episode_steps=N)`` too.)"""
     params = params if params is not None else Params()
-    return round(get_scenario(TASKS[task][0]).duration * params.control_rate)
+    return periods_in(get_scenario(TASKS[task][0]).duration, params)
 
 
 def register() -> None:

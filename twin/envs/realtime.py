@@ -38,7 +38,7 @@ from gymnasium import spaces
 
 from controller import laws
 from controller.agent import AgentLoop, reward
-from controller.loop import safe_stop
+from controller.loop import periods_in, safe_stop
 from controller.pacing import RealTimePacer
 from controller.params import Params
 from controller.policy import OBSERVATION, observation_vector
@@ -66,7 +66,7 @@ class RealTimeRigEnv(gymnasium.Env):
         self.rig, self.params = rig, params
         self.agent = AgentLoop(rig, params, log=log)
         self.pacer = pacer if pacer is not None else RealTimePacer(params.control_period)
-        self.limit = round(time_limit * params.control_rate)
+        self.limit = periods_in(time_limit, params)
         if self.limit < 1:
             raise ValueError(
                 f"time_limit = {time_limit!r} s is shorter than one control period "

@@ -25,6 +25,7 @@ from controller.agent import AgentLoop, fell, reward
 from controller.params import Params
 from controller.policy import OBSERVATION, observation_vector
 from controller.randomise import Randomisation
+from controller.loop import periods_in
 from twin.studies.batch import MODEL_PARAMETERS
 from twin.envs.env import TASKS, draw_episode
 from twin.model import build_model
@@ -61,7 +62,7 @@ class RigVectorEnv(gymnasium.vector.VectorEnv):
         scenario_name, self.ends_on_fall = TASKS[task]
         self.scenario = get_scenario(scenario_name)
         limit = self.scenario.duration if time_limit is None else time_limit
-        self._step_limit = limit / self.params.control_period  # as dm_control counts
+        self._step_limit = periods_in(limit, self.params)  # as dm_control counts
         self.nthread = nthread
         self._models: dict[Params, object] = {}
         v = self.params.voltage_limit

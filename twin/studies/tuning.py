@@ -21,6 +21,7 @@ import numpy as np
 from controller.encoder import theta_radians, x_metres
 from controller.params import Params
 from controller.scenarios import get_scenario
+from controller.loop import periods_in
 from twin.studies.batch import Case, run_batch
 
 #: The paper's eq. (13) setting (amplitude V, width s^2/m^2): the parameters' defaults.
@@ -101,7 +102,7 @@ def progress_total(
     optuna trials (:func:`optimise`), and one for the paper's own batch when it is not in the
     grid (:func:`paper_in_grid`)."""
     seconds = case_seconds(cases, hold_duration)
-    periods = sum(round(d * params.control_rate) for d in seconds.values())
+    periods = sum(periods_in(d, params) for d in seconds.values())
     return periods * (1 + -(-trials // 10) + (not paper_in_grid(params)))
 
 
