@@ -58,7 +58,8 @@ TICK_S = TICK_US / 1e6
 #: 5.3 m/s, moves the cart 972 counts in 20 ms, the rod at 15 rad/s 172.
 DIFF_LIMIT = 2047
 
-#: |x| is clamped to this before the products (the firmware latches END_OF_TRAVEL past 4475).
+#: |x| is clamped to this before the products (the firmware latches END_OF_TRAVEL past
+#: hardware.firmware.travel_limit_counts, below it).
 X_CLAMP = 8191
 
 #: The longest ring of past counts the firmware keeps (its RAM is 1 KB), ticks (40 ms): its home

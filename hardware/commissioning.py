@@ -46,12 +46,15 @@ class Step:
 
 
 def find_port(candidates: Sequence[str], params: Params, baud: int = P.BAUD) -> Step:
-    """The first of ``candidates`` on which an MCU speaking protocol v1.1 answers."""
+    """The first of ``candidates`` on which an MCU speaking this protocol (SerialRig's
+    version check) answers."""
     tried = []
     for port in candidates:
         try:
             with SerialRig(port, params, baud=baud):
-                return Step("port", True, f"{port} answers with protocol v1.1", value=port)
+                return Step(
+                    "port", True, f"{port} answers with protocol v{P.VERSION}.{P.MINOR}", value=port
+                )
         except (OSError, RigFault, ValueError) as exc:
             tried.append(f"{port} ({str(exc).splitlines()[0][:60]})")
     return Step(

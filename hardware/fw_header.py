@@ -9,8 +9,9 @@
   codes.
 
 ``make -C hardware/firmware`` runs ``python -m hardware.fw_header build/fw_params.h --protocol
-build/fw_protocol.h`` before it compiles, so a change of ``rail_length`` or ``pwm_levels``
-reaches the MCU's travel limit and duty range, and a change of the protocol reaches its C.
+build/fw_protocol.h`` before it compiles, so a change of ``rail_length`` reaches the MCU's
+travel limit (``pwm_levels`` too reaches the header, but main.c builds only for 255: Timer2's
+period), and a change of the protocol reaches its C.
 ``make PARAMS=rigs/lab.toml`` builds the firmware for a rig whose parameters differ from the
 defaults (a TOML of ``--params``). Each file is rewritten only when its text changes, so make
 rebuilds only then.
@@ -111,7 +112,7 @@ def law_constants(params: Params) -> dict[str, tuple[str, str]]:
     return {
         "FW_LAW_FLAT": (
             "{" + ", ".join(f"{v}L" for v in law.flat()) + "}",
-            "the law's tables in the order of fw_law_configure (controller/mcu_law.py FLAT)",
+            "the law's tables in the order of fw_law_configure (controller.mcu_law.McuLaw.flat)",
         ),
         "FW_LAW_DITHER": ("{" + ", ".join(map(str, law.dither)) + "}", "duty by |dx|"),
         "FW_LAW_DITHER_LEN": (str(len(law.dither)), "entries of FW_LAW_DITHER"),

@@ -260,7 +260,8 @@ def version_request(seq: int) -> bytes:
 
 
 def version_reply(seq: int, major: int, minor: int, pwm_levels: int) -> bytes:
-    """MCU -> PC: the protocol version (1, 1) and the largest |duty| it accepts."""
+    """MCU -> PC: the protocol version (major, minor: VERSION, MINOR) and the largest |duty| it
+    accepts."""
     return encode_frame(
         MsgType.VERSION_REPLY, seq, PAYLOAD[MsgType.VERSION_REPLY].pack(major, minor, pwm_levels)
     )

@@ -2,7 +2,7 @@
 
 :class:`VirtualLink` is both the port that SerialRig talks through and the clock that SerialRig
 and the loop's pacer read and sleep on. Time moves only when the PC side waits (a read that
-finds nothing, a pacer sleeping to its deadline), and while it moves the MCU runs its 2 kHz tick
+finds nothing, a pacer sleeping to its deadline), and while it moves the MCU runs its safety tick
 and the bytes cross the wire at the line rate. The protocol, the firmware duties and every fault
 path run exactly as over a pty, but deterministically and as fast as the CPU allows: the same
 seed gives the same run, however loaded the machine is.

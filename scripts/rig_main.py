@@ -46,6 +46,7 @@ from controller.metrics import compute_metrics
 from controller.pacing import RealTimePacer, enter_realtime, is_realtime, timing_stats
 from controller.runlog import RunLog, run_context
 from controller.scenarios import RIG_SCENARIOS, build_controller, get_scenario
+from controller.params import Params
 from hardware.firmware import PAST_WATCHDOG_S, WATCHDOG_S
 from hardware.protocol import BAUD
 from hardware.serial_rig import REPLY_TIMEOUT, RigFault, SerialRig
@@ -198,7 +199,7 @@ def _add_drill_args(parser) -> None:
         metavar="S",
         help="an excitation (chirp, pulses, ramp) starts once the rod has hung still for 1 s, "
         "waiting up to S s (default 60); 0 starts after one period of the rod's swing "
-        "(1.3 s), and the run says whether the rod was still",
+        f"({Params().hanging_period:.2g} s), and the run says whether the rod was still",
     )
 
 

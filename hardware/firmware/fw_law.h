@@ -40,7 +40,7 @@ int16_t fw_law_step(fw_law_state *s, const fw_law_config *k, int32_t x, int32_t 
  * cart's count difference over the window; the ring moves on as fw_law_step's. */
 int16_t fw_law_rest(fw_law_state *s, const fw_law_config *k, int32_t x, int32_t c,
                     int16_t *dx);
-/* The config from a flat list, in the order of controller/mcu_law.py's FLAT (the host tests
+/* The config from a flat list, in the order of controller.mcu_law.McuLaw.flat() (the host tests
  * and the simavr test pass their tables so). */
 void fw_law_configure(fw_law_config *k, const int32_t *flat, const uint8_t *dither);
 

@@ -143,7 +143,7 @@ static void counts16(uint16_t *x, uint16_t *theta)
 }
 
 /* A 32-bit count from a 16-bit one read within 32767 counts of the last safety tick's read
- * (625 us makes at most 30 at the cart's top speed, and a frame waits a few ms at most). Only
+ * (625 us makes about 30.5 at the cart's top speed, and a frame waits a few ms at most). Only
  * the tick moves the bases; a caller other than the tick holds it off. */
 static int32_t extend(int32_t base, uint16_t base16, uint16_t count16)
 {

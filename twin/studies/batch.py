@@ -26,8 +26,9 @@ from twin.simrig import SimBatch
 METRIC_COLUMNS = ("t", "x_meas", "theta_meas", "u", "mode")
 
 
-#: The parameters only the MuJoCo model reads: the ones a batch's rigs may each have their own
-#: (one batch shares its estimator, controller and latency).
+#: The parameters a batch's rigs may each have their own. A batch shares one estimator, one
+#: controller and one latency, made from its base parameters (the LQR's design reads five of
+#: these, at the base's values), so a rig's own values reach only its MuJoCo model.
 MODEL_PARAMETERS = (
     "cart_mass",
     "rod_mass",
