@@ -39,6 +39,15 @@ class Observation(NamedTuple):
 CLOCK_WRAP_US = 1 << 32
 
 
+def clock_step(now_us: Any, prev_us: Any) -> tuple[Any, Any]:
+    """The MCU clock's step (us) from ``prev_us`` to ``now_us`` across its wrap, and whether
+    it is a step forward: not 0, and under half the wrap (a larger one is the clock going
+    back: a reset, or a log from elsewhere). The one rule of the estimator and of a log's
+    sample times (twin.replay.sample_times)."""
+    step_us = (now_us - prev_us) % CLOCK_WRAP_US
+    return step_us, (step_us != 0) & (step_us < CLOCK_WRAP_US // 2)
+
+
 class Estimator:
     """Counts -> :class:`Observation`, velocities by finite differences of the counts.
 
@@ -72,8 +81,7 @@ class Estimator:
             prev = Reading(*(where(restart, now, old) for now, old in zip(reading[:3], prev[:3])))
             self._elapsed_us = where(restart, 0, self._elapsed_us)
             self._restart = None
-        step_us = (reading.t_us - prev.t_us) % CLOCK_WRAP_US
-        valid = (step_us != 0) & (step_us < CLOCK_WRAP_US // 2)
+        step_us, valid = clock_step(reading.t_us, prev.t_us)
         step_us = where(valid, step_us, 0)
         dt = where(valid, step_us, 1) * 1e-6
         x_dot = where(

@@ -100,3 +100,54 @@ def test_a_log_that_starts_turns_from_power_ups_zero_replays_where_its_rod_is(tu
     (x_low, th_low), (x_high, th_high) = simulate(low, P), simulate(high, P)
     assert np.ptp(th_low) > 20  # it swings
     assert np.allclose(th_high - turns * turn, th_low, atol=1e-6) and np.allclose(x_high, x_low)
+
+
+def test_the_latency_scans_first_fit_tries_the_next_start_only_past_the_misfit_floors(
+    monkeypatch,
+):
+    """LatencyScan fits from its first start (identification's robust one) and, while the fit
+    leaves more than the misfit floors, from the next (the linear one), keeping the least
+    cost: from the robust start alone, whose coarse F_s and v_s replayed best before the fit,
+    a Stribeck fit of six 10 s emulator logs ended at 600x the linear start's cost (C1 +14 %,
+    v_s -73 %). Here, a chirp of the twin from two starts, one far off."""
+    from twin.fitting import latency
+    from twin.fitting.latency import LatencyScan
+    from twin.fitting.structures import STRUCTURES
+    from twin.scenarios import run_scenario
+
+    truth = P.replace(motor_gain=0.61, cart_friction=1.1, rod_damping=0.002, latency=0.004)
+    _, run_log = run_scenario("chirp", truth, 3, duration=3.0)
+    logs = [RigLog.from_arrays("chirp3", run_log.arrays())]
+    names = STRUCTURES["coulomb"]
+    near = {n: getattr(truth, n) for n in names}
+    far = {"motor_gain": 1.8, "motor_damping": 0.1, "cart_friction": 0.2}
+    base = truth.replace(latency=0.0)
+    alone = [LatencyScan(logs, base, names, [s]).at(4)[0] for s in (near, far)]
+    assert alone[1].cost > 1e6 * alone[0].cost  # the far start stays far
+    solves = []
+    real = latency.Problem.solve
+    monkeypatch.setattr(latency.Problem, "solve", lambda self: solves.append(1) or real(self))
+    other = {**far, "motor_gain": 0.05}
+    both = LatencyScan(logs, base, names, [far, near, other]).at(4)[0]
+    assert both.cost == alone[0].cost and np.array_equal(both.x, alone[0].x)
+    assert len(solves) == 2  # far, then near, which fits: the third is not tried
+    solves.clear()
+    assert LatencyScan(logs, base, names, [near, far]).at(4)[0].cost == alone[0].cost
+    assert len(solves) == 1
+
+
+def test_a_log_whose_mcu_clock_goes_back_is_refused_and_one_across_the_wrap_is_read():
+    """The estimator's rule (controller.estimator.clock_step) reads a log's times too: a step
+    back of 10 us read as a 4295 s period across the 32-bit wrap, a replay of 71 minutes."""
+    from twin.replay import sample_times
+
+    wrap = 1 << 32
+    n = 6
+    across = np.array([wrap - 40_000 + 20_000 * k for k in range(n)]) % wrap
+    log = {"x_counts": np.zeros(n), "theta_counts": np.zeros(n), "u": np.zeros(n)}
+    assert np.allclose(sample_times({**log, "mcu_time_us": across}), np.arange(n) * 0.02)
+    back = np.array([0, 20_000, 40_000, 39_990, 60_000, 80_000])
+    with pytest.raises(ValueError, match="does not go forward at sample 3"):
+        RigLog.from_arrays("back", {**log, "mcu_time_us": back})
+    with pytest.raises(ValueError, match="does not go forward at sample 1"):
+        RigLog.from_arrays("same", {**log, "mcu_time_us": np.array([5, 5, 20_005])})

@@ -19,7 +19,7 @@ import mujoco
 import numpy as np
 from mujoco import rollout
 
-from controller.estimator import CLOCK_WRAP_US
+from controller.estimator import clock_step
 from controller.params import Params
 from twin.model import build_model
 from twin.simrig import (
@@ -60,7 +60,15 @@ def sample_times(log: dict[str, np.ndarray]) -> np.ndarray:
     unwrapped (a rig's periods are not all 20 ms); the PC's ``t`` in a log without it."""
     if "mcu_time_us" not in log:
         return np.asarray(log["t"], float) - float(log["t"][0])
-    steps = np.diff(np.asarray(log["mcu_time_us"]).astype(np.int64)) % CLOCK_WRAP_US
+    stamps = np.asarray(log["mcu_time_us"]).astype(np.int64)
+    steps, forward = clock_step(stamps[1:], stamps[:-1])
+    if not np.all(forward):
+        k = int(np.argmin(forward)) + 1
+        raise ValueError(
+            f"the MCU clock does not go forward at sample {k} (mcu_time_us {stamps[k - 1]} "
+            f"then {stamps[k]}): the MCU reset or the log was edited; replay the samples "
+            "before or after it as logs of their own"
+        )
     return np.concatenate([[0.0], np.cumsum(steps) * 1e-6])
 
 

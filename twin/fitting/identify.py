@@ -5,25 +5,23 @@ volts. Columns of the true state, where a twin's log has them, are ignored.
 
 The fit has two stages:
 
-1. **A linear start.** On the samples where the cart slides (the sign of its velocity is
-   sure), the cart's equation of motion with the rod's reaction,
-   (M + m) x_ddot + m l/2 (theta_ddot cos theta - theta_dot^2 sin theta)
-   = C1 u_eff - C2 x_dot - (F_c + F_s exp(-(x_dot / v_s)^2)) sgn(x_dot),
-   is linear in (C1, C2, F_c, F_s) for a given Stribeck velocity v_s; velocities and
-   accelerations are finite differences of the counts, and u_eff is the volts that acted over
-   the samples for a given latency. Each latency on the physics-step grid and each v_s of a
-   short list is tried (and the fit without F_s); the least residual gives the start. Terms
-   this stage sees poorly or not at all (a dead band, static friction, hinge damping) then
-   start from a coarse grid scored by the twin's own residual
-   (twin.fitting.problem.robust_start). This avoids the local minima a naive start falls
-   into.
-2. **The twin itself.** From that start, ``scipy.optimize.least_squares`` adjusts the
-   parameters, and each training log's start (within a count of its first reading), so that
-   the twin, fed the logged volts, retraces the logged counts. The latency is scanned on the
-   physics-step grid (twin.fitting.latency): a fit at the start's latency, a scan of the grid
-   with its values held, then a walk from the best toward less residual. The residual is in
-   counts, so its RMS compares directly with the quantisation floor, 1/sqrt(12) = 0.29
-   counts.
+1. **A linear start.** On the samples where the cart slides (the sign of its velocity is sure), the
+   cart's equation of motion with the rod's reaction, (M + m) x_ddot + m l/2 (theta_ddot cos theta -
+   theta_dot^2 sin theta) = C1 u_eff - C2 x_dot - (F_c + F_s exp(-(x_dot / v_s)^2)) sgn(x_dot), is
+   linear in (C1, C2, F_c, F_s) for a given Stribeck velocity v_s; velocities and accelerations are
+   finite differences of the counts, and u_eff is the volts that acted over the samples for a given
+   latency. Each latency on the physics-step grid and each v_s of a short list is tried (and the fit
+   without F_s); the least residual gives the start. Terms this stage sees poorly or not at all (a
+   dead band, static friction, hinge damping) then start from a coarse grid scored by the twin's own
+   residual (twin.fitting.problem.robust_start). This avoids the local minima a naive start falls
+   into; its coarse values can lead into others, so the fit starts from the linear values too.
+2. **The twin itself.** From that start (and the linear one when it leaves a misfit),
+   ``scipy.optimize.least_squares`` adjusts the parameters, and each training log's start (within
+   START_OFFSET counts of its first reading), so that the twin, fed the logged volts, retraces the
+   logged counts. The latency is scanned on the physics-step grid (twin.fitting.latency): a fit at
+   the start's latency, a scan of the grid with its values held, then a walk from the best toward
+   less residual. The residual is in counts, so its RMS compares directly with the quantisation
+   floor, 1/sqrt(12) = 0.29 counts.
 
 scipy's least squares is used rather than MuJoCo's own system identification tools because the
 model to fit is the twin as the project runs it (SimRig, with its latency, PWM and Stribeck
@@ -89,10 +87,10 @@ def fit(
 ) -> Fit:
     """Fit ``structure`` (and with ``rod`` the rod's mass and length) on ``train``, score it on
     ``validation``; the latency from the scan (twin.fitting.latency). Each log's start offset
-    (within a count of its first reading) is fitted with it, for the training logs jointly
-    with the parameters, for the validation logs with the parameters held."""
-    names, params, start, latency0 = _start(train, params, structure, rod)
-    scan = LatencyScan(train, params, names, start)
+    (within START_OFFSET counts of its first reading) is fitted with it, for the training logs
+    jointly with the parameters, for the validation logs with the parameters held."""
+    names, params, starts, latency0 = _start(train, params, structure, rod)
+    scan = LatencyScan(train, params, names, starts)
     best = scan.best(latency0)
     result, problem = scan.tried[best]
     latency_half, steps_in = scan.interval(best)
@@ -124,10 +122,10 @@ def fit(
 
 def _start(
     train: Sequence[RigLog], params: Params, structure: str, rod: bool
-) -> tuple[tuple[str, ...], Params, dict, float]:
+) -> tuple[tuple[str, ...], Params, list[dict], float]:
     """The names to fit (a rack map's knots each by name), the parameters they start from (a
-    map's: one-level friction off), their starts (linear, then robust), and the linear
-    start's latency (s)."""
+    map's: one-level friction off), their starts (the robust one, and the linear one it
+    began from), and the linear start's latency (s)."""
     names = STRUCTURES[structure] + (ROD if rod else ())
     start, latency0 = linear_start(train, params)
     if MAP in names:  # the rack's level is its knots: one-level friction is off
@@ -136,8 +134,8 @@ def _start(
         names = names[:i] + tuple(f"{MAP}[{k}]" for k in range(knots)) + names[i + 1 :]
         params = params.replace(cart_friction=0.0, stribeck_friction=0.0)
         start.update(map_start(train, params, latency0, knots))
-    start = robust_start(train, params.replace(latency=latency0), names, start)
-    return names, params, start, latency0
+    robust = robust_start(train, params.replace(latency=latency0), names, start)
+    return names, params, [robust, {n: v for n, v in start.items() if n in names}], latency0
 
 
 def fit_menu(

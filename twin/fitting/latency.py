@@ -22,23 +22,42 @@ CHI2_95 = 3.84
 
 class LatencyScan:
     """The fits of ``names`` on ``train`` at latencies of the physics-step grid (``tried``:
-    grid step -> (least_squares result, Problem)), started from ``start`` (the linear and
-    robust starts' values) or from a neighbouring latency's fit."""
+    grid step -> (least_squares result, Problem)), started from ``starts`` (the robust start's
+    values, then the linear start's: see ``at``) or from a neighbouring latency's fit."""
 
     def __init__(
-        self, train: Sequence[RigLog], params: Params, names: Sequence[str], start: dict
+        self,
+        train: Sequence[RigLog],
+        params: Params,
+        names: Sequence[str],
+        starts: Sequence[dict],
     ) -> None:
-        self.train, self.params, self.names, self.start = list(train), params, tuple(names), start
+        self.train, self.params, self.names = list(train), params, tuple(names)
+        self.starts = [s for k, s in enumerate(starts) if s not in starts[:k]]  # distinct
         self.step, self.grid = params.physics_timestep, params.steps_per_period
         self.tried: dict[int, tuple] = {}
 
     def at(self, steps: int, near: int | None = None) -> tuple:
-        """The fit at ``steps`` of latency, from the start or from the fit at grid step
-        ``near`` (it converges in a few iterations); kept in ``tried``."""
+        """The fit at ``steps`` of latency, from the starts or from the fit at grid step
+        ``near`` (it converges in a few iterations); kept in ``tried``. From the starts: the
+        first, and while the fit leaves more than the misfit floors (MISFIT_FLOORS times the
+        quantisation floor) the next, keeping the least cost. (A Stribeck fit of six 10 s
+        emulator logs from the robust start alone, whose coarse F_s and v_s had replayed best,
+        ended at 25 times the floor, 600 times the linear start's cost, C1 14 % and v_s 73 %
+        off.)"""
         base = self.params.replace(latency=steps * self.step)
         if near is None:
-            x0 = np.array([self.start.get(n, value_of(base, n)) for n in self.names], float)
-            problem = Problem(self.train, base, self.names, x0)
+            fits = []
+            for start in self.starts:
+                x0 = np.array([start.get(n, value_of(base, n)) for n in self.names], float)
+                problem = Problem(self.train, base, self.names, x0)
+                result = problem.solve()
+                fits.append((result, problem))
+                rms = np.sqrt(np.mean(problem.data_rows(result.fun) ** 2))
+                if rms <= MISFIT_FLOORS * QUANTISATION_FLOOR:
+                    break
+            self.tried[steps] = min(fits, key=lambda fit: fit[0].cost)
+            return self.tried[steps]
         else:
             result, other = self.tried[near]
             x0 = other.values(result.x)
