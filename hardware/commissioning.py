@@ -24,9 +24,15 @@ from controller.scenarios import build_controller, get_scenario
 from hardware import protocol as P
 from hardware.serial_rig import RigFault, SerialRig
 
-#: A hand's push or tilt must move the encoder at least this many counts to be read (20 mm of
-#: cart, 3.5 deg of rod).
-HAND_COUNTS = {"x": 180, "theta": 35}
+#: A hand's push or tilt must move the cart or the rod at least this far to be read: 20 mm of
+#: cart (m), 3.5 degrees of rod (rad); in counts by the rig's resolutions (hand_counts).
+HAND_MOVE = {"x": 0.020, "theta": math.radians(3.5)}
+
+
+def hand_counts(which: str, params: Params) -> int:
+    """HAND_MOVE of ``which`` ("x" or "theta") in encoder counts, rounded."""
+    resolution = params.x_resolution if which == "x" else params.theta_resolution
+    return round(HAND_MOVE[which] / resolution)
 
 
 @dataclass(frozen=True)
@@ -84,15 +90,15 @@ def encoder_sign(
     start = first.x_counts if which == "x" else first.theta_counts
     ask(f"{what}, within {wait:g} s")
     deadline = clock.now() + wait
-    moved = 0
+    moved, least = 0, hand_counts(which, rig.params)
     while clock.now() < deadline:
         clock.sleep_until(clock.now() + 0.05)
         reading = rig.read()
         moved = (reading.x_counts if which == "x" else reading.theta_counts) - start
-        if abs(moved) >= HAND_COUNTS[which]:
+        if abs(moved) >= least:
             break
     name = "cart encoder" if which == "x" else "rod encoder"
-    if abs(moved) < HAND_COUNTS[which]:
+    if abs(moved) < least:
         return Step(
             name,
             False,

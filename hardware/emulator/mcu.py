@@ -14,6 +14,7 @@ import math
 from collections.abc import Callable
 from dataclasses import dataclass
 
+from controller import encoder
 from controller.estimator import CLOCK_WRAP_US
 from controller.mcu_law import TICK_S, deployment
 from controller.params import Params
@@ -205,7 +206,7 @@ class Mcu:
         trace shows the rod up (or not) and the cart's place at each step."""
         if text in LOOP_EVENTS:
             x, x_dot, theta, _ = self.rig.state()
-            lean = (theta + math.pi) % (2 * math.pi) - math.pi  # from upright, wrapped
+            lean = encoder.wrap_angle(theta)  # from upright, wrapped
             text += f" (x {x:+.3f} m, x_dot {x_dot:+.3f} m/s, theta {lean:+.3f} rad)"
         self.on_event(now, text)
 
