@@ -98,8 +98,11 @@ def test_identify_recovers_the_hidden_drive_friction_and_rod(tmp_path):
         # within 0.4 % either way; Stribeck: within 2.4 % against 0.3 %), in a third of the time
         ("hinge", {"rod_damping": 0.002}, "chirp", 6.0),
         # a chirp cannot tell a dead band from more friction (the fit slides along
-        # F_c + C1 band); the coasts at 0 V of the pulses can
-        ("deadband", {"drive_deadband": 0.8}, "pulses", None),
+        # F_c + C1 band); the coasts at 0 V of the pulses can. 8 s of pulses identify it as
+        # 10 s do: over seeds 0-2, 3-5 and 6-8 the largest error of the four terms is 0.41,
+        # 0.45 and 0.25 % (10 s: 0.59, 0.80, 0.18 %), Coulomb misses by 7.5, 7.6 and 4.9
+        # floors (7.8, 7.0, 5.5), and the latency is the truth each time; in 4/5 of the time
+        ("deadband", {"drive_deadband": 0.8}, "pulses", 8.0),
         ("stribeck", {"stribeck_friction": 0.6, "stribeck_velocity": 0.02}, "chirp", 6.0),
         # a drive that pushes toward -X with 0.78 of its +X gain: Coulomb misses it by ~1000
         # floors (and gave nonsense before the structure existed)
