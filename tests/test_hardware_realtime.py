@@ -420,7 +420,7 @@ def test_a_full_voltage_policy_is_stopped_by_the_shield_on_the_emulator(tmp_path
     assert r.returncode == 0, r.stderr
     rows = read_csv(log)
     assert {row["mode"] for row in rows} == {"policy", "brake"}
-    assert max(float(row["u"]) for row in rows) == P.voltage_limit
+    assert max(float(row["u"]) for row in rows) == P.voltage_limit * 255 / 256  # largest duty
     assert max(float(row["x_meas"]) for row in rows) < P.x_limit
     assert not emu.events("END_OF_TRAVEL"), emu.lines
 

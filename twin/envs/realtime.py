@@ -67,7 +67,7 @@ class RealTimeRigEnv(gymnasium.Env):
         self.agent = AgentLoop(rig, params, log=log)
         self.pacer = pacer if pacer is not None else RealTimePacer(params.control_period)
         self.limit = periods_in(time_limit, params)
-        if self.limit < 1:
+        if time_limit < params.control_period:
             raise ValueError(
                 f"time_limit = {time_limit!r} s is shorter than one control period "
                 f"({params.control_period:g} s); give an episode at least one period"
