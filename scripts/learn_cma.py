@@ -49,7 +49,13 @@ def _parser():
     parser.add_argument("--episodes", type=int, default=8, help="per candidate and generation")
     parser.add_argument("--seconds", type=float, default=20.0, help="episode length, s")
     parser.add_argument("--generations", type=int, default=60, help="budget")
-    parser.add_argument("--target", type=float, default=0.95, help="of the most an episode earns")
+    parser.add_argument(
+        "--target",
+        type=float,
+        default=0.997,
+        help="of the most an episode earns: 0.95 stops at the first K that keeps the rod up, "
+        "which hunted +-0.05 rad on the emulator; 0.997 held it within 0.02 rad (seeds 0-2)",
+    )
     parser.add_argument("--sigma", type=float, default=20.0, help="CMA-ES's first step, V/unit")
     parser.add_argument("--seed", type=int, default=0, help="seed of CMA-ES and the episodes")
     return parser
