@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import fcntl
 import os
+import time
 from pathlib import Path
 
 import pytest
@@ -76,7 +77,9 @@ def runs_alone(request: pytest.FixtureRequest, tmp_path_factory):
         shared = shared.parent
     fifo = _needs_quiet(request.node) and _as_realtime_client()
     alone = _is_realtime(request.node)
-    if alone and _KEPT.get("locks"):  # the real-time test before this one kept the machine
+    asked = time.time()
+    handed = alone and bool(_KEPT.get("locks"))
+    if handed:  # the real-time test before this one kept the machine
         gate, work = _KEPT.pop("locks")
     else:
         gate, work = open(shared / "realtime.gate", "a"), open(shared / "realtime.work", "a")
@@ -84,9 +87,11 @@ def runs_alone(request: pytest.FixtureRequest, tmp_path_factory):
         fcntl.flock(work, fcntl.LOCK_EX if alone else fcntl.LOCK_SH)
         if not alone:
             fcntl.flock(gate, fcntl.LOCK_UN)
+    held = time.time()
     try:
         yield shared / "realtime.work"
     finally:
+        _note_wait(shared, request.node, alone, handed, asked, held)
         if fifo:
             os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
         if alone and _KEPT.pop("next_is_realtime", False):
@@ -95,6 +100,38 @@ def runs_alone(request: pytest.FixtureRequest, tmp_path_factory):
             for lock in (work, gate):
                 fcntl.flock(lock, fcntl.LOCK_UN)
                 lock.close()
+
+
+#: Where runs_alone writes down, a line a test, how long each test waited for the locks.
+WAITS = "runs_alone.log"
+
+
+def _note_wait(shared: Path, item: pytest.Item, alone: bool, handed: bool, asked, held) -> None:
+    """One line of :data:`WAITS`: worker, real-time, handed the locks, asked and held (Unix
+    seconds), the test's node id."""
+    worker = os.environ.get("PYTEST_XDIST_WORKER", "main")
+    with open(shared / WAITS, "a") as out:
+        out.write(f"{worker} {int(alone)} {int(handed)} {asked:.3f} {held:.3f} {item.nodeid}\n")
+
+
+def pytest_terminal_summary(terminalreporter, exitstatus: int, config: pytest.Config) -> None:
+    """How long the real-time tests waited for the machine (the other worker's test ran on,
+    with this worker idle), from :data:`WAITS`."""
+    path = Path(config._tmp_path_factory.getbasetemp()) / WAITS
+    if hasattr(config, "workerinput") or not path.exists():
+        return
+    waits = []
+    for line in path.read_text().splitlines():
+        _, alone, handed, asked, held, nodeid = line.split(" ", 5)
+        if alone == "1":
+            waits.append((float(held) - float(asked), handed == "1", nodeid))
+    if waits:
+        longest = max(waits)
+        terminalreporter.write_line(
+            f"real-time tests: {len(waits)}, {sum(h for _, h, _ in waits)} handed the machine, "
+            f"waited {sum(w for w, _, _ in waits):.1f} s for it in all "
+            f"(longest {longest[0]:.1f} s: {longest[2]})"
+        )
 
 
 #: The locks of a real-time test whose next test on this worker is a real-time test of the
