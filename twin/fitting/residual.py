@@ -3,6 +3,7 @@ of a log, twin.replay) against the logged counts, and each log's start offset.""
 
 from __future__ import annotations
 
+import inspect
 from collections.abc import Sequence
 
 import numpy as np
@@ -71,12 +72,40 @@ def fit_offsets(logs: Sequence[RigLog], params: Params) -> list[tuple[float, flo
     validation log is scored (its start is as unknown as a training log's)."""
     out = []
     for log in logs:
+        replays = _OffsetReplays(log, params)
         result = least_squares(
-            lambda o, log=log: log_residual(log, params, o),
+            replays.residual,
             np.zeros(2),
             bounds=(-START_OFFSET, START_OFFSET),
             diff_step=1e-3,
             max_nfev=30,
+            **({"workers": replays.map} if _WORKERS else {}),
         )
         out.append(tuple(result.x.tolist()))
     return out
+
+
+#: Whether least_squares takes a ``workers`` map for its finite differences (scipy 1.16 on);
+#: without it, :func:`fit_offsets` replays them one by one, to the same bits.
+_WORKERS = "workers" in inspect.signature(least_squares).parameters
+
+
+class _OffsetReplays:
+    """:func:`log_residual` of one log at start offsets, for least_squares: the offsets of a
+    finite-difference Jacobian (its ``workers`` map) are replayed in one :func:`simulate_many`
+    on two threads, and the residual of each is then the one kept for it, the same bits."""
+
+    def __init__(self, log: RigLog, params: Params) -> None:
+        self.log, self.params = log, params
+        self.ready: dict[bytes, np.ndarray] = {}
+
+    def residual(self, offset: np.ndarray) -> np.ndarray:
+        done = self.ready.pop(np.asarray(offset, float).tobytes(), None)
+        return done if done is not None else log_residual(self.log, self.params, offset)
+
+    def map(self, fun, offsets) -> list[np.ndarray]:
+        offsets = [np.asarray(o, float) for o in offsets]
+        replays = simulate_many([(self.log, self.params, o) for o in offsets])
+        for o, replay in zip(offsets, replays):
+            self.ready[o.tobytes()] = residual_of(self.log, replay)
+        return [fun(o) for o in offsets]
