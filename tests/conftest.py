@@ -70,7 +70,7 @@ def runs_alone(request: pytest.FixtureRequest, tmp_path_factory):
     A real-time test first takes ``gate`` and keeps it while it waits and runs, so that the
     other worker, which passes through ``gate`` before each test, cannot keep it waiting. Only
     one test of the group runs at a time anyway (``--dist loadgroup``). A real-time test
-    whose next test is a real-time one of its module hands both locks on to it (``_KEPT``).
+    whose next test is a real-time one hands both locks on to it (``_KEPT``, ``_hands_on``).
     Yields the path of ``work``."""
     shared = Path(tmp_path_factory.getbasetemp())
     if hasattr(request.config, "workerinput"):  # each worker's is a folder of the session's
@@ -134,22 +134,42 @@ def pytest_terminal_summary(terminalreporter, exitstatus: int, config: pytest.Co
         )
 
 
-#: The locks of a real-time test whose next test on this worker is a real-time test of the
-#: same module: it keeps them, so the module's run back to back. Released between them, the
-#: other worker would start a test in the gap (a fit can take a minute), and the next
-#: real-time test would wait for it with one core idle. (Not across modules: a module's or a
-#: session's fixture set up for the next test would then run with the machine held.)
+#: The locks of a real-time test whose next test on this worker is a real-time one too: it
+#: keeps them, so the real-time tests run back to back. Released between them, the other
+#: worker would start a test in the gap (a fit can take a minute), and the next real-time test
+#: would wait for it with one core idle.
 _KEPT: dict = {}
+
+
+def _broader(item: pytest.Item) -> list:
+    """The fixtures of ``item`` of a scope broader than the test's (the last definition of
+    each name, the one the test gets)."""
+    defs = item._fixtureinfo.name2fixturedefs
+    return [defs[n][-1] for n in item._fixtureinfo.names_closure if defs.get(n)
+            and defs[n][-1].scope != "function"]  # fmt: skip
+
+
+def _hands_on(item: pytest.Item, nextitem: pytest.Item | None) -> bool:
+    """Does real-time ``item`` hand the machine on to ``nextitem``: a real-time test whose
+    fixtures of broader scope are all set up already, and none of ``item``'s is torn down
+    in between? Across modules too. A fixture to set up or tear down (learn_cma's learnt
+    policy: 86 s) runs with the machine free, as between any two tests."""
+    if nextitem is None or not (_is_realtime(item) and _is_realtime(nextitem)):
+        return False
+    after = _broader(nextitem)
+    gone = [d for d in _broader(item) if d.scope != "session" and d not in after]
+    return not gone and all(d.cached_result is not None for d in after)
 
 
 @pytest.hookimpl(hookwrapper=True)
 def pytest_runtest_teardown(item: pytest.Item, nextitem: pytest.Item | None):
-    """Before ``item``'s fixtures are torn down: is the next test a real-time one of its
-    module?"""
-    _KEPT["next_is_realtime"] = (
-        _is_realtime(item)
-        and nextitem is not None
-        and _is_realtime(nextitem)
-        and nextitem.module is item.module
-    )
+    """Around ``item``'s teardown: runs_alone keeps the locks if ``item`` hands the machine on
+    to the next test; otherwise locks kept for ``item`` that it never took (skipped before
+    runs_alone was set up) are released once the teardown is done."""
+    _KEPT["next_is_realtime"] = hands_on = _hands_on(item, nextitem)
     yield
+    _KEPT.pop("next_is_realtime", None)
+    if not hands_on and "locks" in _KEPT:
+        for lock in reversed(_KEPT.pop("locks")):
+            fcntl.flock(lock, fcntl.LOCK_UN)
+            lock.close()
