@@ -1,13 +1,15 @@
-"""The fit's 95 % intervals (twin.fitting.intervals.sandwich_covariance) on problems whose truth is
-known: a linear fit with white and with strongly correlated errors, many times over, and a
-long-run variance against its closed form."""
+"""The fit's 95 % intervals (twin.fitting.intervals.sandwich) on problems whose truth is known: a
+linear fit with white and with strongly correlated errors, many times over, over one to three
+logs; a long-run variance against its closed form; the fixed-b critical values against a
+Monte Carlo of their law."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from twin.fitting.intervals import andrews_bandwidth, bartlett_long_run, sandwich_covariance
+from twin.fitting import intervals
+from twin.fitting.intervals import andrews_bandwidth, bartlett_long_run, fixed_b_critical, sandwich
 
 
 def _ar1(rng: np.random.Generator, n: int, rho: float) -> np.ndarray:
@@ -30,42 +32,70 @@ def test_the_long_run_variance_of_an_ar1_series_is_its_closed_form():
         assert got == pytest.approx(closed, rel=0.1), (rho, lags)
 
 
-def _coverage(rho: float, sandwich: bool, reps: int = 300) -> float:
-    """The share of ``reps`` linear fits (two logs of 300 samples, cart and rod rows, 2
-    slopes and an offset per log's rows) whose 95 % interval of the first slope holds it."""
+def test_the_fixed_b_critical_values_are_the_quantiles_of_a_monte_carlo_of_their_law():
+    """The 95 % point of |t| for the mean of white noise, its variance a Bartlett long-run
+    variance of lag b T - 1 (written here from the FFT's autocovariances, not
+    bartlett_long_run), over 20000 series of 400: within 3 % of the cubic at each b."""
+    rng = np.random.default_rng(0)
+    n, reps = 400, 20_000
+    x = rng.normal(size=(reps, n))
+    mean = x.mean(axis=1)
+    f = np.fft.rfft(x - mean[:, None], n=2 * n)
+    autocov = np.fft.irfft(f * np.conj(f), n=2 * n)[:, :n] / n
+    for b in (0.05, 0.2, 0.5):
+        lag = round(b * n) - 1
+        w = np.clip(1.0 - np.arange(n) / (lag + 1), 0.0, None) * np.where(np.arange(n), 2, 1)
+        t = np.sqrt(n) * mean / np.sqrt(autocov @ w)
+        assert np.quantile(np.abs(t), 0.95) == pytest.approx(fixed_b_critical(b), rel=0.03), b
+    assert fixed_b_critical(0.0) == 1.96
+
+
+def _coverage(rho: float, how: str, logs: int = 2, reps: int = 300) -> float:
+    """The share of ``reps`` linear fits (``logs`` logs of 300 samples, cart and rod rows, 2
+    slopes and an offset per log's rows) whose 95 % interval of the first slope holds it.
+    ``how``: "textbook" (sigma^2 (J^T J)^-1 and 1.96), "andrews" (the sandwich at Andrews' lag
+    and 1.96, as before the fixed-b values), "fit" (twin.fitting.intervals.sandwich)."""
     rng = np.random.default_rng(1)
     n = 300
     t = np.linspace(0.0, 6.0, n)
     inside = 0
     for _ in range(reps):
         rows, y = [], []
-        for log in range(2):
+        for log in range(logs):
             for series in range(2):  # cart, rod: a regressor each, and a constant
                 a = np.sin((1.3 + 0.4 * series + 0.2 * log) * t * (1 + t / 6))
                 b = np.cos((0.7 + 0.3 * series) * t)
-                row = np.zeros((n, 2 + 4))
+                row = np.zeros((n, 2 + 2 * logs))
                 row[:, 0], row[:, 1], row[:, 2 + 2 * log + series] = a, b, 1.0
                 rows.append(row)
                 y.append(0.5 * a - 0.2 * b + _ar1(rng, n, rho))
         J, y = np.vstack(rows), np.concatenate(y)
         beta, *_ = np.linalg.lstsq(J, y, rcond=None)
         r = J @ beta - y  # residual rows, as the fit's
-        if sandwich:
-            var = sandwich_covariance(J, r, [n, n])[0, 0]
-        else:  # the textbook sigma^2 (J^T J)^-1
-            var = (r @ r / (len(r) - J.shape[1])) * np.linalg.inv(J.T @ J)[0, 0]
-        inside += abs(beta[0] - 0.5) <= 1.96 * np.sqrt(var)
+        if how == "textbook":
+            half = 1.96 * np.sqrt((r @ r / (len(r) - J.shape[1])) * np.linalg.inv(J.T @ J)[0, 0])
+        else:
+            cov, critical = sandwich(J, r, [n] * logs)
+            half = (critical[0] if how == "fit" else 1.96) * np.sqrt(cov[0, 0])
+        inside += abs(beta[0] - 0.5) <= half
     return inside / reps
 
 
 def test_on_white_errors_the_interval_is_the_textbook_one_and_holds_95_percent():
-    assert 0.91 <= _coverage(0.0, sandwich=True) <= 0.98
-    assert 0.91 <= _coverage(0.0, sandwich=False) <= 0.98
+    assert 0.91 <= _coverage(0.0, "fit") <= 0.98
+    assert 0.91 <= _coverage(0.0, "textbook") <= 0.98
 
 
-def test_on_correlated_errors_the_interval_still_holds_the_truth():
+@pytest.mark.parametrize("logs", [1, 3])
+def test_on_correlated_errors_the_interval_still_holds_the_truth(logs, monkeypatch):
     """Errors correlated as a jittered rig's replay (first autocorrelation 0.9): the textbook
-    interval holds the truth in 36 % of these fits; the sandwich in 85 % (Bartlett's kernel on
-    300 samples still falls a little short of 95 %)."""
-    assert _coverage(0.9, sandwich=False) < 0.6
-    assert _coverage(0.9, sandwich=True) >= 0.8
+    interval holds the truth in 36 % of these fits (two logs). The sandwich at Andrews' lag
+    with 1.96 held it in 84 % (one log), 85 % (two) and 87 % (three): its Bartlett weights
+    leave the variance low, and 1.96 takes the estimated variance for exact. At twice his lag
+    with the fixed-b critical values: 90 %, 92 % and 92 %."""
+    if logs == 1:
+        assert _coverage(0.9, "textbook", 2) < 0.6
+    fit = _coverage(0.9, "fit", logs)
+    assert 0.89 <= fit <= 0.98
+    monkeypatch.setattr(intervals, "BANDWIDTH_FACTOR", 1.0)
+    assert _coverage(0.9, "andrews", logs) < fit - 0.02

@@ -124,8 +124,9 @@ def _start(
     train: Sequence[RigLog], params: Params, structure: str, rod: bool
 ) -> tuple[tuple[str, ...], Params, list[dict], float]:
     """The names to fit (a rack map's knots each by name), the parameters they start from (a
-    map's: one-level friction off), their starts (the robust one, and the linear one it
-    began from), and the linear start's latency (s)."""
+    map's: one-level friction off), their starts (the robust one, the linear one it began
+    from, and the linear one without Stribeck friction; twin.fitting.latency.LatencyScan
+    tries each while the fit before leaves a misfit), and the linear start's latency (s)."""
     names = STRUCTURES[structure] + (ROD if rod else ())
     start, latency0 = linear_start(train, params)
     if MAP in names:  # the rack's level is its knots: one-level friction is off
@@ -135,7 +136,13 @@ def _start(
         params = params.replace(cart_friction=0.0, stribeck_friction=0.0)
         start.update(map_start(train, params, latency0, knots))
     robust = robust_start(train, params.replace(latency=latency0), names, start)
-    return names, params, [robust, {n: v for n, v in start.items() if n in names}], latency0
+    linear = {n: v for n, v in start.items() if n in names}
+    # and the linear start with no Stribeck excess: on three 6 s logs of a slow MCU (seed 18),
+    # both the robust and the linear start took F_s 0.74 for the truth's 0.4 (a weak first
+    # chirp), and both fits ended at 14 counts RMS with v_s 87 % low; from F_s 0, at 0.30
+    # counts, every value within 0.3 %
+    coulomb = {**linear, "stribeck_friction": 0.0} if "stribeck_friction" in linear else linear
+    return names, params, [robust, linear, coulomb], latency0
 
 
 def fit_menu(

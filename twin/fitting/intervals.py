@@ -1,7 +1,8 @@
 """The 95 % intervals of a fit whose residuals are correlated in time (twin.fitting.identify's): the
-sandwich covariance with a Newey-West long-run covariance of the scores, and Andrews'
-bandwidth for it. Pure numpy; tests/test_intervals.py holds them to closed forms and to their
-coverage on problems whose truth is known."""
+sandwich covariance with a Newey-West long-run covariance of the scores, twice Andrews'
+bandwidth for it, and the fixed-b critical value of Kiefer and Vogelsang (2005) in place of
+1.96. Pure numpy; tests/test_intervals.py holds them to closed forms, to a Monte Carlo of the
+fixed-b law, and to their coverage on problems whose truth is known."""
 
 from __future__ import annotations
 
@@ -11,6 +12,13 @@ import numpy as np
 
 #: The longest lag (samples) of the long-run covariance, as a share of a log's samples.
 MAX_BANDWIDTH_SHARE = 0.5
+#: The lag of the long-run covariance, in Andrews' (1991) bandwidths. His is the lag of least
+#: mean square error, and on strongly correlated residuals its Bartlett weights leave the
+#: variance biased low (on AR(1) errors of autocorrelation 0.9, 300 samples, by about a
+#: quarter); twice his lag, with the fixed-b critical value that a longer lag needs, held a
+#: slope's truth in 90-95 % of fits where his lag and 1.96 held it in 83-87 %
+#: (tests/test_intervals.py).
+BANDWIDTH_FACTOR = 2.0
 
 
 def bartlett_long_run(h: np.ndarray, lags: int) -> np.ndarray:
@@ -36,29 +44,71 @@ def andrews_bandwidth(r: np.ndarray) -> int:
     return int(min(1.1447 * (alpha * n) ** (1 / 3), MAX_BANDWIDTH_SHARE * n))
 
 
-def sandwich_covariance(J: np.ndarray, data: np.ndarray, samples: Sequence[int]) -> np.ndarray:
-    """The covariance of a least-squares fit whose residual rows ``data`` (counts) are, log
-    after log, ``n`` cart rows then ``n`` rod rows for each ``n`` of ``samples``, with the
-    Jacobian ``J`` (rows: those rows, then any penalty rows; columns: the fitted values).
+def fixed_b_critical(b: float | np.ndarray) -> float | np.ndarray:
+    """The two-sided 95 % critical value of a t statistic whose variance is a Bartlett
+    long-run variance of bandwidth share ``b`` = (lag + 1) / samples, under the fixed-b
+    asymptotics of Kiefer and Vogelsang (2005): their cubic fit 1.96 + 2.9694 b + 0.4160 b^2
+    - 0.5324 b^3 (1.96 at b = 0, 2.57 at 0.2, 3.49 at 0.5). The long-run variance estimated
+    from a finite series is itself random, the more so the longer its lag: 1.96 treats it as
+    exact."""
+    b = np.clip(b, 0.0, 1.0)
+    return 1.96 + 2.9694 * b + 0.4160 * b**2 - 0.5324 * b**3
 
-    A replay's error is not white: timing jitter or a law the model lacks leaves residuals
-    that stay correlated for a second or more, and the textbook covariance sigma^2 (J^T J)^-1,
-    which counts every sample as independent, was 4-40x too narrow on such logs. So it is the
-    sandwich (J^T J)^-1 Omega (J^T J)^-1, with Omega the long-run covariance (Newey-West,
-    Andrews' bandwidth) of each log's scores J_t r_t (a sample's cart and rod rows summed),
-    summed over the logs (independent runs). On white residuals it is the textbook one."""
-    # (J^T J)^-1 from the SVD, keeping the small singular values: a direction the logs do not
-    # see gets a huge variance (a pseudo-inverse would give it none)
+
+def _bread(J: np.ndarray) -> np.ndarray:
+    """(J^T J)^-1 from the SVD, keeping the small singular values: a direction the logs do
+    not see gets a huge variance (a pseudo-inverse would give it none)."""
     _, sv, vt = np.linalg.svd(J, full_matrices=False)
     sv = np.maximum(sv, 1e-12 * max(sv.max(), 1e-300))
-    bread = (vt.T / sv**2) @ vt
-    omega = np.zeros((J.shape[1], J.shape[1]))
+    return (vt.T / sv**2) @ vt
+
+
+def _log_parts(J: np.ndarray, data: np.ndarray, samples: Sequence[int]):
+    """Each log's long-run covariance of its scores (Newey-West, BANDWIDTH_FACTOR times
+    Andrews' lag of its cart's or rod's residual, whichever is longer) and its bandwidth
+    share (lag + 1) / samples."""
     start = 0
     for n in samples:
         cart, rod = slice(start, start + n), slice(start + n, start + 2 * n)
         h = J[cart] * data[cart, None] + J[rod] * data[rod, None]
         lags = max(andrews_bandwidth(data[cart]), andrews_bandwidth(data[rod]))
-        omega += bartlett_long_run(h, lags)
+        lags = min(int(BANDWIDTH_FACTOR * lags), int(MAX_BANDWIDTH_SHARE * n))
+        yield bartlett_long_run(h, lags), (lags + 1) / max(n, 1)
         start += 2 * n
+
+
+def sandwich(
+    J: np.ndarray, data: np.ndarray, samples: Sequence[int]
+) -> tuple[np.ndarray, np.ndarray]:
+    """The covariance of a least-squares fit whose residual rows ``data`` (counts) are, log
+    after log, ``n`` cart rows then ``n`` rod rows for each ``n`` of ``samples``, with the
+    Jacobian ``J`` (rows: those rows, then any penalty rows; columns: the fitted values); and
+    each value's 95 % critical value (fixed_b_critical).
+
+    A replay's error is not white: timing jitter or a law the model lacks leaves residuals
+    that stay correlated for a second or more, and the textbook covariance sigma^2 (J^T J)^-1,
+    which counts every sample as independent, was 4-40x too narrow on such logs. So it is the
+    sandwich (J^T J)^-1 Omega (J^T J)^-1, with Omega the long-run covariance (Newey-West) of
+    each log's scores J_t r_t (a sample's cart and rod rows summed), summed over the logs
+    (independent runs). On white residuals it is the textbook one.
+
+    The logs' long-run covariances are independent estimates, and a sum of them is less random
+    than one: a value's critical value is fixed_b_critical of sum_k w_k^2 b_k, with b_k log k's
+    bandwidth share and w_k its share of the value's variance (for Bartlett's kernel the
+    estimate's variance grows as b; one log gives its own b, K equal logs b / K)."""
+    bread = _bread(J)
     dof = max(len(data) - J.shape[1], 1) / max(len(data), 1)  # as sigma^2's n - k
-    return bread @ omega @ bread / dof
+    total = np.zeros_like(bread)
+    variances, shares = [np.zeros(len(bread))], [0.0]  # each log's share of each variance
+    for omega, b in _log_parts(J, data, samples):
+        total += omega
+        variances.append(np.diag(bread @ omega @ bread))
+        shares.append(b)
+    w = np.array(variances) / np.maximum(np.sum(variances, axis=0), 1e-300)  # (logs, values)
+    critical = fixed_b_critical(np.sum(w**2 * np.array(shares)[:, None], axis=0))
+    return bread @ total @ bread / dof, critical
+
+
+def sandwich_covariance(J: np.ndarray, data: np.ndarray, samples: Sequence[int]) -> np.ndarray:
+    """The covariance of :func:`sandwich` alone."""
+    return sandwich(J, data, samples)[0]

@@ -14,7 +14,7 @@ from twin.fitting.fit_report import assign
 from twin.fitting.logs import RigLog
 from twin.fitting.residual import START_OFFSET, residual, residual_of, simulate_many
 from twin.fitting.structures import MAP, MAP_SMOOTHING, STARTS
-from twin.fitting.intervals import sandwich_covariance
+from twin.fitting.intervals import sandwich
 
 
 class Problem:
@@ -177,14 +177,15 @@ def fit_bounds(names: Sequence[str], params: Params | None = None) -> tuple[np.n
 def uncertainty(result, problem: Problem) -> tuple[np.ndarray, np.ndarray]:
     """The 95 % half-widths and the correlations of the model parameters of a solved
     ``problem`` (the start offsets are in the Jacobian, and out of the result): from
-    :func:`sandwich_covariance`."""
+    :func:`twin.fitting.intervals.sandwich`, each with its fixed-b critical value."""
     p = len(problem.names)
     unscale = np.concatenate([1.0 / problem.scale, np.ones(len(result.x) - p)])
     J = result.jac * unscale  # d residual / d parameter (physical units; offsets in counts)
     samples = [len(log.t) - log.score_from for log in problem.logs]
-    cov = sandwich_covariance(J, problem.data_rows(result.fun), samples)[:p, :p]
+    cov, critical = sandwich(J, problem.data_rows(result.fun), samples)
+    cov, critical = cov[:p, :p], critical[:p]
     d = np.sqrt(np.maximum(np.diag(cov), 1e-300))
-    return 1.96 * np.sqrt(np.maximum(np.diag(cov), 0.0)), cov / np.outer(d, d)
+    return critical * np.sqrt(np.maximum(np.diag(cov), 0.0)), cov / np.outer(d, d)
 
 
 def unidentified(names, values: dict[str, float], half: np.ndarray, corr: np.ndarray) -> list:
