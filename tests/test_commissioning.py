@@ -113,6 +113,9 @@ def test_the_whole_procedure_in_virtual_time_fits_the_emulators_defaults_within_
         step = steps.motor_sign(rig, params, clock=link)
         assert step.ok, step.line()
     paths = []
+    # 8 s, not less: over chirp seeds 0-2, 3-5 and 6-8, 6 s chirps left the largest error of
+    # C1, C2, F_c at 0.94, 0.19, 1.66 % (8 s: 0.16, 0.11, 0.73 %) and the chosen hinge
+    # structure at 1.17, 1.65, 1.35 floors (8 s: 1.08, 1.09, 1.10), for about a fifth less time
     for k in range(3):
         path = tmp_path / f"emu-chirp{k}.csv"
         log = RunLog(path)

@@ -50,6 +50,9 @@ def test_identify_recovers_the_hidden_drive_friction_and_rod(tmp_path):
         x_noise=0.5 * p.x_resolution,
         theta_noise=0.5 * p.theta_resolution,
     )
+    # the scenario's 10 s chirps, not less: the validation residual's bar below is tight on
+    # the low side (0.95 of that floor). Over seeds 0-2, 3-5 and 6-8 it was 0.987, 1.030, 0.994
+    # at 10 s, 0.966, 0.968, 1.007 at 8 s and 0.944 (a fail), 1.014, 0.993 at 6 s
     paths = _logs(tmp_path, truth)
     out = tmp_path / "fit.toml"
     r = run_script(
