@@ -137,7 +137,8 @@ def pytest_terminal_summary(terminalreporter, exitstatus: int, config: pytest.Co
 #: The locks of a real-time test whose next test on this worker is a real-time one too: it
 #: keeps them, so the real-time tests run back to back. Released between them, the other
 #: worker would start a test in the gap (a fit can take a minute), and the next real-time test
-#: would wait for it with one core idle.
+#: would wait for it with one core idle: 53 s in one full run at four module boundaries, where
+#: handed on they wait 0 s (the fifth, to learn_cma's, is released for its learnt policy).
 _KEPT: dict = {}
 
 
