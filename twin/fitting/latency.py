@@ -22,8 +22,9 @@ CHI2_95 = 3.84
 
 class LatencyScan:
     """The fits of ``names`` on ``train`` at latencies of the physics-step grid (``tried``:
-    grid step -> (least_squares result, Problem)), started from ``starts`` (the robust start's
-    values, then the linear start's: see ``at``) or from a neighbouring latency's fit."""
+    grid step -> (least_squares result, Problem)), started from ``starts`` (identification's:
+    the robust start's values, the linear start's, and the linear one's without Stribeck
+    friction; see ``at``) or from a neighbouring latency's fit."""
 
     def __init__(
         self,
