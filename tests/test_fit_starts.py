@@ -47,7 +47,8 @@ def test_a_stribeck_fit_whose_first_starts_overrate_the_breakaway_finds_the_trut
     # from the third start alone (LatencyScan tries it after the other two leave a misfit,
     # tests/test_fit_logs.py; those two fits cost 2-4x this one, and are not repeated here)
     result, problem = LatencyScan(train, params, names, starts[2:]).at(10)  # 10 ms: the best
-    assert np.sqrt(np.mean(problem.data_rows(result.fun) ** 2)) <= MISFIT_FLOORS * QUANTISATION_FLOOR
+    rms = np.sqrt(np.mean(problem.data_rows(result.fun) ** 2))
+    assert rms <= MISFIT_FLOORS * QUANTISATION_FLOOR
     values = dict(zip(names, problem.values(result.x)))
     for name in ("motor_gain", "motor_damping", "cart_friction", "stribeck_friction"):
         assert values[name] == pytest.approx(getattr(truth, name), rel=0.01), name
