@@ -55,22 +55,33 @@ def _record(link: VirtualLink, params: Params, name: str, seed: int) -> RigLog:
     return RigLog.from_arrays(f"{name}{seed}", log.arrays())
 
 
+#: The issue's slow MCU: C1 0.61, C2 2.7, F_c 1.1, F_s 0.4, v_s 0.02 (a breakaway of 2.46 V),
+#: its replies 7.6 ms late; the PC's parameters know only its damped hinge.
+SLOW_MCU = P.replace(
+    motor_gain=0.61,
+    motor_damping=2.7,
+    cart_friction=1.1,
+    stribeck_friction=0.4,
+    stribeck_velocity=0.02,
+    rod_damping=0.002,
+)
+PC = P.replace(rod_damping=0.002)
+
+
+def slow_mcu_link(seed: int) -> VirtualLink:
+    """A virtual link to the slow MCU's emulator (its noise seeded ``seed``), rod hanging."""
+    faults = parse_faults("delay=0.0076")
+    return VirtualLink(
+        Mcu(SLOW_MCU, EmulatorSetup((0.0, 0.0, math.pi, 0.0), seed=seed, faults=faults))
+    )
+
+
 def test_a_first_chirp_too_weak_to_break_the_cart_away_leaves_the_fit_within_3_percent():
     """The issue's slow MCU (7.6 ms late replies; C1 0.61, C2 2.7, F_c 1.1, F_s 0.4, v_s 0.02:
     a breakaway of 2.46 V) in the README's order, chirp, chirp, pulses, whose first chirp
     (seed 29: 0.8x of 3 V) never breaks the cart away. In training, it threw the Stribeck fit
     off: C1 -5 %, F_c -10 %, F_s +32 %, v_s -32 %, and the latency 5 ms for 10.3."""
-    truth = P.replace(
-        motor_gain=0.61,
-        motor_damping=2.7,
-        cart_friction=1.1,
-        stribeck_friction=0.4,
-        stribeck_velocity=0.02,
-        rod_damping=0.002,
-    )
-    faults = parse_faults("delay=0.0076")
-    link = VirtualLink(Mcu(truth, EmulatorSetup((0.0, 0.0, math.pi, 0.0), seed=14, faults=faults)))
-    pc = P.replace(rod_damping=0.002)
+    truth, pc, link = SLOW_MCU, PC, slow_mcu_link(14)
     logs = [_record(link, pc, n, s) for n, s in (("chirp", 29), ("chirp", 28), ("pulses", 28))]
     assert np.ptp(logs[0].x_counts) == 0 and np.ptp(logs[1].x_counts) > 400
     train, validation = split(logs)

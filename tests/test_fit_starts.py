@@ -3,15 +3,11 @@ and the linear one with no Stribeck excess, each tried while the fit before leav
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 import pytest
 
 from controller.params import Params
-from hardware.emulator import EmulatorSetup, Mcu, parse_faults
-from hardware.virtual import VirtualLink
-from tests.test_fit_logs import _record
+from tests.test_fit_logs import PC, SLOW_MCU, _record, slow_mcu_link
 from twin.fitting.fit_report import MISFIT_FLOORS, QUANTISATION_FLOOR
 from twin.fitting.identify import _start, split
 from twin.fitting.latency import LatencyScan
@@ -27,17 +23,7 @@ def test_a_stribeck_fit_whose_first_starts_overrate_the_breakaway_finds_the_trut
     was reported as out-of-menu physics. From the linear start without Stribeck friction, the
     fit is within the floors and every value within 1 % (the fit at 10 ms, where the whole
     scan ends, within 0.3 %: C1 0.6105, C2 2.6985, F_c 1.1018, F_s 0.399, v_s 0.0201)."""
-    truth = P.replace(
-        motor_gain=0.61,
-        motor_damping=2.7,
-        cart_friction=1.1,
-        stribeck_friction=0.4,
-        stribeck_velocity=0.02,
-        rod_damping=0.002,
-    )
-    setup = EmulatorSetup((0.0, 0.0, math.pi, 0.0), seed=18, faults=parse_faults("delay=0.0076"))
-    link = VirtualLink(Mcu(truth, setup))
-    pc = P.replace(rod_damping=0.002)
+    truth, pc, link = SLOW_MCU, PC, slow_mcu_link(18)
     plan = (("chirp", 36), ("pulses", 36), ("chirp", 37))
     logs = [_record(link, pc, name, seed) for name, seed in plan]
     assert np.ptp(logs[0].x_counts) * P.x_resolution < 0.005  # the weak first chirp

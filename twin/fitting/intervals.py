@@ -98,17 +98,9 @@ def sandwich(
     estimate's variance grows as b; one log gives its own b, K equal logs b / K)."""
     bread = _bread(J)
     dof = max(len(data) - J.shape[1], 1) / max(len(data), 1)  # as sigma^2's n - k
-    total = np.zeros_like(bread)
-    variances, shares = [np.zeros(len(bread))], [0.0]  # each log's share of each variance
-    for omega, b in _log_parts(J, data, samples):
-        total += omega
-        variances.append(np.diag(bread @ omega @ bread))
-        shares.append(b)
-    w = np.array(variances) / np.maximum(np.sum(variances, axis=0), 1e-300)  # (logs, values)
-    critical = fixed_b_critical(np.sum(w**2 * np.array(shares)[:, None], axis=0))
-    return bread @ total @ bread / dof, critical
-
-
-def sandwich_covariance(J: np.ndarray, data: np.ndarray, samples: Sequence[int]) -> np.ndarray:
-    """The covariance of :func:`sandwich` alone."""
-    return sandwich(J, data, samples)[0]
+    parts = list(_log_parts(J, data, samples))
+    total = sum((omega for omega, _ in parts), np.zeros_like(bread))
+    shares = np.array([b for _, b in parts])
+    variances = np.array([np.diag(bread @ omega @ bread) for omega, _ in parts])
+    w = variances.reshape(len(parts), len(bread)) / np.maximum(variances.sum(axis=0), 1e-300)
+    return bread @ total @ bread / dof, fixed_b_critical(shares @ w**2)
