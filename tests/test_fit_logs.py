@@ -40,16 +40,19 @@ def test_a_log_whose_cart_never_moved_neither_trains_nor_validates():
         split([still, still])
 
 
-def _record(link: VirtualLink, params: Params, name: str, seed: int) -> RigLog:
-    """A 6 s excitation as the README records them: from rest, on the virtual clock."""
+def _record(
+    link: VirtualLink, params: Params, name: str, seed: int, seconds: float = 6.0
+) -> RigLog:
+    """An excitation of ``seconds`` as the README records them: from rest, on the virtual
+    clock."""
     link.open()
     rig = SerialRig(link, params, reply_timeout=0.03, clock=link)
     rig.connect()
     try:
         steps.wait_still(rig, link)
-        law = build_controller(get_scenario(name), params, seed=seed, duration=6.0)
+        law = build_controller(get_scenario(name), params, seed=seed, duration=seconds)
         pacer = RealTimePacer(params.control_period, clock=link)
-        log = run(rig, law, 6.0, params, RunLog(None), pacer=pacer)
+        log = run(rig, law, seconds, params, RunLog(None), pacer=pacer)
     finally:
         rig.close()
     return RigLog.from_arrays(f"{name}{seed}", log.arrays())

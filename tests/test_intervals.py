@@ -1,7 +1,8 @@
 """The fit's 95 % intervals (twin.fitting.intervals.sandwich) on problems whose truth is known: a
 linear fit with white and with strongly correlated errors, many times over, over one to three
 logs; a long-run variance against its closed form; the fixed-b critical values against a
-Monte Carlo of their law."""
+Monte Carlo of their law; the delete-one-log jackknife against exact refits, and on logs that
+each move the fit their own way."""
 
 from __future__ import annotations
 
@@ -9,7 +10,13 @@ import numpy as np
 import pytest
 
 from twin.fitting import intervals
-from twin.fitting.intervals import andrews_bandwidth, bartlett_long_run, fixed_b_critical, sandwich
+from twin.fitting.intervals import (
+    andrews_bandwidth,
+    bartlett_long_run,
+    fixed_b_critical,
+    log_jackknife,
+    sandwich,
+)
 
 
 def _ar1(rng: np.random.Generator, n: int, rho: float) -> np.ndarray:
@@ -99,3 +106,62 @@ def test_on_correlated_errors_the_interval_still_holds_the_truth(logs, monkeypat
     assert 0.89 <= fit <= 0.98
     monkeypatch.setattr(intervals, "BANDWIDTH_FACTOR", 1.0)
     assert _coverage(0.9, "andrews", logs) < fit - 0.02
+
+
+def _logs_of_their_own(rng: np.random.Generator, logs: int, spread: float, n: int = 300):
+    """A linear fit as _coverage's (2 slopes, an offset per log's cart and rod rows), over
+    ``logs`` logs whose first slope is 0.5 plus a log's own N(0, spread^2) (what a log shares
+    and the next does not), with white errors: (J, residual rows, slopes)."""
+    t = np.linspace(0.0, 6.0, n)
+    rows, y = [], []
+    for log in range(logs):
+        own = rng.normal(0.0, spread)
+        for series in range(2):
+            a = np.sin((1.3 + 0.4 * series + 0.2 * log) * t * (1 + t / 6))
+            b = np.cos((0.7 + 0.3 * series) * t)
+            row = np.zeros((n, 2 + 2 * logs))
+            row[:, 0], row[:, 1], row[:, 2 + 2 * log + series] = a, b, 1.0
+            rows.append(row)
+            y.append((0.5 + own) * a - 0.2 * b + rng.normal(size=n))
+    J, y = np.vstack(rows), np.concatenate(y)
+    beta, *_ = np.linalg.lstsq(J, y, rcond=None)
+    return J, J @ beta - y, beta
+
+
+def test_the_one_step_jackknife_of_a_linear_fit_is_its_refits():
+    """Each log left out and the rest refitted by lstsq (its offsets gone with it): the
+    jackknife's variance and Student's t with G - 1 degrees of freedom (3.182 for 4 logs)."""
+    rng = np.random.default_rng(3)
+    J, r, beta = _logs_of_their_own(rng, 4, 0.05)
+    y = J @ beta - r
+    n = len(r) // 4
+    refits = []
+    for k in range(4):
+        rows = np.r_[0 : k * n, (k + 1) * n : 4 * n]
+        cols = [c for c in range(J.shape[1]) if c not in (2 + 2 * k, 3 + 2 * k)]
+        refits.append(np.linalg.lstsq(J[np.ix_(rows, cols)], y[rows], rcond=None)[0][:2])
+    refits = np.array(refits)
+    closed = 3 / 4 * np.sum((refits - refits.mean(axis=0)) ** 2, axis=0)
+    variance, t = log_jackknife(J, r, [n // 2] * 4, 2)
+    assert variance == pytest.approx(closed, rel=1e-9)
+    assert t == pytest.approx(3.1824, abs=1e-4)
+    assert np.isnan(log_jackknife(J[:n], r[:n], [n // 2], 2)[1])  # one log: none
+
+
+def test_logs_that_each_move_the_fit_their_own_way_are_covered_by_the_wider_of_the_two():
+    """Four logs, each with its own first slope (sd 0.2: their mean's, 0.1, is about 3 times
+    the sandwich's standard error, 0.03): the sandwich held the truth in 47 % of 200 fits
+    (87 % at sd 0.05); the wider of it and the jackknife's in 96 % (98 % at sd 0.05)."""
+    rng = np.random.default_rng(4)
+    sandwich_in = wider_in = 0
+    reps = 200
+    for _ in range(reps):
+        J, r, beta = _logs_of_their_own(rng, 4, 0.2)
+        n = len(r) // 8
+        cov, critical = sandwich(J, r, [n] * 4)
+        half = critical[0] * np.sqrt(cov[0, 0])
+        variance, t = log_jackknife(J, r, [n] * 4, 2)
+        sandwich_in += abs(beta[0] - 0.5) <= half
+        wider_in += abs(beta[0] - 0.5) <= max(half, t * np.sqrt(variance[0]))
+    assert sandwich_in / reps < 0.6
+    assert 0.93 <= wider_in / reps <= 0.99

@@ -1,14 +1,17 @@
 """The 95 % intervals of a fit whose residuals are correlated in time (twin.fitting.identify's): the
 sandwich covariance with a Newey-West long-run covariance of the scores, twice Andrews'
 bandwidth for it, and the fixed-b critical value of Kiefer and Vogelsang (2005) in place of
-1.96. Pure numpy; tests/test_intervals.py holds them to closed forms, to a Monte Carlo of the
-fixed-b law, and to their coverage on problems whose truth is known."""
+1.96; and the delete-one-log jackknife, which sees what varies from log to log and not within
+one. Numpy and scipy's t law; tests/test_intervals.py holds them to closed forms, to a Monte
+Carlo of the fixed-b law, to exact refits, and to their coverage on problems whose truth is
+known."""
 
 from __future__ import annotations
 
 from collections.abc import Sequence
 
 import numpy as np
+from scipy import stats
 
 #: The longest lag (samples) of the long-run covariance, as a share of a log's samples.
 MAX_BANDWIDTH_SHARE = 0.5
@@ -19,6 +22,10 @@ MAX_BANDWIDTH_SHARE = 0.5
 #: slope's truth in 90-95 % of fits where his lag and 1.96 held it in 83-87 %
 #: (tests/test_intervals.py).
 BANDWIDTH_FACTOR = 2.0
+#: The fewest training logs whose delete-one jackknife widens an interval (log_jackknife). Of
+#: two, each left out leaves one log's fit, and Student's t of one degree of freedom is 12.7:
+#: on three 6 s logs of a slow MCU (two training), one seed's C2 came out +-152 %.
+JACKKNIFE_LOGS = 3
 
 
 def bartlett_long_run(h: np.ndarray, lags: int) -> np.ndarray:
@@ -104,3 +111,39 @@ def sandwich(
     variances = np.array([np.diag(bread @ omega @ bread) for omega, _ in parts])
     w = variances.reshape(len(parts), len(bread)) / np.maximum(variances.sum(axis=0), 1e-300)
     return bread @ total @ bread / dof, fixed_b_critical(shares @ w**2)
+
+
+def log_jackknife(
+    J: np.ndarray, data: np.ndarray, samples: Sequence[int], shared: int
+) -> tuple[np.ndarray, float]:
+    """The delete-one-log jackknife of the first ``shared`` columns (the values every log
+    sees; the rest are the logs' own, an equal number each, log after log), with rows as in
+    :func:`sandwich` (then any penalty rows, which every fit keeps): each value's variance
+    (G - 1) / G sum_k (theta_(k) - mean)^2 over the G logs, and the 95 % point of Student's t
+    with G - 1 degrees of freedom. None for fewer than 2 logs.
+
+    theta_(k), the fit without log k, is one Gauss-Newton step from the fit of them all:
+    without log k the gradient is -J_k^T r_k, so theta_(k) = theta + (J_-k^T J_-k)^-1 J_k^T r_k
+    over the columns left (log k's own go with it). For a linear fit it is the refit exactly;
+    on a slow MCU's six emulator logs it was within 0.24 % of refitting each.
+
+    The sandwich sees only how the residuals are correlated within each log. What each log
+    shares and the next does not (where a command falls between the MCU's ticks, a log's own
+    excitation) moves a whole log's fit, and only the spread between the logs' fits sees it:
+    on those six logs, the sandwich's interval of the Stribeck velocity held the truth in 16 of
+    20 seeded repeats."""
+    count = len(samples)
+    if count < 2:
+        return np.full(shared, np.nan), np.nan
+    own = (J.shape[1] - shared) // count
+    bounds = np.cumsum([0, *(2 * n for n in samples)])
+    rows = np.arange(len(J))
+    thetas = []
+    for k in range(count):
+        gone = (rows >= bounds[k]) & (rows < bounds[k + 1])
+        kept = [c for c in range(J.shape[1]) if not shared + own * k <= c < shared + own * (k + 1)]
+        score = J[gone][:, kept].T @ data[bounds[k] : bounds[k + 1]]
+        thetas.append((_bread(J[~gone][:, kept]) @ score)[:shared])
+    thetas = np.array(thetas)
+    variance = (count - 1) / count * np.sum((thetas - thetas.mean(axis=0)) ** 2, axis=0)
+    return variance, float(stats.t.ppf(0.975, count - 1))

@@ -14,7 +14,7 @@ from twin.fitting.fit_report import assign
 from twin.fitting.logs import RigLog
 from twin.fitting.residual import START_OFFSET, residual, residual_of, simulate_many
 from twin.fitting.structures import MAP, MAP_SMOOTHING, STARTS
-from twin.fitting.intervals import sandwich
+from twin.fitting.intervals import JACKKNIFE_LOGS, log_jackknife, sandwich
 
 
 class Problem:
@@ -176,16 +176,25 @@ def fit_bounds(names: Sequence[str], params: Params | None = None) -> tuple[np.n
 
 def uncertainty(result, problem: Problem) -> tuple[np.ndarray, np.ndarray]:
     """The 95 % half-widths and the correlations of the model parameters of a solved
-    ``problem`` (the start offsets are in the Jacobian, and out of the result): from
-    :func:`twin.fitting.intervals.sandwich`, each with its fixed-b critical value."""
+    ``problem`` (the start offsets are in the Jacobian, and out of the result). Each half-width
+    is the wider of two (twin.fitting.intervals): the sandwich's, with its fixed-b critical
+    value, which sees how the residuals are correlated within each log; and, from
+    JACKKNIFE_LOGS training logs on, the delete-one-log jackknife's, with Student's t of one
+    degree of freedom fewer than the logs, which sees how far one log's fit differs from the
+    next. The correlations are the sandwich's."""
     p = len(problem.names)
     unscale = np.concatenate([1.0 / problem.scale, np.ones(len(result.x) - p)])
     J = result.jac * unscale  # d residual / d parameter (physical units; offsets in counts)
     samples = [len(log.t) - log.score_from for log in problem.logs]
-    cov, critical = sandwich(J, problem.data_rows(result.fun), samples)
+    data = problem.data_rows(result.fun)
+    cov, critical = sandwich(J, data, samples)
     cov, critical = cov[:p, :p], critical[:p]
+    half = critical * np.sqrt(np.maximum(np.diag(cov), 0.0))
+    if len(samples) >= JACKKNIFE_LOGS:
+        variance, t = log_jackknife(J, data, samples, p)
+        half = np.maximum(half, t * np.sqrt(variance))
     d = np.sqrt(np.maximum(np.diag(cov), 1e-300))
-    return critical * np.sqrt(np.maximum(np.diag(cov), 0.0)), cov / np.outer(d, d)
+    return half, cov / np.outer(d, d)
 
 
 def unidentified(names, values: dict[str, float], half: np.ndarray, corr: np.ndarray) -> list:
