@@ -128,24 +128,57 @@ def _logs_of_their_own(rng: np.random.Generator, logs: int, spread: float, n: in
     return J, J @ beta - y, beta
 
 
+def _refits(J, y, n, logs, shared):
+    """Each log of ``n`` rows left out (its 2 offsets with it) and the rest refitted by lstsq,
+    rows past the logs' (penalty rows) kept: the shared values of each refit."""
+    out = []
+    for k in range(logs):
+        rows = np.r_[0 : k * n, (k + 1) * n : len(y)]
+        own = (shared + 2 * k, shared + 2 * k + 1)
+        cols = [c for c in range(J.shape[1]) if c not in own]
+        out.append(np.linalg.lstsq(J[np.ix_(rows, cols)], y[rows], rcond=None)[0][:shared])
+    return np.array(out)
+
+
 def test_the_one_step_jackknife_of_a_linear_fit_is_its_refits():
-    """Each log left out and the rest refitted by lstsq (its offsets gone with it): the
-    jackknife's variance and Student's t with G - 1 degrees of freedom (3.182 for 4 logs)."""
+    """Each log left out and the rest refitted by lstsq (its offsets gone with it; a penalty
+    row on the first slope kept, as a rack map's smoothing): the jackknife's variance, from
+    the exact fit and from a fit that stopped short of it, and Student's t with G - 1 degrees
+    of freedom (3.182 for 4 logs)."""
     rng = np.random.default_rng(3)
     J, r, beta = _logs_of_their_own(rng, 4, 0.05)
     y = J @ beta - r
-    n = len(r) // 4
-    refits = []
-    for k in range(4):
-        rows = np.r_[0 : k * n, (k + 1) * n : 4 * n]
-        cols = [c for c in range(J.shape[1]) if c not in (2 + 2 * k, 3 + 2 * k)]
-        refits.append(np.linalg.lstsq(J[np.ix_(rows, cols)], y[rows], rcond=None)[0][:2])
-    refits = np.array(refits)
+    J = np.vstack([J, np.eye(1, J.shape[1]) * 3.0])  # 3 (slope - 0) as a penalty row
+    y = np.append(y, 0.0)
+    beta = np.linalg.lstsq(J, y, rcond=None)[0]
+    n = (len(y) - 1) // 4
+    refits = _refits(J, y, n, 4, 2)
     closed = 3 / 4 * np.sum((refits - refits.mean(axis=0)) ** 2, axis=0)
-    variance, t = log_jackknife(J, r, [n // 2] * 4, 2)
-    assert variance == pytest.approx(closed, rel=1e-9)
+    for stop in (beta, beta + rng.normal(0.0, 1e-2, len(beta))):
+        variance, t = log_jackknife(J, J @ stop - y, [n // 2] * 4, 2)
+        assert variance == pytest.approx(closed, rel=1e-9)
     assert t == pytest.approx(3.1824, abs=1e-4)
-    assert np.isnan(log_jackknife(J[:n], r[:n], [n // 2], 2)[1])  # one log: none
+    assert np.isnan(log_jackknife(J[:n], J[:n] @ beta - y[:n], [n // 2], 2)[1])  # one log
+
+
+def test_a_value_that_one_log_alone_sees_has_no_jackknife_variance_and_spoils_no_other():
+    """A third value whose column is 0 but in log 0's rows: without log 0 no fit sees it. Its
+    variance is NaN (the sandwich's interval stands), and the other two values' variance is
+    that of refits without it (a near-singular solve had spread rounding into them)."""
+    rng = np.random.default_rng(5)
+    J, r, beta = _logs_of_their_own(rng, 4, 0.05)
+    y = J @ beta - r
+    n = len(y) // 4
+    extra = np.zeros(len(y))
+    extra[:n] = np.sin(np.arange(n) / 7.0)
+    J = np.column_stack([J[:, :2], extra, J[:, 2:]])
+    y = y + 0.3 * extra
+    beta = np.linalg.lstsq(J, y, rcond=None)[0]
+    variance, _ = log_jackknife(J, J @ beta - y, [n // 2] * 4, 3)
+    assert np.isnan(variance[2]) and np.all(np.isfinite(variance[:2]))
+    refits = _refits(J, y, n, 4, 3)[:, :2]  # lstsq's least norm: log 0 out, no third value
+    closed = 3 / 4 * np.sum((refits - refits.mean(axis=0)) ** 2, axis=0)
+    assert variance[:2] == pytest.approx(closed, rel=1e-9)
 
 
 def test_logs_that_each_move_the_fit_their_own_way_are_covered_by_the_wider_of_the_two():

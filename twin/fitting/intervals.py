@@ -114,18 +114,23 @@ def sandwich(
 
 
 def log_jackknife(
-    J: np.ndarray, data: np.ndarray, samples: Sequence[int], shared: int
+    J: np.ndarray, fun: np.ndarray, samples: Sequence[int], shared: int
 ) -> tuple[np.ndarray, float]:
-    """The delete-one-log jackknife of the first ``shared`` columns (the values every log
-    sees; the rest are the logs' own, an equal number each, log after log), with rows as in
-    :func:`sandwich` (then any penalty rows, which every fit keeps): each value's variance
-    (G - 1) / G sum_k (theta_(k) - mean)^2 over the G logs, and the 95 % point of Student's t
-    with G - 1 degrees of freedom. None for fewer than 2 logs.
+    """The delete-one-log jackknife of the first ``shared`` columns of ``J`` (the values every
+    log sees; the rest are the logs' own, an equal number each, log after log), with ``fun``
+    the fit's whole residual: rows as in :func:`sandwich`, then any penalty rows, which every
+    fit keeps. Returns each value's variance (G - 1) / G sum_k (theta_(k) - mean)^2 over the G
+    logs, and the 95 % point of Student's t with G - 1 degrees of freedom; NaN for fewer than
+    2 logs.
 
-    theta_(k), the fit without log k, is one Gauss-Newton step from the fit of them all:
-    without log k the gradient is -J_k^T r_k, so theta_(k) = theta + (J_-k^T J_-k)^-1 J_k^T r_k
-    over the columns left (log k's own go with it). For a linear fit it is the refit exactly;
-    on a slow MCU's six emulator logs it was within 0.24 % of refitting each.
+    theta_(k), the fit without log k, is one Gauss-Newton step from where the fit of them all
+    stopped: -(J_-k^T J_-k)^-1 J_-k^T f_-k over the rows and columns left (log k's own go with
+    it). For a linear fit it is the refit exactly, wherever the fit stopped; on a slow MCU's six
+    emulator logs it was within 0.24 % of refitting each. It is the unconstrained jackknife: a
+    value or a start on its bound is not held there. A value that a left-out fit no longer sees
+    (its column is 0 without log k) has no jackknife variance (NaN): the spread of the others'
+    fits cannot say how well one log pins it down, and its column is left out of the step.
+    The logs count alike: of one long log and two short ones, it overstates the variance.
 
     The sandwich sees only how the residuals are correlated within each log. What each log
     shares and the next does not (where a command falls between the MCU's ticks, a log's own
@@ -138,12 +143,17 @@ def log_jackknife(
     own = (J.shape[1] - shared) // count
     bounds = np.cumsum([0, *(2 * n for n in samples)])
     rows = np.arange(len(J))
-    thetas = []
+    scale = np.linalg.norm(J, axis=0)
+    steps = np.full((count, shared), np.nan)
     for k in range(count):
-        gone = (rows >= bounds[k]) & (rows < bounds[k + 1])
-        kept = [c for c in range(J.shape[1]) if not shared + own * k <= c < shared + own * (k + 1)]
-        score = J[gone][:, kept].T @ data[bounds[k] : bounds[k + 1]]
-        thetas.append((_bread(J[~gone][:, kept]) @ score)[:shared])
-    thetas = np.array(thetas)
-    variance = (count - 1) / count * np.sum((thetas - thetas.mean(axis=0)) ** 2, axis=0)
+        kept = (rows < bounds[k]) | (rows >= bounds[k + 1])
+        cols = np.array(
+            [c for c in range(J.shape[1]) if not shared + own * k <= c < shared + own * (k + 1)]
+        )
+        Jk = J[kept][:, cols]
+        seen = np.linalg.norm(Jk, axis=0) > 1e-9 * np.maximum(scale[cols], 1e-300)
+        step = -_bread(Jk[:, seen]) @ (Jk[:, seen].T @ fun[kept])
+        shared_cols = cols[seen] < shared
+        steps[k, cols[seen][shared_cols]] = step[shared_cols]
+    variance = (count - 1) / count * np.sum((steps - steps.mean(axis=0)) ** 2, axis=0)
     return variance, float(stats.t.ppf(0.975, count - 1))

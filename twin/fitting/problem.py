@@ -191,8 +191,8 @@ def uncertainty(result, problem: Problem) -> tuple[np.ndarray, np.ndarray]:
     cov, critical = cov[:p, :p], critical[:p]
     half = critical * np.sqrt(np.maximum(np.diag(cov), 0.0))
     if len(samples) >= JACKKNIFE_LOGS:
-        variance, t = log_jackknife(J, data, samples, p)
-        half = np.maximum(half, t * np.sqrt(variance))
+        variance, t = log_jackknife(J, result.fun, samples, p)
+        half = np.fmax(half, t * np.sqrt(variance))  # NaN: a value one log alone sees
     d = np.sqrt(np.maximum(np.diag(cov), 1e-300))
     return half, cov / np.outer(d, d)
 
