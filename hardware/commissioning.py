@@ -292,12 +292,25 @@ def excite(
     seed: int,
     log: RunLog,
     clock: Clock = SYSTEM_CLOCK,
+    scenario: str = "chirp",
 ) -> RunLog:
-    """One excitation run for the fit: wait for the rod to hang still, then the seeded chirp
-    (inside the shield and the excitation cap) for ``seconds`` s, paced on ``clock``, into
-    ``log``."""
+    """One excitation run for the fit: wait for the rod to hang still, then the seeded
+    ``scenario`` (the chirp, or ``pulses`` or ``ramp``; inside the shield and the excitation
+    cap) for ``seconds`` s, paced on ``clock``, into ``log``."""
     wait_still(rig, clock)
-    scenario = get_scenario("chirp")
-    controller = build_controller(scenario, params, seed=seed, duration=seconds)
+    controller = build_controller(get_scenario(scenario), params, seed=seed, duration=seconds)
     pacer = RealTimePacer(params.control_period, clock=clock)
     return run(rig, controller, seconds, params, log, pacer=pacer)
+
+
+def excite_virtual(link, params: Params, seconds: float, seed: int, scenario: str = "chirp"):
+    """:func:`excite` over a hardware.virtual.VirtualLink, on its own virtual clock: the link
+    opened, a SerialRig connected (replies awaited 30 ms of virtual time: a slow MCU's 7.6 ms
+    fits), the run, the rig closed. Returns the run's RunLog (kept in memory)."""
+    link.open()
+    rig = SerialRig(link, params, reply_timeout=0.03, clock=link)
+    rig.connect()
+    try:
+        return excite(rig, params, seconds, seed, RunLog(None), clock=link, scenario=scenario)
+    finally:
+        rig.close()

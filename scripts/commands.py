@@ -22,6 +22,7 @@ COMMANDS = {
     "cartpole-commission": "commission.py",
     "cartpole-identify": "identify.py",
     "cartpole-compare": "compare.py",
+    "cartpole-interval-coverage": "interval_coverage.py",
     "cartpole-replay": "replay.py",
     "cartpole-regress": "regress.py",
     "cartpole-tune-dither": "tune_dither.py",
@@ -61,6 +62,7 @@ emulate_rig = _command("emulate_rig.py")
 commission = _command("commission.py")
 identify = _command("identify.py")
 compare = _command("compare.py")
+interval_coverage = _command("interval_coverage.py")
 replay = _command("replay.py")
 regress = _command("regress.py")
 tune_dither = _command("tune_dither.py")

@@ -8,14 +8,9 @@ import math
 import numpy as np
 import pytest
 
-from controller.loop import run
-from controller.pacing import RealTimePacer
 from controller.params import Params
-from controller.runlog import RunLog
-from controller.scenarios import build_controller, get_scenario
 from hardware import commissioning as steps
 from hardware.emulator import EmulatorSetup, Mcu, parse_faults
-from hardware.serial_rig import SerialRig
 from hardware.virtual import VirtualLink
 from twin.fitting.identify import RigLog, fit, split
 from twin.fitting.logs import STILL_COUNTS
@@ -44,17 +39,8 @@ def _record(
     link: VirtualLink, params: Params, name: str, seed: int, seconds: float = 6.0
 ) -> RigLog:
     """An excitation of ``seconds`` as the README records them: from rest, on the virtual
-    clock."""
-    link.open()
-    rig = SerialRig(link, params, reply_timeout=0.03, clock=link)
-    rig.connect()
-    try:
-        steps.wait_still(rig, link)
-        law = build_controller(get_scenario(name), params, seed=seed, duration=seconds)
-        pacer = RealTimePacer(params.control_period, clock=link)
-        log = run(rig, law, seconds, params, RunLog(None), pacer=pacer)
-    finally:
-        rig.close()
+    clock (hardware.commissioning.excite_virtual)."""
+    log = steps.excite_virtual(link, params, seconds, seed, scenario=name)
     return RigLog.from_arrays(f"{name}{seed}", log.arrays())
 
 
