@@ -28,6 +28,7 @@ from cli import add_param_args, fail, params_from_args, parser_for, quiet_startu
 quiet_startup_interrupts("no seed was fitted")
 
 from cli import normal_interrupts
+from controller.loop import RunAborted
 from controller.params import Params
 from hardware import commissioning as steps
 from hardware.emulator import EmulatorSetup, Mcu, parse_faults
@@ -148,10 +149,16 @@ def main(argv: list[str] | None = None) -> int:
         for seed in range(args.first_seed, args.first_seed + args.seeds):
             rows.append(one_seed(args, truth, seed))
             print(seed_line(rows[-1]), flush=True)
-    except KeyboardInterrupt:
+    except (KeyboardInterrupt, RunAborted) as exc:
+        if isinstance(exc, RunAborted) and not exc.interrupted:
+            fail(f"seed {args.first_seed + len(rows)}'s recording stopped: {exc}")
         if rows:
             print(summary(rows), flush=True)
-        fail(f"interrupted by Ctrl-C; the {len(rows)} seeds that finished are above", code=130)
+        fail(
+            f"interrupted by Ctrl-C: {len(rows)} of {args.seeds} seeds finished, and their "
+            "lines and summary are above",
+            code=130,
+        )
     print(summary(rows))
     return 0
 
