@@ -1,7 +1,7 @@
 """Ctrl-C in the long scripts (identify.py, tune_dither.py, robustness.py, regress.py,
-calibrate_friction.py, interval_coverage.py): one line, exit 130, no traceback, and what had
-finished is kept. Each is interrupted at a moment it reports (a line on its output, a file it
-wrote), not after a guessed delay."""
+calibrate_friction.py; interval_coverage.py's is in tests/test_interval_coverage.py): one line,
+exit 130, no traceback, and what had finished is kept. Each is interrupted at a moment it
+reports (a line on its output, a file it wrote), not after a guessed delay."""
 
 from __future__ import annotations
 
@@ -144,15 +144,3 @@ def test_ctrl_c_in_calibrate_friction_prints_the_levels_that_finished(tmp_path):
     rows = [row.split()[0] for row in out.splitlines()[1:]]
     assert rows == [f"{float(f):.3f}" for f in levels[: int(kept)]]
 
-
-def test_ctrl_c_in_interval_coverage_prints_the_seeds_that_finished(tmp_path):
-    """Interrupted as its second seed records (its first seed's line is out): the first
-    seed's line and a summary of it, one line of what finished, exit 130."""
-    code, out, err = _interrupt_when(
-        ["scripts/interval_coverage.py", "--seeds", "3", "--logs", "three"],
-        lambda seen: "seed 0 (chirp first): " in seen,
-        tmp_path,
-    )
-    assert "1 of 3 seeds finished" in _one_line(code, err)
-    assert "seed 1 (" not in out
-    assert "every value within 3 %: 1 of 1 seeds" in out
