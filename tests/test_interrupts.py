@@ -143,4 +143,3 @@ def test_ctrl_c_in_calibrate_friction_prints_the_levels_that_finished(tmp_path):
     assert int(runs) < 8 and 1 <= int(kept) == int(runs) // 2  # what finished, no more
     rows = [row.split()[0] for row in out.splitlines()[1:]]
     assert rows == [f"{float(f):.3f}" for f in levels[: int(kept)]]
-
