@@ -314,3 +314,22 @@ def excite_virtual(link, params: Params, seconds: float, seed: int, scenario: st
         return excite(rig, params, seconds, seed, RunLog(None), clock=link, scenario=scenario)
     finally:
         rig.close()
+
+
+#: Sessions of logs for identification, each (scenario, seconds, the excitation seed's offset):
+#: ``six`` is the README's recording loop (chirp, pulses, three times, 10 s each), ``three``
+#: chirp, pulses, chirp of 6 s.
+SESSIONS = {
+    "six": [(name, 10.0, j) for j in range(3) for name in ("chirp", "pulses")],
+    "three": [("chirp", 6.0, 0), ("pulses", 6.0, 0), ("chirp", 6.0, 1)],
+}
+
+
+def session_plan(kind: str, seed: int) -> list[tuple[str, float, int]]:
+    """Session ``kind``'s logs for repeat ``seed``: (scenario, seconds, excitation seed), the
+    first log rotated by the seed (so that each kind of log comes first), and excitation
+    seeds of their own for each repeat."""
+    plan = SESSIONS[kind]
+    step = len({offset for *_, offset in plan})
+    k = seed % len(plan)
+    return [(name, seconds, step * seed + offset) for name, seconds, offset in plan[k:] + plan[:k]]

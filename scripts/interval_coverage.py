@@ -44,11 +44,6 @@ SLOW_MCU = {
     "stribeck_velocity": 0.02,
     "rod_damping": 0.002,
 }
-#: Each session's logs: (scenario, seconds, the seed's offset into the excitations' seeds).
-SESSIONS = {
-    "six": [(name, 10.0, j) for j in range(3) for name in ("chirp", "pulses")],
-    "three": [("chirp", 6.0, 0), ("pulses", 6.0, 0), ("chirp", 6.0, 1)],
-}
 
 
 def _parser():
@@ -58,7 +53,10 @@ def _parser():
         "--first-seed", type=int, default=0, metavar="K", help="the first seed (default 0)"
     )
     parser.add_argument(
-        "--logs", choices=list(SESSIONS), default="six", help="each seed's session (default six)"
+        "--logs",
+        choices=list(steps.SESSIONS),
+        default="six",
+        help="each seed's session (default six)",
     )
     parser.add_argument(
         "--structure",
@@ -98,10 +96,8 @@ def one_seed(args, truth: Params, seed: int) -> dict:
     setup = EmulatorSetup((0.0, 0.0, math.pi, 0.0), faults=faults, seed=seed)
     link = VirtualLink(Mcu(truth, setup))
     pc = Params().replace(rod_damping=truth.rod_damping)  # the PC knows the hinge only
-    plan = SESSIONS[args.logs]
-    plan = plan[seed % len(plan) :] + plan[: seed % len(plan)]
-    step = len({offset for *_, offset in plan})
-    logs = [record(link, pc, n, s, step * seed + offset) for n, s, offset in plan]
+    plan = steps.session_plan(args.logs, seed)
+    logs = [record(link, pc, name, seconds, s) for name, seconds, s in plan]
     result = fit(*split(logs), pc, args.structure)
     out = {n: (result.values[n], result.intervals[n], getattr(truth, n)) for n in result.names}
     out["latency"] = (result.values["latency"], result.intervals["latency"], args.true_latency)

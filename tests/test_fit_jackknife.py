@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from hardware import commissioning as steps
 from tests.test_fit_logs import PC, SLOW_MCU, _record, slow_mcu_link
 from twin.fitting import identify, problem
 from twin.fitting.identify import fit, split
@@ -28,10 +29,10 @@ def test_the_stribeck_velocity_of_six_slow_mcu_logs_is_inside_its_interval(monke
     sandwich.__wrapped__, spread.__wrapped__ = problem.sandwich, identify.latency_spread
     monkeypatch.setattr(problem, "sandwich", sandwich)
     monkeypatch.setattr(identify, "latency_spread", spread)
-    seed, link = 3, slow_mcu_link(3)
-    plan = [(name, 3 * seed + j) for j in range(3) for name in ("chirp", "pulses")]
-    plan = plan[seed:] + plan[:seed]
-    logs = [_record(link, PC, name, s, seconds=10.0) for name, s in plan]
+    link = slow_mcu_link(3)
+    plan = steps.session_plan("six", 3)
+    assert plan[0] == ("pulses", 10.0, 10)  # the README's six logs, rotated by 3
+    logs = [_record(link, PC, name, s, seconds) for name, seconds, s in plan]
     train, validation = split(logs)
     assert len(train) == 4
     result = fit(train, validation, PC, "stribeck")
