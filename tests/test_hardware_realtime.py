@@ -6,7 +6,6 @@ tested in virtual time (tests/test_serial_rig.py)."""
 from __future__ import annotations
 
 import csv
-import fcntl
 import itertools
 import json
 import math
@@ -48,22 +47,43 @@ def read_csv(path):
 
 
 @pytest.mark.quiet  # its client runs in the test's process
-def test_a_real_time_test_runs_alone_and_a_quiet_one_as_a_real_time_client(runs_alone):
-    """tests/conftest.py: while a real-time test runs, no other test can hold the shared lock
-    that every test holds (a second open file description of it is refused); a quiet one runs
-    under SCHED_FIFO at the loop's priority, as hardware.py's loop, where the machine allows."""
+def test_a_real_time_test_runs_alone_and_a_quiet_one_as_a_real_time_client(runs_alone, yielder):
+    """tests/conftest.py: while a real-time test runs, every thread of the other workers'
+    processes and their children is under SCHED_IDLE (tests/yielding.py), and this worker's
+    yielder is not; a quiet one runs under SCHED_FIFO at the loop's priority, as
+    hardware.py's loop, where the machine allows."""
     import os
 
     from controller.pacing import LOOP_PRIORITY
+    from tests.yielding import policy_of, tree_threads
 
-    with open(runs_alone) as other:
-        with pytest.raises(BlockingIOError):
-            fcntl.flock(other, fcntl.LOCK_SH | fcntl.LOCK_NB)
+    shared = yielder.shared
+    others = [
+        int(path.read_text())
+        for path in shared.glob("yielder.*")
+        if path.name != f"yielder.{yielder.worker}"
+    ]
+    if os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1") != "1":
+        assert others, "no other worker's yielder in the session's directory"
+    for pid in others:
+        assert (shared / f"yielded.{path_worker(shared, pid)}").read_text() == runs_alone
+        policies = [policy_of(tid) for tid in tree_threads(pid)]
+        busy = [p for p in policies if p is not None and p[0] & 0xFF != os.SCHED_IDLE]
+        assert len(busy) <= 1, busy  # only the other worker's yielder thread itself
+    assert yielder.token is None  # this worker does not yield to its own test
     if os.sched_getscheduler(0) != os.SCHED_FIFO:  # then the machine refuses it to anyone
         with pytest.raises(PermissionError):
             os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(LOOP_PRIORITY))
         return
     assert os.sched_getparam(0).sched_priority == LOOP_PRIORITY
+
+
+def path_worker(shared, pid: int) -> str:
+    """The worker name whose yielder file holds ``pid``."""
+    for path in shared.glob("yielder.*"):
+        if path.read_text() == str(pid):
+            return path.name.split(".", 1)[1]
+    raise AssertionError(f"no yielder file holds pid {pid}")
 
 
 @pytest.mark.quiet  # its client runs in the test's process

@@ -21,8 +21,8 @@ def learnt(tmp_path_factory):
     """The policy learn_cma.py learns, once a session: the first test that asks learns it
     and the other waits for it, on a file lock in the session's temporary directory. Session
     scope sets it up before the test's own fixtures: a real-time test that asks first learns
-    it before it takes the machine alone (tests/conftest.py::runs_alone), not while the other
-    worker waits."""
+    it before the other worker yields the CPUs to it (tests/conftest.py::runs_alone), not
+    while the other worker runs under SCHED_IDLE."""
     shared = Path(tmp_path_factory.getbasetemp())
     if os.environ.get("PYTEST_XDIST_WORKER"):  # each worker's is a folder of the session's
         shared = shared.parent

@@ -1,0 +1,135 @@
+"""tests/yielding.py on a real process tree: a worker's yielder puts every thread of its tree
+under SCHED_IDLE while another worker's real-time test runs, keeps it there (a child that
+raises itself to SCHED_FIFO meanwhile too), and puts each thread's own policy back after."""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+
+import pytest
+
+from tests.yielding import (
+    REWALK_S,
+    Yielder,
+    announce,
+    await_yield,
+    policy_of,
+    tree_threads,
+    withdraw,
+)
+
+#: A process with a second thread and a child process of its own, all asleep; it prints
+#: its thread's id, its child's pid, then waits for a line to start one more thread.
+TREE = textwrap.dedent(
+    """
+    import subprocess, sys, threading, time
+    child = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)"])
+    ids = []
+    t = threading.Thread(target=lambda: (ids.append(threading.get_native_id()), time.sleep(60)),
+                         daemon=True)
+    t.start()
+    while not ids:
+        time.sleep(0.01)
+    print(ids[0], child.pid, flush=True)
+    sys.stdin.readline()
+    threading.Thread(target=lambda: (print(threading.get_native_id(), flush=True),
+                     time.sleep(60)), daemon=True).start()
+    sys.stdin.readline()
+    child.kill()
+    """
+)
+
+
+def _base(policy: int) -> int:
+    return policy & ~getattr(os, "SCHED_RESET_ON_FORK", 0)
+
+
+def _policies(root: int) -> dict[int, int]:
+    out = {}
+    for tid in tree_threads(root):
+        got = policy_of(tid)
+        if got is not None:
+            out[tid] = _base(got[0])
+    return out
+
+
+def _until(check, seconds: float = 5.0) -> bool:
+    end = time.monotonic() + seconds
+    while time.monotonic() < end:
+        if check():
+            return True
+        time.sleep(0.01)
+    return check()
+
+
+@pytest.fixture
+def tree():
+    proc = subprocess.Popen(
+        [sys.executable, "-c", TREE], stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True
+    )
+    thread, child = map(int, proc.stdout.readline().split())
+    yield proc, thread, child
+    proc.kill()
+    proc.wait()
+    with contextlib.suppress(ProcessLookupError):
+        os.kill(child, signal.SIGKILL)
+
+
+def test_a_yielder_demotes_its_tree_while_another_workers_real_time_test_runs(tmp_path, tree):
+    proc, thread, child = tree
+    os.sched_setscheduler(thread, os.SCHED_BATCH, os.sched_param(0))  # its own policy
+    before = _policies(proc.pid)
+    assert child in tree_threads(proc.pid) and thread in before
+    assert os.SCHED_IDLE not in before.values()
+    y = Yielder(tmp_path, "gw1", root=proc.pid).start()
+    try:
+        token = announce(tmp_path, "gw0")
+        assert await_yield(tmp_path, "gw0", token) < 5.0
+        assert (tmp_path / "yielded.gw1").read_text() == token
+        assert set(_policies(proc.pid).values()) == {os.SCHED_IDLE}
+        # a thread born meanwhile inherits it; a thread that raises itself is put back
+        proc.stdin.write("\n")
+        proc.stdin.flush()
+        born = int(proc.stdout.readline())
+        assert _base(os.sched_getscheduler(born)) == os.SCHED_IDLE
+        os.sched_setscheduler(child, os.SCHED_FIFO, os.sched_param(1))
+        assert _until(lambda: _base(os.sched_getscheduler(child)) == os.SCHED_IDLE, 20 * REWALK_S)
+        withdraw(tmp_path, token)
+        assert _until(lambda: y.token is None)
+        after = _policies(proc.pid)
+        assert after[thread] == os.SCHED_BATCH  # its own policy back
+        assert after[born] == os.SCHED_OTHER  # born demoted: the normal one
+        assert after[child] == os.SCHED_OTHER  # it was normal before the demotion
+        assert os.SCHED_IDLE not in after.values()
+    finally:
+        y.stop()
+
+
+def test_a_worker_does_not_yield_to_its_own_real_time_test(tmp_path, tree):
+    proc, _, _ = tree
+    y = Yielder(tmp_path, "gw0", root=proc.pid).start()
+    try:
+        token = announce(tmp_path, "gw0")
+        assert await_yield(tmp_path, "gw0", token) < 1.0  # no other worker to wait for
+        time.sleep(10 * 0.01)
+        assert os.SCHED_IDLE not in _policies(proc.pid).values() and y.token is None
+        withdraw(tmp_path, token)
+    finally:
+        y.stop()
+
+
+def test_a_yielder_that_does_not_answer_is_an_error_and_a_gone_one_is_not_waited_for(tmp_path):
+    token = announce(tmp_path, "gw0")
+    (tmp_path / "yielder.gw1").write_text(str(os.getpid()))  # alive, but no yielder answers
+    with pytest.raises(RuntimeError, match="gw1 did not yield the CPUs"):
+        await_yield(tmp_path, "gw0", token, timeout=0.2)
+    gone = subprocess.Popen([sys.executable, "-c", "pass"])
+    gone.wait()
+    (tmp_path / "yielder.gw1").write_text(str(gone.pid))  # a worker that has ended
+    assert await_yield(tmp_path, "gw0", token, timeout=0.2) < 0.2

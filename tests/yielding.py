@@ -1,0 +1,213 @@
+"""The other test worker yields the CPUs to a real-time test (tests/conftest.py::runs_alone).
+
+While a real-time test runs on one xdist worker, every thread of the other worker's process
+and of its children is under SCHED_IDLE: it runs only on CPU time that nothing else wants.
+The real-time test's processes (the PC loop and the emulator under SCHED_FIFO, and their
+helpers and the test's own process at normal priority) preempt it at once, so the real-time
+test sees an idle machine, and the other worker's fits go on with what is left, where they
+used to wait with a core idle for the whole real-time block (about 150 s of a full run).
+
+The protocol, on files in the session's temporary directory:
+
+- each worker's :class:`Yielder` (a thread) writes ``yielder.<worker>`` with its pid;
+- a real-time test writes ``realtime.running`` with a fresh token (:func:`announce`);
+- each other live worker's yielder demotes its process tree, then writes the token to
+  ``yielded.<worker>``; the real-time test waits for every live one (:func:`await_yield`);
+- the real-time test removes ``realtime.running`` when it ends (:func:`withdraw`), and the
+  yielders put back each thread's own policy.
+
+While demoted, a yielder walks its tree again every :data:`REWALK_S`, so a child that
+raised itself to SCHED_FIFO meanwhile (an emulator a test starts) is demoted too. Threads and
+children started meanwhile inherit SCHED_IDLE and are put back to SCHED_OTHER.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import threading
+import time
+from pathlib import Path
+
+#: How often (s) a yielder looks for a real-time test's file.
+POLL_S = 0.01
+#: How often (s) a demoted yielder walks its tree again (new children, a child gone FIFO).
+REWALK_S = 0.1
+#: How long (s) a real-time test waits for the other workers to yield before it fails.
+YIELD_TIMEOUT_S = 10.0
+
+RUNNING = "realtime.running"
+
+
+def _children() -> dict[int, list[int]]:
+    """Each process's children, from /proc/*/stat (the parent pid is its 4th field)."""
+    out: dict[int, list[int]] = {}
+    for entry in os.scandir("/proc"):
+        if not entry.name.isdigit():
+            continue
+        with contextlib.suppress(OSError, IndexError, ValueError):
+            stat = Path(entry.path, "stat").read_text()
+            ppid = int(stat[stat.rindex(")") + 2 :].split()[1])
+            out.setdefault(ppid, []).append(int(entry.name))
+    return out
+
+
+def tree_threads(root: int) -> list[int]:
+    """The thread ids of process ``root`` and of all its descendants (alive now)."""
+    children = _children()
+    pids, todo = [], [root]
+    while todo:
+        pid = todo.pop()
+        pids.append(pid)
+        todo.extend(children.get(pid, ()))
+    tids = []
+    for pid in pids:
+        with contextlib.suppress(OSError):
+            tids.extend(int(t) for t in os.listdir(f"/proc/{pid}/task"))
+    return tids
+
+
+def policy_of(tid: int) -> tuple[int, int] | None:
+    """(policy, priority) of thread ``tid``, the policy with its SCHED_RESET_ON_FORK bit;
+    None when it has gone."""
+    try:
+        return os.sched_getscheduler(tid), os.sched_getparam(tid).sched_priority
+    except OSError:
+        return None
+
+
+def _set(tid: int, policy: int, priority: int) -> bool:
+    try:
+        os.sched_setscheduler(tid, policy, os.sched_param(priority))
+    except OSError:
+        return False
+    return True
+
+
+class Yielder:
+    """A thread that demotes the process tree of ``root`` (its own process by default) to
+    SCHED_IDLE while a real-time test of another worker runs, and puts each thread's own
+    policy back after. ``worker``: this worker's name (its files' suffix)."""
+
+    def __init__(self, shared: Path, worker: str, root: int | None = None) -> None:
+        self.shared, self.worker = Path(shared), worker
+        self.root = os.getpid() if root is None else root
+        self.saved: dict[int, tuple[int, int]] = {}  # tid -> its policy before the demotion
+        self.token: str | None = None  # the real-time test's we yielded to
+        self.refused = 0  # threads the OS would not demote (none where we own them)
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="yielder", daemon=True)
+        self._own = None
+
+    def start(self) -> Yielder:
+        self._thread.start()
+        (self.shared / f"yielder.{self.worker}").write_text(str(os.getpid()))
+        return self
+
+    def stop(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=5)
+        self._restore()
+
+    def _run(self) -> None:
+        self._own = threading.get_native_id()
+        last_walk = 0.0
+        while not self._stop.wait(POLL_S):
+            token = _read(self.shared / RUNNING)
+            mine = token is not None and token.startswith(f"{self.worker} ")
+            if token is not None and not mine:
+                now = time.monotonic()
+                if token != self.token or now - last_walk >= REWALK_S:
+                    self._demote()
+                    last_walk = now
+                if token != self.token:
+                    self.token = token
+                    _write(self.shared / f"yielded.{self.worker}", token)
+            elif self.token is not None:
+                self._restore()
+                self.token = None
+
+    def _demote(self) -> None:
+        idle = os.SCHED_IDLE
+        for tid in tree_threads(self.root):
+            if tid == self._own:
+                continue
+            now = policy_of(tid)
+            if now is None or now[0] & ~getattr(os, "SCHED_RESET_ON_FORK", 0) == idle:
+                continue
+            self.saved.setdefault(tid, now)
+            if not _set(tid, idle | (now[0] & getattr(os, "SCHED_RESET_ON_FORK", 0)), 0):
+                self.refused += 1
+
+    def _restore(self) -> None:
+        """Each demoted thread's own policy back; a thread born demoted (it inherited
+        SCHED_IDLE) gets SCHED_OTHER."""
+        for tid in tree_threads(self.root):
+            now = policy_of(tid)
+            if now is None or now[0] & ~getattr(os, "SCHED_RESET_ON_FORK", 0) != os.SCHED_IDLE:
+                continue
+            policy, priority = self.saved.get(tid, (os.SCHED_OTHER, 0))
+            _set(tid, policy, priority)
+        self.saved.clear()
+
+
+def _read(path: Path) -> str | None:
+    try:
+        return path.read_text() or None
+    except OSError:
+        return None
+
+
+def _write(path: Path, text: str) -> None:
+    tmp = path.with_name(f".{path.name}.{os.getpid()}")
+    tmp.write_text(text)
+    os.replace(tmp, path)
+
+
+def announce(shared: Path, worker: str) -> str:
+    """A real-time test of ``worker`` begins: its token, written to ``realtime.running``."""
+    token = f"{worker} {os.getpid()} {time.monotonic_ns()}"
+    _write(Path(shared) / RUNNING, token)
+    return token
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def await_yield(shared: Path, worker: str, token: str, timeout: float = YIELD_TIMEOUT_S):
+    """Wait until every other live worker's yielder has demoted its tree for ``token``;
+    the seconds it took. A yielder that does not answer within ``timeout`` is an error."""
+    shared = Path(shared)
+    start = time.monotonic()
+    while True:
+        waiting = []
+        for path in shared.glob("yielder.*"):
+            other = path.name.split(".", 1)[1]
+            pid = _read(path)
+            if other == worker or pid is None or not _alive(int(pid)):
+                continue
+            if _read(shared / f"yielded.{other}") != token:
+                waiting.append(other)
+        if not waiting:
+            return time.monotonic() - start
+        if time.monotonic() - start > timeout:
+            raise RuntimeError(
+                f"test worker(s) {', '.join(waiting)} did not yield the CPUs to a real-time "
+                f"test within {timeout:g} s (tests/yielding.py): is its yielder thread alive?"
+            )
+        time.sleep(POLL_S / 2)
+
+
+def withdraw(shared: Path, token: str) -> None:
+    """The real-time test of ``token`` has ended: the other workers may run again."""
+    path = Path(shared) / RUNNING
+    if _read(path) == token:
+        with contextlib.suppress(OSError):
+            path.unlink()
