@@ -133,3 +133,15 @@ def test_a_yielder_that_does_not_answer_is_an_error_and_a_gone_one_is_not_waited
     gone.wait()
     (tmp_path / "yielder.gw1").write_text(str(gone.pid))  # a worker that has ended
     assert await_yield(tmp_path, "gw0", token, timeout=0.2) < 0.2
+
+
+def test_without_the_kernels_children_files_the_tree_comes_from_a_scan_of_every_process(
+    tree, monkeypatch
+):
+    import tests.yielding as yielding
+
+    proc, thread, child = tree
+    direct = sorted(tree_threads(proc.pid))
+    monkeypatch.setattr(yielding, "_children_of", lambda pid: None)
+    assert sorted(tree_threads(proc.pid)) == direct
+    assert thread in direct and child in direct

@@ -39,7 +39,27 @@ YIELD_TIMEOUT_S = 10.0
 RUNNING = "realtime.running"
 
 
-def _children() -> dict[int, list[int]]:
+def _children_of(pid: int) -> list[int] | None:
+    """The children of process ``pid``, from /proc/PID/task/*/children; None where the
+    kernel has no such file (then :func:`_all_children` scans every process)."""
+    out = []
+    try:
+        tasks = os.listdir(f"/proc/{pid}/task")
+    except OSError:
+        return []
+    for tid in tasks:
+        try:
+            out.extend(int(c) for c in Path(f"/proc/{pid}/task/{tid}/children").read_text().split())
+        except FileNotFoundError:
+            if not os.path.exists(f"/proc/{pid}/task/{tid}"):
+                continue  # the thread ended
+            return None
+        except OSError:
+            continue
+    return out
+
+
+def _all_children() -> dict[int, list[int]]:
     """Each process's children, from /proc/*/stat (the parent pid is its 4th field)."""
     out: dict[int, list[int]] = {}
     for entry in os.scandir("/proc"):
@@ -54,12 +74,16 @@ def _children() -> dict[int, list[int]]:
 
 def tree_threads(root: int) -> list[int]:
     """The thread ids of process ``root`` and of all its descendants (alive now)."""
-    children = _children()
+    scanned: dict[int, list[int]] | None = None
     pids, todo = [], [root]
     while todo:
         pid = todo.pop()
         pids.append(pid)
-        todo.extend(children.get(pid, ()))
+        children = _children_of(pid) if scanned is None else scanned.get(pid, [])
+        if children is None:
+            scanned = _all_children()
+            children = scanned.get(pid, [])
+        todo.extend(children)
     tids = []
     for pid in pids:
         with contextlib.suppress(OSError):
