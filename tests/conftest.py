@@ -97,8 +97,8 @@ def runs_alone(request: pytest.FixtureRequest, tmp_path_factory, yielder):
     shared = _shared(tmp_path_factory)
     token = announce(shared, _worker())
     try:
-        waited = await_yield(shared, _worker(), token)
-        _note_wait(shared, request.node, waited)
+        waited, answers = await_yield(shared, _worker(), token)
+        _note_wait(shared, request.node, waited, answers)
         yield token
     finally:
         withdraw(shared, token)
@@ -111,10 +111,13 @@ def runs_alone(request: pytest.FixtureRequest, tmp_path_factory, yielder):
 WAITS = "runs_alone.log"
 
 
-def _note_wait(shared: Path, item: pytest.Item, waited: float) -> None:
-    """One line of :data:`WAITS`: worker, seconds waited, the test's node id."""
+def _note_wait(shared: Path, item: pytest.Item, waited: float, answers: list[str]) -> None:
+    """One line of :data:`WAITS`: worker, seconds waited, how many other workers refused to
+    yield, the test's node id; then a line for each refusal's reason."""
+    refused = [a for a in answers if a != "idle"]
     with open(shared / WAITS, "a") as out:
-        out.write(f"{_worker()} {waited:.4f} {item.nodeid}\n")
+        out.write(f"{_worker()} {waited:.4f} {len(refused)} {item.nodeid}\n")
+        out.writelines(f"# {item.nodeid}: the other worker {a}\n" for a in refused)
 
 
 def pytest_terminal_summary(terminalreporter, exitstatus: int, config: pytest.Config) -> None:
@@ -122,14 +125,20 @@ def pytest_terminal_summary(terminalreporter, exitstatus: int, config: pytest.Co
     path = Path(config._tmp_path_factory.getbasetemp()) / WAITS
     if hasattr(config, "workerinput") or not path.exists():
         return
-    waits = []
+    waits, refusals = [], []
     for line in path.read_text().splitlines():
-        _, waited, nodeid = line.split(" ", 2)
-        waits.append((float(waited), nodeid))
+        if line.startswith("# "):
+            refusals.append(line[2:])
+            continue
+        _, waited, refused, nodeid = line.split(" ", 3)
+        waits.append((float(waited), int(refused), nodeid))
     if waits:
         longest = max(waits)
+        yielded = sum(1 for _, refused, _ in waits if not refused)
         terminalreporter.write_line(
-            f"real-time tests: {len(waits)}, each with the other worker under SCHED_IDLE; "
-            f"it yielded in {sum(w for w, _ in waits) / len(waits) * 1e3:.0f} ms on average "
-            f"(longest {longest[0] * 1e3:.0f} ms: {longest[1]})"
+            f"real-time tests: {len(waits)}, {yielded} with the other worker under SCHED_IDLE; "
+            f"it yielded in {sum(w for w, _, _ in waits) / len(waits) * 1e3:.0f} ms on average "
+            f"(longest {longest[0] * 1e3:.0f} ms: {longest[2]})"
         )
+        if refusals:  # the real-time tests ran beside the other worker's at its priority
+            terminalreporter.write_line(f"  not yielded, {len(refusals)}: {refusals[0]}")

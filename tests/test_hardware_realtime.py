@@ -55,7 +55,7 @@ def test_a_real_time_test_runs_alone_and_a_quiet_one_as_a_real_time_client(runs_
     import os
 
     from controller.pacing import LOOP_PRIORITY
-    from tests.yielding import policy_of, tree_threads
+    from tests.yielding import can_yield, policy_of, tree_threads
 
     shared = yielder.shared
     others = [
@@ -66,7 +66,11 @@ def test_a_real_time_test_runs_alone_and_a_quiet_one_as_a_real_time_client(runs_
     if os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1") != "1":
         assert others, "no other worker's yielder in the session's directory"
     for pid in others:
-        assert (shared / f"yielded.{path_worker(shared, pid)}").read_text() == runs_alone
+        answer = (shared / f"yielded.{path_worker(shared, pid)}").read_text().split("\n")
+        assert answer[0] == runs_alone
+        if answer[1] != "idle":  # the OS would not let it back out: it says so, and why
+            assert answer[1] == f"refused: {can_yield()}", answer
+            continue
         policies = [policy_of(tid) for tid in tree_threads(pid)]
         busy = [p for p in policies if p is not None and p[0] & 0xFF != os.SCHED_IDLE]
         assert len(busy) <= 1, busy  # only the other worker's yielder thread itself

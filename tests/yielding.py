@@ -17,8 +17,15 @@ The protocol, on files in the session's temporary directory:
   yielders put back each thread's own policy.
 
 While demoted, a yielder walks its tree again every :data:`REWALK_S`, so a child that
-raised itself to SCHED_FIFO meanwhile (an emulator a test starts) is demoted too. Threads and
-children started meanwhile inherit SCHED_IDLE and are put back to SCHED_OTHER.
+raised itself to SCHED_FIFO meanwhile (an emulator a test starts) is demoted too, and gets the
+policy it set itself back after. Threads and children started meanwhile inherit SCHED_IDLE
+and are put back to SCHED_OTHER. A real-time test whose process has died is over. Where the
+OS would not let a thread back out of SCHED_IDLE (no CAP_SYS_NICE), nothing is demoted, and
+the session's summary says so.
+
+Not covered: a process that leaves the tree (a double fork to a daemon) before a demotion is
+not demoted, and one that does so while demoted stays so; a thread id reused within one
+real-time test gets the policy saved for the thread that had it.
 """
 
 from __future__ import annotations
@@ -32,7 +39,7 @@ from pathlib import Path
 #: How often (s) a yielder looks for a real-time test's file.
 POLL_S = 0.01
 #: How often (s) a demoted yielder walks its tree again (new children, a child gone FIFO).
-REWALK_S = 0.1
+REWALK_S = 0.02
 #: How long (s) a real-time test waits for the other workers to yield before it fails.
 YIELD_TIMEOUT_S = 10.0
 
@@ -108,70 +115,130 @@ def _set(tid: int, policy: int, priority: int) -> bool:
     return True
 
 
+_RESET = getattr(os, "SCHED_RESET_ON_FORK", 0)
+
+
+def _base(policy: int) -> int:
+    return policy & ~_RESET
+
+
+def can_yield() -> str | None:
+    """None where this process may put a thread under SCHED_IDLE and back to SCHED_OTHER
+    (root, or CAP_SYS_NICE, or RLIMIT_NICE of 20); else why not. Tried on a scratch thread."""
+    said: list[str] = []
+
+    def probe() -> None:
+        tid = threading.get_native_id()
+        try:
+            os.sched_setscheduler(tid, os.SCHED_IDLE, os.sched_param(0))
+            os.sched_setscheduler(tid, os.SCHED_OTHER, os.sched_param(0))
+        except OSError as exc:
+            said.append(f"{exc.strerror} (SCHED_IDLE and back needs CAP_SYS_NICE)")
+
+    t = threading.Thread(target=probe)
+    t.start()
+    t.join()
+    return said[0] if said else None
+
+
 class Yielder:
     """A thread that demotes the process tree of ``root`` (its own process by default) to
     SCHED_IDLE while a real-time test of another worker runs, and puts each thread's own
-    policy back after. ``worker``: this worker's name (its files' suffix)."""
+    policy back after. ``worker``: this worker's name (its files' suffix).
+
+    Where the OS would not let a thread back out of SCHED_IDLE (no CAP_SYS_NICE), it does not
+    demote at all (the worker would stay idle for the session) and answers each real-time
+    test with the reason, which the session's summary prints."""
 
     def __init__(self, shared: Path, worker: str, root: int | None = None) -> None:
         self.shared, self.worker = Path(shared), worker
         self.root = os.getpid() if root is None else root
-        self.saved: dict[int, tuple[int, int]] = {}  # tid -> its policy before the demotion
+        self.saved: dict[int, tuple[int, int]] = {}  # tid -> its own policy, to put back
         self.token: str | None = None  # the real-time test's we yielded to
-        self.refused = 0  # threads the OS would not demote (none where we own them)
+        self.refused = can_yield()  # None, or why this process cannot yield
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="yielder", daemon=True)
         self._own = None
 
     def start(self) -> Yielder:
         self._thread.start()
-        (self.shared / f"yielder.{self.worker}").write_text(str(os.getpid()))
+        _write(self.shared / f"yielder.{self.worker}", str(os.getpid()))
         return self
 
     def stop(self) -> None:
+        """No more yields (a real-time test no longer waits for this worker), then each
+        thread's own policy back."""
+        with contextlib.suppress(OSError):
+            (self.shared / f"yielder.{self.worker}").unlink()
         self._stop.set()
         self._thread.join(timeout=5)
         self._restore()
+
+    def _foreign(self) -> str | None:
+        """The token of another worker's real-time test that is running, else None (a token
+        whose process has died is a test that ended)."""
+        token = _read(self.shared / RUNNING)
+        if token is None or token.startswith(f"{self.worker} "):
+            return None
+        try:
+            pid = int(token.split()[1])
+        except (IndexError, ValueError):
+            return None
+        return token if _alive(pid) else None
 
     def _run(self) -> None:
         self._own = threading.get_native_id()
         last_walk = 0.0
         while not self._stop.wait(POLL_S):
-            token = _read(self.shared / RUNNING)
-            mine = token is not None and token.startswith(f"{self.worker} ")
-            if token is not None and not mine:
+            token = self._foreign()
+            if token is not None:
                 now = time.monotonic()
-                if token != self.token or now - last_walk >= REWALK_S:
-                    self._demote()
-                    last_walk = now
+                if self.refused is None and (token != self.token or now - last_walk >= REWALK_S):
+                    first = self.token is None  # no demotion yet: IDLE ones are their own
+                    for _ in range(5):  # again until a walk finds nothing new to demote
+                        if not self._demote(first):
+                            break
+                        first = False
+                    last_walk = time.monotonic()
                 if token != self.token:
                     self.token = token
-                    _write(self.shared / f"yielded.{self.worker}", token)
+                    state = "idle" if self.refused is None else f"refused: {self.refused}"
+                    _write(self.shared / f"yielded.{self.worker}", f"{token}\n{state}")
             elif self.token is not None:
                 self._restore()
                 self.token = None
 
-    def _demote(self) -> None:
-        idle = os.SCHED_IDLE
+    def _demote(self, first: bool) -> int:
+        """Every thread of the tree under SCHED_IDLE; how many were not. A thread's own
+        policy is kept the first time it is seen, and again whenever it has set a policy of
+        its own meanwhile (it is then demoted again). On the ``first`` walk a thread already
+        under SCHED_IDLE is so of its own; one found so later was born demoted (it inherited
+        it) and is to get SCHED_OTHER."""
+        demoted = 0
         for tid in tree_threads(self.root):
             if tid == self._own:
                 continue
             now = policy_of(tid)
-            if now is None or now[0] & ~getattr(os, "SCHED_RESET_ON_FORK", 0) == idle:
+            if now is None:
                 continue
-            self.saved.setdefault(tid, now)
-            if not _set(tid, idle | (now[0] & getattr(os, "SCHED_RESET_ON_FORK", 0)), 0):
-                self.refused += 1
+            if _base(now[0]) == os.SCHED_IDLE:
+                self.saved.setdefault(tid, now if first else (os.SCHED_OTHER, 0))
+                continue
+            self.saved[tid] = now
+            _set(tid, os.SCHED_IDLE | (now[0] & _RESET), 0)
+            demoted += 1
+        return demoted
 
     def _restore(self) -> None:
-        """Each demoted thread's own policy back; a thread born demoted (it inherited
-        SCHED_IDLE) gets SCHED_OTHER."""
+        """Each thread's own policy back (:meth:`_demote`); a thread born demoted gets
+        SCHED_OTHER. Threads that ended are forgotten."""
         for tid in tree_threads(self.root):
             now = policy_of(tid)
-            if now is None or now[0] & ~getattr(os, "SCHED_RESET_ON_FORK", 0) != os.SCHED_IDLE:
+            if now is None or _base(now[0]) != os.SCHED_IDLE:
                 continue
             policy, priority = self.saved.get(tid, (os.SCHED_OTHER, 0))
-            _set(tid, policy, priority)
+            if (policy, priority) != now:
+                _set(tid, policy, priority)
         self.saved.clear()
 
 
@@ -206,25 +273,30 @@ def _alive(pid: int) -> bool:
 
 
 def await_yield(shared: Path, worker: str, token: str, timeout: float = YIELD_TIMEOUT_S):
-    """Wait until every other live worker's yielder has demoted its tree for ``token``;
-    the seconds it took. A yielder that does not answer within ``timeout`` is an error."""
+    """Wait until every other live worker's yielder has demoted its tree for ``token``:
+    the seconds it took, and each one's answer ("idle", or "refused: WHY" where the OS would
+    not let it yield). A yielder that does not answer within ``timeout`` is an error."""
     shared = Path(shared)
     start = time.monotonic()
     while True:
-        waiting = []
+        waiting, answers = [], []
         for path in shared.glob("yielder.*"):
             other = path.name.split(".", 1)[1]
             pid = _read(path)
             if other == worker or pid is None or not _alive(int(pid)):
                 continue
-            if _read(shared / f"yielded.{other}") != token:
+            answer = _read(shared / f"yielded.{other}")
+            if answer is None or answer.split("\n")[0] != token:
                 waiting.append(other)
+            else:
+                answers.append(answer.split("\n", 1)[-1])
         if not waiting:
-            return time.monotonic() - start
+            return time.monotonic() - start, answers
         if time.monotonic() - start > timeout:
             raise RuntimeError(
                 f"test worker(s) {', '.join(waiting)} did not yield the CPUs to a real-time "
-                f"test within {timeout:g} s (tests/yielding.py): is its yielder thread alive?"
+                f"test within {timeout:g} s (tests/yielding.py): its yielder thread has died, "
+                "or a call of the worker's test held the GIL all that time"
             )
         time.sleep(POLL_S / 2)
 
