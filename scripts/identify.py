@@ -31,6 +31,7 @@ from cli import (
     params_from_args,
     parser_for,
     quiet_startup_interrupts,
+    run_main,
 )
 
 quiet_startup_interrupts("nothing was fitted or written")
@@ -78,6 +79,10 @@ def _parser():
 
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
+    return run_main(_run, args, "before the fits began; nothing was written")
+
+
+def _run(args) -> int:
     params = params_from_args(args)
     check_writable(args.out, "--out")
     logs = _read_logs(args.logs)
@@ -86,15 +91,22 @@ def main(argv: list[str] | None = None) -> int:
     fits = _fit_all(train, validation, params, args)
     wall = time.perf_counter() - t0
     best = choose(fits)
-    _print_fits(logs, train, validation, fits, best, params)
-    Path(args.out).write_text(to_toml(fits, best))
-    if not args.no_plots:
-        for png in _plots(logs, best, params, Path(args.out)):
-            print(f"wrote {png}")
-    print(
-        f"best: {best.structure} (the fewest parameters within {PARSIMONY:.0%} of the least "
-        f"validation residual); wrote {args.out} ({wall:.1f} s)"
-    )
+    written = False
+    try:
+        _print_fits(logs, train, validation, fits, best, params)
+        Path(args.out).write_text(to_toml(fits, best))
+        written = True
+        if not args.no_plots:
+            for png in _plots(logs, best, params, Path(args.out)):
+                print(f"wrote {png}")
+        print(
+            f"best: {best.structure} (the fewest parameters within {PARSIMONY:.0%} of the "
+            f"least validation residual); wrote {args.out} ({wall:.1f} s)"
+        )
+    except KeyboardInterrupt:
+        print()
+        kept = f"the fits are in {args.out}" if written else "nothing was written"
+        fail(f"interrupted by Ctrl-C after the fits, best {best.structure}; {kept}", 130)
     return 0
 
 
@@ -136,10 +148,16 @@ def _fit_all(train, validation, params, args) -> list:
     normal_interrupts()
     fits = []
     for k, structure in enumerate(args.structures):
-        print(f"fitting {structure} ({k + 1} of {len(args.structures)}) ...", end="", flush=True)
-        start = time.perf_counter()
-        try:
+        try:  # the progress lines too: a Ctrl-C lands in them as well
+            of = f"({k + 1} of {len(args.structures)})"
+            print(f"fitting {structure} {of} ...", end="", flush=True)
+            start = time.perf_counter()
             fits.append(fit(train, validation, params, structure, rod=args.rod))
+            print(
+                f" {time.perf_counter() - start:.1f} s, validation {fits[-1].validation_rms:.3f} "
+                "counts",
+                flush=True,
+            )
         except ValueError as exc:
             print()
             fail(str(exc), code=1)
@@ -156,11 +174,6 @@ def _fit_all(train, validation, params, args) -> list:
                 f"are in {args.out}, best {best.structure}",
                 130,
             )
-        print(
-            f" {time.perf_counter() - start:.1f} s, validation {fits[-1].validation_rms:.3f} "
-            "counts",
-            flush=True,
-        )
     return fits
 
 

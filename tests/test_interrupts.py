@@ -143,3 +143,47 @@ def test_ctrl_c_in_calibrate_friction_prints_the_levels_that_finished(tmp_path):
     assert int(runs) < 8 and 1 <= int(kept) == int(runs) // 2  # what finished, no more
     rows = [row.split()[0] for row in out.splitlines()[1:]]
     assert rows == [f"{float(f):.3f}" for f in levels[: int(kept)]]
+
+
+def _identify_interrupted_in_a_print(starts: str, tmp_path: Path) -> tuple:
+    """identify.py on one 6 s chirp (coulomb only), where Ctrl-C arrives while it prints the
+    line that begins with ``starts``: its own SIGINT, raised inside that print as a Ctrl-C
+    typed then would be (a CI run's Ctrl-C, sent once "fitting coulomb" was out, landed there
+    and gave a traceback)."""
+    log = RunLog(tmp_path / "chirp.csv")
+    run_scenario("chirp", Params(), 0, duration=6.0, log=log)
+    log.close()
+    out = tmp_path / "fit.toml"
+    hook = (
+        "import builtins, os, runpy, signal, sys\n"
+        "real = builtins.print\n"
+        "def hooked(*a, **k):\n"
+        f"    if a and str(a[0]).startswith({starts!r}):\n"
+        "        os.kill(os.getpid(), signal.SIGINT)\n"
+        "    real(*a, **k)\n"
+        "builtins.print = hooked\n"
+        "sys.path.insert(0, 'scripts')\n"
+        "sys.argv = ['scripts/identify.py', *sys.argv[1:]]\n"
+        "runpy.run_path('scripts/identify.py', run_name='__main__')\n"
+    )
+    r = subprocess.run(
+        [sys.executable, "-c", hook, str(log.path), "--structures", "coulomb", "--out", str(out)],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    return r, out
+
+
+def test_ctrl_c_in_identifys_progress_line_is_one_line_and_writes_nothing(tmp_path):
+    r, out = _identify_interrupted_in_a_print("fitting coulomb", tmp_path)
+    line = _one_line(r.returncode, r.stderr)
+    assert "while fitting coulomb; nothing was written" in line and not out.exists(), line
+
+
+def test_ctrl_c_in_identifys_plots_keeps_the_fits_it_wrote(tmp_path):
+    r, out = _identify_interrupted_in_a_print("wrote ", tmp_path)
+    line = _one_line(r.returncode, r.stderr)
+    assert "after the fits, best coulomb" in line and f"the fits are in {out}" in line, line
+    assert "cart_friction = " in out.read_text()

@@ -209,11 +209,13 @@ def test_where_the_os_would_not_let_a_thread_back_out_of_sched_idle_nothing_is_d
 
     if os.geteuid() == 0:
         assert yielding.can_yield() is None
+        # imported first: a fresh clone's folder may be closed to nobody
         nobody = subprocess.run(
-            [sys.executable, "-c", "import os; os.setuid(65534); "
-             "from tests.yielding import can_yield; print(can_yield())"],
-            capture_output=True, text=True, cwd=Path(__file__).parent.parent, check=True,
+            [sys.executable, "-c", "import os; from tests.yielding import can_yield; "
+             "os.setuid(65534); print(can_yield())"],
+            capture_output=True, text=True, cwd=Path(__file__).parent.parent,
         )  # fmt: skip
+        assert nobody.returncode == 0, nobody.stderr
         assert "CAP_SYS_NICE" in nobody.stdout, nobody.stdout + nobody.stderr
     else:
         able = resource.getrlimit(resource.RLIMIT_NICE)[0] >= 20
