@@ -53,15 +53,28 @@ def _as_realtime_client() -> bool:
     return True
 
 
-@pytest.fixture(scope="session", autouse=True)
-def yielder(tmp_path_factory):
-    """This worker's :class:`tests.yielding.Yielder`: while another worker's real-time test
-    runs, this worker's processes run under SCHED_IDLE (tests/yielding.py)."""
+@pytest.hookimpl(trylast=True)  # after the tmpdir plugin's, whose factory it uses
+def pytest_configure(config: pytest.Config) -> None:
+    """This worker's :class:`tests.yielding.Yielder`, from its start to its end whether or not
+    it gets a test: while another worker's real-time test runs, this worker's processes run
+    under SCHED_IDLE (tests/yielding.py)."""
     from tests.yielding import Yielder
 
-    y = Yielder(_shared(tmp_path_factory), _worker()).start()
-    yield y
-    y.stop()
+    if not hasattr(config, "workerinput") and getattr(config.option, "numprocesses", None):
+        return  # xdist's controller: its tree is every worker's, the real-time one's too
+    config._cartpole_yielder = Yielder(_shared(config._tmp_path_factory), _worker()).start()
+
+
+def pytest_unconfigure(config: pytest.Config) -> None:
+    y = getattr(config, "_cartpole_yielder", None)
+    if y is not None:
+        y.stop()
+
+
+@pytest.fixture(scope="session")
+def yielder(pytestconfig):
+    """This worker's :class:`tests.yielding.Yielder` (pytest_configure)."""
+    return pytestconfig._cartpole_yielder
 
 
 def _shared(tmp_path_factory) -> Path:

@@ -63,8 +63,11 @@ def test_a_real_time_test_runs_alone_and_a_quiet_one_as_a_real_time_client(runs_
         for path in shared.glob("yielder.*")
         if path.name != f"yielder.{yielder.worker}"
     ]
-    if os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1") != "1":
-        assert others, "no other worker's yielder in the session's directory"
+    workers = int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1"))
+    for k in range(workers if os.environ.get("PYTEST_XDIST_WORKER") else 0):
+        name = f"gw{k}"  # every other worker yields, or has ended its session
+        if name != yielder.worker and not (shared / f"yielder.{name}").exists():
+            assert (shared / f"stopped.{name}").exists(), f"{name} has no yielder"
     for pid in others:
         answer = (shared / f"yielded.{path_worker(shared, pid)}").read_text().split("\n")
         assert answer[0] == runs_alone

@@ -37,9 +37,9 @@ import time
 from pathlib import Path
 
 #: How often (s) a yielder looks for a real-time test's file.
-POLL_S = 0.01
+POLL_S = 0.02
 #: How often (s) a demoted yielder walks its tree again (new children, a child gone FIFO).
-REWALK_S = 0.02
+REWALK_S = 0.05
 #: How long (s) a real-time test waits for the other workers to yield before it fails.
 YIELD_TIMEOUT_S = 10.0
 
@@ -159,6 +159,7 @@ class Yielder:
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="yielder", daemon=True)
         self._own = None
+        self._seen: tuple | None = None  # (the file's stat, its token or None, when read)
 
     def start(self) -> Yielder:
         self._thread.start()
@@ -166,25 +167,39 @@ class Yielder:
         return self
 
     def stop(self) -> None:
-        """No more yields (a real-time test no longer waits for this worker), then each
-        thread's own policy back."""
+        """No more yields (a real-time test no longer waits for this worker; its
+        ``stopped.<worker>`` file says it has ended), then each thread's own policy back."""
         with contextlib.suppress(OSError):
             (self.shared / f"yielder.{self.worker}").unlink()
+            (self.shared / f"stopped.{self.worker}").touch()
         self._stop.set()
         self._thread.join(timeout=5)
         self._restore()
 
     def _foreign(self) -> str | None:
         """The token of another worker's real-time test that is running, else None (a token
-        whose process has died is a test that ended)."""
-        token = _read(self.shared / RUNNING)
-        if token is None or token.startswith(f"{self.worker} "):
-            return None
+        whose process has died is a test that ended). The file is read only when it has
+        changed (its inode and time), and the process looked for every REWALK_S: a poll
+        costs a stat."""
+        path = self.shared / RUNNING
         try:
-            pid = int(token.split()[1])
-        except (IndexError, ValueError):
+            st = os.stat(path)
+        except OSError:
+            self._seen = None
             return None
-        return token if _alive(pid) else None
+        key, now = (st.st_ino, st.st_mtime_ns, st.st_size), time.monotonic()
+        if self._seen is None or self._seen[0] != key or now - self._seen[2] >= REWALK_S:
+            token = _read(path)
+            if token is not None and not token.startswith(f"{self.worker} "):
+                try:
+                    alive = _alive(int(token.split()[1]))
+                except (IndexError, ValueError):
+                    alive = False
+                token = token if alive else None
+            else:
+                token = None
+            self._seen = (key, token, now)
+        return self._seen[1]
 
     def _run(self) -> None:
         self._own = threading.get_native_id()
