@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import time
 from pathlib import Path
 
 import pytest
@@ -109,12 +110,14 @@ def runs_alone(request: pytest.FixtureRequest, tmp_path_factory, yielder):
     fifo = _needs_quiet(request.node) and _as_realtime_client()
     shared = _shared(tmp_path_factory)
     token = announce(shared, _worker())
+    waited, answers, since = 0.0, [], time.monotonic()
     try:
         waited, answers = await_yield(shared, _worker(), token)
-        _note_wait(shared, request.node, waited, answers)
+        since = time.monotonic()
         yield token
     finally:
         withdraw(shared, token)
+        _note_wait(shared, request.node, waited, time.monotonic() - since, answers)
         if fifo:
             os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
 
@@ -124,12 +127,15 @@ def runs_alone(request: pytest.FixtureRequest, tmp_path_factory, yielder):
 WAITS = "runs_alone.log"
 
 
-def _note_wait(shared: Path, item: pytest.Item, waited: float, answers: list[str]) -> None:
-    """One line of :data:`WAITS`: worker, seconds waited, how many other workers refused to
-    yield, the test's node id; then a line for each refusal's reason."""
+def _note_wait(
+    shared: Path, item: pytest.Item, waited: float, held: float, answers: list[str]
+) -> None:
+    """One line of :data:`WAITS`, as the test ends: worker, seconds waited, seconds the test
+    then ran alone (its setup after runs_alone, its call and its teardown), how many other
+    workers refused to yield, the test's node id; then a line for each refusal's reason."""
     refused = [a for a in answers if a != "idle"]
     with open(shared / WAITS, "a") as out:
-        out.write(f"{_worker()} {waited:.4f} {len(refused)} {item.nodeid}\n")
+        out.write(f"{_worker()} {waited:.4f} {held:.3f} {len(refused)} {item.nodeid}\n")
         out.writelines(f"# {item.nodeid}: the other worker {a}\n" for a in refused)
 
 
@@ -143,15 +149,20 @@ def pytest_terminal_summary(terminalreporter, exitstatus: int, config: pytest.Co
         if line.startswith("# "):
             refusals.append(line[2:])
             continue
-        _, waited, refused, nodeid = line.split(" ", 3)
-        waits.append((float(waited), int(refused), nodeid))
+        _, waited, held, refused, nodeid = line.split(" ", 4)
+        waits.append((float(waited), float(held), int(refused), nodeid))
     if waits:
         longest = max(waits)
-        yielded = sum(1 for _, refused, _ in waits if not refused)
+        yielded = sum(1 for *_, refused, _ in waits if not refused)
         terminalreporter.write_line(
             f"real-time tests: {len(waits)}, {yielded} with the other worker under SCHED_IDLE; "
-            f"it yielded in {sum(w for w, _, _ in waits) / len(waits) * 1e3:.0f} ms on average "
-            f"(longest {longest[0] * 1e3:.0f} ms: {longest[2]})"
+            f"it yielded in {sum(w[0] for w in waits) / len(waits) * 1e3:.0f} ms on average "
+            f"(longest {longest[0] * 1e3:.0f} ms: {longest[3]})"
+        )
+        # one at a time (their xdist group): no run of the suite is shorter than their sum
+        terminalreporter.write_line(
+            f"  they ran one at a time for {sum(w[1] for w in waits):.0f} s in all, after the "
+            "yields: the least wall time of this suite on any number of cores"
         )
         if refusals:  # the real-time tests ran beside the other worker's at its priority
             terminalreporter.write_line(f"  not yielded, {len(refusals)}: {refusals[0]}")
