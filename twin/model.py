@@ -14,6 +14,7 @@ with nothing, and the sensors, which no run reads: the dynamics are the same bit
 from __future__ import annotations
 
 import fcntl
+import math
 import subprocess
 import sys
 import threading
@@ -76,6 +77,20 @@ def friction_law(params: Params) -> list[float] | None:
         params.x_limit,
         *params.rack_friction_map,
     ]
+
+
+def knots_read(params: Params, lo: float, hi: float) -> range:
+    """The knots of ``params.rack_friction_map`` whose values the plugin reads for a cart
+    anywhere in [``lo``, ``hi``] (m): those of each interval between knots the cart is in (with
+    a margin of 1e-6 of one), the end knot beyond an end. Any other knot's value is never
+    read, so it cannot change a run that stays there, to the bit."""
+    n = len(params.rack_friction_map)
+    if n <= 1:
+        return range(n)
+    scale = (n - 1) / (2.0 * params.x_limit)  # friction_law's x_lo, x_hi: -+x_limit
+    first = math.floor((lo + params.x_limit) * scale - 1e-6)
+    last = math.floor((hi + params.x_limit) * scale + 1e-6) + 1
+    return range(min(max(first, 0), n - 1), min(max(last, 0), n - 1) + 1)
 
 
 def load_friction_plugin() -> None:

@@ -72,11 +72,13 @@ def sample_times(log: dict[str, np.ndarray]) -> np.ndarray:
     return np.concatenate([[0.0], np.cumsum(steps) * 1e-6])
 
 
-def replay_many(jobs: Sequence[Replay], nthread: int = 2) -> list[np.ndarray]:
+def replay_many(jobs: Sequence[Replay], nthread: int = 2, travel: bool = False):
     """Every replay's true state at each of its samples, an array (samples, 4) of x m, x_dot
     m/s, theta rad (continuous), theta_dot rad/s, from one ``mujoco.rollout`` call for all
     of them (one more a kick), each on the model of its own parameters (built once for each
-    distinct set, the latency aside)."""
+    distinct set, the latency aside). With ``travel``, (states, travels): each replay's
+    least and most cart position (m) over every physics step, its start included: where on
+    the rack its physics read the friction."""
     models: dict = {}
     datas: dict = {}  # scratch for the start states, one a model
     starts = []
@@ -97,7 +99,9 @@ def replay_many(jobs: Sequence[Replay], nthread: int = 2) -> list[np.ndarray]:
             datas[key] = mujoco.MjData(models[key])
         init = tuple(float(v) for v in job.init)
         starts.append(_full_state(models[key], datas[key], init))
-    return [_rows(s) for s in _replay_full(list(jobs), starts, models, nthread)]
+    states, travels = _replay_full(list(jobs), starts, models, nthread)
+    rows = [_rows(s) for s in states]
+    return (rows, travels) if travel else rows
 
 
 @lru_cache(maxsize=256)
@@ -145,9 +149,9 @@ def _replay_full(jobs: list[Replay], starts: list[np.ndarray], models: dict, nth
             heads.append(replace(job, times=job.times[: at + 1], volts=job.volts[: at + 1]))
         else:
             heads.append(job)
-    out = _rollout_all(heads, starts, models, nthread)
+    out, travels = _rollout_all(heads, starts, models, nthread)
     if not tails:
-        return out
+        return out, travels
     order = sorted(tails)
     tail_jobs, tail_starts = [], []
     for i in order:
@@ -164,15 +168,17 @@ def _replay_full(jobs: list[Replay], starts: list[np.ndarray], models: dict, nth
                 kicks=tuple((k - at, w) for k, w in rest),
             )
         )
-    for i, rest in zip(order, _replay_full(tail_jobs, tail_starts, models, nthread)):
+    rests, rest_travels = _replay_full(tail_jobs, tail_starts, models, nthread)
+    for i, rest, (lo, hi) in zip(order, rests, rest_travels):
         at = tails[i][0]  # the sample itself is read before the kick, as a run reads it
         out[i] = np.concatenate([out[i][: at + 1], rest[1:]])
-    return out
+        travels[i] = (min(travels[i][0], lo), max(travels[i][1], hi))  # the head's: past at
+    return out, travels
 
 
 def _rollout_all(jobs: list[Replay], starts: list[np.ndarray], models: dict, nthread: int):
     """One rollout call: each job's hold (twin.simrig.hold_steps, up to its last sample) as a
-    control array; the full state at each of its samples."""
+    control array; the full state at each of its samples, and its travel (replay_many)."""
     plans = []
     for job, start in zip(jobs, starts):
         p = job.params
@@ -189,10 +195,12 @@ def _rollout_all(jobs: list[Replay], starts: list[np.ndarray], models: dict, nth
     chosen = [models[_model_key(job.params)] for job in jobs]
     with rollout.Rollout(nthread=nthread) as pool:
         rollout_models(pool, chosen, {}, nthread, initial, control, result)
-    out = []
-    for i, (_, at_sample) in enumerate(plans):
+    out, travels = [], []
+    for i, (c, at_sample) in enumerate(plans):
         # the state after n steps: the start for n = 0, else the rollout's row n - 1
         rows = result[i, np.maximum(at_sample - 1, 0)]
         rows[at_sample == 0] = initial[i]
         out.append(rows)
-    return out
+        xs = np.append(result[i, : len(c), S_X], initial[i][S_X])  # only this job's steps
+        travels.append((float(xs.min()), float(xs.max())))
+    return out, travels

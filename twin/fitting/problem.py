@@ -14,6 +14,7 @@ from twin.fitting.fit_report import MISFIT_FLOORS, QUANTISATION_FLOOR, assign
 from twin.fitting.logs import RigLog
 from twin.fitting.residual import START_OFFSET, residual, residual_of, simulate_many
 from twin.fitting.structures import MAP, MAP_SMOOTHING, STARTS
+from twin.model import knots_read
 from twin.fitting.intervals import JACKKNIFE_LOGS, log_jackknife, sandwich
 
 
@@ -40,8 +41,14 @@ class Problem:
             [lower / self.scale, np.full(2 * len(self.logs), -START_OFFSET)]
         )
         self.upper = np.concatenate([upper / self.scale, np.full(2 * len(self.logs), START_OFFSET)])
-        self._cache: tuple[bytes, list[np.ndarray]] | None = None
+        self._cache: tuple[bytes, list[np.ndarray], list] | None = None
         self.penalty = self._penalty_matrix()
+        #: the column of each map knot: its knot
+        self._knots = {
+            i: int(n[len(MAP) + 1 : -1])
+            for i, n in enumerate(self.names)
+            if n.startswith(MAP + "[")
+        }
 
     def values(self, z: np.ndarray) -> np.ndarray:
         """The fitted values of ``z`` in their own units (the start offsets left out)."""
@@ -65,12 +72,20 @@ class Problem:
         return [(float(rest[2 * j]), float(rest[2 * j + 1])) for j in range(len(self.logs))]
 
     def _pieces(self, z: np.ndarray) -> list[np.ndarray]:
+        return self._replays(z)[0]
+
+    def _replays(self, z: np.ndarray) -> tuple[list[np.ndarray], list]:
+        """Each training log's residual at ``z``, and its replay's travel (m; the cart's
+        least and most position over its physics steps), kept for the last ``z``."""
         key = z.tobytes()
         if self._cache is None or self._cache[0] != key:
             q, offsets = self.params(z), self.offsets(z)
-            replays = simulate_many([(g, q, o) for g, o in zip(self.logs, offsets)])
-            self._cache = (key, [residual_of(g, r) for g, r in zip(self.logs, replays)])
-        return self._cache[1]
+            replays, travels = simulate_many(
+                [(g, q, o) for g, o in zip(self.logs, offsets)], travel=True
+            )
+            pieces = [residual_of(g, r) for g, r in zip(self.logs, replays)]
+            self._cache = (key, pieces, travels)
+        return self._cache[1], self._cache[2]
 
     def data_rows(self, fun: np.ndarray) -> np.ndarray:
         """The logs' rows (counts) of a residual :meth:`fun` gave, without the penalty rows."""
@@ -82,8 +97,10 @@ class Problem:
 
     def jac(self, z: np.ndarray) -> np.ndarray:
         """Forward differences, 1e-3 of each scaled value (backward at an upper bound); every
-        column's replays in one :func:`simulate_many`."""
-        pieces = self._pieces(z)
+        column's replays in one :func:`simulate_many`. A rack map's knot that a log's replay
+        never read (twin.model.knots_read of its travel) leaves that log's replay as it is, to
+        the bit: its rows of that column are 0, and it is not replayed."""
+        pieces, travels = self._replays(z)
         f0 = np.concatenate(pieces)
         rows = np.cumsum([0, *map(len, pieces)])
         J = np.zeros((len(f0) + len(self.penalty), len(z)))
@@ -98,9 +115,11 @@ class Problem:
             zi = z.copy()
             zi[i] += h
             steps.append(h)
-            if i < p:  # a model parameter: every log moves
+            if i < p:  # a model parameter: every log it can move
                 q, offsets = self.params(zi), self.offsets(zi)
                 for j, log in enumerate(self.logs):
+                    if i in self._knots and self._knots[i] not in knots_read(at_z, *travels[j]):
+                        continue
                     jobs.append((log, q, offsets[j]))
                     owners.append((i, j))
             else:  # log j's start: only log j moves

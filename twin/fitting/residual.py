@@ -15,20 +15,23 @@ from twin.fitting.logs import RigLog
 from twin.replay import Replay, replay_many
 
 
-def simulate_many(jobs, nthread: int = 2) -> list[tuple[np.ndarray, np.ndarray]]:
+def simulate_many(jobs, nthread: int = 2, travel: bool = False):
     """:func:`simulate` of every ``(log, params, offset)`` of ``jobs``, at once: the one replay
     of a log (twin.replay.replay_many: one ``mujoco.rollout`` call, each on its own model, on
-    ``nthread`` threads), from rest at the first reading moved by ``offset``."""
+    ``nthread`` threads), from rest at the first reading moved by ``offset``. With
+    ``travel``, (counts, travels): each replay's least and most cart position (m) over its
+    physics steps (twin.replay.replay_many)."""
     replays = []
     for log, params, offset in jobs:
         x0, th0 = encoder.from_counts(  # unwrapped: a log may start turns from power-up's 0
             log.x_counts[0] + offset[0], log.theta_counts[0] + offset[1], params
         )
         replays.append(Replay(params, log.t, log.u, (x0, 0.0, th0, 0.0)))
-    return [
-        encoder.exact_counts(states[:, 0], states[:, 2], params)
-        for states, (_, params, _) in zip(replay_many(replays, nthread), jobs)
+    states, travels = replay_many(replays, nthread, travel=True)
+    counts = [
+        encoder.exact_counts(s[:, 0], s[:, 2], params) for s, (_, params, _) in zip(states, jobs)
     ]
+    return (counts, travels) if travel else counts
 
 
 def simulate(
