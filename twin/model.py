@@ -93,6 +93,16 @@ def knots_read(params: Params, lo: float, hi: float) -> range:
     return range(min(max(first, 0), n - 1), min(max(last, 0), n - 1) + 1)
 
 
+def shifts_alike(params: Params, lo: float, hi: float, shift: float) -> bool:
+    """Whether a run of ``params`` whose cart stays in [``lo``, ``hi``] (m) runs the same
+    moved ``shift`` m along the rail: nothing in the twin depends on where the cart is but
+    the friction map and the stops (the motor's force, the friction level and the rod's
+    dynamics do not), so without a map, and with both runs clear of the stops (by a
+    micrometre), its cart moves ``shift`` further at every step and its rod the same."""
+    clear = params.x_limit - 1e-6
+    return not params.rack_friction_map and -clear < lo - abs(shift) and hi + abs(shift) < clear
+
+
 def load_friction_plugin() -> None:
     """Load the native friction plugin into MuJoCo, once a process (built with ``make -C
     twin/native`` first if it is missing). Raises RuntimeError saying what to install."""

@@ -14,7 +14,7 @@ from twin.fitting.fit_report import MISFIT_FLOORS, QUANTISATION_FLOOR, assign
 from twin.fitting.logs import RigLog
 from twin.fitting.residual import START_OFFSET, residual, residual_of, simulate_many
 from twin.fitting.structures import MAP, MAP_SMOOTHING, STARTS
-from twin.model import knots_read
+from twin.model import knots_read, shifts_alike
 from twin.fitting.intervals import JACKKNIFE_LOGS, log_jackknife, sandwich
 
 
@@ -99,7 +99,10 @@ class Problem:
         """Forward differences, 1e-3 of each scaled value (backward at an upper bound); every
         column's replays in one :func:`simulate_many`. A rack map's knot that a log's replay
         never read (twin.model.knots_read of its travel) leaves that log's replay as it is, to
-        the bit: its rows of that column are 0, and it is not replayed."""
+        the bit: its rows of that column are 0, and it is not replayed. Where a log's replay
+        moved alike shifted along the rail (twin.model.shifts_alike: no map, clear of the
+        stops), its cart start's column is 1 on its cart rows and 0 on its rod's, as its
+        replay would give but for rounding, and it is not replayed either."""
         pieces, travels = self._replays(z)
         f0 = np.concatenate(pieces)
         rows = np.cumsum([0, *map(len, pieces)])
@@ -124,6 +127,11 @@ class Problem:
                     owners.append((i, j))
             else:  # log j's start: only log j moves
                 j = (i - p) // 2
+                shift = h * at_z.x_resolution
+                if (i - p) % 2 == 0 and shifts_alike(at_z, *travels[j], shift):
+                    half = (rows[j + 1] - rows[j]) // 2  # the log's cart rows, then its rod's
+                    J[rows[j] : rows[j] + half, i] = 1.0  # counts per count of its start
+                    continue
                 jobs.append((self.logs[j], at_z, self.offsets(zi)[j]))
                 owners.append((i, j))
         for (i, j), replay in zip(owners, simulate_many(jobs)):
