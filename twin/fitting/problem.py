@@ -10,18 +10,12 @@ import numpy as np
 from scipy.optimize import least_squares
 
 from controller.params import Params, param_fields, upper_bound
-from twin.fitting.fit_report import MISFIT_FLOORS, QUANTISATION_FLOOR, assign
+from twin.fitting.fit_report import assign
 from twin.fitting.logs import RigLog
 from twin.fitting.residual import START_OFFSET, residual, residual_of, simulate_many
 from twin.fitting.structures import MAP, MAP_SMOOTHING, STARTS
 from twin.model import knots_read, shifts_alike
 from twin.fitting.intervals import JACKKNIFE_LOGS, log_jackknife, sandwich
-
-
-#: A solve is past hope when an iteration leaves more than this many misfit gates (RMS) and
-#: gains less than CRAWL of its cost: :meth:`Problem.past_hope`.
-HOPELESS = 3.0
-CRAWL = 1e-3
 
 
 class Problem:
@@ -140,8 +134,6 @@ class Problem:
         return J
 
     def solve(self):
-        """least_squares from ``z0``, to a relative cost change of 1e-6 or 60 replays; a
-        solve past hope (:meth:`past_hope`) stops where it is."""
         return least_squares(
             self.fun,
             self.z0,
@@ -150,31 +142,7 @@ class Problem:
             max_nfev=60,
             ftol=1e-6,
             xtol=1e-6,
-            callback=self.past_hope(),
         )
-
-    def past_hope(self):
-        """least_squares' callback that stops a solve (StopIteration; status -2) at an
-        iteration that leaves more than HOPELESS misfit gates and gained less than CRAWL of its
-        cost since the one before: a misfit, whose tail would spend replays on the fourth
-        digit of a model that is not the rig's twin. (At that pace the cost cannot come down
-        the 9 times it needs to reach the gate within the 60 replays. Of the 87 solves of the
-        fit tests run in-process, the rule stopped 25, every one at 15 gates or more, and the
-        rest of each would have taken its RMS down 0.3 % at most. It saved a fifth of their
-        Jacobians, and nearly half of a 5-structure menu's whose 4 misfits it stopped.) A
-        fit that reaches the gate's neighbourhood never meets the rule and is solved to the
-        end as before."""
-        bar = HOPELESS * MISFIT_FLOORS * QUANTISATION_FLOOR
-        last = [np.inf]
-
-        def callback(intermediate_result) -> None:
-            cost = float(intermediate_result.cost)
-            gained, last[0] = last[0] - cost, cost
-            rms = np.sqrt(np.mean(self.data_rows(intermediate_result.fun) ** 2))
-            if rms > bar and gained < CRAWL * (cost + gained):
-                raise StopIteration
-
-        return callback
 
 
 def value_of(params: Params, name: str) -> float:
