@@ -39,3 +39,36 @@ def test_a_stribeck_fit_whose_first_starts_overrate_the_breakaway_finds_the_trut
     for name in ("motor_gain", "motor_damping", "cart_friction", "stribeck_friction"):
         assert values[name] == pytest.approx(getattr(truth, name), rel=0.01), name
     assert values["stribeck_velocity"] == pytest.approx(0.02, rel=0.01)
+
+
+def test_noisy_counts_give_a_start_inside_the_bounds_that_a_twin_can_be_built_from():
+    """Pulse logs with 4 counts of cart noise (2.4 of rod noise): the linear start's C2 comes
+    out negative from the twice-differenced counts (-0.29 N s/m for 3.1), and building the
+    robust start's twin from it raised ParamError. Each start is now inside the fit's bounds,
+    and a twin is built from each."""
+    from twin.fitting.linear_start import linear_start
+    from twin.fitting.problem import fit_bounds
+    from twin.scenarios import run_scenario
+    from twin.fitting.identify import RigLog
+
+    p = Params()
+    truth = p.replace(
+        motor_gain=0.58,
+        motor_damping=3.1,
+        cart_friction=0.95,
+        latency=0.006,
+        drive_deadband=0.8,
+        x_noise=4 * p.x_resolution,
+        theta_noise=2.4 * p.theta_resolution,
+    )
+    logs = []
+    for seed in (0, 1, 2):
+        _, log = run_scenario("pulses", truth, seed, duration=6.0)
+        logs.append(RigLog.from_arrays(f"pulses{seed}", log.arrays()))
+    train, _ = split(logs)
+    start, _ = linear_start(train, p)
+    lower, upper = fit_bounds(list(start), p)
+    assert np.all((lower <= list(start.values())) & (list(start.values()) <= upper)), start
+    names, base, starts, _ = _start(train, p, "deadband", False)
+    for s in starts:
+        base.replace(**{n: v for n, v in s.items() if n in names})  # a twin can be built

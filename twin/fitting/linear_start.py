@@ -10,6 +10,7 @@ import numpy as np
 from controller import encoder
 from controller.params import Params
 from twin.fitting.logs import RigLog
+from twin.fitting.problem import fit_bounds
 from twin.fitting.structures import MAP, MAP_SMOOTHING
 
 #: A sample counts as sliding when the cart moved at least this many counts a period.
@@ -41,12 +42,19 @@ def linear_start(logs: Sequence[RigLog], params: Params) -> tuple[dict[str, floa
             if best is None or ssr < best[0]:
                 best = (ssr, coef, latency, v_s)
     _, (c1, c2, fc, excess), latency, v_s = best
-    return {
-        "motor_gain": float(c1),
-        "motor_damping": float(c2),
-        "cart_friction": float(max(fc, 0.0)),
-        "stribeck_friction": float(max(excess, 0.0)),
+    values = {
+        "motor_gain": c1,
+        "motor_damping": c2,
+        "cart_friction": fc,
+        "stribeck_friction": excess,
         "stribeck_velocity": v_s,
+    }
+    # inside the fit's bounds: on noisy counts (4 counts of cart noise, differenced twice for
+    # the acceleration) C2 came out negative, and no twin can be built from it
+    lower, upper = fit_bounds(list(values), params)
+    return {
+        name: float(np.clip(value, lo, hi))
+        for (name, value), lo, hi in zip(values.items(), lower, upper)
     }, latency
 
 
