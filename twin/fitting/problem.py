@@ -96,7 +96,10 @@ class Problem:
         the bit: its rows of that column are 0, and it is not replayed. Where a log's replay
         moved alike shifted along the rail (twin.model.shifts_alike: no map, clear of the
         stops), its cart start's column is 1 on its cart rows and 0 on its rod's, as its
-        replay would give but for rounding, and it is not replayed either."""
+        replay would give but for rounding, and it is not replayed either. (The replayed
+        column is within 2e-9 of it on the logs of the tests and an outside review's sweep;
+        on a rod that spins chaotically, 24 V chirps of a 0.1 m rod, the replay amplifies
+        its rounding to 1.3e-5, the size of the noise of every replayed column there.)"""
         pieces, travels = self._replays(z)
         f0 = np.concatenate(pieces)
         rows = np.cumsum([0, *map(len, pieces)])
