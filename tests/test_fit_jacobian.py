@@ -18,7 +18,21 @@ from twin.scenarios import run_scenario
 MAP = (0.1, -0.15, 0.05, 0.25, -0.1, 0.2, 0.0)
 
 
-def test_a_knot_no_replay_read_has_a_zero_column_and_is_not_replayed(monkeypatch):
+@pytest.fixture
+def replayed(monkeypatch) -> list[int]:
+    """How many replays each of the Jacobian's simulate_many calls made, in order."""
+    counts: list[int] = []
+    simulate = problem.simulate_many
+
+    def counted(jobs, *args, **kwargs):
+        counts.append(len(jobs))
+        return simulate(jobs, *args, **kwargs)
+
+    monkeypatch.setattr(problem, "simulate_many", counted)
+    return counts
+
+
+def test_a_knot_no_replay_read_has_a_zero_column_and_is_not_replayed(monkeypatch, replayed):
     """Two 4 s ramps of a twin with a friction map (the cart keeps to a part of the rail):
     the Jacobian from the replays that can move, and from a replay of every column of every
     log, are equal to the bit; the first replays fewer, and the knots it left out have columns
@@ -31,14 +45,6 @@ def test_a_knot_no_replay_read_has_a_zero_column_and_is_not_replayed(monkeypatch
     base = Params().replace(cart_friction=0.0, rack_friction_map=(0.3,) * len(MAP))
     names = ("motor_gain", "motor_damping", *(f"rack_friction_map[{k}]" for k in range(len(MAP))))
     x0 = np.array([0.6, 3.0, *(0.3,) * len(MAP)])
-    replayed = []
-    simulate = problem.simulate_many
-
-    def counted(jobs, *args, **kwargs):
-        replayed.append(len(jobs))
-        return simulate(jobs, *args, **kwargs)
-
-    monkeypatch.setattr(problem, "simulate_many", counted)
     fit = Problem(logs, base, names, x0)
     skipping = fit.jac(fit.z0)
     fewer = replayed[-1]
@@ -89,7 +95,7 @@ def test_only_the_knots_read_move_the_friction_at_a_cart_position(x):
     ids=["coulomb", "stribeck-hinge"],
 )
 def test_a_cart_starts_column_is_its_replays_but_for_rounding_and_is_not_replayed(
-    truth, monkeypatch
+    truth, monkeypatch, replayed
 ):
     """Two 4 s chirps, each start moved off its first reading: each log's cart-start column
     is within 1e-8 of the replayed one (1 on the cart rows, 0 on the rod's), every other
@@ -102,14 +108,6 @@ def test_a_cart_starts_column_is_its_replays_but_for_rounding_and_is_not_replaye
     x0 = np.array([getattr(truth, n) for n in names])
     z = Problem(logs, truth, names, x0).z0
     z[len(names) :] = [0.3, -0.2, 0.1, 0.4]  # counts: each log's cart and rod start
-    replayed = []
-    simulate = problem.simulate_many
-
-    def counted(jobs, *args, **kwargs):
-        replayed.append(len(jobs))
-        return simulate(jobs, *args, **kwargs)
-
-    monkeypatch.setattr(problem, "simulate_many", counted)
     shifted = Problem(logs, truth, names, x0).jac(z)
     fewer = replayed[-1]
     monkeypatch.setattr(problem, "shifts_alike", lambda *args: False)
