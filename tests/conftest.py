@@ -110,14 +110,15 @@ def runs_alone(request: pytest.FixtureRequest, tmp_path_factory, yielder):
     fifo = _needs_quiet(request.node) and _as_realtime_client()
     shared = _shared(tmp_path_factory)
     token = announce(shared, _worker())
-    waited, answers, since = 0.0, [], time.monotonic()
+    answers = None  # until the yield is answered: a test whose wait failed is not noted
     try:
         waited, answers = await_yield(shared, _worker(), token)
         since = time.monotonic()
         yield token
     finally:
         withdraw(shared, token)
-        _note_wait(shared, request.node, waited, time.monotonic() - since, answers)
+        if answers is not None:
+            _note_wait(shared, request.node, waited, time.monotonic() - since, answers)
         if fifo:
             os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
 

@@ -8,9 +8,13 @@ import pytest
 
 from controller.params import Params
 from tests.test_fit_logs import PC, SLOW_MCU, _record, slow_mcu_link
+from tests.test_identify import HIDDEN
 from twin.fitting.fit_report import MISFIT_FLOORS, QUANTISATION_FLOOR
-from twin.fitting.identify import _start, split
+from twin.fitting.identify import RigLog, _start, split
+from twin.fitting.linear_start import linear_start
+from twin.fitting.problem import fit_bounds
 from twin.fitting.latency import LatencyScan
+from twin.scenarios import run_scenario
 
 P = Params()
 
@@ -46,17 +50,9 @@ def test_noisy_counts_give_a_start_inside_the_bounds_that_a_twin_can_be_built_fr
     out negative from the twice-differenced counts (-0.29 N s/m for 3.1), and building the
     robust start's twin from it raised ParamError. Each start is now inside the fit's bounds,
     and a twin is built from each."""
-    from twin.fitting.linear_start import linear_start
-    from twin.fitting.problem import fit_bounds
-    from twin.scenarios import run_scenario
-    from twin.fitting.identify import RigLog
-
     p = Params()
     truth = p.replace(
-        motor_gain=0.58,
-        motor_damping=3.1,
-        cart_friction=0.95,
-        latency=0.006,
+        **HIDDEN,
         drive_deadband=0.8,
         x_noise=4 * p.x_resolution,
         theta_noise=2.4 * p.theta_resolution,

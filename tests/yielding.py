@@ -107,12 +107,12 @@ def policy_of(tid: int) -> tuple[int, int] | None:
         return None
 
 
-def _set(tid: int, policy: int, priority: int) -> bool:
+def _set(tid: int, policy: int, priority: int) -> None:
+    """Set thread ``tid``'s policy; a thread that has gone is left alone."""
     try:
         os.sched_setscheduler(tid, policy, os.sched_param(priority))
     except OSError:
-        return False
-    return True
+        pass
 
 
 _RESET = getattr(os, "SCHED_RESET_ON_FORK", 0)

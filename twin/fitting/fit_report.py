@@ -47,6 +47,13 @@ class Fit:
         return assign(base, self.values)
 
 
+def split_name(name: str) -> tuple[str, int | None]:
+    """A fitted name's parameter and knot: ``rack_friction_map[3]`` gives
+    (``rack_friction_map``, 3), a plain name (name, None)."""
+    field_name, bracket, index = name.partition("[")
+    return field_name, int(index.rstrip("]")) if bracket else None
+
+
 def assign(base: Params, values: dict[str, float]) -> Params:
     """``base`` with ``values``, where ``field[k]`` is knot k of a list parameter
     (``rack_friction_map[3]``). A fit of the rack's map as absolute levels (cart_friction not
@@ -54,9 +61,9 @@ def assign(base: Params, values: dict[str, float]) -> Params:
     less it, the form controller/params.py documents."""
     plain, knots = {}, {}
     for name, value in values.items():
-        field_name, bracket, index = name.partition("[")
-        if bracket:
-            knots.setdefault(field_name, {})[int(index.rstrip("]"))] = float(value)
+        field_name, knot = split_name(name)
+        if knot is not None:
+            knots.setdefault(field_name, {})[knot] = float(value)
         else:
             plain[name] = value
     for field_name, by_index in knots.items():

@@ -10,7 +10,7 @@ import numpy as np
 from scipy.optimize import least_squares
 
 from controller.params import Params, param_fields, upper_bound
-from twin.fitting.fit_report import assign
+from twin.fitting.fit_report import assign, split_name
 from twin.fitting.logs import RigLog
 from twin.fitting.residual import START_OFFSET, residual, residual_of, simulate_many
 from twin.fitting.structures import MAP, MAP_SMOOTHING, STARTS
@@ -36,13 +36,13 @@ class Problem:
         )
         self.upper = np.concatenate([upper / self.scale, np.full(2 * len(self.logs), START_OFFSET)])
         self._cache: tuple[bytes, list[np.ndarray], list] | None = None
-        self.penalty = self._penalty_matrix()
         #: the column of each map knot: its knot
         self._knots = {
-            i: int(n[len(MAP) + 1 : -1])
-            for i, n in enumerate(self.names)
-            if n.startswith(MAP + "[")
+            i: knot
+            for i, (field_name, knot) in enumerate(map(split_name, self.names))
+            if field_name == MAP and knot is not None
         }
+        self.penalty = self._penalty_matrix()
 
     def values(self, z: np.ndarray) -> np.ndarray:
         """The fitted values of ``z`` in their own units (the start offsets left out)."""
@@ -54,7 +54,7 @@ class Problem:
     def _penalty_matrix(self) -> np.ndarray:
         """Rows (per scaled value) of the map's regularisation: MAP_SMOOTHING times each
         difference of neighbouring knots; none without a map."""
-        knots = [i for i, n in enumerate(self.names) if n.startswith(MAP + "[")]
+        knots = sorted(self._knots)
         out = np.zeros((max(len(knots) - 1, 0), len(self.z0)))
         for row, (a, b) in enumerate(zip(knots, knots[1:])):
             out[row, a] = -MAP_SMOOTHING * self.scale[a]
@@ -124,8 +124,7 @@ class Problem:
                     owners.append((i, j))
             else:  # log j's start: only log j moves
                 j = (i - p) // 2
-                shift = h * at_z.x_resolution
-                if (i - p) % 2 == 0 and shifts_alike(at_z, *travels[j], shift):
+                if (i - p) % 2 == 0 and shifts_alike(at_z, *travels[j], h * at_z.x_resolution):
                     half = (rows[j + 1] - rows[j]) // 2  # the log's cart rows, then its rod's
                     J[rows[j] : rows[j] + half, i] = 1.0  # counts per count of its start
                     continue
@@ -150,10 +149,10 @@ class Problem:
 
 def value_of(params: Params, name: str) -> float:
     """A parameter's value; for ``field[k]``, knot k of a list parameter (0 past its end)."""
-    field_name, bracket, index = name.partition("[")
-    if not bracket:
+    field_name, k = split_name(name)
+    if k is None:
         return float(getattr(params, name))
-    knots, k = getattr(params, field_name), int(index.rstrip("]"))
+    knots = getattr(params, field_name)
     return float(knots[k]) if k < len(knots) else 0.0
 
 
@@ -193,7 +192,7 @@ def fit_bounds(names: Sequence[str], params: Params | None = None) -> tuple[np.n
     fields = param_fields()
     lower, upper = [], []
     for name in names:
-        meta = fields[name.partition("[")[0]].metadata
+        meta = fields[split_name(name)[0]].metadata
         lo = meta["lo"] if meta["lo"] is not None else -np.inf
         lo = lo + 1e-6 if meta["lo_open"] else lo
         hi = upper_bound(meta, params)
